@@ -85,9 +85,9 @@ def make_controller(name: str, nominal_plant, scenario: Scenario):
     if name == "smc-boundary":
         return BoundaryLayerSmc(nominal_plant, scenario.sliding_slope, gains,
                                 boundary_layers(scenario, nominal_plant, gains), c.period)
-    if name == "belbic-smc":
+    if name == "belbic-smc":  # its layer starts as smc-boundary's and learning narrows it
         return BelbicSmcController(nominal_plant, scenario.sliding_slope, gains, c.belbic,
-                                   c.period)
+                                   c.period, boundary_layers(scenario, nominal_plant, gains))
     if name == "computed-torque":
         return make_computed_torque_controller(nominal_plant, *computed_torque_gains(c.period),
                                                c.period)

@@ -84,9 +84,9 @@ def _joint_sweep(args) -> int:
     return 0
 
 
-# The main job: the seed's case study with the controller that tracks here. The seed's
-# BELBIC-SMC (the scenario file's controller) does not (docs/controllers.md).
-DEMO_CONTROLLER = "smc"
+# The main job: the seed's case study with its own controller, BELBIC-SMC (the corrected
+# reading 12 of docs/controllers.md; the printed one does not track).
+DEMO_CONTROLLER = "belbic-smc"
 
 
 def _demo(args) -> int:
@@ -100,7 +100,7 @@ def _demo(args) -> int:
                f"{m['time_to_goal_s']:.2f} s" if m["reached_goal"] else "did NOT reach the goal")
     print(f"case study, {DEMO_CONTROLLER}, seed {scenario.seed}: {verdict}; final error "
           f"{m['final_position_error_m'] * 1e3:.2f} mm, {m['collision_steps']} collision steps")
-    print("the seed's BELBIC-SMC: emrm simulate case_study --controller belbic-smc")
+    print("every controller: emrm compare case_study --out DIR")
     print(f"replay: {args.out / 'replay.html'}")
     return 0
 

@@ -19,7 +19,8 @@ def _run(args) -> int:
     if bad:
         raise UsageError(f"--controllers must be a comma list of {', '.join(CONTROLLERS)} "
                          f"(got {bad[0]!r})")
-    belbic = dataclasses.replace(BelbicGains(), **{k: v for k, v in (
+    base = BelbicGains.as_printed() if args.belbic_reading == "printed" else BelbicGains()
+    belbic = dataclasses.replace(base, **{k: v for k, v in (
         ("mu", args.belbic_mu), ("gamma", args.belbic_gamma), ("delta", args.belbic_delta),
         ("amygdala_rate", args.belbic_amygdala_rate),
         ("orbitofrontal_rate", args.belbic_orbitofrontal_rate),
@@ -53,6 +54,10 @@ def register(sub) -> None:
                    metavar="MS", help="control period in ms (default 1; the plant steps at min(1 ms, it))")
     p.add_argument("--disturbance-scale", type=float_in_range(0.0, 100.0), default=1.0,
                    help="multiplier on eq. 78 (default 1: as printed)")
+    p.add_argument("--belbic-reading", choices=("corrected", "printed"), default="corrected",
+                   help="BELBIC-SMC reading: corrected (SI = mu s / phi, u_p = K_m clip(MO); "
+                        "default) or printed (eq. 65-68 as printed); the --belbic-* options "
+                        "below change single parameters of it")
     p.add_argument("--belbic-mu", type=float_in_range(1e-9, 1e9), default=None,
                    help="BELBIC SI weight mu (default 1)")
     p.add_argument("--belbic-gamma", type=float_in_range(0.0, 1e9), default=None,
@@ -63,8 +68,9 @@ def register(sub) -> None:
                    help="BELBIC amygdala learning rate alpha, per 1 ms tick (default 0.05)")
     p.add_argument("--belbic-orbitofrontal-rate", type=float_in_range(0.0, 1e6), default=None,
                    help="BELBIC orbitofrontal learning rate beta, per 1 ms tick (default 0.1)")
-    p.add_argument("--belbic-integrand", choices=("si_mo", "mo"), default=None,
-                   help="eq. 68 integrand: si_mo (as printed, default) or mo")
+    p.add_argument("--belbic-integrand", choices=("si_mo", "mo", "none"), default=None,
+                   help="eq. 68 integrand: si_mo (as printed), mo, or none (u_p = K_m clip(MO), "
+                        "the corrected reading's)")
     p.add_argument("--belbic-initial-previous-s", choices=("first", "zero"), default=None,
                    help="s_-1 in the first SI: first (= s_0, default) or zero")
     p.add_argument("--ct-bandwidth", type=float_in_range(0.01, 1e4, "rad/s"), default=None,
@@ -73,7 +79,7 @@ def register(sub) -> None:
     p.add_argument("--ct-no-anti-windup", action="store_true",
                    help="use Drake's integral unguarded (shows the wind-up)")
     p.add_argument("--belbic-initial-weight", type=float_in_range(0.0, 100.0), default=None,
-                   help="BELBIC initial amygdala weight G_A(0) (default 0)")
+                   help="BELBIC initial amygdala weight G_A(0) (default 1; printed: 0)")
     p.add_argument("--controllers", default=None,
                    help="comma list (default: smc,boundary_layer,belbic_smc,computed_torque)")
     p.set_defaults(run=_run)

@@ -177,7 +177,7 @@ def make_controller(name: str, nominal_plant, gains, phi, config: LinkExampleCon
     if name == "boundary_layer":
         return BoundaryLayerSmc(nominal_plant, config.slope, gains, phi, h)
     if name == "belbic_smc":
-        return BelbicSmcController(nominal_plant, config.slope, gains, config.belbic, h)
+        return BelbicSmcController(nominal_plant, config.slope, gains, config.belbic, h, phi)
     if name == "computed_torque":
         kp, ki, kd = computed_torque_gains(h, config.computed_torque_bandwidth)
         return make_computed_torque_controller(nominal_plant, kp, ki, kd, h,
@@ -474,13 +474,13 @@ def summary_markdown(report: dict, spec) -> str:
              f"disturbance {cfg['disturbance']} x {cfg['disturbance_scale']:g}, slope "
              f"{cfg['slope']:g} 1/s, control period {cfg['control_period'] * 1e3:g} ms, "
              f"{cfg['duration']:g} s.", "",
-             f"BELBIC reading: integrand {cfg['belbic']['integrand']} "
-             f"({'eq. 68 as printed, int(SI x MO) dt' if cfg['belbic']['integrand'] == 'si_mo' else 'int(MO) dt'}), "
-             f"s_-1 = {'s_0' if cfg['belbic']['initial_previous_s'] == 'first' else '0'}; "
+             f"BELBIC reading: {_belbic_reading(cfg['belbic'])}; "
              f"mu {_g(cfg['belbic']['mu'])}, gamma {_g(cfg['belbic']['gamma'])}, delta "
              f"{_g(cfg['belbic']['delta'])}, rates {_g(cfg['belbic']['amygdala_rate'])} / "
              f"{_g(cfg['belbic']['orbitofrontal_rate'])}, G_A(0) "
-             f"{_g(cfg['belbic']['initial_amygdala_weight'])}.", "",
+             f"{_g(cfg['belbic']['initial_amygdala_weight'])}, bounds G_A <= "
+             f"{_g(cfg['belbic']['weight_bound'])}, |G_OC| <= "
+             f"{_g(cfg['belbic']['orbitofrontal_bound'])}.", "",
              "Computed torque: triple pole at "
              f"{min(cfg['computed_torque_bandwidth'], 0.1 / cfg['control_period']):g} rad/s "
              f"(kp, ki, kd = {', '.join(f'{x:.4g}' for x in report['computed_torque_gains_kp_ki_kd'])}), "
@@ -550,6 +550,7 @@ def summary_markdown(report: dict, spec) -> str:
             lines.append("  Why it fails: " + "; ".join(parts) + ".")
     b = report["controllers"].get("belbic_smc")
     if b is not None and v.get("belbic_chatters_less_than_smc") and \
+            cfg["belbic"]["integrand"] != "none" and \
             not all(conv["belbic_smc"]["converges_per_joint"]):
         peaks = b["robust_max_over_gain_per_joint"]
         lines.append("  But this is no merit where BELBIC-SMC does not track: its u_p peaks at "
@@ -576,7 +577,15 @@ def summary_markdown(report: dict, spec) -> str:
         tail = (" Final integrals: " + ", ".join(f"{x:.3g}" for x in b["belbic_final_integral"])
                 + f" ({pinned} of {len(joints)} pinned at the +-1 clip); steady RMS error = "
                 + ", ".join(f"{100 * x:.0f} %" for x in rel) + " of the start error A.")
-        if cfg["belbic"]["integrand"] == "mo":
+        if cfg["belbic"]["integrand"] == "none":
+            net = np.asarray(b["belbic_final_amygdala_weight"]) - np.asarray(
+                b["belbic_final_orbitofrontal_weight"])
+            lines.append(
+                "- Where BELBIC-SMC (corrected reading) does not converge: it is a boundary "
+                "layer of width phi / G, G = G_A - G_OC; final G " + ", ".join(
+                    f"{x:.3g}" for x in net) + ", so s settles where the layer's slope holds "
+                "the disturbance, as with the boundary-layer SMC, only nearer s = 0." + tail)
+        elif cfg["belbic"]["integrand"] == "mo":
             lines.append(
                 "- Reason BELBIC-SMC (reading \"mo\") does not converge: SI is a difference of "
                 "s, so int(MO) dt telescopes to (G_A - G_OC) mu h_ref (s - s_anchor), clipped: "
@@ -594,6 +603,19 @@ def summary_markdown(report: dict, spec) -> str:
         LABELS.get(n, n) for n in v["ranking_by_chattering_tv"]) + ".")
     lines += ["", "Why, and what the numbers mean: docs/controllers.md.", ""]
     return "\n".join(lines)
+
+
+def _belbic_reading(b: dict) -> str:
+    """One line naming the BELBIC reading of a config (its dict form)."""
+    si = ("SI = mu s / phi" if b["sensory_input"] == "surface"
+          else "SI = mu (s_r - s_r-1), s_-1 = "
+          + ("s_0" if b["initial_previous_s"] == "first" else "0"))
+    u_p = {"si_mo": "u_p = K_m int(SI x MO) dt (eq. 68 as printed)",
+           "mo": "u_p = K_m int(MO) dt", "none": "u_p = K_m clip(MO)"}[b["integrand"]]
+    name = ("as printed" if (b["sensory_input"], b["integrand"]) == ("difference", "si_mo")
+            else "corrected, reading 12" if (b["sensory_input"], b["integrand"]) == (
+                "surface", "none") else "mixed")
+    return f"{name}: {si}, {u_p}"
 
 
 def run_link_example(out_dir, config: LinkExampleConfig = LinkExampleConfig(),

@@ -120,10 +120,12 @@ def test_short_run_writes_every_output(tmp_path):
     assert m == saved
 
 
-def test_case_study_reaches_the_goal_surface_without_collision():
-    """Acceptance (issue 5), with sign SMC: the seed's BELBIC-SMC does not track
-    (docs/controllers.md); this guards the planner + OCA-IK + controller pipeline."""
-    m = run(load_scenario(CASE, controller="smc"), None, replay=False, plots=False)
+@pytest.mark.parametrize("name", ["case_study", "reach_left"])
+def test_belbic_smc_reaches_the_goal_surface_without_collision(name):
+    """Acceptance (issue 5) with the corrected BELBIC-SMC (reading 12, docs/controllers.md);
+    reach_right and reach_forward do not pass (docs/case_study.md)."""
+    m = run(load_scenario(scenario_path(name), controller="belbic-smc"), None, replay=False,
+            plots=False)
     assert m["reached_goal"], m["final_position_error_m"]
     assert m["collision_steps"] == 0
     assert m["min_obstacle_distance_m"] > 0.0
@@ -158,3 +160,15 @@ def test_goal_reach_shortfall_explains_the_seed_goal():
     values = [goal_reach_shortfall(uncertain_arm(ArmSpec(), 0.05, k).true_spec, goal)
               for k in range(1, 11)]
     assert min(values) < 0 < max(values)
+
+
+def test_the_committed_printed_belbic_fields_are_as_printed():
+    from pydrake.common.yaml import yaml_load
+
+    from emrm_drake.sweep import flatten_overrides
+    from emrm_drake.systems.controllers import BelbicGains
+
+    path = SCENARIOS_DIR.parent / "belbic_as_printed.yaml"
+    s = load_scenario(CASE, **flatten_overrides(yaml_load(data=path.read_text())))
+    assert s.control.belbic == BelbicGains.as_printed()
+    assert load_scenario(CASE).control.belbic == BelbicGains()

@@ -69,8 +69,9 @@ def test_lyapunov_gain_bound_hand_case_and_eq75():
 # --------------------------------------------------------------------------- BELBIC core
 
 
-GAINS = BelbicGains(mu=2.0, gamma=1.0, delta=0.5, amygdala_rate=0.1, orbitofrontal_rate=0.2,
-                    weight_bound=100.0)
+GAINS = BelbicGains.as_printed(mu=2.0, gamma=1.0, delta=0.5, amygdala_rate=0.1,
+                               orbitofrontal_rate=0.2,
+                               weight_bound=100.0)
 
 
 def test_belbic_one_step_by_hand():
@@ -128,7 +129,7 @@ def test_orbitofrontal_learns_toward_ec_and_a_flipped_sign_would_not():
 
 def test_amygdala_never_decreases_and_everything_stays_bounded_for_60_s():
     """Closed loop on a unit double integrator per joint, persistent disturbance."""
-    gains = BelbicGains()
+    gains = BelbicGains.as_printed()
     n, m, steps = 3, np.array([0.7, 0.05, 0.02]), 60_000
     rng = np.random.default_rng(7)
     q, v = np.zeros(n), np.zeros(n)
@@ -160,7 +161,7 @@ def test_amygdala_never_decreases_and_everything_stays_bounded_for_60_s():
 
 def test_period_scaling_keeps_the_continuous_time_limit():
     """The same s(t) sampled at 1 ms and 0.5 ms gives (nearly) the same learning."""
-    gains = BelbicGains(mu=5.0, initial_amygdala_weight=0.5)
+    gains = BelbicGains.as_printed(mu=5.0, initial_amygdala_weight=0.5)
     finals = []
     for h in (1e-3, 5e-4):
         state = belbic_initial_state(1, gains)
@@ -205,7 +206,7 @@ def test_integrand_readings_one_tick_by_hand():
 def _learn_then_sweep(integrand):
     """Learn on s = 0.5 sin(4 pi t) for 2 s, then move s 0 -> +0.5 -> -0.5 from a zero
     integral; return the learned weights and (s, u_p) of the sweep."""
-    gains = BelbicGains(mu=100.0, gamma=1.0, delta=0.0, amygdala_rate=0.05,
+    gains = BelbicGains.as_printed(mu=100.0, gamma=1.0, delta=0.0, amygdala_rate=0.05,
                         orbitofrontal_rate=0.1, integrand=integrand)
     state = belbic_initial_state(1, gains)
     for k in range(2000):
@@ -242,7 +243,7 @@ def test_mo_integral_is_anchored_where_s_started_or_last_clipped():
     rng = np.random.default_rng(3)
     path = np.cumsum(rng.normal(scale=0.01, size=300)) + 0.2
     for start, anchor in (("first", path[0]), ("zero", 0.0)):
-        gains = BelbicGains(mu=2.0, amygdala_rate=0.0, orbitofrontal_rate=0.0,
+        gains = BelbicGains.as_printed(mu=2.0, amygdala_rate=0.0, orbitofrontal_rate=0.0,
                             integrand="mo", initial_previous_s=start)
         state = belbic_initial_state(1, gains)._replace(amygdala=np.array([0.8]),
                                                         orbitofrontal=np.array([0.3]))
@@ -251,7 +252,7 @@ def test_mo_integral_is_anchored_where_s_started_or_last_clipped():
         c = 0.5 * 2.0 * 1e-3  # (G_A - G_OC) mu h_ref
         np.testing.assert_allclose(state.integral, c * (path[-1] - anchor), atol=1e-14)
     # up to c s = 1.5 (clipped at 1) and back to s = 0: the integral is 1 - 1.5 = -0.5
-    gains = BelbicGains(mu=1000.0, amygdala_rate=0.0, orbitofrontal_rate=0.0,
+    gains = BelbicGains.as_printed(mu=1000.0, amygdala_rate=0.0, orbitofrontal_rate=0.0,
                         integrand="mo", initial_previous_s="zero", initial_amygdala_weight=1.0)
     state = belbic_initial_state(1, gains)
     for s in np.concatenate([np.linspace(0, 1.5, 151), np.linspace(1.5, 0, 151)]):
@@ -332,7 +333,7 @@ def test_boundary_layer_and_saturation(nominal):
 
 
 def test_belbic_system_matches_repeated_core_steps(nominal):
-    gains = BelbicGains(mu=50.0, initial_amygdala_weight=0.5)
+    gains = BelbicGains.as_printed(mu=50.0, initial_amygdala_weight=0.5)
     period = 2e-3
     ctrl = BelbicSmcController(nominal, 5.0, [4.0, 1.5, 1.0], gains, control_period=period)
     sim = Simulator(ctrl)
@@ -483,3 +484,88 @@ def test_disturbance_source_matches_the_profile_values():
         np.testing.assert_allclose(src.get_output_port().Eval(ctx),
                                    -disturbance_profile_values("eq79", t, 7, 4, 0.01),
                                    rtol=0, atol=1e-15)
+
+
+# --------------------------------------------------------------------------- reading 12
+
+
+def test_corrected_belbic_at_fixed_weights_is_a_boundary_layer_with_the_sign_of_s():
+    """SI = mu s / phi, u_p = K clip((G_A - G_OC) SI): K sat(s / phi') with phi' = phi / G."""
+    gains = BelbicGains(mu=2.0, amygdala_rate=0.0, orbitofrontal_rate=0.0,
+                        initial_amygdala_weight=1.25)
+    phi, gain = np.array([0.1, 0.5]), np.array([3.0, 1.0])
+    state = belbic_initial_state(2, gains)
+    for s in np.linspace(-1.0, 1.0, 41):
+        out = belbic_step(state, np.array([s, s]), gain, gains, H, phi)
+        np.testing.assert_allclose(out.u_p, gain * np.clip(2.0 * 1.25 * s / phi, -1, 1))
+        assert np.all(np.sign(out.u_p) == np.sign(s))
+
+
+def test_corrected_belbic_narrows_its_layer_while_the_error_persists_within_bounds():
+    gains = BelbicGains()  # G_A(0) = 1, |G_OC| <= 0.5, G_A <= 1.5, delta 0.1
+    phi, gain = np.array([0.2]), np.array([2.0])
+    state = belbic_initial_state(1, gains)
+    net = [1.0]
+    for k in range(3000):
+        s = np.array([0.05 if k < 2000 else 0.0])  # a persistent error, then none
+        state = belbic_step(state, s, gain, gains, H, phi).state
+        net.append(float(state.amygdala[0] - state.orbitofrontal[0]))
+    net = np.array(net)
+    # it stiffens, to the fixed point MO = EC: G SI = gamma SI + delta K G SI (unclipped),
+    # G = gamma / (1 - delta K) = 1.25...
+    assert np.all(net >= 1.0) and net[2000] == pytest.approx(1.0 / (1.0 - 0.1 * 2.0), rel=1e-3)
+    np.testing.assert_array_equal(net[2001:], net[2000])  # ...and s = 0 teaches nothing
+    assert net.max() <= gains.weight_bound + gains.orbitofrontal_bound + 1e-12
+    # the amygdala never unlearns and the OFC is bounded: the net weight stays positive
+    for s_value in (-0.3, 0.3, -0.01):
+        state = belbic_initial_state(1, gains)
+        for k in range(2000):
+            state = belbic_step(state, np.array([s_value * np.cos(0.01 * k)]), gain, gains, H,
+                                phi).state
+            assert state.amygdala[0] - state.orbitofrontal[0] >= (
+                gains.initial_amygdala_weight - gains.orbitofrontal_bound - 1e-12)
+
+
+def _double_integrator_steady_error(robust, steps=20_000, slope=5.0):
+    """Unit-mass joint tracking sin(t) under a 0.5 + 0.3 sin(3t) disturbance; RMS |e| over
+    the last quarter."""
+    q = v = 0.0
+    errors = []
+    for k in range(steps):
+        t = k * H
+        e, edot = np.sin(t) - q, np.cos(t) - v
+        s = sliding_surface(e, edot, slope)
+        u = -np.sin(t) + slope * edot + robust(np.array([s]))[0]
+        v += H * (u - 0.5 - 0.3 * np.sin(3 * t))
+        q += H * v
+        errors.append(e)
+    return float(np.sqrt(np.mean(np.square(errors[-steps // 4:]))))
+
+
+def test_corrected_belbic_tracks_where_the_printed_reading_does_not():
+    gain, phi = np.array([1.2]), np.array([2 * H * 1.2])  # phi = 2 h K / m, as the builders
+    state = {"c": belbic_initial_state(1, BelbicGains()),
+             "p": belbic_initial_state(1, BelbicGains.as_printed())}
+
+    def belbic(key, gains):
+        def robust(s):
+            out = belbic_step(state[key], s, gain, gains, H, phi)
+            state[key] = out.state
+            return out.u_p
+        return robust
+
+    layer = _double_integrator_steady_error(lambda s: switching_term(s, gain, phi))
+    corrected = _double_integrator_steady_error(belbic("c", BelbicGains()))
+    printed = _double_integrator_steady_error(belbic("p", BelbicGains.as_printed()))
+    assert corrected < 1e-3 and corrected <= layer  # learning narrows the layer
+    assert printed > 20 * corrected
+
+
+def test_corrected_belbic_controller_needs_the_boundary_layer():
+    plant = make_plant(ArmSpec(modules=1, end_effector=None))
+    with pytest.raises(ValueError, match="needs boundary_layer"):
+        BelbicSmcController(plant, 5.0, 1.0, BelbicGains())
+    with pytest.raises(ValueError, match="orbitofrontal_bound"):
+        BelbicGains(orbitofrontal_bound=0.0)
+    with pytest.raises(ValueError, match="sensory_input"):
+        BelbicGains(sensory_input="level")

@@ -165,7 +165,7 @@ def test_the_same_builder_runs_the_seven_dof_arm_with_eq79():
 
 def test_per_joint_belbic_parameters_reach_the_json(tmp_path):
     mu = np.array([1e4, 600.0, 600.0])
-    config = LinkExampleConfig(duration=0.05, belbic=BelbicGains(mu=mu, integrand="mo"))
+    config = LinkExampleConfig(duration=0.05, belbic=BelbicGains.as_printed(mu=mu, integrand="mo"))
     run_link_example(tmp_path, config, controllers=("belbic_smc",), figures=False)
     data = json.loads((tmp_path / "metrics.json").read_text())
     assert data["config"]["belbic"]["mu"] == mu.tolist()

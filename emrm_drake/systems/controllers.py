@@ -59,6 +59,18 @@ Readings of the seed where it is ambiguous or wrong (see docs/controllers.md):
    (conditional integration: frozen on a joint whose command is beyond its limit in the
    direction the error pushes). Unsaturated, this is the same law as Drake's integral up to
    the sampling of z (one tick earlier).
+12. The corrected BELBIC-SMC (`BelbicGains()`, the default; `BelbicGains.as_printed()` is
+   eq. 65-68 as printed). Readings 7 show why the printed law cannot track: its integrand
+   has no sign of s, a difference of s says nothing about where s = 0 is, and an integral
+   of a learned product drifts its anchor whenever the weights move. So SI = mu s / phi
+   (the sliding variable itself, per unit of the boundary layer phi the builders give
+   smc-boundary) and u_p = K_m clip(MO, -1, 1) (no integral); eq. 60-64 and 66 are
+   unchanged. At fixed weights this is K_m sat(s G / phi), G = G_A - G_OC: a boundary
+   layer of width phi / G. The learning drives MO to EC = gamma SI + delta u_p, so inside
+   the layer G -> gamma / (1 - delta K_m): the layer narrows while an error persists and
+   s = 0 teaches nothing. G_A(0) = gamma = 1 (it starts as smc-boundary), G_A <= 1.5 and
+   |G_OC| <= 0.5 keep G in [0.5, 2]: positive, and never narrower than phi / 2 = h K / M0,
+   the narrowest layer the sampled loop with one tick of delay holds.
 """
 
 from __future__ import annotations
@@ -129,26 +141,46 @@ def lyapunov_gain_bound(M, slope, edot, qdd_d, qdd, f0, disturbance_bound, u_n, 
 class BelbicGains:
     """Parameters of eq. 60-68, stated per tick at `reference_period` (module doc, 5).
 
-    Scalars or per-joint arrays. The seed gives no values; ours are in docs/controllers.md.
+    Scalars or per-joint arrays. The seed gives no values. The defaults are reading 12 (the
+    corrected BELBIC-SMC, the one that tracks); `BelbicGains.as_printed()` is eq. 65-68 as
+    printed, kept so the negative result stays reproducible (docs/controllers.md).
     """
 
-    mu: float = 1.0  # SI weight (eq. 65), > 0
+    # SI weight (eq. 65), > 0; under "surface" per unit of the controller's boundary layer
+    # (SI = mu s / phi, dimensionless)
+    mu: float = 1.0
     gamma: float = 1.0  # EC weight on SI (eq. 66-67)
     delta: float = 0.1  # EC weight on u_p (eq. 66), >= 0
     amygdala_rate: float = 0.05  # alpha of eq. 63
     orbitofrontal_rate: float = 0.1  # beta of eq. 64 ("faster than the amygdala")
-    weight_bound: float = 100.0  # projection bound g_max
-    initial_amygdala_weight: float = 0.0
+    weight_bound: float = 1.5  # projection bound g_max of G_A
+    # |G_OC| <= this. Below G_A(0) it keeps the net weight G_A - G_OC >= G_A(0) - bound > 0
+    # (the amygdala never unlearns): inhibition that cannot invert the response
+    orbitofrontal_bound: float = 0.5
+    initial_amygdala_weight: float = 1.0
     reference_period: float = DEFAULT_CONTROL_PERIOD
+    # "difference": SI = mu (s_r - s_{r-1}), eq. 65 as printed; "surface": SI = mu s / phi,
+    # the sliding variable itself (reading 12)
+    sensory_input: str = "surface"
     # "si_mo": eq. 68 as printed, u_p = K_m int(SI x MO) dt, whose integrand (G_A - G_OC)
     # SI^2 never carries the sign of s; "mo": u_p = K_m int(MO) dt, the reading in which
     # the integral of MO = (G_A - G_OC) mu ds tracks (G_A - G_OC) mu (s - s_anchor): a
-    # boundary layer anchored where s started or the integral last clipped (module doc, 7).
-    integrand: str = "si_mo"
+    # boundary layer anchored where s started or the integral last clipped (module doc, 7);
+    # "none": u_p = K_m clip(MO, -1, 1), no integral (reading 12)
+    integrand: str = "none"
     # s_{-1} in SI_0 = mu (s_0 - s_{-1}), which the seed leaves undefined: "first" (s_{-1} =
     # s_0, so the first tick only primes) or "zero" (s_{-1} = 0, so the first SI carries
-    # s_0 itself and, under "mo", the anchor starts at s = 0).
+    # s_0 itself and, under "mo", the anchor starts at s = 0). Unused under "surface".
     initial_previous_s: str = "first"
+
+    @classmethod
+    def as_printed(cls, **changes) -> "BelbicGains":
+        """Eq. 65-68 as printed (SI a difference of s, u_p = K_m int(SI x MO) dt, clipped),
+        with the parameters of the single-link study (docs/controllers.md)."""
+        printed = dict(weight_bound=100.0, orbitofrontal_bound=100.0,
+                       initial_amygdala_weight=0.0, sensory_input="difference",
+                       integrand="si_mo")
+        return cls(**{**printed, **changes})
 
     def __post_init__(self):
         checks = {"mu": (self.mu, 0.0, False), "gamma": (self.gamma, 0.0, True),
@@ -156,6 +188,7 @@ class BelbicGains:
                   "amygdala_rate": (self.amygdala_rate, 0.0, True),
                   "orbitofrontal_rate": (self.orbitofrontal_rate, 0.0, True),
                   "weight_bound": (self.weight_bound, 0.0, False),
+                  "orbitofrontal_bound": (self.orbitofrontal_bound, 0.0, False),
                   "initial_amygdala_weight": (self.initial_amygdala_weight, 0.0, True),
                   "reference_period": (self.reference_period, 0.0, False)}
         for name, (value, lo, closed) in checks.items():
@@ -164,11 +197,15 @@ class BelbicGains:
             if not ok:
                 raise ValueError(f"BelbicGains.{name} must be {'>=' if closed else '>'} {lo:g} "
                                  f"(got {value!r})")
-        if self.integrand not in ("si_mo", "mo"):
-            raise ValueError(f"BelbicGains.integrand must be 'si_mo' or 'mo' (got {self.integrand!r})")
+        if self.integrand not in ("si_mo", "mo", "none"):
+            raise ValueError("BelbicGains.integrand must be 'si_mo', 'mo' or 'none' "
+                             f"(got {self.integrand!r})")
         if self.initial_previous_s not in ("first", "zero"):
             raise ValueError("BelbicGains.initial_previous_s must be 'first' or 'zero' "
                              f"(got {self.initial_previous_s!r})")
+        if self.sensory_input not in ("difference", "surface"):
+            raise ValueError("BelbicGains.sensory_input must be 'difference' or 'surface' "
+                             f"(got {self.sensory_input!r})")
         if np.any(np.asarray(self.initial_amygdala_weight) > np.asarray(self.weight_bound)):
             raise ValueError("BelbicGains.initial_amygdala_weight must be <= weight_bound")
 
@@ -178,7 +215,7 @@ class BelbicState(NamedTuple):
 
     amygdala: np.ndarray  # G_A, >= 0
     orbitofrontal: np.ndarray  # G_OC
-    integral: np.ndarray  # int SI x MO dt, in [-1, 1]
+    integral: np.ndarray  # u_p / K_m in [-1, 1]: int SI x MO dt (or int MO dt, or clip(MO))
     s_prev: np.ndarray
     primed: np.ndarray  # 0.0 or 1.0
 
@@ -206,18 +243,23 @@ class BelbicOutput(NamedTuple):
     model_output: np.ndarray  # MO
 
 
-def belbic_step(state: BelbicState, s, gain, gains: BelbicGains, period: float) -> BelbicOutput:
+def belbic_step(state: BelbicState, s, gain, gains: BelbicGains, period: float,
+                boundary_layer=1.0) -> BelbicOutput:
     """One control tick of eq. 60-68 for every joint at once.
 
-    SI = mu (s_r - s_{r-1}); A = G_A SI; OC = G_OC SI; MO = A - OC; EC = gamma SI +
-    delta u_p(previous tick); G_A += alpha max(0, SI (EC - A)); G_OC += beta SI (MO - EC);
-    integral += SI MO dt, clipped to [-1, 1]; u_p = K_m integral. MO uses the weights
-    before this tick's update (Moren: respond, then learn).
+    SI = mu (s_r - s_{r-1}) (or mu s / phi under "surface", phi = `boundary_layer`);
+    A = G_A SI; OC = G_OC SI; MO = A - OC; EC = gamma SI + delta u_p(previous tick);
+    G_A += alpha max(0, SI (EC - A)); G_OC += beta SI (MO - EC); integral += SI MO dt
+    (or MO dt), clipped to [-1, 1], or clip(MO, -1, 1) under "none"; u_p = K_m integral.
+    MO uses the weights before this tick's update (Moren: respond, then learn).
     """
     s = np.asarray(s, dtype=float)
     scale = gains.reference_period / period
     rate = period / gains.reference_period
-    si = np.where(state.primed > 0.0, gains.mu * scale * (s - state.s_prev), 0.0)
+    if gains.sensory_input == "surface":
+        si = gains.mu * s / np.asarray(boundary_layer, dtype=float)
+    else:
+        si = np.where(state.primed > 0.0, gains.mu * scale * (s - state.s_prev), 0.0)
     a = state.amygdala * si
     oc = state.orbitofrontal * si
     mo = a - oc
@@ -226,10 +268,14 @@ def belbic_step(state: BelbicState, s, gain, gains: BelbicGains, period: float) 
     g_max = np.asarray(gains.weight_bound, dtype=float)
     g_a = np.clip(state.amygdala + gains.amygdala_rate * rate * np.maximum(0.0, si * (ec - a)),
                   0.0, g_max)
+    oc_max = np.asarray(gains.orbitofrontal_bound, dtype=float)
     g_oc = np.clip(state.orbitofrontal + gains.orbitofrontal_rate * rate * si * (mo - ec),
-                   -g_max, g_max)
-    integrand = si * mo if gains.integrand == "si_mo" else mo
-    integral = np.clip(state.integral + integrand * period, -1.0, 1.0)
+                   -oc_max, oc_max)
+    if gains.integrand == "none":
+        integral = np.clip(mo, -1.0, 1.0)
+    else:
+        integrand = si * mo if gains.integrand == "si_mo" else mo
+        integral = np.clip(state.integral + integrand * period, -1.0, 1.0)
     new = BelbicState(g_a, g_oc, integral, s.copy(), np.ones_like(s))
     return BelbicOutput(new, np.asarray(gain) * integral, si, ec, mo)
 
@@ -344,7 +390,12 @@ class BoundaryLayerSmc(SlidingModeController):
 
 
 class BelbicSmcController(_JointSpaceController):
-    """BELBIC-SMC, eq. 69: u = f0 + M0 (qdd_d + alpha edot) + K_m int(SI x MO) dt.
+    """BELBIC-SMC, eq. 69: u = f0 + M0 (qdd_d + alpha edot) + u_p, u_p from `belbic_step`.
+
+    With the default (corrected, reading 12) gains u_p = K_m clip((G_A - G_OC) mu s / phi):
+    a boundary layer of width phi / ((G_A - G_OC) mu) that the emotional learning narrows
+    while the error persists; `boundary_layer` (phi per joint) is then required. With
+    `BelbicGains.as_printed()`, u_p = K_m int(SI x MO) dt and phi is not used.
 
     The learning state (weights, integral, previous s) is discrete state, updated once per
     control period in the same event that computes the held output.
@@ -352,12 +403,17 @@ class BelbicSmcController(_JointSpaceController):
 
     def __init__(self, nominal_plant: MultibodyPlant, slope, gain,
                  gains: BelbicGains = BelbicGains(),
-                 control_period: float = DEFAULT_CONTROL_PERIOD):
+                 control_period: float = DEFAULT_CONTROL_PERIOD, boundary_layer=None):
         super().__init__(nominal_plant, control_period)
         n = self._n
         self._slope = _per_joint("slope", slope, n)
         self._gain = _per_joint("gain", gain, n)
         self._gains = gains
+        if gains.sensory_input == "surface" and boundary_layer is None:
+            raise ValueError("BELBIC-SMC with sensory_input 'surface' needs boundary_layer "
+                             "(phi per joint, > 0)")
+        self._phi = (1.0 if boundary_layer is None
+                     else _per_joint("boundary_layer", boundary_layer, n))
         self._belbic_index = self.DeclareDiscreteState(belbic_initial_state(n, gains).pack())
         self.DeclareStateOutputPort("belbic_state", self._belbic_index)
 
@@ -367,7 +423,7 @@ class BelbicSmcController(_JointSpaceController):
 
     def _robust(self, context, discrete_state, s):
         state = BelbicState.unpack(context.get_discrete_state(self._belbic_index).value())
-        out = belbic_step(state, s, self._gain, self._gains, self._period)
+        out = belbic_step(state, s, self._gain, self._gains, self._period, self._phi)
         discrete_state.get_mutable_vector(self._belbic_index).SetFromVector(out.state.pack())
         return out.u_p
 
