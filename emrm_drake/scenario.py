@@ -50,8 +50,9 @@ class ControlParams:
     # automatic bound (case_study.switching_gains: 1.5 x the disturbance's peak over the
     # run + 5 % of the effort limit for the model uncertainty)
     switching_gain: list[float] = field(default_factory=list)
-    # phi of sat(s / phi) per joint (m/s or rad/s); empty: 2 h K / M0_jj, the band one
-    # switching tick moves s by
+    # phi of sat(s / phi) per joint (m/s or rad/s), smc-boundary's layer and the one
+    # BELBIC-SMC's learning starts from; empty: 2 h K / M0_jj, the band one switching
+    # tick moves s by
     boundary_layer: list[float] = field(default_factory=list)
     belbic: BelbicGains = field(default_factory=BelbicGains)
 

@@ -29,9 +29,9 @@ Readings of the seed where it is ambiguous or wrong (see docs/controllers.md):
 2. Eq. 64's dG_OC = beta SI (A - OC - EC) = beta SI (MO - EC) is a descent step on
    (MO - EC)^2 / 2 (MO learns EC); we keep that sign (a flipped sign diverges, tested).
 3. Weights are per joint (never one weight shared by all joints) and projected onto
-   [0, g_max] (amygdala) and [-g_max, g_max] (orbitofrontal): parameter projection, the
-   standard robust-adaptive guard against drift; the integral is clipped to [-1, 1]
-   (eq. 68). EC uses the previous tick's u_p (no algebraic loop).
+   [0, g_max] (amygdala) and [-g_oc, g_oc] (orbitofrontal, `orbitofrontal_bound`):
+   parameter projection, the standard robust-adaptive guard against drift; the integral
+   is clipped to [-1, 1] (eq. 68). EC uses the previous tick's u_p (no algebraic loop).
 4. Eq. 67 prints gamma_i = sqrt(sum (x_i - x_{i-1})^2), which is neither dimensionally
    consistent with EC nor defined for i = 1; we take gamma_i as a constant gain.
 5. Per-tick rules and the control period: parameters are stated at `reference_period`
