@@ -574,7 +574,8 @@ def summary_markdown(report: dict, spec) -> str:
         pinned = sum(abs(x) > 0.999 for x in b["belbic_final_integral"])
         rel = np.asarray(b["steady_rms_joint_error_rad_per_joint"]) / np.asarray(
             report["reference_amplitude"])
-        tail = (" Final integrals: " + ", ".join(f"{x:.3g}" for x in b["belbic_final_integral"])
+        held = "u_p / K_m" if cfg["belbic"]["integrand"] == "none" else "integrals"
+        tail = (f" Final {held}: " + ", ".join(f"{x:.3g}" for x in b["belbic_final_integral"])
                 + f" ({pinned} of {len(joints)} pinned at the +-1 clip); steady RMS error = "
                 + ", ".join(f"{100 * x:.0f} %" for x in rel) + " of the start error A.")
         if cfg["belbic"]["integrand"] == "none":
