@@ -6,6 +6,11 @@ The plant-only baseline is the same discrete plant (true arm, obstacles, SceneGr
 1 ms) with zero actuation and no Python systems, measured in the same run and
 interleaved with the closed-loop runs (best of `rounds`), so machine noise hits both.
 Goal (issue 5): closed loop at most 3x the plant-only wall time.
+
+Both are timed from `Simulator.Initialize()` to the end of `AdvanceTo`; building the
+diagrams (which includes drawing the eq. 79 random numbers for the switching gains) and
+the metrics computed after a run (the true clearance at every step, `evaluate`) are
+outside both timings.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from emrm_drake.case_study import build_case_study  # noqa: E402
+from emrm_drake.case_study import build_case_study, make_simulator  # noqa: E402
 from emrm_drake.io import write_json  # noqa: E402
 from emrm_drake.obstacles import add_obstacles_to_plant  # noqa: E402
 from emrm_drake.plant import add_plant_and_scene_graph, uncertain_arm  # noqa: E402
@@ -41,8 +46,7 @@ def plant_only(scenario):
     return builder.Build()
 
 
-def timed(diagram, duration):
-    simulator = Simulator(diagram)
+def timed(simulator, duration):
     simulator.Initialize()
     start = time.perf_counter()
     simulator.AdvanceTo(duration)
@@ -59,12 +63,13 @@ def main(argv=None):
     base = load_scenario(scenario_path(args.scenario), duration=args.duration)
     best = {name: np.inf for name in ("plant_only",) + CONTROLLERS}
     for _ in range(args.rounds):
-        best["plant_only"] = min(best["plant_only"], timed(plant_only(base), args.duration))
+        best["plant_only"] = min(best["plant_only"],
+                                 timed(Simulator(plant_only(base)), args.duration))
         for controller in CONTROLLERS:
             s = load_scenario(scenario_path(args.scenario), duration=args.duration,
                               controller=controller)
             best[controller] = min(best[controller],
-                                   timed(build_case_study(s).diagram, args.duration))
+                                   timed(make_simulator(build_case_study(s)), args.duration))
     rows = []
     print(f"{args.scenario}, {args.duration:g} s simulated, best of {args.rounds}")
     print(f"{'diagram':<18}{'wall [s]':>10}{'x plant-only':>14}{'real-time factor':>18}")

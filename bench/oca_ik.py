@@ -42,7 +42,7 @@ from emrm_drake.plant import add_plant_and_scene_graph  # noqa: E402
 from emrm_drake.scenario import SCENARIOS_DIR, load_scenario  # noqa: E402
 from emrm_drake.systems.oca_ik import OcaIk, pose_error  # noqa: E402
 from emrm_drake.systems.planner import PotentialField  # noqa: E402
-from emrm_drake.systems.sensors import ClearanceMonitor  # noqa: E402
+from emrm_drake.systems.sensors import min_obstacle_clearance  # noqa: E402
 
 IKS = ("oca_ik", "oca_ik_no_obstacles", "drake_diff_ik")
 
@@ -62,7 +62,6 @@ def run_ik(scenario, which: str, planner_knows: bool = True):
     spec, plant, scene_graph, diagram, context, ids = world(scenario)
     pc = plant.GetMyMutableContextFromRoot(context)
     sgc = scene_graph.GetMyContextFromRoot(context)
-    monitor = ClearanceMonitor(plant, ids, max_distance=0.05)
     ik = OcaIk(spec, plant, scenario.ik)
     if which == "oca_ik_no_obstacles":
         ik.params.obstacle_weight = 0.0
@@ -89,7 +88,7 @@ def run_ik(scenario, which: str, planner_knows: bool = True):
     for _ in range(steps):
         plant.SetPositions(pc, q)
         query = scene_graph.get_query_output_port().Eval(sgc)
-        clearances.append(monitor.min_distance(query))
+        clearances.append(min_obstacle_clearance(query, ids, 0.05))
         state = core.step(state, RigidTransform(X))
         X_d = RigidTransform(RotationMatrix(state.R_ref), state.p_ref).GetAsMatrix4()
         V_d = np.concatenate([state.omega, state.v])

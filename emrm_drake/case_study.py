@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.geometry import Rgba, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
@@ -36,7 +36,7 @@ from emrm_drake.systems.controllers import (BelbicSmcController, BoundaryLayerSm
 from emrm_drake.systems.disturbances import DisturbanceSource, disturbance_profile_values
 from emrm_drake.systems.oca_ik import OcaIk
 from emrm_drake.systems.planner import PotentialFieldPlanner
-from emrm_drake.systems.sensors import ClearanceMonitor, EndEffectorPoseSensor
+from emrm_drake.systems.sensors import EndEffectorPoseSensor, clearance_trace
 
 LOG_PERIOD = 1e-3  # s: every plant step, so chattering metrics see the control rate
 DIAGNOSTIC_LOG_PERIOD = 0.01  # s: the planner's and the IK's own outputs
@@ -103,7 +103,7 @@ class CaseStudy:
     planner: PotentialFieldPlanner
     ik: OcaIk
     controller: object
-    monitor: ClearanceMonitor
+    obstacle_ids: list
     logs: dict
     arm: object
     meshcat: object = None
@@ -145,9 +145,6 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
     disturbance = builder.AddNamedSystem("disturbance", DisturbanceSource(
         scenario.disturbance, n, seed=scenario.seed, hold_period=scenario.disturbance_hold))
     builder.Connect(disturbance.get_output_port(), plant.get_applied_generalized_force_input_port())
-    monitor = builder.AddNamedSystem("clearance_monitor", ClearanceMonitor(
-        plant, obstacle_ids, period=LOG_PERIOD, max_distance=MONITOR_RANGE))
-    builder.Connect(scene_graph.get_query_output_port(), monitor.get_input_port())
 
     logs = {}
     for name, port, period in (
@@ -155,7 +152,6 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
             ("desired_state", ik.GetOutputPort("desired_state"), LOG_PERIOD),
             ("tau", controller.GetOutputPort("generalized_force"), LOG_PERIOD),
             ("disturbance", disturbance.get_output_port(), LOG_PERIOD),
-            ("clearance", monitor.get_output_port(), LOG_PERIOD),
             ("reference_position", planner.GetOutputPort("desired_position"),
              DIAGNOSTIC_LOG_PERIOD),
             ("planner_status", planner.GetOutputPort("status"), DIAGNOSTIC_LOG_PERIOD),
@@ -173,7 +169,7 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
         _draw_goal(meshcat, scenario)
     diagram = builder.Build()
     diagram.set_name(f"case_study_{scenario.name}")
-    return CaseStudy(scenario, diagram, plant, scene_graph, planner, ik, controller, monitor,
+    return CaseStudy(scenario, diagram, plant, scene_graph, planner, ik, controller, obstacle_ids,
                      logs, arm, meshcat, visualizer)
 
 
@@ -227,6 +223,18 @@ def check_geometry(case: CaseStudy) -> None:
                                 f"(penetration {-pair.distance * 1e3:.1f} mm)")
 
 
+def make_simulator(case: CaseStudy) -> Simulator:
+    """A Simulator for the case-study diagram. Everything in it is discrete except, with
+    the computed-torque baseline, the integrator state inside Drake's
+    InverseDynamicsController (unused there: its ki is 0 and ours is ClampedIntegral); the
+    default error-controlled integrator would take sub-steps between the 1 ms events for
+    it, so it is integrated by explicit Euler at the plant step instead."""
+    simulator = Simulator(case.diagram)
+    if case.diagram.num_continuous_states():
+        ResetIntegratorFromFlags(simulator, "explicit_euler", case.scenario.time_step)
+    return simulator
+
+
 def _log(case: CaseStudy, context, name):
     log = case.logs[name].FindLog(context)
     return log.sample_times(), log.data().T
@@ -242,7 +250,7 @@ def run(scenario: Scenario, out_dir: str | Path | None = None, *, replay: bool =
     meshcat = make_meshcat() if (replay and out_dir is not None) else None
     case = build_case_study(scenario, meshcat)
     check_geometry(case)
-    simulator = Simulator(case.diagram)
+    simulator = make_simulator(case)
     simulator.Initialize()
     wall = time.perf_counter()
     if meshcat is not None:
@@ -283,7 +291,8 @@ def evaluate(case: CaseStudy, context, wall_time: float):
     ang_err = np.array([np.linalg.norm(so3_log(Rg @ X[:3, :3].T)) for X in X_ee])
     t_diag, ref_diag = _log(case, context, "reference_position")
     ref = np.column_stack([np.interp(t, t_diag, ref_diag[:, k]) for k in range(3)])
-    _, clearance = _log(case, context, "clearance")
+    clearance = clearance_trace(case.diagram, case.plant, case.scene_graph, q,
+                                case.obstacle_ids, MONITOR_RANGE)
     _, status = _log(case, context, "planner_status")
     _, sensed = _log(case, context, "sensed_clearance")
     _, active = _log(case, context, "active_tasks")
@@ -305,7 +314,7 @@ def evaluate(case: CaseStudy, context, wall_time: float):
         "final_position_error_m": float(pos_err[-1]),
         "final_orientation_error_rad": float(ang_err[-1]),
         "min_obstacle_distance_m": float(clearance.min()) if s.obstacles else None,
-        "collision_steps": int(np.count_nonzero(clearance[:, 0] <= 0.0)) if s.obstacles else 0,
+        "collision_steps": int(np.count_nonzero(clearance <= 0.0)) if s.obstacles else 0,
         "max_active_obstacle_tasks": int(active.max()),
         "planner_stalled": bool(status[:, 0].max() > 0.5),
         "max_reference_tracking_error_m": float(np.linalg.norm(X_ee[:, :3, 3] - ref, axis=1).max()),
@@ -319,6 +328,6 @@ def evaluate(case: CaseStudy, context, wall_time: float):
     arrays = {"t": t, "q": q, "v": x[:, n:], "q_d": q_d, "v_d": xd[:, n:], "tau": tau,
               "disturbance": dist, "ee_pose": X_ee, "ee_position": X_ee[:, :3, 3],
               "reference_position": ref, "position_error": pos_err, "angle_error": ang_err,
-              "clearance": clearance[:, 0], "t_diagnostic": t_diag, "sensed_clearance": sensed,
+              "clearance": clearance, "t_diagnostic": t_diag, "sensed_clearance": sensed,
               "active_tasks": active[:, 0], "planner_status": status}
     return metrics, arrays

@@ -18,6 +18,8 @@ batch shape.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from emrm_drake.model import as_chain, cached_on
@@ -71,8 +73,8 @@ def skew(w: np.ndarray) -> np.ndarray:
 
 def so3_log(R: np.ndarray) -> np.ndarray:
     """Rotation vector of R (|angle| <= pi): the log map of SO(3)."""
-    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    angle = np.arccos(c)
+    c = min(max((R[0, 0] + R[1, 1] + R[2, 2] - 1.0) / 2.0, -1.0), 1.0)
+    angle = math.acos(c)
     w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     if angle < 1e-9:
         return 0.5 * w
@@ -82,15 +84,17 @@ def so3_log(R: np.ndarray) -> np.ndarray:
         k = int(np.argmax(axis))
         axis = B[:, k] / max(axis[k], 1e-12)
         return angle * axis / np.linalg.norm(axis)
-    return angle / (2.0 * np.sin(angle)) * w
+    return angle / (2.0 * math.sin(angle)) * w
 
 
 def so3_exp(w: np.ndarray) -> np.ndarray:
-    angle = np.linalg.norm(w)
+    """exp([w]) for one rotation vector (Rodrigues); called every planner and IK period."""
+    angle = math.sqrt(float(w @ w))
     if angle < 1e-12:
         return np.eye(3)
-    K = skew(w / angle)
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+    x, y, z = w / angle
+    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
 
 
 def exp_twist(twist: np.ndarray, theta: np.ndarray) -> np.ndarray:

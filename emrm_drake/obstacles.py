@@ -7,6 +7,7 @@ planner's map and the simulated world cannot drift apart.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -65,8 +66,7 @@ class Obstacle:
     def distance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance from `points` (..., 3) to the surface (negative inside) and the
         unit outward gradient (..., 3), in the world frame."""
-        X = self.pose
-        R, c = X.rotation().matrix(), X.translation()
+        R, c = _frame(tuple(self.rpy), tuple(self.position))
         p = (np.asarray(points, float) - c) @ R  # in the obstacle frame
         if self.shape == "sphere":
             d, g = _sphere_sdf(p, self.radius)
@@ -75,6 +75,13 @@ class Obstacle:
         else:
             d, g = _cylinder_sdf(p, self.radius, 0.5 * self.length)
         return d, g @ R.T
+
+
+@functools.lru_cache(maxsize=1024)
+def _frame(rpy: tuple, position: tuple):
+    """(R, c) of a pose; cached because the planner asks every period."""
+    X = RigidTransform(RollPitchYaw(np.asarray(rpy, float)), np.asarray(position, float))
+    return X.rotation().matrix(), X.translation()
 
 
 def _vector(name, value, n):

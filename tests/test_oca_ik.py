@@ -83,6 +83,21 @@ def _ik_with_obstacle(obstacle):
     return ik, query
 
 
+def test_ik_tip_kinematics_match_the_poe_kinematics():
+    """The IK reads its tip pose and Jacobian from the nominal plant (C++, once per
+    period); they must be the POE kinematics of the seed (chapter III)."""
+    from emrm_drake.kinematics import pose_and_jacobians
+
+    ik, _ = _ik_with_obstacle(Obstacle(name="far", shape="sphere", radius=0.005,
+                                       position=[0.3, 0.3, 0.0]))
+    rng = np.random.default_rng(7)
+    for q in rng.uniform(CHAIN.lower_limits, CHAIN.upper_limits, (10, 7)):
+        X, J = ik.tip_pose_and_jacobian(q)
+        X_poe, J_poe, _ = pose_and_jacobians(SPEC, q)
+        np.testing.assert_allclose(X, X_poe, atol=1e-12)
+        np.testing.assert_allclose(J, J_poe, atol=1e-12)
+
+
 def _rock_beside_tube(gap):
     """An IK and the query of a 5 mm sphere `gap` off module 2's tube's +x face."""
     frames = dict(zip([b.name for b in CHAIN.bodies[1:]], joint_frame_poses(SPEC, Q)))

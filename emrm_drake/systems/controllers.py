@@ -81,6 +81,7 @@ from typing import NamedTuple
 import numpy as np
 
 from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import MultibodyForces
 from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import Adder, Saturation, ZeroOrderHold
@@ -89,6 +90,11 @@ DEFAULT_CONTROL_PERIOD = 1e-3  # s
 
 
 # --------------------------------------------------------------------------- SMC cores
+
+
+def _clip(x, lo, hi):
+    """np.clip without its dispatch overhead (these run once per joint per control tick)."""
+    return np.minimum(np.maximum(x, lo), hi)
 
 
 def sliding_surface(e, edot, slope):
@@ -107,12 +113,13 @@ def switching_term(s, gain, boundary_layer=None):
     s = np.asarray(s, dtype=float)
     if boundary_layer is None:
         return np.asarray(gain) * np.sign(s)
-    return np.asarray(gain) * np.clip(s / np.asarray(boundary_layer), -1.0, 1.0)
+    return np.asarray(gain) * _clip(s / np.asarray(boundary_layer), -1.0, 1.0)
 
 
 def saturate(u, limit):
     """Clip generalized forces at the effort limits (the same for every controller)."""
-    return np.clip(u, -np.asarray(limit), np.asarray(limit))
+    limit = np.asarray(limit)
+    return _clip(u, -limit, limit)
 
 
 def lyapunov_gain_bound(M, slope, edot, qdd_d, qdd, f0, disturbance_bound, u_n, s):
@@ -224,7 +231,9 @@ class BelbicState(NamedTuple):
 
     @classmethod
     def unpack(cls, x) -> "BelbicState":
-        return cls(*np.split(np.asarray(x, dtype=float), 5))
+        x = np.asarray(x, dtype=float)
+        n = len(x) // 5
+        return cls(x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:4 * n], x[4 * n:])
 
 
 def belbic_initial_state(num_joints: int, gains: BelbicGains = BelbicGains()) -> BelbicState:
@@ -254,28 +263,27 @@ def belbic_step(state: BelbicState, s, gain, gains: BelbicGains, period: float,
     MO uses the weights before this tick's update (Moren: respond, then learn).
     """
     s = np.asarray(s, dtype=float)
-    scale = gains.reference_period / period
     rate = period / gains.reference_period
     if gains.sensory_input == "surface":
         si = gains.mu * s / np.asarray(boundary_layer, dtype=float)
-    else:
-        si = np.where(state.primed > 0.0, gains.mu * scale * (s - state.s_prev), 0.0)
+    else:  # a difference per reference period
+        si = np.where(state.primed > 0.0, gains.mu / rate * (s - state.s_prev), 0.0)
     a = state.amygdala * si
     oc = state.orbitofrontal * si
     mo = a - oc
     u_p_prev = np.asarray(gain) * state.integral
     ec = gains.gamma * si + gains.delta * u_p_prev
     g_max = np.asarray(gains.weight_bound, dtype=float)
-    g_a = np.clip(state.amygdala + gains.amygdala_rate * rate * np.maximum(0.0, si * (ec - a)),
-                  0.0, g_max)
+    g_a = _clip(state.amygdala + gains.amygdala_rate * rate * np.maximum(0.0, si * (ec - a)),
+                0.0, g_max)
     oc_max = np.asarray(gains.orbitofrontal_bound, dtype=float)
-    g_oc = np.clip(state.orbitofrontal + gains.orbitofrontal_rate * rate * si * (mo - ec),
-                   -oc_max, oc_max)
+    g_oc = _clip(state.orbitofrontal + gains.orbitofrontal_rate * rate * si * (mo - ec),
+                 -oc_max, oc_max)
     if gains.integrand == "none":
-        integral = np.clip(mo, -1.0, 1.0)
+        integral = _clip(mo, -1.0, 1.0)
     else:
         integrand = si * mo if gains.integrand == "si_mo" else mo
-        integral = np.clip(state.integral + integrand * period, -1.0, 1.0)
+        integral = _clip(state.integral + integrand * period, -1.0, 1.0)
     new = BelbicState(g_a, g_oc, integral, s.copy(), np.ones_like(s))
     return BelbicOutput(new, np.asarray(gain) * integral, si, ec, mo)
 
@@ -320,6 +328,7 @@ class _JointSpaceController(LeafSystem):
             raise ValueError("joint-space controllers need num_positions == num_velocities")
         self._plant = nominal_plant
         self._plant_context = nominal_plant.CreateDefaultContext()
+        self._forces = MultibodyForces(nominal_plant)
         self._period = _check_period(control_period)
         n = self._n = nominal_plant.num_velocities()
         self._limit = effort_limits_in_velocity_order(nominal_plant)
@@ -349,14 +358,24 @@ class _JointSpaceController(LeafSystem):
         f0 = p.CalcBiasTerm(c) - p.CalcGravityGeneralizedForces(c)
         return M0, f0
 
+    def equivalent_force(self, x, edot, qdd_d):
+        """u_n of eq. 57, `equivalent_control(*nominal_dynamics(q, v), qdd_d, edot, slope)`,
+        as one inverse-dynamics call on the nominal plant: M0 a + C0 v - tau_g at
+        a = qdd_d + alpha edot (gravity enters as a force element). Once per control tick,
+        so it skips forming M0."""
+        p, c = self._plant, self._plant_context
+        p.SetPositionsAndVelocities(c, x)
+        p.CalcForceElementsContribution(c, self._forces)
+        return p.CalcInverseDynamics(c, qdd_d + self._slope * edot, self._forces)
+
     def _update(self, context, discrete_state):
         n = self._n
         x = self._x_in.Eval(context)
         xd = self._xd_in.Eval(context)
         qdd_d = self._ad_in.Eval(context)
-        e, edot = xd[:n] - x[:n], xd[n:] - x[n:]
-        M0, f0 = self.nominal_dynamics(x[:n], x[n:])
-        u_n = equivalent_control(M0, f0, qdd_d, edot, self._slope)
+        error = xd - x
+        e, edot = error[:n], error[n:]
+        u_n = self.equivalent_force(x, edot, qdd_d)
         s = sliding_surface(e, edot, self._slope)
         robust = self._robust(context, discrete_state, s)
         discrete_state.get_mutable_vector(self._u_index).SetFromVector(
@@ -468,8 +487,8 @@ def clamped_integral_step(z, e, command, limit, period: float):
     with e pushing it further out (z enters the command as + M0 ki z, so e > 0 raises it):
     there the integral is frozen, so it cannot wind up while the actuator is saturated.
     """
-    z, e, command = (np.asarray(a, dtype=float) for a in (z, e, command))
-    limit = np.asarray(limit, dtype=float)
+    z, e = np.asarray(z, dtype=float), np.asarray(e, dtype=float)
+    command, limit = np.asarray(command, dtype=float), np.asarray(limit, dtype=float)
     outward = ((command >= limit) & (e > 0.0)) | ((command <= -limit) & (e < 0.0))
     return np.where(outward, z, z + period * e)
 

@@ -19,6 +19,7 @@ Conventions (see docs/controllers.md):
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -28,31 +29,66 @@ from pydrake.systems.framework import LeafSystem
 PROFILES = {"none": None, "eq78": 3, "eq79": 7}  # profile -> joint count (None: any)
 
 
+# T_d(t) = sum_j basis_j(t) A_j(rand) + c: eq. 78 on the basis (sin t), eq. 79 on
+# (t sin 5t, t sin t). `seed_disturbance` and `DisturbanceSource` both evaluate this form.
+def _basis(profile: str, t):
+    if profile == "eq78":
+        return (np.sin(t),)
+    return (t * np.sin(5.0 * t), t * np.sin(t))
+
+
+def _coefficients(profile: str, rand=None):
+    """(A, c): A of shape rand.shape[:-1] + (basis, joints) (eq. 78: (1, 3)), c (joints,)."""
+    if profile == "eq78":
+        return np.array([[2.0, 1.0, 0.5]]), np.array([0.2, 0.1, 0.1])
+    r = np.asarray(rand, dtype=float)
+    one, zero = np.ones(r.shape[:-1]), np.zeros(r.shape[:-1])
+    t_sin_5t = np.stack([2.0 * one, zero, r[..., 2], 2.0 * one, zero, 0.5 * r[..., 5],
+                         0.5 * r[..., 6]], axis=-1)
+    t_sin_t = np.stack([zero, r[..., 1], zero, zero, r[..., 4], zero, zero], axis=-1)
+    return np.stack([t_sin_5t, t_sin_t], axis=-2), np.array([0.01, 0, 0.01, 0.01, 0.01,
+                                                             0.01, 0.01])
+
+
 def seed_disturbance(profile: str, t, rand=None) -> np.ndarray:
     """T_d(t) of the seed, shape t.shape + (joints,). `rand` (t.shape + (7,)) feeds eq. 79."""
     t = np.asarray(t, dtype=float)
-    if profile == "eq78":
-        s = np.sin(t)
-        return np.stack([2.0 * s + 0.2, s + 0.1, 0.5 * s + 0.1], axis=-1)
     if profile == "eq79":
         if rand is None:
             raise ValueError("seed_disturbance: profile 'eq79' needs rand (shape (..., 7))")
-        r = np.asarray(rand, dtype=float)
-        if r.shape != t.shape + (7,):
+        if np.shape(rand) != t.shape + (7,):
             raise ValueError(f"seed_disturbance: rand must have shape {t.shape + (7,)} "
-                             f"(got {r.shape})")
-        s1, s5 = t * np.sin(t), t * np.sin(5.0 * t)
-        return np.stack([2.0 * s5 + 0.01, s1 * r[..., 1], s5 * r[..., 2] + 0.01,
-                         2.0 * s5 + 0.01, s1 * r[..., 4] + 0.01, 0.5 * s5 * r[..., 5] + 0.01,
-                         0.5 * s5 * r[..., 6] + 0.01], axis=-1)
-    raise ValueError(f"disturbance profile must be one of eq78, eq79 (got {profile!r})")
+                             f"(got {np.shape(rand)})")
+    elif profile != "eq78":
+        raise ValueError(f"disturbance profile must be one of eq78, eq79 (got {profile!r})")
+    A, c = _coefficients(profile, rand)
+    basis = np.stack(np.broadcast_arrays(*_basis(profile, t)), axis=-1)
+    return np.einsum("...b,...bj->...j", basis, A) + c
+
+
+RAND_BLOCK = 1024  # hold periods per cached block of draws
+
+
+@functools.lru_cache(maxsize=256)
+def _rand_block(seed: int, block: int) -> np.ndarray:
+    start = block * RAND_BLOCK
+    return np.array([np.random.default_rng([seed, k]).random(7)
+                     for k in range(start, start + RAND_BLOCK)])
 
 
 def held_rand(seed: int, sample) -> np.ndarray:
-    """The 7 rand(0, 1) values of hold period `sample` (int or int array)."""
+    """The 7 rand(0, 1) values of hold period `sample` (int or int array, >= 0). Draws are
+    cached per block of periods: a run's gains (`switching_gains`) and its source share
+    them."""
     k = np.asarray(sample, dtype=np.int64)
-    flat = [np.random.default_rng([int(seed), int(i)]).random(7) for i in k.ravel()]
-    return np.reshape(np.array(flat), k.shape + (7,))
+    if np.any(k < 0):
+        raise ValueError("held_rand: sample must be >= 0 (t >= 0)")
+    flat = k.ravel()
+    out = np.empty((flat.size, 7))
+    for block in np.unique(flat // RAND_BLOCK):
+        sel = flat // RAND_BLOCK == block
+        out[sel] = _rand_block(int(seed), int(block))[flat[sel] - block * RAND_BLOCK]
+    return out.reshape(k.shape + (7,))
 
 
 def sample_index(t, hold_period: float):
@@ -95,18 +131,28 @@ class DisturbanceSource(LeafSystem):
             raise ValueError(f"scale must be a number >= 0 (got {scale!r})")
         self._profile, self._n, self._seed = profile, num_joints, int(seed)
         self._hold, self._scale = float(hold_period), float(scale)
-        self._rand_memo = (None, None)  # (hold index, its rand): one Generator per hold
+        self._memo = (None, None)  # (block, its coefficients A): a lookup per hold
+        if profile != "none":
+            self._A, c = _coefficients(profile, np.zeros(7))
+            self._c = -self._scale * c
         self.DeclareVectorOutputPort("generalized_force", num_joints, self._calc)
 
+    def _coefficients_at(self, t):
+        if self._profile == "eq78":
+            return self._A
+        k = math.floor(t / self._hold + 1e-9)  # sample_index, as disturbance_profile_values
+        block, i = divmod(k, RAND_BLOCK)
+        if self._memo[0] != block:
+            self._memo = (block, _coefficients("eq79", _rand_block(self._seed, block))[0])
+        return self._memo[1][i]
+
     def _calc(self, context, output):
+        # Evaluated at every plant step: a scalar basis times cached coefficients.
         if self._profile == "none":
             output.SetFromVector(np.zeros(self._n))
             return
         t = context.get_time()
-        rand = None
-        if self._profile == "eq79":  # the same values as disturbance_profile_values
-            k = int(sample_index(t, self._hold))
-            if self._rand_memo[0] != k:
-                self._rand_memo = (k, held_rand(self._seed, k))
-            rand = self._rand_memo[1]
-        output.SetFromVector(-self._scale * seed_disturbance(self._profile, t, rand))
+        A = self._coefficients_at(t)
+        basis = _basis(self._profile, t)
+        value = basis[0] * A[0] if len(basis) == 1 else basis[0] * A[0] + basis[1] * A[1]
+        output.SetFromVector(self._c - self._scale * value)

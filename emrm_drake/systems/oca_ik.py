@@ -45,7 +45,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from emrm_drake.kinematics import forward_kinematics, pose_and_jacobians, so3_exp, so3_log
+from emrm_drake.kinematics import so3_exp, so3_log
 from emrm_drake.model import as_chain
 from emrm_drake.plant import make_plant
 
@@ -112,19 +112,19 @@ def solve_wdls(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
         lo_rate = np.maximum(lo_rate, np.minimum(v_prev - amax * dt, hi_rate))
         hi_rate = np.minimum(hi_rate, np.maximum(v_prev + amax * dt, lo_rate))
     free = np.ones(n, bool)
-    qdot = np.zeros(n)
+    qdot = np.linalg.solve(A0, b0)
     for _ in range(n):
-        fixed = ~free
-        b = b0 - A0[:, fixed] @ qdot[fixed]
-        qdot[free] = np.linalg.solve(A0[np.ix_(free, free)], b[free])
         over = free & ((qdot > hi_rate) | (qdot < lo_rate))
         if not over.any():
             break
-        qdot[over] = np.clip(qdot[over], lo_rate[over], hi_rate[over])
+        qdot[over] = np.minimum(np.maximum(qdot[over], lo_rate[over]), hi_rate[over])
         free &= ~over
         if not free.any():
             break
-    return np.clip(qdot, lo_rate, hi_rate)
+        fixed = ~free
+        b = b0 - A0[:, fixed] @ qdot[fixed]
+        qdot[free] = np.linalg.solve(A0[free][:, free], b[free])
+    return np.minimum(np.maximum(qdot, lo_rate), hi_rate)
 
 
 class OcaIk(LeafSystem):
@@ -148,6 +148,7 @@ class OcaIk(LeafSystem):
         self.body_names = [b.name for b in chain.bodies]
         self._nominal = make_plant(nominal_spec)
         self._nominal_context = self._nominal.CreateDefaultContext()
+        self._tip = self._nominal.GetFrameByName("ee_tip")
         self._true_plant = true_plant
         self._body_of_geometry = {}
 
@@ -181,10 +182,23 @@ class OcaIk(LeafSystem):
     def _pack(self, q_d, v_d, a_d, offset, t_k, clearance, active):
         return np.concatenate([q_d, v_d, a_d, offset, [t_k], clearance, [active]])
 
+    # ----------------------------------------------------------------- kinematics
+    def tip_pose_and_jacobian(self, q, jacobian: bool = True):
+        """The nominal tip pose (4x4) and its [omega; v_tip] world Jacobian at q: what
+        `kinematics.pose_and_jacobians` gives (tested equal), from the nominal plant's C++
+        kinematics because this runs every IK period. Leaves the plant's context at q."""
+        p, c = self._nominal, self._nominal_context
+        p.SetPositions(c, q)
+        X = p.CalcRelativeTransform(c, p.world_frame(), self._tip).GetAsMatrix4()
+        if not jacobian:
+            return X, None
+        return X, p.CalcJacobianSpatialVelocity(c, JacobianWrtVariable.kV, self._tip,
+                                                np.zeros(3), p.world_frame(), p.world_frame())
+
     # ----------------------------------------------------------------- calibration
     def model_offset(self, X_m, q_m) -> np.ndarray:
         """Measured minus nominal tip pose at the measured q: [rotation vector; position]."""
-        X_nom = forward_kinematics(self.spec, q_m)
+        X_nom = self.tip_pose_and_jacobian(q_m, jacobian=False)[0]
         return np.concatenate([so3_log(X_m[:3, :3] @ X_nom[:3, :3].T), X_m[:3, 3] - X_nom[:3, 3]])
 
     def _apply_offset(self, X_nom, offset):
@@ -251,7 +265,7 @@ class OcaIk(LeafSystem):
         P = self.params
         alpha = P.period / (P.offset_time + P.period) if P.offset_time > 0 else 1.0
         offset = offset + alpha * (self.model_offset(X_m, q_m) - offset)
-        X_nom, Jx, _ = pose_and_jacobians(self.spec, q_d)
+        X_nom, Jx = self.tip_pose_and_jacobian(q_d)
         e = pose_error(X_d, self._apply_offset(X_nom, offset))
         xdot = V_d + np.concatenate([P.orientation_gain * e[:3], P.position_gain * e[3:]])
         Wx = np.array([P.rotation_weight] * 3 + [1.0] * 3)

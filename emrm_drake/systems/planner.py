@@ -36,6 +36,8 @@ a stall) stays below `stall_speed` for `stall_time` while the goal is farther th
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,15 +80,25 @@ class PlannerParams:
         return self.repulsive_speed * self.influence_distance ** 3 / 4.0
 
 
+def _norm(v: np.ndarray) -> float:
+    """|v| of one 3-vector, without np.linalg.norm's dispatch (a dozen per period)."""
+    return math.sqrt(float(v @ v))
+
+
+@functools.lru_cache(maxsize=16)
+def _fractions(points: int) -> np.ndarray:
+    return np.linspace(0.0, 1.0, points)
+
+
 def _saturate(v: np.ndarray, limit: float) -> np.ndarray:
-    n = np.linalg.norm(v)
+    n = _norm(v)
     return v if n <= limit else v * (limit / n)
 
 
 def _fallback_tangent(n: np.ndarray) -> np.ndarray:
     e = np.eye(3)[int(np.argmin(np.abs(n)))]
     t = np.cross(n, e)
-    return t / np.linalg.norm(t)
+    return t / _norm(t)
 
 
 @dataclass
@@ -110,7 +122,7 @@ def tool_distance(ob: Obstacle, p: np.ndarray, tool: np.ndarray | None, points: 
     if tool is None or points < 2:
         d, n = ob.distance(p)
         return float(d), n
-    pts = p + np.linspace(0.0, 1.0, points)[:, None] * tool
+    pts = p + _fractions(points)[:, None] * tool
     d, n = ob.distance(pts)
     k = int(np.argmin(d))
     return float(d[k]), n[k]  # translating the tip moves every segment point alike
@@ -150,12 +162,12 @@ def field_velocity(p: np.ndarray, goal: np.ndarray, obstacles: list[Obstacle],
             continue
         prev = state.tangents[j] if state is not None else np.zeros(3)
         t = prev - (prev @ n) * n if np.any(prev) else g - (g @ n) * n
-        if np.linalg.norm(t) < 1e-6 * max(np.linalg.norm(g), 1e-9):
+        if _norm(t) < 1e-6 * max(_norm(g), 1e-9):
             t = _fallback_tangent(n)
-        t = t / np.linalg.norm(t)
+        t = t / _norm(t)
         if state is not None:
             state.tangents[j] = t
-        v_tan += params.tangential_gain * np.linalg.norm(rep) * t
+        v_tan += params.tangential_gain * _norm(rep) * t
     return v_att + v_rep + v_tan, {"attractive": v_att, "repulsive": v_rep,
                                    "tangential": v_tan, "clearances": clearances}
 
@@ -183,7 +195,7 @@ class PotentialField:
         dt = P.period
         if measured is not None and P.max_lag > 0:
             p_meas = np.asarray(measured.translation(), float)
-            if np.linalg.norm(p_meas - state.p_ref) > P.replan_lag:
+            if _norm(p_meas - state.p_ref) > P.replan_lag:
                 # the arm is held back (e.g. a link against an obstacle): plan again from
                 # where the tool is, so the field routes it from there (seed ch. V: re-plan
                 # as the knowledge of the terrain changes)
@@ -191,17 +203,17 @@ class PotentialField:
         tool = -self.tool_length * state.R_ref[:, 2] if self.tool_length > 0 else None
         v, _ = field_velocity(state.p_ref, self.goal_p, self.obstacles, P, state, tool)
         v = _saturate(v, P.max_speed)
-        field_speed = float(np.linalg.norm(v))  # a stall is the field's, not a wait for the arm
+        field_speed = float(_norm(v))  # a stall is the field's, not a wait for the arm
         if measured is not None and P.max_lag > 0:
-            lag = np.linalg.norm(p_meas - state.p_ref)
+            lag = _norm(p_meas - state.p_ref)
             v = v * float(np.clip(2.0 - lag / P.max_lag, 0.0, 1.0))
         omega = _saturate(P.orientation_gain * so3_log(self.goal_R @ state.R_ref.T),
                           P.max_angular_speed)
         state.p_ref = state.p_ref + v * dt
-        U, _, Vt = np.linalg.svd(so3_exp(omega * dt) @ state.R_ref)  # stay on SO(3)
-        state.R_ref = U @ Vt
+        state.R_ref = RotationMatrix.ProjectToRotationMatrix(  # stay on SO(3)
+            so3_exp(omega * dt) @ state.R_ref).matrix()
         state.v, state.omega = v, omega
-        far = np.linalg.norm(self.goal_p - state.p_ref) > P.goal_tolerance
+        far = _norm(self.goal_p - state.p_ref) > P.goal_tolerance
         if far and field_speed < P.stall_speed:
             state.stall_timer += dt
         else:
@@ -274,20 +286,21 @@ class PotentialFieldPlanner(LeafSystem):
         s = self.core.step(s, self._pose_in.Eval(context))
         discrete_state.set_value(self.core.pack(s))
 
-    def _unpacked(self, context) -> FieldState:
-        return self.core.unpack(context.get_discrete_state_vector().value())
+    # The outputs slice the state (layout: `PotentialField.pack`) rather than unpack it all.
+    def _x(self, context) -> np.ndarray:
+        return context.get_discrete_state_vector().value()
 
     def _calc_pose(self, context, output):
-        s = self._unpacked(context)
-        output.set_value(RigidTransform(RotationMatrix(s.R_ref), s.p_ref))
+        x = self._x(context)
+        output.set_value(RigidTransform(RotationMatrix(x[3:12].reshape(3, 3)), x[0:3]))
 
     def _calc_position(self, context, output: BasicVector):
-        output.SetFromVector(self._unpacked(context).p_ref)
+        output.SetFromVector(self._x(context)[0:3])
 
     def _calc_velocity(self, context, output: BasicVector):
-        s = self._unpacked(context)
-        output.SetFromVector(np.concatenate([s.omega, s.v]))
+        x = self._x(context)
+        output.SetFromVector(np.concatenate([x[15:18], x[12:15]]))  # [omega; v]
 
     def _calc_status(self, context, output: BasicVector):
-        s = self._unpacked(context)
-        output.SetFromVector([float(s.stalled), np.linalg.norm(self.core.goal_p - s.p_ref)])
+        x = self._x(context)
+        output.SetFromVector([float(x[-1] > 0.5), _norm(self.core.goal_p - x[0:3])])

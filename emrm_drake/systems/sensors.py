@@ -1,9 +1,10 @@
 """Measurements taken on the simulated arm: the end-effector pose (what the planner and
-the IK's calibration see) and the true clearance to every obstacle (for metrics only;
-the IK's sensors are range-limited, see oca_ik)."""
+the IK's calibration see), and the true clearance to every obstacle (for metrics only,
+computed after the run; the IK's sensors are range-limited, see oca_ik)."""
 
 from __future__ import annotations
 
+import numpy as np
 from pydrake.common.value import Value
 from pydrake.geometry import QueryObject
 from pydrake.math import RigidTransform
@@ -27,30 +28,29 @@ class EndEffectorPoseSensor(LeafSystem):
         output.set_value(X_WB @ self._X_BF)
 
 
-class ClearanceMonitor(LeafSystem):
-    """The smallest true signed distance between the arm and any obstacle (m; negative in
-    penetration), sampled each `period`, searched up to `max_distance`."""
+def min_obstacle_clearance(query: QueryObject, obstacle_ids, max_distance: float) -> float:
+    """The smallest true signed distance (m; negative in penetration) between the arm and
+    any of `obstacle_ids`, searched up to `max_distance` (returned when nothing is nearer)."""
+    obstacles = set(obstacle_ids)
+    best = max_distance
+    for pair in query.ComputeSignedDistancePairwiseClosestPoints(max_distance):
+        if (pair.id_A in obstacles) != (pair.id_B in obstacles):
+            best = min(best, pair.distance)
+    return best
 
-    def __init__(self, plant, obstacle_geometry_ids, period: float = 1e-3,
-                 max_distance: float = 0.2):
-        super().__init__()
-        self._obstacles = set(obstacle_geometry_ids)
-        self._max = max_distance
-        self._query = self.DeclareAbstractInputPort("geometry_query", Value(QueryObject()))
-        self._xs = self.DeclareDiscreteState(1)
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        self.DeclareInitializationDiscreteUpdateEvent(self._update)
-        self.DeclareStateOutputPort("min_clearance", self._xs)
 
-    def min_distance(self, query: QueryObject) -> float:
-        best = self._max
-        for pair in query.ComputeSignedDistancePairwiseClosestPoints(self._max):
-            if (pair.id_A in self._obstacles) != (pair.id_B in self._obstacles):
-                best = min(best, pair.distance)
-        return best
-
-    def _update(self, context, discrete_state):
-        if not self._obstacles:
-            discrete_state.set_value([self._max])
-            return
-        discrete_state.set_value([self.min_distance(self._query.Eval(context))])
+def clearance_trace(diagram, plant, scene_graph, q, obstacle_ids, max_distance: float):
+    """`min_obstacle_clearance` at each row of q (samples x positions), on a scratch
+    context of `diagram`. Metrics are computed after the run from the logged states, so
+    the true clearance costs the closed loop nothing."""
+    out = np.full(len(q), float(max_distance))
+    if not obstacle_ids:
+        return out
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    sg_context = scene_graph.GetMyContextFromRoot(context)
+    port = scene_graph.get_query_output_port()
+    for k, q_k in enumerate(q):
+        plant.SetPositions(plant_context, q_k)
+        out[k] = min_obstacle_clearance(port.Eval(sg_context), obstacle_ids, max_distance)
+    return out
