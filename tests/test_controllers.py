@@ -35,6 +35,22 @@ def test_equivalent_control_hand_case():
     np.testing.assert_allclose(batch, [[2.5, 1.5], [5.0, 3.0]])
 
 
+def test_controller_equivalent_force_is_eq57_on_the_nominal_model():
+    """The systems compute u_n by one inverse-dynamics call; it must equal eq. 57 from
+    M0 and f0 = C0 v + g0 (reflected inertia and gravity included)."""
+    plant = make_plant(ArmSpec())
+    ctrl = SlidingModeController(plant, 7.0, 1.0)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q = rng.uniform(-0.5, 0.5, 7)
+        q[[0, 3]] = rng.uniform(0.0, 0.09, 2)
+        v, edot, qdd_d = rng.normal(size=(3, 7))
+        M0, f0 = ctrl.nominal_dynamics(q, v)
+        np.testing.assert_allclose(ctrl.equivalent_force(np.r_[q, v], edot, qdd_d),
+                                   equivalent_control(M0, f0, qdd_d, edot, 7.0),
+                                   rtol=1e-12, atol=1e-12)
+
+
 def test_switching_and_saturation():
     s = np.array([-2.0, 0.0, 0.05, 3.0])
     np.testing.assert_allclose(switching_term(s, 2.0), [-2, 0, 2, 2])
