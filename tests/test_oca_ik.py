@@ -6,7 +6,8 @@ from emrm_drake import ArmSpec
 from emrm_drake.kinematics import forward_kinematics, joint_frame_poses, tip_point_jacobian
 from emrm_drake.obstacles import Obstacle, add_obstacles_to_plant
 from emrm_drake.plant import add_plant_and_scene_graph
-from emrm_drake.systems.oca_ik import OcaIk, OcaIkParams, obstacle_weight, solve_wdls
+from emrm_drake.systems.oca_ik import (OcaIk, OcaIkParams, box_qp, obstacle_weight,
+                                      solve_wdls)
 
 SPEC = ArmSpec()
 CHAIN = SPEC.chain()
@@ -55,6 +56,27 @@ def test_wdls_respects_position_velocity_and_acceleration_limits():
     slow = solve_wdls(J, W, 100 * xdot, np.zeros((0, 7)), np.zeros(0), np.zeros(0), 1e-4, q,
                       1e-3, CHAIN.lower_limits, CHAIN.upper_limits, vmax, v_prev, 8.0)
     assert np.all(np.abs(slow - v_prev) <= 8.0 * 1e-3 + 1e-12)
+
+
+def test_box_qp_hand_case_is_the_optimum_not_the_clamped_point():
+    """min 1/2 x'Ax - b'x on |x| <= 1 with A = [[1, .8], [.8, 1]], b = (2, 0): the free
+    optimum (5.56, -4.44) leaves both bounds, but the constrained optimum holds only x_0
+    (x_1 = -0.8; x_0's multiplier, b - A x = 1.64 > 0, pushes it against its bound).
+    Clamping both and re-solving nothing gives (1, -1)."""
+    A = np.array([[1.0, 0.8], [0.8, 1.0]])
+    x = box_qp(A, np.array([2.0, 0.0]), -np.ones(2), np.ones(2))
+    np.testing.assert_allclose(x, [1.0, -0.8], atol=1e-12)
+
+
+def test_box_qp_matches_scipy_bounded_least_squares():
+    from scipy.optimize import lsq_linear
+
+    rng = np.random.default_rng(11)
+    for _ in range(100):
+        M, r = rng.normal(size=(14, 7)), rng.normal(size=14)
+        lo, hi = -rng.uniform(0.01, 1.0, 7), rng.uniform(0.01, 1.0, 7)
+        expected = lsq_linear(M, r, bounds=(lo, hi), method="bvls", tol=1e-12).x
+        np.testing.assert_allclose(box_qp(M.T @ M, M.T @ r, lo, hi), expected, atol=1e-9)
 
 
 def test_obstacle_weight_ramps_in_smoothly_then_becomes_a_barrier():

@@ -24,12 +24,15 @@ Choices where the seed is silent or wrong (tested in tests/test_oca_ik.py):
   of measured-minus-nominal end-effector pose at the measured q. The task error
   X_d - (FK_nom(q_d) + b) then drives the true end-effector to the goal without closing
   a loop around the controller's tracking lag.
-- Limits: a joint whose step would leave its position range (less `limit_margin`),
-  exceed its velocity limit or change its velocity faster than `max_acceleration` (the
-  seed gives none; without it the finite-difference acceleration feed-forward spikes
-  and saturates the actuators) is clamped and the rest re-solved with its motion moved to
-  the right-hand side (saturation in the null space), so limits never break the task
-  more than they must.
+- Limits: each joint's rate is bounded so its step stays in its position range (less
+  `limit_margin`), under its velocity limit and within `max_acceleration` of the last
+  rate (the seed gives none; without it the finite-difference acceleration
+  feed-forward spikes and saturates the actuators). Eq. 19 is then the minimum of its
+  quadratic cost over that box, solved exactly (`box_qp`, a primal active set). Our
+  first version clamped the joints that left the box and re-solved the rest; that is
+  not the minimum, and in reach_right it kept the saturated axial rotations turning
+  where the lagging end-effector task sent them while the obstacle task wanted them
+  back, and the tool cut into the rock.
 - The output is a first-order hold: desired_state = [q_d + v_d (t - t_k); v_d] between
   updates, desired_acceleration the finite difference of v_d.
 """
@@ -97,9 +100,42 @@ def pose_error(X_d: np.ndarray, X: np.ndarray) -> np.ndarray:
     return np.concatenate([so3_log(X_d[:3, :3] @ X[:3, :3].T), X_d[:3, 3] - X[:3, 3]])
 
 
+def box_qp(A, b, lo, hi, max_iterations: int = 50) -> np.ndarray:
+    """argmin 1/2 x' A x - b' x subject to lo <= x <= hi, A symmetric positive definite,
+    by a primal active set: hold the joint most outside its bounds at that bound and
+    re-solve the rest; once all are inside, release a held joint whose multiplier has
+    the wrong sign (the cost would fall by moving it off its bound). Exact at the end
+    (KKT conditions), a handful of 7 x 7 solves in practice."""
+    n = len(b)
+    at = np.zeros(n)  # -1: held at lo, +1: held at hi, 0: free
+    x = np.zeros(n)
+    for _ in range(max_iterations):
+        free = at == 0
+        x = np.where(at > 0, hi, lo) * (~free)
+        if free.any():
+            held = ~free
+            x[free] = np.linalg.solve(A[free][:, free], (b - A[:, held] @ x[held])[free])
+        violation = np.maximum(x - hi, lo - x) * free
+        if violation.max() > 1e-12:
+            k = int(np.argmax(violation))
+            at[k] = 1.0 if x[k] > hi[k] else -1.0
+            continue
+        g = A @ x - b  # at hi optimal iff g <= 0; at lo iff g >= 0
+        wrong = np.where(at > 0, g, np.where(at < 0, -g, 0.0))
+        if wrong.max() <= 1e-12:
+            break
+        at[int(np.argmax(wrong))] = 0.0
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def solve_wdls(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
                v_prev=None, amax=np.inf):
-    """Eq. 19 with joint position, velocity and acceleration limits (clamp and re-solve)."""
+    """Eq. 19 with joint position, velocity and acceleration limits: the weighted damped
+    least squares as a box-constrained QP, solved exactly (`box_qp`). Clamping the
+    joints that leave their bounds and re-solving the rest, which we did first, is not
+    the optimum: it kept a saturated joint moving where the end-effector task sent it
+    even when the obstacle tasks wanted it back, and let a lagging end-effector cut
+    into a rock (reach_right)."""
     n = Jx.shape[1]
     A0 = Jx.T @ (Wx[:, None] * Jx) + damping ** 2 * np.eye(n)
     b0 = Jx.T @ (Wx * xdot)
@@ -111,20 +147,7 @@ def solve_wdls(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
     if v_prev is not None and np.isfinite(amax):
         lo_rate = np.maximum(lo_rate, np.minimum(v_prev - amax * dt, hi_rate))
         hi_rate = np.minimum(hi_rate, np.maximum(v_prev + amax * dt, lo_rate))
-    free = np.ones(n, bool)
-    qdot = np.linalg.solve(A0, b0)
-    for _ in range(n):
-        over = free & ((qdot > hi_rate) | (qdot < lo_rate))
-        if not over.any():
-            break
-        qdot[over] = np.minimum(np.maximum(qdot[over], lo_rate[over]), hi_rate[over])
-        free &= ~over
-        if not free.any():
-            break
-        fixed = ~free
-        b = b0 - A0[:, fixed] @ qdot[fixed]
-        qdot[free] = np.linalg.solve(A0[free][:, free], b[free])
-    return np.minimum(np.maximum(qdot, lo_rate), hi_rate)
+    return box_qp(A0, b0, lo_rate, hi_rate)
 
 
 class OcaIk(LeafSystem):
