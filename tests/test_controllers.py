@@ -431,7 +431,7 @@ def test_computed_torque_integral_does_not_wind_up_while_saturated(nominal):
     u, ctx = _ct_run(ct, np.zeros(6), far, np.zeros(3), 50)
     np.testing.assert_allclose(u, [40.0, 5.0, 10.0])
     integral = ct.GetSubsystemByName("integral")
-    z = integral.GetMyContextFromRoot(ctx).get_discrete_state_vector().value()
+    z = integral.GetMyContextFromRoot(ctx).get_discrete_state(0).value()  # group 0: z
     np.testing.assert_array_equal(z, 0.0)
     # Drake's own integral (anti_windup=False) has grown by 50 ticks of e meanwhile
     raw = make_computed_torque_controller(nominal, kp, ki, kd, H, anti_windup=False)

@@ -64,8 +64,9 @@ def test_box_qp_hand_case_is_the_optimum_not_the_clamped_point():
     (x_1 = -0.8; x_0's multiplier, b - A x = 1.64 > 0, pushes it against its bound).
     Clamping both and re-solving nothing gives (1, -1)."""
     A = np.array([[1.0, 0.8], [0.8, 1.0]])
-    x = box_qp(A, np.array([2.0, 0.0]), -np.ones(2), np.ones(2))
+    x, active = box_qp(A, np.array([2.0, 0.0]), -np.ones(2), np.ones(2))
     np.testing.assert_allclose(x, [1.0, -0.8], atol=1e-12)
+    np.testing.assert_array_equal(active, [1.0, 0.0])
 
 
 def test_box_qp_matches_scipy_bounded_least_squares():
@@ -76,7 +77,12 @@ def test_box_qp_matches_scipy_bounded_least_squares():
         M, r = rng.normal(size=(14, 7)), rng.normal(size=14)
         lo, hi = -rng.uniform(0.01, 1.0, 7), rng.uniform(0.01, 1.0, 7)
         expected = lsq_linear(M, r, bounds=(lo, hi), method="bvls", tol=1e-12).x
-        np.testing.assert_allclose(box_qp(M.T @ M, M.T @ r, lo, hi), expected, atol=1e-9)
+        x, active = box_qp(M.T @ M, M.T @ r, lo, hi)
+        np.testing.assert_allclose(x, expected, atol=1e-9)
+        # the IK warm-starts from the last period's active set: any start gives the minimum
+        start = rng.integers(-1, 2, 7).astype(float)
+        np.testing.assert_allclose(box_qp(M.T @ M, M.T @ r, lo, hi, start)[0], expected,
+                                   atol=1e-9)
 
 
 def test_obstacle_weight_ramps_in_smoothly_then_becomes_a_barrier():

@@ -512,19 +512,18 @@ class ClampedIntegral(LeafSystem):
         self._xd_in = self.DeclareVectorInputPort("desired_state", 2 * n)
         self._cmd_in = self.DeclareVectorInputPort("command", n)
         self._z_index = self.DeclareDiscreteState(n)
-        self.DeclareVectorOutputPort("integral_acceleration", n, self._output,
-                                     prerequisites_of_calc={self.xd_ticket()})
+        # ki z kept as state too, so the output is a state port (no Python call per step)
+        self._y_index = self.DeclareDiscreteState(n)
+        self.DeclareStateOutputPort("integral_acceleration", self._y_index)
         self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._update)
-
-    def _output(self, context, output):
-        output.SetFromVector(self._ki * context.get_discrete_state(self._z_index).value())
 
     def _update(self, context, discrete_state):
         n = self._n
         e = self._xd_in.Eval(context)[:n] - self._x_in.Eval(context)[:n]
-        z = context.get_discrete_state(self._z_index).value()
-        discrete_state.get_mutable_vector(self._z_index).SetFromVector(clamped_integral_step(
-            z, e, self._cmd_in.Eval(context), self._limit, self._period))
+        z = clamped_integral_step(context.get_discrete_state(self._z_index).value(), e,
+                                  self._cmd_in.Eval(context), self._limit, self._period)
+        discrete_state.get_mutable_vector(self._z_index).SetFromVector(z)
+        discrete_state.get_mutable_vector(self._y_index).SetFromVector(self._ki * z)
         return EventStatus.Succeeded()
 
 

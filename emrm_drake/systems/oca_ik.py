@@ -100,54 +100,72 @@ def pose_error(X_d: np.ndarray, X: np.ndarray) -> np.ndarray:
     return np.concatenate([so3_log(X_d[:3, :3] @ X[:3, :3].T), X_d[:3, 3] - X[:3, 3]])
 
 
-def box_qp(A, b, lo, hi, max_iterations: int = 50) -> np.ndarray:
-    """argmin 1/2 x' A x - b' x subject to lo <= x <= hi, A symmetric positive definite,
-    by a primal active set: hold the joint most outside its bounds at that bound and
-    re-solve the rest; once all are inside, release a held joint whose multiplier has
-    the wrong sign (the cost would fall by moving it off its bound). Exact at the end
-    (KKT conditions), a handful of 7 x 7 solves in practice."""
+def box_qp(A, b, lo, hi, active=None, max_iterations: int = 50):
+    """(x, active): argmin 1/2 x' A x - b' x subject to lo <= x <= hi (A symmetric
+    positive definite) and its active set (+1 at hi, -1 at lo, 0 free).
+
+    An active-set method: start from `active` (the last IK period's: it rarely changes)
+    or from the free optimum with every joint outside its bounds held at that bound;
+    re-solve the free joints; hold the one most outside its bounds, or, once all are
+    inside, release the held joint whose multiplier has the wrong sign (the cost falls
+    by moving it off its bound). It stops at the KKT point, the exact minimum (tested
+    against SciPy's BVLS), whatever the start; one or two 7 x 7 solves in practice."""
     n = len(b)
-    at = np.zeros(n)  # -1: held at lo, +1: held at hi, 0: free
-    x = np.zeros(n)
+    if active is None or not np.any(active):
+        x = np.linalg.solve(A, b)
+        above, below = x > hi, x < lo
+        if not (above.any() or below.any()):  # most IK periods: no bound binds
+            return x, np.zeros(n)
+        at = above.astype(float) - below
+    else:
+        at = np.sign(np.asarray(active, dtype=float))
     for _ in range(max_iterations):
         free = at == 0
-        x = np.where(at > 0, hi, lo) * (~free)
+        x = np.where(at > 0, hi, lo)
         if free.any():
             held = ~free
             x[free] = np.linalg.solve(A[free][:, free], (b - A[:, held] @ x[held])[free])
-        violation = np.maximum(x - hi, lo - x) * free
-        if violation.max() > 1e-12:
+            violation = np.where(free, np.maximum(x - hi, lo - x), 0.0)
             k = int(np.argmax(violation))
-            at[k] = 1.0 if x[k] > hi[k] else -1.0
-            continue
+            if violation[k] > 1e-12:
+                at[k] = 1.0 if x[k] > hi[k] else -1.0
+                continue
         g = A @ x - b  # at hi optimal iff g <= 0; at lo iff g >= 0
-        wrong = np.where(at > 0, g, np.where(at < 0, -g, 0.0))
-        if wrong.max() <= 1e-12:
+        wrong = at * g  # > 0: held against the side the cost pulls away from
+        k = int(np.argmax(wrong))
+        if wrong[k] <= 1e-12:
             break
-        at[int(np.argmax(wrong))] = 0.0
-    return np.minimum(np.maximum(x, lo), hi)
+        at[k] = 0.0
+    return np.minimum(np.maximum(x, lo), hi), at
 
 
-def solve_wdls(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
-               v_prev=None, amax=np.inf):
-    """Eq. 19 with joint position, velocity and acceleration limits: the weighted damped
-    least squares as a box-constrained QP, solved exactly (`box_qp`). Clamping the
-    joints that leave their bounds and re-solving the rest, which we did first, is not
-    the optimum: it kept a saturated joint moving where the end-effector task sent it
-    even when the obstacle tasks wanted it back, and let a lagging end-effector cut
-    into a rock (reach_right)."""
+def wdls_problem(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
+                 v_prev=None, amax=np.inf):
+    """Eq. 19 as the QP min 1/2 qdot' A qdot - b' qdot over lo <= qdot <= hi: (A, b, lo,
+    hi). The box bounds each joint's rate so its step stays in [lower, upper], under
+    vmax and within amax dt of v_prev."""
     n = Jx.shape[1]
-    A0 = Jx.T @ (Wx[:, None] * Jx) + damping ** 2 * np.eye(n)
-    b0 = Jx.T @ (Wx * xdot)
+    A = Jx.T @ (Wx[:, None] * Jx) + damping ** 2 * np.eye(n)
+    b = Jx.T @ (Wx * xdot)
     if len(wz):
-        A0 += Jz.T @ (wz[:, None] * Jz)
-        b0 += Jz.T @ (wz * zdot)
-    lo_rate = np.maximum(-vmax, (lower - q) / dt)
-    hi_rate = np.minimum(vmax, (upper - q) / dt)
+        A += Jz.T @ (wz[:, None] * Jz)
+        b += Jz.T @ (wz * zdot)
+    lo = np.maximum(-vmax, (lower - q) / dt)
+    hi = np.minimum(vmax, (upper - q) / dt)
     if v_prev is not None and np.isfinite(amax):
-        lo_rate = np.maximum(lo_rate, np.minimum(v_prev - amax * dt, hi_rate))
-        hi_rate = np.minimum(hi_rate, np.maximum(v_prev + amax * dt, lo_rate))
-    return box_qp(A0, b0, lo_rate, hi_rate)
+        lo = np.maximum(lo, np.minimum(v_prev - amax * dt, hi))
+        hi = np.minimum(hi, np.maximum(v_prev + amax * dt, lo))
+    return A, b, lo, hi
+
+
+def solve_wdls(*args, **kwargs) -> np.ndarray:
+    """Eq. 19 with joint position, velocity and acceleration limits (`wdls_problem`'s
+    arguments): the weighted damped least squares as a box-constrained QP, solved
+    exactly (`box_qp`). Clamping the joints that leave their bounds and re-solving the
+    rest, which we did first, is not the minimum: it kept a saturated joint moving where
+    the end-effector task sent it even when the obstacle tasks wanted it back, and let a
+    lagging end-effector cut into a rock (reach_right)."""
+    return box_qp(*wdls_problem(*args, **kwargs))[0]
 
 
 class OcaIk(LeafSystem):
@@ -181,9 +199,10 @@ class OcaIk(LeafSystem):
                                                             Value(RigidTransform()))
         self._state_in = self.DeclareVectorInputPort("estimated_state", 2 * n)
         self._query = self.DeclareAbstractInputPort("geometry_query", Value(QueryObject()))
-        # discrete state: q_d, v_d, a_d, offset (rotation vector, position), t_k, clearances
+        # discrete state: q_d, v_d, a_d, offset (rotation vector, position), t_k,
+        # clearances, active obstacle tasks, the rate bounds' active set (box_qp's start)
         self._nb = len(self.body_names)
-        self._xs = self.DeclareDiscreteState(3 * n + 6 + 1 + self._nb + 1)
+        self._xs = self.DeclareDiscreteState(3 * n + 6 + 1 + self._nb + 1 + n)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(self.params.period, 0.0, self._update)
         ticket = {self.discrete_state_ticket(self._xs), self.time_ticket()}
@@ -199,11 +218,12 @@ class OcaIk(LeafSystem):
     # ----------------------------------------------------------------- state layout
     def _split(self, x):
         n = self.n
+        k = 3 * n + 7 + self._nb
         return (x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:3 * n + 6], x[3 * n + 6],
-                x[3 * n + 7:3 * n + 7 + self._nb], x[-1])
+                x[3 * n + 7:k], x[k], x[k + 1:])
 
-    def _pack(self, q_d, v_d, a_d, offset, t_k, clearance, active):
-        return np.concatenate([q_d, v_d, a_d, offset, [t_k], clearance, [active]])
+    def _pack(self, q_d, v_d, a_d, offset, t_k, clearance, active, bounds):
+        return np.concatenate([q_d, v_d, a_d, offset, [t_k], clearance, [active], bounds])
 
     # ----------------------------------------------------------------- kinematics
     def tip_pose_and_jacobian(self, q, jacobian: bool = True):
@@ -236,7 +256,8 @@ class OcaIk(LeafSystem):
         offset = self.model_offset(self._measured_pose.Eval(context).GetAsMatrix4(), q_m)
         clearance = np.full(self._nb, self.params.sensor_range)
         discrete_state.set_value(self._pack(q_d, np.zeros(self.n), np.zeros(self.n), offset,
-                                            context.get_time(), clearance, 0.0))
+                                            context.get_time(), clearance, 0.0,
+                                            np.zeros(self.n)))
 
     # ----------------------------------------------------------------- sensing
     def _arm_body_index(self, inspector, geometry_id):
@@ -267,23 +288,26 @@ class OcaIk(LeafSystem):
 
     # ----------------------------------------------------------------- update
     def _update(self, context, discrete_state):
-        q_d, v_d, _, offset, _, _, _ = self._split(context.get_discrete_state_vector().value())
+        q_d, v_d, _, offset, _, _, _, bounds = self._split(
+            context.get_discrete_state_vector().value())
         x_m = self._state_in.Eval(context)
         out = self.step(q_d, v_d, offset, self._desired_pose.Eval(context).GetAsMatrix4(),
                         self._desired_velocity.Eval(context), x_m[:self.n],
                         self._measured_pose.Eval(context).GetAsMatrix4(),
-                        self.sense(self._query.Eval(context)))
+                        self.sense(self._query.Eval(context)), bounds)
         discrete_state.set_value(self._pack(out["q_d"], out["v_d"], out["a_d"], out["offset"],
                                             context.get_time(), out["clearance"],
-                                            float(out["active"])))
+                                            float(out["active"]), out["bounds_active"]))
 
-    def step(self, q_d, v_d, offset, X_d, V_d, q_m, X_m, sensed) -> dict:
+    def step(self, q_d, v_d, offset, X_d, V_d, q_m, X_m, sensed, bounds_active=None) -> dict:
         """One period of eq. 19: the numeric core, callable without a diagram.
 
         X_d, X_m: desired and measured tip poses (4x4); V_d: desired [omega; v] of the tip;
-        q_m: measured joints; sensed: `sense(query)`. Returns the next q_d, v_d (= qdot),
-        a_d, the filtered calibration offset, per-body clearances, the number of active
-        obstacle tasks and, for checks, the task Jacobian rows and their rates.
+        q_m: measured joints; sensed: `sense(query)`; bounds_active: the last period's
+        active rate bounds (a warm start only: the solution does not depend on it).
+        Returns the next q_d, v_d (= qdot), a_d, the filtered calibration offset, per-body
+        clearances, the number of active obstacle tasks, the active rate bounds and, for
+        checks, the task Jacobian rows and their rates.
         """
         P = self.params
         alpha = P.period / (P.offset_time + P.period) if P.offset_time > 0 else 1.0
@@ -309,10 +333,12 @@ class OcaIk(LeafSystem):
             wz.append(w)
             zdot.append(-P.obstacle_gain * (P.surface_of_influence - d))
         Jz = np.array(Jz).reshape(-1, self.n)
-        qdot = solve_wdls(Jx, Wx, xdot, Jz, np.array(wz), np.array(zdot), P.damping, q_d,
-                          P.period, self.lower, self.upper, self.vmax, v_d, P.max_acceleration)
+        qdot, bounds_active = box_qp(*wdls_problem(
+            Jx, Wx, xdot, Jz, np.array(wz), np.array(zdot), P.damping, q_d, P.period,
+            self.lower, self.upper, self.vmax, v_d, P.max_acceleration), bounds_active)
         return {"q_d": q_d + qdot * P.period, "v_d": qdot, "a_d": (qdot - v_d) / P.period,
                 "offset": offset, "clearance": clearance, "active": len(wz),
+                "bounds_active": bounds_active,
                 "task_jacobian": Jx, "task_rate": xdot, "obstacle_jacobian": Jz,
                 "obstacle_weight": np.array(wz)}
 
