@@ -124,7 +124,7 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=Path("runs/bench/oca_ik"))
     args = ap.parse_args(argv)
     rows = []
-    print(f"{'scenario':<13}{'planner':<9}{'IK':<22}{'success':>8}{'final [mm]':>11}"
+    print(f"{'scenario':<15}{'planner':<9}{'IK':<22}{'success':>8}{'final [mm]':>11}"
           f"{'min clr [mm]':>13}{'coll. steps':>12}{'us/step':>9}")
     for path in sorted(SCENARIOS_DIR.glob("*.yaml")):
         for knows in (True, False):
@@ -133,7 +133,7 @@ def main(argv=None):
                 r = run_ik(scenario, which, knows)
                 label = "map" if knows else "blind"
                 rows.append({"scenario": scenario.name, "planner": label, "ik": which, **r})
-                print(f"{scenario.name:<13}{label:<9}{which:<22}{str(r['success']):>8}"
+                print(f"{scenario.name:<15}{label:<9}{which:<22}{str(r['success']):>8}"
                       f"{r['final_position_error_m'] * 1e3:>11.2f}"
                       f"{r['min_clearance_m'] * 1e3:>13.2f}{r['collision_steps']:>12d}"
                       f"{r['us_per_step']:>9.0f}")

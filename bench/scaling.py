@@ -15,7 +15,7 @@ Per N, the best of `--repeats` rounds of
     (`sweep.hyper_redundant_scenario`: the goal at the case study's offset from the
     straight start, the rock at 40 % of the path, no disturbance, extension effort
     max(40 N, 2 x the arm's weight)), BELBIC-SMC, the whole diagram (planner, OCA-IK,
-    controller, discrete plant, clearance queries); simulation wall time only, the build
+    controller, discrete plant, the IK's IR-sensor queries); simulation wall time only, the build
     is timed separately (best of min(repeats, 3) runs of the same deterministic run).
 Growth order: the least-squares slope p of log t against log n (n = 3N + 1 DOF), i.e.
 t ~ n^p, and the ratio t(N_last) / t(N_first) measured in the same run.

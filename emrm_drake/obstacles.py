@@ -101,9 +101,9 @@ def _normalize(v):
 
 
 def _sphere_sdf(p, r):
-    n = np.linalg.norm(p, axis=-1)
-    g = _normalize(p)
-    g = np.where((n > 0)[..., None], g, np.array([0.0, 0.0, 1.0]))
+    n = np.sqrt(np.einsum("...i,...i->...", p, p))
+    g = p / np.where(n > 0, n, 1.0)[..., None]
+    g[n == 0] = (0.0, 0.0, 1.0)  # the centre: any direction, a fixed one
     return n - r, g
 
 

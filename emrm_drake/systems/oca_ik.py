@@ -28,7 +28,7 @@ Choices where the seed is silent or wrong (tested in tests/test_oca_ik.py):
   `limit_margin`), under its velocity limit and within `max_acceleration` of the last
   rate (the seed gives none; without it the finite-difference acceleration
   feed-forward spikes and saturates the actuators). Eq. 19 is then the minimum of its
-  quadratic cost over that box, solved exactly (`box_qp`, a primal active set). Our
+  quadratic cost over that box, solved exactly (`box_qp`, an active-set method). Our
   first version clamped the joints that left the box and re-solved the rest; that is
   not the minimum, and in reach_right it kept the saturated axial rotations turning
   where the lagging end-effector task sent them while the obstacle task wanted them
@@ -109,7 +109,8 @@ def box_qp(A, b, lo, hi, active=None, max_iterations: int = 50):
     re-solve the free joints; hold the one most outside its bounds, or, once all are
     inside, release the held joint whose multiplier has the wrong sign (the cost falls
     by moving it off its bound). It stops at the KKT point, the exact minimum (tested
-    against SciPy's BVLS), whatever the start; one or two 7 x 7 solves in practice."""
+    against SciPy's BVLS from random starts), in one or two 7 x 7 solves in practice
+    (at most 7 in the case study; `max_iterations` only guards against cycling)."""
     n = len(b)
     if active is None or not np.any(active):
         x = np.linalg.solve(A, b)
@@ -158,14 +159,16 @@ def wdls_problem(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
     return A, b, lo, hi
 
 
-def solve_wdls(*args, **kwargs) -> np.ndarray:
-    """Eq. 19 with joint position, velocity and acceleration limits (`wdls_problem`'s
-    arguments): the weighted damped least squares as a box-constrained QP, solved
-    exactly (`box_qp`). Clamping the joints that leave their bounds and re-solving the
-    rest, which we did first, is not the minimum: it kept a saturated joint moving where
-    the end-effector task sent it even when the obstacle tasks wanted it back, and let a
-    lagging end-effector cut into a rock (reach_right)."""
-    return box_qp(*wdls_problem(*args, **kwargs))[0]
+def solve_wdls(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
+               v_prev=None, amax=np.inf) -> np.ndarray:
+    """Eq. 19 with joint position, velocity and acceleration limits: the weighted damped
+    least squares as a box-constrained QP (`wdls_problem`), solved exactly (`box_qp`).
+    Clamping the joints that leave their bounds and re-solving the rest, which we did
+    first, is not the minimum: it kept a saturated joint moving where the end-effector
+    task sent it even when the obstacle tasks wanted it back, and let a lagging
+    end-effector cut into a rock (reach_right)."""
+    return box_qp(*wdls_problem(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper,
+                                vmax, v_prev, amax))[0]
 
 
 class OcaIk(LeafSystem):

@@ -161,7 +161,7 @@ def field_velocity(p: np.ndarray, goal: np.ndarray, obstacles: list[Obstacle],
         if state is not None and state.passed[j]:
             continue
         prev = state.tangents[j] if state is not None else np.zeros(3)
-        t = prev - (prev @ n) * n if np.any(prev) else g - (g @ n) * n
+        t = prev - (prev @ n) * n if prev @ prev > 0.0 else g - (g @ n) * n
         if _norm(t) < 1e-6 * max(_norm(g), 1e-9):
             t = _fallback_tangent(n)
         t = t / _norm(t)
@@ -206,7 +206,7 @@ class PotentialField:
         field_speed = float(_norm(v))  # a stall is the field's, not a wait for the arm
         if measured is not None and P.max_lag > 0:
             lag = _norm(p_meas - state.p_ref)
-            v = v * float(np.clip(2.0 - lag / P.max_lag, 0.0, 1.0))
+            v = v * min(max(2.0 - lag / P.max_lag, 0.0), 1.0)
         omega = _saturate(P.orientation_gain * so3_log(self.goal_R @ state.R_ref.T),
                           P.max_angular_speed)
         state.p_ref = state.p_ref + v * dt
