@@ -165,3 +165,26 @@ def test_active_obstacle_task_pushes_the_link_away():
     assert rate_without < 0  # the plain IK drives the tube into the rock
     assert rate_with > rate_without + 1e-3  # OCA trades task for clearance
     assert with_oca["clearance"][i] == pytest.approx(0.003, abs=1e-6)
+
+
+def test_clearance_trace_is_the_analytic_distance_per_logged_sample():
+    """The metric's true clearance (computed after a run from the logged q): a 5 mm
+    sphere 10 mm off module 2's tube's +x face is 10 mm away at Q; turning the 30 mm square
+    tube by pi/4 about its own axis (rot2) brings an edge toward the sphere, 15 sqrt(2) -
+    15 = 6.2 mm nearer; beyond `max_distance` the trace reports that."""
+    from emrm_drake.systems.sensors import clearance_trace
+
+    frames = dict(zip([b.name for b in CHAIN.bodies[1:]], joint_frame_poses(SPEC, Q)))
+    tube = frames["module2_tube"]
+    centre = tube[:3, :3] @ np.array([0.015 + 0.010 + 0.005, 0.0, 0.04]) + tube[:3, 3]
+    builder = DiagramBuilder()
+    plant, scene_graph, _ = add_plant_and_scene_graph(builder, SPEC)
+    ids = add_obstacles_to_plant(plant, [Obstacle(name="r", shape="sphere", radius=0.005,
+                                                  position=list(centre))])
+    plant.Finalize()
+    diagram = builder.Build()
+    turned = Q.copy()
+    turned[4] += np.pi / 4
+    trace = clearance_trace(diagram, plant, scene_graph, np.array([Q, turned]), ids, 0.05)
+    np.testing.assert_allclose(trace, [0.010, 0.010 - (np.sqrt(2) - 1) * 0.015], atol=1e-6)
+    assert clearance_trace(diagram, plant, scene_graph, np.array([Q]), ids, 0.005)[0] == 0.005
