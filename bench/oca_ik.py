@@ -83,7 +83,7 @@ def run_ik(scenario, which: str, planner_knows: bool = True):
     q, v = scenario.q0().copy(), np.zeros(n)
     X = forward_kinematics(spec, q)
     state = core.initial_state(RigidTransform(X))
-    clearances, step_time = [], 0.0
+    clearances, step_time, bounds = [], 0.0, None
     steps = int(round(scenario.duration / h))
     for _ in range(steps):
         plant.SetPositions(pc, q)
@@ -101,8 +101,8 @@ def run_ik(scenario, which: str, planner_knows: bool = True):
             v_next = (result.joint_velocities if result.joint_velocities is not None
                       else np.zeros(n))
         else:
-            out = ik.step(q, v, np.zeros(6), X_d, V_d, q, X, ik.sense(query))
-            v_next = out["v_d"]
+            out = ik.step(q, v, np.zeros(6), X_d, V_d, q, X, ik.sense(query), bounds)
+            v_next, bounds = out["v_d"], out["bounds_active"]  # warm start, as in the diagram
         step_time += time.perf_counter() - start
         v = np.asarray(v_next, float).ravel()
         q = np.clip(q + h * v, chain.lower_limits, chain.upper_limits)

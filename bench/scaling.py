@@ -124,7 +124,8 @@ def closed_loop(modules: int, controller: str, repeats: int = 1) -> dict:
         if best is None or m["wall_time_s"] < best[0]["wall_time_s"]:
             best = (m, total)
     m, total = best
-    return {"closed_loop_s": m["wall_time_s"], "closed_loop_build_s": total - m["wall_time_s"],
+    return {"closed_loop_s": m["wall_time_s"],
+            "closed_loop_build_and_metrics_s": total - m["wall_time_s"],
             "closed_loop_final_error_m": m["final_position_error_m"],
             "closed_loop_rms_joint_error_rad": m["rms_joint_error_rad"],
             "closed_loop_collision_steps": m["collision_steps"],

@@ -83,6 +83,9 @@ def test_box_qp_matches_scipy_bounded_least_squares():
         start = rng.integers(-1, 2, 7).astype(float)
         np.testing.assert_allclose(box_qp(M.T @ M, M.T @ r, lo, hi, start)[0], expected,
                                    atol=1e-9)
+        # out of iterations, it hands over to BVLS rather than return an unfinished iterate
+        np.testing.assert_allclose(box_qp(M.T @ M, M.T @ r, lo, hi, start, 0)[0], expected,
+                                   atol=1e-9)
 
 
 def test_obstacle_weight_ramps_in_smoothly_then_becomes_a_barrier():

@@ -361,8 +361,9 @@ class _JointSpaceController(LeafSystem):
     def equivalent_force(self, x, edot, qdd_d):
         """u_n of eq. 57, `equivalent_control(*nominal_dynamics(q, v), qdd_d, edot, slope)`,
         as one inverse-dynamics call on the nominal plant: M0 a + C0 v - tau_g at
-        a = qdd_d + alpha edot (gravity enters as a force element). Once per control tick,
-        so it skips forming M0."""
+        a = qdd_d + alpha edot (gravity enters as a force element; so would joint damping,
+        which f0 leaves out, but our SDF has none). Once per control tick, so it skips
+        forming M0."""
         p, c = self._plant, self._plant_context
         p.SetPositionsAndVelocities(c, x)
         p.CalcForceElementsContribution(c, self._forces)

@@ -141,6 +141,8 @@ class DisturbanceSource(LeafSystem):
         if self._profile == "eq78":
             return self._A
         k = math.floor(t / self._hold + 1e-9)  # sample_index, as disturbance_profile_values
+        if k < 0:
+            raise ValueError(f"DisturbanceSource: time must be >= 0 s (got {t!r})")
         block, i = divmod(k, RAND_BLOCK)
         if self._memo[0] != block:
             self._memo = (block, _coefficients("eq79", _rand_block(self._seed, block))[0])

@@ -100,7 +100,7 @@ def pose_error(X_d: np.ndarray, X: np.ndarray) -> np.ndarray:
     return np.concatenate([so3_log(X_d[:3, :3] @ X[:3, :3].T), X_d[:3, 3] - X[:3, 3]])
 
 
-def box_qp(A, b, lo, hi, active=None, max_iterations: int = 50):
+def box_qp(A, b, lo, hi, active=None, max_iterations: int | None = None):
     """(x, active): argmin 1/2 x' A x - b' x subject to lo <= x <= hi (A symmetric
     positive definite) and its active set (+1 at hi, -1 at lo, 0 free).
 
@@ -110,8 +110,13 @@ def box_qp(A, b, lo, hi, active=None, max_iterations: int = 50):
     inside, release the held joint whose multiplier has the wrong sign (the cost falls
     by moving it off its bound). It stops at the KKT point, the exact minimum (tested
     against SciPy's BVLS from random starts), in one or two 7 x 7 solves in practice
-    (at most 7 in the case study; `max_iterations` only guards against cycling)."""
+    (at most 7 in the case study). Each iteration moves one bound, so the count grows
+    with n, and without a ratio test finishing is not guaranteed in theory: after
+    `max_iterations` (default 50 + 10 n) it hands the problem to SciPy's BVLS (exact,
+    about 250 us) instead of returning an unfinished iterate."""
     n = len(b)
+    if max_iterations is None:
+        max_iterations = 50 + 10 * n
     if active is None or not np.any(active):
         x = np.linalg.solve(A, b)
         above, below = x > hi, x < lo
@@ -135,9 +140,21 @@ def box_qp(A, b, lo, hi, active=None, max_iterations: int = 50):
         wrong = at * g  # > 0: held against the side the cost pulls away from
         k = int(np.argmax(wrong))
         if wrong[k] <= 1e-12:
-            break
+            return np.minimum(np.maximum(x, lo), hi), at
         at[k] = 0.0
-    return np.minimum(np.maximum(x, lo), hi), at
+    return _bvls(A, b, lo, hi)
+
+
+def _bvls(A, b, lo, hi):
+    """`box_qp` by SciPy's bounded-variable least squares: with A = L L', the cost is
+    1/2 |L' x - L^-1 b|^2 + const."""
+    from scipy.optimize import lsq_linear
+
+    L = np.linalg.cholesky(A)
+    x = lsq_linear(L.T, np.linalg.solve(L, b), bounds=(lo, hi), method="bvls",
+                   tol=1e-12).x
+    x = np.minimum(np.maximum(x, lo), hi)
+    return x, np.where(x >= hi, 1.0, np.where(x <= lo, -1.0, 0.0))
 
 
 def wdls_problem(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
