@@ -40,7 +40,7 @@ from emrm_drake.systems.sensors import EndEffectorPoseSensor, clearance_trace
 
 LOG_PERIOD = 1e-3  # s: every plant step, so chattering metrics see the control rate
 DIAGNOSTIC_LOG_PERIOD = 0.01  # s: the planner's and the IK's own outputs
-MONITOR_RANGE = 0.05  # m: clearances beyond this are reported as this
+CLEARANCE_RANGE = 0.05  # m: true clearances beyond this are reported as this
 
 
 def goal_pose(scenario: Scenario) -> RigidTransform:
@@ -292,7 +292,7 @@ def evaluate(case: CaseStudy, context, wall_time: float):
     t_diag, ref_diag = _log(case, context, "reference_position")
     ref = np.column_stack([np.interp(t, t_diag, ref_diag[:, k]) for k in range(3)])
     clearance = clearance_trace(case.diagram, case.plant, case.scene_graph, q,
-                                case.obstacle_ids, MONITOR_RANGE)
+                                case.obstacle_ids, CLEARANCE_RANGE)
     _, status = _log(case, context, "planner_status")
     _, sensed = _log(case, context, "sensed_clearance")
     _, active = _log(case, context, "active_tasks")

@@ -92,8 +92,7 @@ def so3_exp(w: np.ndarray) -> np.ndarray:
     angle = math.sqrt(float(w @ w))
     if angle < 1e-12:
         return np.eye(3)
-    x, y, z = w / angle
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    K = skew(w / angle)
     return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
 
 
