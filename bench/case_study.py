@@ -27,11 +27,11 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from emrm_drake.case_study import build_case_study, make_simulator  # noqa: E402
-from emrm_drake.io import write_json  # noqa: E402
-from emrm_drake.obstacles import add_obstacles_to_plant  # noqa: E402
-from emrm_drake.plant import add_plant_and_scene_graph, uncertain_arm  # noqa: E402
-from emrm_drake.scenario import CONTROLLERS, load_scenario, scenario_path  # noqa: E402
+from emrm_drake.experiments.case_study import build_case_study, make_simulator  # noqa: E402
+from emrm_drake.runtime.files import write_json  # noqa: E402
+from emrm_drake.systems.obstacles import add_obstacles_to_plant  # noqa: E402
+from emrm_drake.arm.plant import add_plant_and_scene_graph, uncertain_arm  # noqa: E402
+from emrm_drake.experiments.scenario import CONTROLLERS, load_scenario, scenario_path  # noqa: E402
 
 
 def plant_only(scenario):

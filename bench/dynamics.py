@@ -1,4 +1,4 @@
-"""Benchmark: emrm_drake.dynamics (numpy) against Drake's C++ for N = 2..10 modules.
+"""Benchmark: emrm_drake.mechanics.dynamics (numpy) against Drake's C++ for N = 2..10 modules.
 
     .venv/bin/python bench/dynamics.py [--modules 2 10] [--repeats 15] [--out runs/bench/dynamics]
 
@@ -36,10 +36,10 @@ import numpy as np  # noqa: E402
 from pydrake.multibody.tree import MultibodyForces  # noqa: E402
 
 from emrm_drake import ArmSpec  # noqa: E402
-from emrm_drake.dynamics import coriolis_matrix, inverse_dynamics, mass_matrix  # noqa: E402
-from emrm_drake.io import save_figure, write_json  # noqa: E402
-from emrm_drake.model import MAX_MODULES  # noqa: E402
-from emrm_drake.plant import make_plant  # noqa: E402
+from emrm_drake.mechanics.dynamics import coriolis_matrix, inverse_dynamics, mass_matrix  # noqa: E402
+from emrm_drake.runtime.files import save_figure, write_json  # noqa: E402
+from emrm_drake.arm.spec import MAX_MODULES  # noqa: E402
+from emrm_drake.arm.plant import make_plant  # noqa: E402
 
 STATES = 50
 BATCH = 1000

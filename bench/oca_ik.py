@@ -34,12 +34,13 @@ from pydrake.systems.framework import DiagramBuilder
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from emrm_drake.case_study import goal_pose  # noqa: E402
-from emrm_drake.io import write_json  # noqa: E402
-from emrm_drake.kinematics import forward_kinematics, pose_and_jacobians, so3_log  # noqa: E402
-from emrm_drake.obstacles import add_obstacles_to_plant  # noqa: E402
-from emrm_drake.plant import add_plant_and_scene_graph  # noqa: E402
-from emrm_drake.scenario import SCENARIOS_DIR, load_scenario  # noqa: E402
+from emrm_drake.experiments.case_study import goal_pose  # noqa: E402
+from emrm_drake.runtime.files import write_json  # noqa: E402
+from emrm_drake.mechanics.kinematics import forward_kinematics, pose_and_jacobians  # noqa: E402
+from emrm_drake.mechanics.lie import so3_log  # noqa: E402
+from emrm_drake.systems.obstacles import add_obstacles_to_plant  # noqa: E402
+from emrm_drake.arm.plant import add_plant_and_scene_graph  # noqa: E402
+from emrm_drake.experiments.scenario import SCENARIOS_DIR, load_scenario  # noqa: E402
 from emrm_drake.systems.oca_ik import OcaIk, pose_error  # noqa: E402
 from emrm_drake.systems.planner import PotentialField  # noqa: E402
 from emrm_drake.systems.sensors import min_obstacle_clearance  # noqa: E402

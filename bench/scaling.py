@@ -38,11 +38,11 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces  # noqa: E402
 
-from emrm_drake.dynamics import inverse_dynamics, mass_matrix  # noqa: E402
-from emrm_drake.io import save_figure, write_json  # noqa: E402
-from emrm_drake.kinematics import forward_kinematics, space_jacobian  # noqa: E402
-from emrm_drake.model import MAX_MODULES, ArmSpec  # noqa: E402
-from emrm_drake.plant import make_plant, tip_frame  # noqa: E402
+from emrm_drake.mechanics.dynamics import inverse_dynamics, mass_matrix  # noqa: E402
+from emrm_drake.runtime.files import save_figure, write_json  # noqa: E402
+from emrm_drake.mechanics.kinematics import forward_kinematics, space_jacobian  # noqa: E402
+from emrm_drake.arm.spec import MAX_MODULES, ArmSpec  # noqa: E402
+from emrm_drake.arm.plant import make_plant, tip_frame  # noqa: E402
 
 FK_BATCH = 1000
 DYN_BATCH = 200
@@ -113,7 +113,7 @@ def measure_kernels(modules: int, repeats: int, rng) -> dict:
 
 
 def closed_loop(modules: int, controller: str, repeats: int = 1) -> dict:
-    from emrm_drake.sweep import case_study_metrics, hyper_redundant_scenario
+    from emrm_drake.batch.sweep import case_study_metrics, hyper_redundant_scenario
 
     s = hyper_redundant_scenario(modules, duration=1.0, controller=controller)
     best = None

@@ -35,9 +35,9 @@ import numpy as np  # noqa: E402
 from emrm_drake import ArmSpec, SerpentineSpec  # noqa: E402
 from emrm_drake.analysis.workspace import (SAMPLE_DTYPE, reachable_workspace,  # noqa: E402
                                            sample_joints_T, tip_positions_T)
-from emrm_drake.io import write_json  # noqa: E402
-from emrm_drake.kinematics import forward_kinematics  # noqa: E402
-from emrm_drake.plant import make_plant, tip_frame  # noqa: E402
+from emrm_drake.runtime.files import write_json  # noqa: E402
+from emrm_drake.mechanics.kinematics import forward_kinematics  # noqa: E402
+from emrm_drake.arm.plant import make_plant, tip_frame  # noqa: E402
 
 CHUNK = 1 << 16  # as reachable_workspace
 

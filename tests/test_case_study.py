@@ -5,8 +5,8 @@ import sys
 import numpy as np
 import pytest
 
-from emrm_drake.case_study import build_case_study, run
-from emrm_drake.scenario import (SCENARIOS_DIR, ScenarioError, load_scenario, scenario_path)
+from emrm_drake.experiments.case_study import build_case_study, run
+from emrm_drake.experiments.scenario import (SCENARIOS_DIR, ScenarioError, load_scenario, scenario_path)
 
 COMMITTED = sorted(SCENARIOS_DIR.glob("*.yaml"))
 CASE = scenario_path("case_study")
@@ -113,7 +113,7 @@ def test_short_run_writes_every_output(tmp_path):
     # the start is (0, 0, 400 mm) measured on the true (perturbed) arm: within 5 % length
     assert np.linalg.norm(log["ee_position"][0] - [0, 0, 0.4]) < 0.05 * 0.46
     html = (tmp_path / "replay.html").read_text()
-    from emrm_drake.replay import embedded_commands
+    from emrm_drake.runtime.replay import embedded_commands
     blob = b"".join(embedded_commands(html))
     for path in (b"/goal/surface", b"/paths/reference", b"/paths/end_effector", b"obstacle_rock1"):
         assert path in blob, path
@@ -150,8 +150,8 @@ def test_goal_reach_shortfall_explains_the_seed_goal():
     """The seed's goal pose is out of the nominal arm's reach by 2.2 mm (module 1 is
     vertical, module 2 would need 212.2 mm); 5 % length errors move that either way."""
     from emrm_drake import ArmSpec
-    from emrm_drake.case_study import goal_pose, goal_reach_shortfall
-    from emrm_drake.plant import uncertain_arm
+    from emrm_drake.experiments.case_study import goal_pose, goal_reach_shortfall
+    from emrm_drake.arm.plant import uncertain_arm
 
     goal = goal_pose(load_scenario(CASE))
     assert goal_reach_shortfall(ArmSpec(), goal) == pytest.approx(0.00218, abs=5e-5)
@@ -165,7 +165,7 @@ def test_goal_reach_shortfall_explains_the_seed_goal():
 def test_the_committed_printed_belbic_fields_are_as_printed():
     from pydrake.common.yaml import yaml_load
 
-    from emrm_drake.sweep import flatten_overrides
+    from emrm_drake.batch.sweep import flatten_overrides
     from emrm_drake.systems.controllers import BelbicGains
 
     path = SCENARIOS_DIR.parent / "belbic_as_printed.yaml"

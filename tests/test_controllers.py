@@ -7,8 +7,8 @@ import pytest
 
 from pydrake.systems.analysis import Simulator
 
-from emrm_drake.model import ArmSpec
-from emrm_drake.plant import make_plant
+from emrm_drake.arm.spec import ArmSpec
+from emrm_drake.arm.plant import make_plant
 from emrm_drake.systems.controllers import (
     DEFAULT_COMPUTED_TORQUE_BANDWIDTH, BelbicGains, BelbicSmcController, BelbicState,
     BoundaryLayerSmc, SlidingModeController, belbic_initial_state, belbic_step,

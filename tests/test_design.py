@@ -8,7 +8,7 @@ from conftest import random_q
 from emrm_drake import ArmSpec
 from emrm_drake.analysis import design as ds
 from emrm_drake.cli import main
-from emrm_drake.plant import make_plant
+from emrm_drake.arm.plant import make_plant
 
 
 @pytest.mark.parametrize("modules", [1, 2, 3])

@@ -1,4 +1,4 @@
-"""The Lie-group dynamics (emrm_drake.dynamics) against Drake, finite differences and a
+"""The Lie-group dynamics (emrm_drake.mechanics.dynamics) against Drake, finite differences and a
 hand-computed case.
 
 Relative error: max |ours - Drake| / scale with scale the largest |Drake| entry; for the
@@ -12,11 +12,11 @@ from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 
 from conftest import random_q
 from emrm_drake import ArmSpec, SerpentineSpec
-from emrm_drake.dynamics import (bias_forces, coriolis_matrix, forward_dynamics,
+from emrm_drake.mechanics.dynamics import (bias_forces, coriolis_matrix, forward_dynamics,
                                  global_matrices, gravity_forces, inverse_dynamics,
                                  mass_matrix, spatial_inertia)
-from emrm_drake.kinematics import body_jacobian
-from emrm_drake.plant import make_plant, tip_frame, uncertain_arm
+from emrm_drake.mechanics.kinematics import body_jacobian
+from emrm_drake.arm.plant import make_plant, tip_frame, uncertain_arm
 
 RTOL = 1e-8
 STATES = 100

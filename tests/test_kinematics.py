@@ -4,10 +4,11 @@ from pydrake.multibody.tree import JacobianWrtVariable
 
 from conftest import SPECS, random_q
 from emrm_drake import ArmSpec
-from emrm_drake.kinematics import (body_jacobian, exp_twist, forward_kinematics,
-                                   inverse_pose, joint_frame_poses, space_jacobian,
-                                   tip_point_jacobian, twists)
-from emrm_drake.plant import make_plant, tip_frame
+from emrm_drake.mechanics.kinematics import (body_jacobian, forward_kinematics,
+                                             joint_frame_poses, space_jacobian,
+                                             tip_point_jacobian, twists)
+from emrm_drake.mechanics.lie import exp_twist, inverse_pose
+from emrm_drake.arm.plant import make_plant, tip_frame
 
 
 @pytest.mark.parametrize("name", list(SPECS))

@@ -10,13 +10,13 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from emrm_drake.cli import main
-from emrm_drake.link_example import (CONTROLLERS, LinkExampleConfig, LinkSetup,
+from emrm_drake.experiments.link_example import (CONTROLLERS, LinkExampleConfig, LinkSetup,
                                      reference_parameters, reference_values, run_link_example,
                                      simulate_controller)
-from emrm_drake.plant import add_plant_and_scene_graph
+from emrm_drake.arm.plant import add_plant_and_scene_graph
 from emrm_drake.systems.controllers import DEFAULT_COMPUTED_TORQUE_BANDWIDTH, BelbicGains
 from emrm_drake.systems.disturbances import DisturbanceSource
-from emrm_drake.model import ArmSpec
+from emrm_drake.arm.spec import ArmSpec
 
 SHORT = LinkExampleConfig(duration=1.0)
 

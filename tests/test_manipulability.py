@@ -8,9 +8,9 @@ from pydrake.math import RollPitchYaw
 from conftest import random_q
 from emrm_drake import ArmSpec, SerpentineSpec
 from emrm_drake.analysis import manipulability as mn
-from emrm_drake.analysis.commands import GOAL_POSITION, GOAL_RPY
+from emrm_drake.analysis.manipulability import GOAL_POSITION, GOAL_RPY
 from emrm_drake.cli import main
-from emrm_drake.kinematics import forward_kinematics
+from emrm_drake.mechanics.kinematics import forward_kinematics
 
 
 def test_scaled_translational_rows_are_finite_differences_of_the_tip(rng):

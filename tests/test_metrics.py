@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from emrm_drake.metrics import METRIC_KEYS, default_cutoff_hz, hf_power_fraction, tracking_metrics
+from emrm_drake.experiments.metrics import METRIC_KEYS, default_cutoff_hz, hf_power_fraction, tracking_metrics
 
 H = 1e-3
 T = 6.0  # whole cycles of every sinusoid below

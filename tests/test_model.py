@@ -3,9 +3,9 @@ import pytest
 from pydrake.multibody.tree import PrismaticJoint, RevoluteJoint
 
 from emrm_drake import ArmSpec, SerpentineSpec
-from emrm_drake.model import MAX_MODULES
-from emrm_drake.plant import make_plant, tip_frame
-from emrm_drake.sdf import COMMITTED_MODELS, MODELS_DIR
+from emrm_drake.arm.spec import MAX_MODULES
+from emrm_drake.arm.plant import make_plant, tip_frame
+from emrm_drake.arm.sdf import COMMITTED_MODELS, MODELS_DIR, spec_to_sdf
 
 
 def test_default_arm_is_the_seeds():
@@ -75,7 +75,7 @@ def test_every_body_has_geometry_and_valid_inertia():
 def test_committed_models_match_generator():
     for filename, spec in COMMITTED_MODELS.items():
         committed = (MODELS_DIR / filename).read_text()
-        assert committed == spec.to_sdf(), (
+        assert committed == spec_to_sdf(spec), (
             f"models/{filename} is stale: run `emrm models --write`")
 
 
@@ -115,7 +115,7 @@ def test_perturbed_fraction_is_checked(fraction):
 
 
 def test_uncertain_arm_pair():
-    from emrm_drake.plant import uncertain_arm
+    from emrm_drake.arm.plant import uncertain_arm
 
     pair = uncertain_arm(ArmSpec(), 0.05, seed=7)
     assert pair.true_spec == uncertain_arm(ArmSpec(), 0.05, seed=7).true_spec

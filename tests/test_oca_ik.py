@@ -3,9 +3,9 @@ import pytest
 from pydrake.systems.framework import DiagramBuilder
 
 from emrm_drake import ArmSpec
-from emrm_drake.kinematics import forward_kinematics, joint_frame_poses, tip_point_jacobian
-from emrm_drake.obstacles import Obstacle, add_obstacles_to_plant
-from emrm_drake.plant import add_plant_and_scene_graph
+from emrm_drake.mechanics.kinematics import forward_kinematics, joint_frame_poses, tip_point_jacobian
+from emrm_drake.systems.obstacles import Obstacle, add_obstacles_to_plant
+from emrm_drake.arm.plant import add_plant_and_scene_graph
 from emrm_drake.systems.oca_ik import (OcaIk, OcaIkParams, box_qp, obstacle_weight,
                                       solve_wdls)
 
@@ -117,7 +117,7 @@ def _ik_with_obstacle(obstacle):
 def test_ik_tip_kinematics_match_the_poe_kinematics():
     """The IK reads its tip pose and Jacobian from the nominal plant (C++, once per
     period); they must be the POE kinematics of the seed (chapter III)."""
-    from emrm_drake.kinematics import pose_and_jacobians
+    from emrm_drake.mechanics.kinematics import pose_and_jacobians
 
     ik, _ = _ik_with_obstacle(Obstacle(name="far", shape="sphere", radius=0.005,
                                        position=[0.3, 0.3, 0.0]))

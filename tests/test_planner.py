@@ -4,8 +4,8 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from emrm_drake.obstacles import Obstacle
-from emrm_drake.kinematics import so3_exp, so3_log
+from emrm_drake.systems.obstacles import Obstacle
+from emrm_drake.mechanics.lie import so3_exp, so3_log
 from emrm_drake.systems.planner import (PlannerParams, PotentialField, PotentialFieldPlanner,
                                         field_velocity, plan_path)
 

@@ -6,9 +6,9 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from emrm_drake import ArmSpec
-from emrm_drake.demo import build_sweep_diagram, joint_sweep, run_joint_sweep_demo
-from emrm_drake.io import write_text
-from emrm_drake.replay import embedded_commands, make_meshcat, record_replay
+from emrm_drake.experiments.joint_sweep import build_sweep_diagram, joint_sweep, run_joint_sweep_demo
+from emrm_drake.runtime.files import write_text
+from emrm_drake.runtime.replay import embedded_commands, make_meshcat, record_replay
 
 
 def test_two_meshcats_do_not_collide():
@@ -77,7 +77,7 @@ def test_atomic_write_keeps_old_file_on_error(tmp_path):
             raise RuntimeError("no")
 
     with pytest.raises(RuntimeError):
-        from emrm_drake.io import atomic_path
+        from emrm_drake.runtime.files import atomic_path
         with atomic_path(path) as tmp:
             tmp.write_text("partial")
             raise RuntimeError("no")
@@ -90,7 +90,7 @@ def test_atomic_write_keeps_old_file_on_error(tmp_path):
 def test_replay_renders_the_arm_in_chromium(tmp_path):
     from matplotlib.image import imread
 
-    from emrm_drake.replay import screenshot
+    from emrm_drake.runtime.replay import screenshot
 
     replay = run_joint_sweep_demo(ArmSpec(), tmp_path)
     png = screenshot(replay, tmp_path / "shot.png")

@@ -8,8 +8,8 @@ from conftest import random_q
 from emrm_drake import ArmSpec
 from emrm_drake.analysis import singularity as sg
 from emrm_drake.cli import main
-from emrm_drake.kinematics import tip_point_jacobian
-from emrm_drake.plant import make_plant, tip_frame
+from emrm_drake.mechanics.kinematics import tip_point_jacobian
+from emrm_drake.arm.plant import make_plant, tip_frame
 
 
 def _drake_rank(spec, q):

@@ -14,9 +14,9 @@ import time
 import numpy as np
 import pytest
 
-from emrm_drake import sweep
+from emrm_drake.batch import sweep
 from emrm_drake.cli import main
-from emrm_drake.sweep import SweepError, make_grid, parse_seeds, parse_vary, run_sweep
+from emrm_drake.batch.sweep import SweepError, make_grid, parse_seeds, parse_vary, run_sweep
 
 SHORT = "duration=0.2"
 
@@ -125,7 +125,7 @@ def test_tiny_grid_rows_failures_and_summary(client, tmp_path):
     # the seeds draw different arms (5 % uncertainty): different numbers
     assert ok["smc", "1"]["rms_joint_error_rad"] != ok["smc", "2"]["rms_joint_error_rad"]
     # a worker's row is the same run as one in this process (Drake is deterministic)
-    from emrm_drake.scenario import load_scenario
+    from emrm_drake.experiments.scenario import load_scenario
 
     direct = sweep.case_study_metrics(load_scenario(text=grid.scenario_text, controller="smc",
                                                     duration=0.2, seed=2))

@@ -9,9 +9,9 @@ import math
 import pytest
 from pydrake.common.yaml import yaml_load
 
-from emrm_drake import sweep, tuning
+from emrm_drake.batch import sweep, tuning
 from emrm_drake.cli import main
-from emrm_drake.scenario import load_scenario
+from emrm_drake.experiments.scenario import load_scenario
 
 
 def quadratic_bowl(scenario):

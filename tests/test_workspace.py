@@ -8,9 +8,9 @@ from conftest import SPECS, random_q
 from emrm_drake import ArmSpec, SerpentineSpec
 from emrm_drake.analysis import workspace as ws
 from emrm_drake.cli import main
-from emrm_drake.kinematics import forward_kinematics
-from emrm_drake.model import Body, Chain, Joint, Shape
-from emrm_drake.plant import make_plant, tip_frame
+from emrm_drake.mechanics.kinematics import forward_kinematics
+from emrm_drake.arm.spec import Body, Chain, Joint, Shape
+from emrm_drake.arm.plant import make_plant, tip_frame
 
 
 def _chain(joints, tip=(0.0, 0.0, 0.0)):

@@ -36,8 +36,8 @@ import math
 
 import numpy as np
 
-from emrm_drake.kinematics import joint_frame_poses
-from emrm_drake.model import ArmSpec, as_chain
+from emrm_drake.mechanics.kinematics import joint_frame_poses
+from emrm_drake.arm.spec import ArmSpec, as_chain
 
 GRAVITY = 9.81
 K1_SEED, K2_SEED = 0.65, 0.35
@@ -132,7 +132,7 @@ def max_joint3_torque(spec, samples: int = 20_000, refine: int = 4, seed: int = 
 
 def drake_joint3_torque(spec, q) -> float:
     """|torque at Joint 3| from Drake's CalcGravityGeneralizedForces on make_plant(spec)."""
-    from emrm_drake.plant import make_plant
+    from emrm_drake.arm.plant import make_plant
 
     plant = make_plant(spec)
     ctx = plant.CreateDefaultContext()

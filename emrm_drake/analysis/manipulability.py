@@ -27,8 +27,17 @@ import math
 
 import numpy as np
 
-from emrm_drake.kinematics import forward_kinematics, tip_point_jacobian
-from emrm_drake.model import as_chain
+from emrm_drake.arm.spec import as_chain
+from emrm_drake.mechanics.kinematics import forward_kinematics, tip_point_jacobian
+
+# The case study's goal pose (seed ch. VII; models/scenarios/case_study.yaml holds the same,
+# tests/test_manipulability.py checks), rpy read as Drake's RollPitchYaw.
+GOAL_POSITION = (0.040, 0.050, 0.450)  # m
+GOAL_RPY = (0.2, 0.4, 0.25)  # rad
+# The seed's "given condition" of eq. 28-30 (printed as theta_max): pi/8, pi/8, pi/6, ...
+# theta_1 and theta_4 are extensions, for which pi/8 (m) lies far outside the 0..30 mm
+# stroke: they are read as 0 (the nominal length) and the sensitivity is reported.
+SEED_CONDITION = (0.0, math.pi / 8, math.pi / 6, 0.0, math.pi / 8, math.pi / 6, math.pi / 8)
 
 
 def rate_scaling(spec) -> np.ndarray:

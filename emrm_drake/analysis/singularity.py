@@ -41,8 +41,8 @@ import math
 
 import numpy as np
 
-from emrm_drake.kinematics import tip_point_jacobian
-from emrm_drake.model import ArmSpec, as_chain
+from emrm_drake.mechanics.kinematics import tip_point_jacobian
+from emrm_drake.arm.spec import ArmSpec, as_chain
 
 SINGULAR_TOL = 1e-8
 PI = math.pi

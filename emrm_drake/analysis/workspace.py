@@ -51,8 +51,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from emrm_drake.kinematics import _check_q
-from emrm_drake.model import ArmSpec, EndEffectorSpec, ModuleSpec, SerpentineSpec, as_chain
+from emrm_drake.mechanics.kinematics import _check_q
+from emrm_drake.arm.spec import ArmSpec, EndEffectorSpec, ModuleSpec, SerpentineSpec, as_chain
 
 ROTATION_STEP_DEG = 30
 CONVERGED_REL_CHANGE = 0.01

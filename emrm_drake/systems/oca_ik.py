@@ -48,9 +48,9 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from emrm_drake.kinematics import so3_exp, so3_log
-from emrm_drake.model import as_chain
-from emrm_drake.plant import make_plant
+from emrm_drake.mechanics.lie import so3_exp, so3_log
+from emrm_drake.arm.spec import as_chain
+from emrm_drake.arm.plant import make_plant
 
 
 @dataclass

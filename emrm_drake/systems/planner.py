@@ -45,8 +45,8 @@ from pydrake.common.value import Value
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from emrm_drake.kinematics import so3_exp, so3_log
-from emrm_drake.obstacles import Obstacle
+from emrm_drake.mechanics.lie import so3_exp, so3_log
+from emrm_drake.systems.obstacles import Obstacle
 
 
 @dataclass

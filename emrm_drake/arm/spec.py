@@ -2,8 +2,8 @@
 
 `ArmSpec` is the seed's extendable modular redundant manipulator (EMRM), `SerpentineSpec`
 the JPL serpentine comparator of its chapter VII. Both reduce to a `Chain` (bodies, joints
-and the `ee_tip` frame) from which `emrm_drake.sdf` writes SDFormat and
-`emrm_drake.kinematics` derives its twists, so the two can never disagree silently.
+and the `ee_tip` frame) from which `emrm_drake.arm.sdf` writes SDFormat and
+`emrm_drake.mechanics.kinematics` derives its twists, so the two can never disagree silently.
 
 Geometry of one EMRM module, in its root frame (the previous bending axis, or the base),
 at zero extension d = 0 (seed Fig. 2 and 9; the seed gives no drawing dimensions, these
@@ -315,11 +315,6 @@ class ArmSpec:
     def chain(self) -> Chain:
         return cached_on(self, "_chain", lambda: _emrm_chain(self))
 
-    def to_sdf(self) -> str:
-        from emrm_drake.sdf import chain_to_sdf
-
-        return chain_to_sdf(self.chain(), header=f"{self!r}")
-
 
 def _base_body() -> Body:
     c = KNUCKLE_RADIUS
@@ -423,11 +418,6 @@ class SerpentineSpec:
 
     def chain(self) -> Chain:
         return cached_on(self, "_chain", lambda: _serpentine_chain(self))
-
-    def to_sdf(self) -> str:
-        from emrm_drake.sdf import chain_to_sdf
-
-        return chain_to_sdf(self.chain(), header=f"{self!r}")
 
 
 def _serpentine_chain(spec: SerpentineSpec) -> Chain:

@@ -13,8 +13,8 @@ import numpy as np
 from pydrake.geometry import (Meshcat, MeshcatParams, MeshcatVisualizer,
                               MeshcatVisualizerParams, Rgba, Role)
 
-from emrm_drake.io import write_text
-from emrm_drake.simulation import advance
+from emrm_drake.runtime.files import write_text
+from emrm_drake.runtime.simulation import advance
 
 # The default camera shows a 0.4 m arm as a speck (DESIGN.md field notes).
 CAMERA_POSITION = (0.45, -0.45, 0.42)

@@ -9,16 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from emrm_drake.cli import SEED_ARG, UsageError, check_out_dir, float_in_range, int_in_range
-from emrm_drake.commands import add_model_args, spec_from_args
-from emrm_drake.model import ArmSpec, as_chain
+from emrm_drake.cli.args import SEED_ARG, UsageError, check_out_dir, float_in_range, int_in_range
+from emrm_drake.cli.arm import add_model_args, spec_from_args
+from emrm_drake.analysis.manipulability import GOAL_POSITION, GOAL_RPY, SEED_CONDITION
+from emrm_drake.arm.spec import ArmSpec, as_chain
 
-GOAL_POSITION = (0.040, 0.050, 0.450)  # m, the case study's goal (seed ch. VII)
-GOAL_RPY = (0.2, 0.4, 0.25)  # rad, read as Drake's RollPitchYaw (DESIGN.md)
-# The seed's "given condition" of eq. 28-30 (printed as theta_max): pi/8, pi/8, pi/6, ...
-# theta_1 and theta_4 are extensions, for which pi/8 (m) lies far outside the 0..30 mm
-# stroke: they are read as 0 (the nominal length) and the sensitivity is reported.
-SEED_CONDITION = (0.0, math.pi / 8, math.pi / 6, 0.0, math.pi / 8, math.pi / 6, math.pi / 8)
 
 
 def _out_dir(path: Path) -> Path:
@@ -32,7 +27,7 @@ def _progress() -> bool:
 
 
 def _io():
-    from emrm_drake import io
+    from emrm_drake.runtime import files as io
 
     return io
 
@@ -197,7 +192,7 @@ def _parse_q(spec, values):
 
 def _pose_report(spec, q) -> dict:
     from emrm_drake.analysis import manipulability as mn
-    from emrm_drake.kinematics import forward_kinematics
+    from emrm_drake.mechanics.kinematics import forward_kinematics
 
     m = mn.measures(spec, q)
     e = mn.velocity_ellipsoids(spec, q)

@@ -43,9 +43,9 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOutput,
                                         Multiplexer, Sine)
 
-from emrm_drake.metrics import tracking_metrics
-from emrm_drake.model import ArmSpec
-from emrm_drake.plant import add_plant_and_scene_graph, uncertain_arm
+from emrm_drake.experiments.metrics import tracking_metrics
+from emrm_drake.arm.spec import ArmSpec
+from emrm_drake.arm.plant import add_plant_and_scene_graph, uncertain_arm
 from emrm_drake.systems.controllers import (DEFAULT_COMPUTED_TORQUE_BANDWIDTH, BelbicGains,
                                             BelbicSmcController, BoundaryLayerSmc,
                                             SlidingModeController, computed_torque_gains,

@@ -52,9 +52,9 @@ from pathlib import Path
 
 import numpy as np
 
-from emrm_drake.io import save_figure, write_json, write_text
-from emrm_drake.model import ArmSpec
-from emrm_drake.scenario import Scenario
+from emrm_drake.runtime.files import save_figure, write_json, write_text
+from emrm_drake.arm.spec import ArmSpec
+from emrm_drake.experiments.scenario import Scenario
 
 # Aliases for the seed's symbols (chapter VI): K_m = K_r, mu, alpha, beta, lambda, phi.
 ALIASES = {
@@ -280,7 +280,7 @@ class Grid:
     def validate(self) -> None:
         """Load every combination (with the first seed): a ScenarioError becomes a
         SweepError naming the combination, before any run is submitted."""
-        from emrm_drake.scenario import ScenarioError, load_scenario
+        from emrm_drake.experiments.scenario import ScenarioError, load_scenario
 
         for combo in itertools.product(*self.values):
             run = Run(tuple(combo), self.seeds[0])
@@ -293,7 +293,7 @@ class Grid:
 
 def make_grid(scenario_path, vary: list[str], seeds: str, include=None) -> Grid:
     """The validated grid of an `emrm sweep` command line (SweepError on any bad part)."""
-    from emrm_drake.scenario import ScenarioError, load_scenario, scenario_path as resolve
+    from emrm_drake.experiments.scenario import ScenarioError, load_scenario, scenario_path as resolve
     from pydrake.common.yaml import yaml_load
 
     path = resolve(scenario_path)
@@ -328,7 +328,7 @@ def make_grid(scenario_path, vary: list[str], seeds: str, include=None) -> Grid:
 
 def case_study_metrics(scenario) -> dict:
     """The default run: the case study without replay, plots or files."""
-    from emrm_drake.case_study import run
+    from emrm_drake.experiments.case_study import run
 
     return run(scenario, None, replay=False, progress=False, plots=False)
 
@@ -340,7 +340,7 @@ def _one_line(e: BaseException) -> str:
 
 def execute(run_fn, scenario_text: str, overrides: dict) -> dict:
     """One run in a worker: never raises; a failure is returned as its one-line error."""
-    from emrm_drake.scenario import load_scenario
+    from emrm_drake.experiments.scenario import load_scenario
 
     start = time.perf_counter()
     try:
@@ -718,7 +718,7 @@ def hyper_redundant_scenario(modules: int, *, base: str = "case_study", **overri
     40 N holds about 5 modules, so the prismatic effort is max(the spec's, 2 x the weight
     of the moving bodies) (`ScaledEffortScenario`). Extra `overrides` are scenario fields.
     """
-    from emrm_drake.scenario import load_scenario, scenario_path
+    from emrm_drake.experiments.scenario import load_scenario, scenario_path
 
     spec = ArmSpec(modules=modules)
     start = np.array([0.0, 0.0, spec.nominal_length])

@@ -19,15 +19,16 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_load
 
-from emrm_drake.model import MAX_MODULES, ArmSpec
-from emrm_drake.obstacles import Obstacle
+from emrm_drake.arm.sdf import MODELS_DIR
+from emrm_drake.arm.spec import MAX_MODULES, ArmSpec
+from emrm_drake.systems.obstacles import Obstacle
 from emrm_drake.systems.controllers import BelbicGains
 from emrm_drake.systems.oca_ik import OcaIkParams
 from emrm_drake.systems.planner import PlannerParams
 
 CONTROLLERS = ("belbic-smc", "smc", "smc-boundary", "computed-torque")
 DISTURBANCES = ("none", "eq78", "eq79")
-SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "models" / "scenarios"
+SCENARIOS_DIR = MODELS_DIR / "scenarios"
 
 
 class ScenarioError(ValueError):

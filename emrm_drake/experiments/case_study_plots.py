@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from emrm_drake.io import save_figure  # noqa: E402
+from emrm_drake.runtime.files import save_figure  # noqa: E402
 
 
 def _obstacle_outline(ax, ob, k):
@@ -76,7 +76,7 @@ def write_plots(out_dir: str | Path, scenario, arrays: dict) -> list[Path]:
     b.set_xlabel("time [s]")
     written.append(save_figure(fig, out_dir / "errors.png"))
 
-    from emrm_drake.model import as_chain
+    from emrm_drake.arm.spec import as_chain
 
     chain = as_chain(scenario.spec())
     e = arrays["q_d"] - arrays["q"]

@@ -5,8 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from emrm_drake.cli import SEED_ARG, UsageError, check_out_dir, float_in_range
-from emrm_drake.scenario import CONTROLLERS, ScenarioError, load_scenario, scenario_path
+from emrm_drake.cli.args import SEED_ARG, UsageError, check_out_dir, float_in_range
+from emrm_drake.experiments.scenario import CONTROLLERS, ScenarioError, load_scenario, scenario_path
 
 SUMMARY_KEYS = (
     ("reached_goal", "reached the goal surface", "{}"),
@@ -39,7 +39,7 @@ def _out_dir(args, scenario) -> Path:
 
 
 def _simulate(args) -> int:
-    from emrm_drake.case_study import run
+    from emrm_drake.experiments.case_study import run
 
     scenario = _load(args, controller=args.controller, duration=args.duration, seed=args.seed)
     out = _out_dir(args, scenario)
@@ -75,8 +75,8 @@ def summary_table(rows: list[dict]) -> str:
 
 
 def _compare(args) -> int:
-    from emrm_drake.case_study import run
-    from emrm_drake.io import write_json, write_text
+    from emrm_drake.experiments.case_study import run
+    from emrm_drake.runtime.files import write_json, write_text
 
     base = _load(args, duration=args.duration, seed=args.seed)
     out = _out_dir(args, base)

@@ -45,8 +45,8 @@ from pathlib import Path
 
 import numpy as np
 
-from emrm_drake.io import save_figure, write_json, write_text
-from emrm_drake.sweep import (SweepError, _git_commit, case_study_metrics, execute,
+from emrm_drake.runtime.files import save_figure, write_json, write_text
+from emrm_drake.batch.sweep import (SweepError, _git_commit, case_study_metrics, execute,
                               parse_seeds, resolve_field)
 
 # field -> (lo, hi): the value's range, or the multiplier's for a per-joint list field
@@ -183,7 +183,7 @@ def make_problem(scenario, controller: str, seeds: str, *, params: list[str] = (
                  duration: float | None = None, chattering_weight: float = 0.5,
                  run_fn=case_study_metrics) -> Problem:
     """The validated search problem (SweepError on any bad argument, before any run)."""
-    from emrm_drake.scenario import ScenarioError, load_scenario, scenario_path
+    from emrm_drake.experiments.scenario import ScenarioError, load_scenario, scenario_path
 
     if controller not in DEFAULT_PARAMS:
         raise SweepError(f"--controller must be one of {', '.join(DEFAULT_PARAMS)} "
@@ -231,8 +231,8 @@ def reference_vector(scenario, name: str) -> list[float]:
     given = getattr(scenario.control, leaf)
     if given:
         return [float(v) for v in np.broadcast_to(np.asarray(given, float), (n,))]
-    from emrm_drake import case_study
-    from emrm_drake.plant import uncertain_arm
+    from emrm_drake.experiments import case_study
+    from emrm_drake.arm.plant import uncertain_arm
 
     plant = uncertain_arm(scenario.spec(), scenario.uncertainty, scenario.seed).nominal_plant()
     gains = case_study.switching_gains(scenario, plant)

@@ -74,8 +74,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from emrm_drake.kinematics import adjoint, inverse_pose, skew
-from emrm_drake.model import as_chain
+from emrm_drake.mechanics.lie import adjoint, inverse_pose, skew
+from emrm_drake.arm.spec import as_chain
 
 GRAVITY = (0.0, 0.0, -9.81)  # m/s^2, Drake's default
 

@@ -1,5 +1,5 @@
 """`emrm sweep`, `emrm sweep-plot` and `emrm tune`: Monte-Carlo sweeps and gain search on
-Dask (emrm_drake.sweep, emrm_drake.tuning). Dask is imported only when one of them runs."""
+Dask (emrm_drake.batch.sweep, emrm_drake.batch.tuning). Dask is imported only when one of them runs."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from emrm_drake.cli import SEED_ARG, UsageError, int_in_range
+from emrm_drake.cli.args import SEED_ARG, UsageError, int_in_range
 
 
 def _command_line() -> str:
@@ -29,7 +29,7 @@ def _check_cluster_args(args) -> None:
 
 
 def _sweep(args) -> int:
-    from emrm_drake.sweep import SweepError, dask_client, make_grid, pending_runs, run_sweep
+    from emrm_drake.batch.sweep import SweepError, dask_client, make_grid, pending_runs, run_sweep
 
     _check_cluster_args(args)
     try:
@@ -54,8 +54,8 @@ def _sweep(args) -> int:
 
 
 def _sweep_plot(args) -> int:
-    from emrm_drake.io import write_text
-    from emrm_drake.sweep import SweepError, box_plots, medians_markdown
+    from emrm_drake.runtime.files import write_text
+    from emrm_drake.batch.sweep import SweepError, box_plots, medians_markdown
 
     csv_path = args.dir / "results.csv"
     if not csv_path.is_file():
@@ -74,8 +74,8 @@ def _sweep_plot(args) -> int:
 
 
 def _tune(args) -> int:
-    from emrm_drake.sweep import SweepError, dask_client
-    from emrm_drake.tuning import make_problem, tune
+    from emrm_drake.batch.sweep import SweepError, dask_client
+    from emrm_drake.batch.tuning import make_problem, tune
 
     _check_cluster_args(args)
     try:
@@ -101,7 +101,7 @@ def _tune(args) -> int:
 
 
 def register(sub) -> None:
-    from emrm_drake.scenario import CONTROLLERS
+    from emrm_drake.experiments.scenario import CONTROLLERS
 
     p = sub.add_parser("sweep", help="a Monte-Carlo sweep of a scenario on Dask")
     p.add_argument("scenario", help="a scenario YAML file, or a committed name: case_study")

@@ -22,11 +22,11 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Demultiplexer, TrajectorySource, VectorLogSink
 from pydrake.trajectories import PiecewisePolynomial
 
-from emrm_drake.io import write_json
-from emrm_drake.kinematics import forward_kinematics
-from emrm_drake.model import ArmSpec, as_chain
-from emrm_drake.plant import add_plant_and_scene_graph, make_plant
-from emrm_drake.replay import add_visualizer, draw_path, make_meshcat, record_replay
+from emrm_drake.runtime.files import write_json
+from emrm_drake.mechanics.kinematics import forward_kinematics
+from emrm_drake.arm.spec import ArmSpec, as_chain
+from emrm_drake.arm.plant import add_plant_and_scene_graph, make_plant
+from emrm_drake.runtime.replay import add_visualizer, draw_path, make_meshcat, record_replay
 
 SWEEP_FRACTION = 0.98
 HOLD = 0.5  # s at rest before and after the sweep

@@ -23,13 +23,14 @@ from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
-from emrm_drake.io import save_npz, write_json
-from emrm_drake.kinematics import forward_kinematics, so3_log
-from emrm_drake.metrics import tracking_metrics
-from emrm_drake.obstacles import add_obstacles_to_plant
-from emrm_drake.plant import add_plant_and_scene_graph, uncertain_arm
-from emrm_drake.scenario import CONTROLLERS, Scenario, ScenarioError
-from emrm_drake.simulation import advance
+from emrm_drake.runtime.files import save_npz, write_json
+from emrm_drake.mechanics.kinematics import forward_kinematics
+from emrm_drake.mechanics.lie import so3_log
+from emrm_drake.experiments.metrics import tracking_metrics
+from emrm_drake.systems.obstacles import add_obstacles_to_plant
+from emrm_drake.arm.plant import add_plant_and_scene_graph, uncertain_arm
+from emrm_drake.experiments.scenario import CONTROLLERS, Scenario, ScenarioError
+from emrm_drake.runtime.simulation import advance
 from emrm_drake.systems.controllers import (BelbicSmcController, BoundaryLayerSmc,
                                             SlidingModeController, computed_torque_gains,
                                             make_computed_torque_controller)
@@ -163,7 +164,7 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
 
     visualizer = None
     if meshcat is not None:
-        from emrm_drake.replay import add_visualizer
+        from emrm_drake.runtime.replay import add_visualizer
 
         visualizer = add_visualizer(builder, scene_graph, meshcat)
         _draw_goal(meshcat, scenario)
@@ -245,7 +246,7 @@ def run(scenario: Scenario, out_dir: str | Path | None = None, *, replay: bool =
     """Simulate `scenario`; with `out_dir`, write metrics.json, log.npz, the PNGs and
     (with `replay`) replay.html. Returns the metrics. Nothing is written when the
     scenario is refused."""
-    from emrm_drake.replay import draw_path, make_meshcat, record_replay, write_replay
+    from emrm_drake.runtime.replay import draw_path, make_meshcat, record_replay, write_replay
 
     meshcat = make_meshcat() if (replay and out_dir is not None) else None
     case = build_case_study(scenario, meshcat)
@@ -270,7 +271,7 @@ def run(scenario: Scenario, out_dir: str | Path | None = None, *, replay: bool =
         save_npz(out_dir / "log.npz", **arrays)
         write_json(out_dir / "metrics.json", metrics)
         if plots:
-            from emrm_drake.case_study_plots import write_plots
+            from emrm_drake.experiments.case_study_plots import write_plots
 
             write_plots(out_dir, scenario, arrays)
     return metrics

@@ -6,8 +6,8 @@ import math
 import sys
 from pathlib import Path
 
-from emrm_drake.cli import MODULES_ARG, check_out_dir
-from emrm_drake.model import ArmSpec, SerpentineSpec, as_chain
+from emrm_drake.cli.args import MODULES_ARG, check_out_dir
+from emrm_drake.arm.spec import ArmSpec, SerpentineSpec, as_chain
 
 
 def spec_from_args(model: str, modules: int | None):
@@ -58,14 +58,14 @@ def _info(args) -> int:
 
 
 def _models(args) -> int:
-    from emrm_drake.sdf import COMMITTED_MODELS, MODELS_DIR, write_models
+    from emrm_drake.arm.sdf import COMMITTED_MODELS, MODELS_DIR, spec_to_sdf, write_models
 
     if args.write:
         for path in write_models():
             print(f"wrote {path}")
         return 0
     stale = [name for name, spec in COMMITTED_MODELS.items()
-             if not (MODELS_DIR / name).exists() or (MODELS_DIR / name).read_text() != spec.to_sdf()]
+             if not (MODELS_DIR / name).exists() or (MODELS_DIR / name).read_text() != spec_to_sdf(spec)]
     for name in COMMITTED_MODELS:
         print(f"models/{name}: {'STALE' if name in stale else 'up to date'}")
     if stale:
@@ -75,7 +75,7 @@ def _models(args) -> int:
 
 
 def _joint_sweep(args) -> int:
-    from emrm_drake.demo import run_joint_sweep_demo
+    from emrm_drake.experiments.joint_sweep import run_joint_sweep_demo
 
     check_out_dir(args.out)
     replay = run_joint_sweep_demo(spec_from_args("emrm", args.modules), args.out,
@@ -90,8 +90,8 @@ DEMO_CONTROLLER = "belbic-smc"
 
 
 def _demo(args) -> int:
-    from emrm_drake.case_study import run
-    from emrm_drake.scenario import load_scenario, scenario_path
+    from emrm_drake.experiments.case_study import run
+    from emrm_drake.experiments.scenario import load_scenario, scenario_path
 
     check_out_dir(args.out)
     scenario = load_scenario(scenario_path("case_study"), controller=DEMO_CONTROLLER)

@@ -10,6 +10,8 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 
+from emrm_drake.arm.sdf import spec_to_sdf
+
 
 DEFAULT_TIME_STEP = 1e-3  # s; a discrete plant enforces joint limits (DESIGN.md field notes)
 
@@ -19,7 +21,7 @@ def add_arm(plant: MultibodyPlant, spec):
     ModelInstanceIndex."""
     parser = Parser(plant)
     parser.SetStrictParsing()
-    (instance,) = parser.AddModels(file_contents=spec.to_sdf(), file_type="sdf")
+    (instance,) = parser.AddModels(file_contents=spec_to_sdf(spec), file_type="sdf")
     return instance
 
 

@@ -6,11 +6,11 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from emrm_drake.cli import SEED_ARG, UsageError, check_out_dir, float_in_range
+from emrm_drake.cli.args import SEED_ARG, UsageError, check_out_dir, float_in_range
 
 
 def _run(args) -> int:
-    from emrm_drake.link_example import CONTROLLERS, LinkExampleConfig, run_link_example
+    from emrm_drake.experiments.link_example import CONTROLLERS, LinkExampleConfig, run_link_example
     from emrm_drake.systems.controllers import BelbicGains
 
     check_out_dir(args.out)
