@@ -2,20 +2,20 @@
 
     .venv/bin/python bench/case_study.py [--duration 2] [--rounds 3] [--out runs/bench/case_study]
 
-The plant-only baseline is the same discrete plant (true arm, obstacles, SceneGraph,
-1 ms) with zero actuation and no Python systems, measured in the same run and
+The plant-only baseline is the scenario's station (`station.make_station`: the true
+arm's discrete plant at 1 ms, its obstacles and SceneGraph) without disturbance and with
+zero actuation, so no Python system runs in it; it is measured in the same run and
 interleaved with the closed-loop runs (best of `rounds`), so machine noise hits both.
-Goal (issue 5): closed loop at most 3x the plant-only wall time.
 
 Both are timed from `Simulator.Initialize()` to the end of `AdvanceTo`; building the
-diagrams (which includes drawing the eq. 79 random numbers for the switching gains) and
-the metrics computed after a run (the true clearance at every step, `evaluate`) are
-outside both timings.
+diagrams (and the gain design) and the metrics computed after a run (the true clearance
+at every step, `evaluate`) are outside both timings.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -27,22 +27,19 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from emrm_drake.experiments.case_study import build_case_study, make_simulator  # noqa: E402
-from emrm_drake.runtime.files import write_json  # noqa: E402
-from emrm_drake.systems.obstacles import add_obstacles_to_plant  # noqa: E402
-from emrm_drake.arm.plant import add_plant_and_scene_graph, uncertain_arm  # noqa: E402
+from emrm_drake.experiments.case_study import build_case_study  # noqa: E402
 from emrm_drake.experiments.scenario import CONTROLLERS, load_scenario, scenario_path  # noqa: E402
+from emrm_drake.experiments.station import make_station  # noqa: E402
+from emrm_drake.runtime.files import write_json  # noqa: E402
+from emrm_drake.runtime.simulation import make_simulator  # noqa: E402
 
 
 def plant_only(scenario):
-    arm = uncertain_arm(scenario.spec(), scenario.uncertainty, scenario.seed)
+    station = make_station(dataclasses.replace(scenario, disturbance="none"))
     builder = DiagramBuilder()
-    plant, _, _ = add_plant_and_scene_graph(builder, arm.true_spec, scenario.time_step)
-    add_obstacles_to_plant(plant, scenario.obstacles)
-    plant.Finalize()
-    plant.SetDefaultPositions(scenario.q0())
-    zero = builder.AddSystem(ConstantVectorSource(np.zeros(plant.num_actuators())))
-    builder.Connect(zero.get_output_port(), plant.get_actuation_input_port())
+    builder.AddSystem(station.diagram)
+    zero = builder.AddSystem(ConstantVectorSource(np.zeros(station.plant.num_actuators())))
+    builder.Connect(zero.get_output_port(), station.diagram.GetInputPort("actuation"))
     return builder.Build()
 
 
@@ -69,7 +66,8 @@ def main(argv=None):
             s = load_scenario(scenario_path(args.scenario), duration=args.duration,
                               controller=controller)
             best[controller] = min(best[controller],
-                                   timed(make_simulator(build_case_study(s)), args.duration))
+                                   timed(make_simulator(build_case_study(s).diagram, s.time_step),
+                                         args.duration))
     rows = []
     print(f"{args.scenario}, {args.duration:g} s simulated, best of {args.rounds}")
     print(f"{'diagram':<18}{'wall [s]':>10}{'x plant-only':>14}{'real-time factor':>18}")

@@ -22,6 +22,7 @@ steps, final errors and microseconds per step.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -30,7 +31,6 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import (DifferentialInverseKinematicsParameters,
                                                   DoDifferentialInverseKinematics)
-from pydrake.systems.framework import DiagramBuilder
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -38,9 +38,8 @@ from emrm_drake.experiments.case_study import goal_pose  # noqa: E402
 from emrm_drake.runtime.files import write_json  # noqa: E402
 from emrm_drake.mechanics.kinematics import forward_kinematics, pose_and_jacobians  # noqa: E402
 from emrm_drake.mechanics.lie import so3_log  # noqa: E402
-from emrm_drake.systems.obstacles import add_obstacles_to_plant  # noqa: E402
-from emrm_drake.arm.plant import add_plant_and_scene_graph  # noqa: E402
 from emrm_drake.experiments.scenario import SCENARIOS_DIR, load_scenario  # noqa: E402
+from emrm_drake.experiments.station import make_station  # noqa: E402
 from emrm_drake.systems.oca_ik import OcaIk, pose_error  # noqa: E402
 from emrm_drake.systems.planner import PotentialField  # noqa: E402
 from emrm_drake.systems.sensors import min_obstacle_clearance  # noqa: E402
@@ -48,22 +47,15 @@ from emrm_drake.systems.sensors import min_obstacle_clearance  # noqa: E402
 IKS = ("oca_ik", "oca_ik_no_obstacles", "drake_diff_ik")
 
 
-def world(scenario):
-    spec = scenario.spec()
-    builder = DiagramBuilder()
-    plant, scene_graph, _ = add_plant_and_scene_graph(builder, spec)
-    ids = add_obstacles_to_plant(plant, scenario.obstacles)
-    plant.Finalize()
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    return spec, plant, scene_graph, diagram, context, ids
-
-
 def run_ik(scenario, which: str, planner_knows: bool = True):
-    spec, plant, scene_graph, diagram, context, ids = world(scenario)
+    """Kinematic run of one IK: the nominal arm's station (no uncertainty, no disturbance)."""
+    station = make_station(dataclasses.replace(scenario, uncertainty=0.0, disturbance="none"))
+    spec, plant, scene_graph = scenario.spec(), station.plant, station.scene_graph
+    ids = station.obstacle_ids
+    context = station.diagram.CreateDefaultContext()
     pc = plant.GetMyMutableContextFromRoot(context)
     sgc = scene_graph.GetMyContextFromRoot(context)
-    ik = OcaIk(spec, plant, scenario.ik)
+    ik = OcaIk(spec, station.arm_geometries, scenario.ik, scenario.sensor_range)
     if which == "oca_ik_no_obstacles":
         ik.params.obstacle_weight = 0.0
     P = scenario.ik
@@ -80,7 +72,7 @@ def run_ik(scenario, which: str, planner_knows: bool = True):
     planner_params = scenario.planner
     planner_params.period = h
     core = PotentialField(goal_pose(scenario), scenario.obstacles if planner_knows else [],
-                          planner_params, tool)
+                          planner_params, tool, scenario.goal_tolerance)
     q, v = scenario.q0().copy(), np.zeros(n)
     X = forward_kinematics(spec, q)
     state = core.initial_state(RigidTransform(X))
@@ -128,6 +120,8 @@ def main(argv=None):
     print(f"{'scenario':<15}{'planner':<9}{'IK':<22}{'success':>8}{'final [mm]':>11}"
           f"{'min clr [mm]':>13}{'coll. steps':>12}{'us/step':>9}")
     for path in sorted(SCENARIOS_DIR.glob("*.yaml")):
+        if load_scenario(path).joint_sine is not None:
+            continue  # no goal, no planner: nothing for an IK to do
         for knows in (True, False):
             for which in IKS:
                 scenario = load_scenario(path, duration=args.duration)

@@ -12,7 +12,7 @@ Per N, the best of `--repeats` rounds of
     and Drake's CalcMassMatrix + CalcInverseDynamics per call (bench/dynamics.py has the
     detailed comparison);
   * one closed-loop simulated second: the case study carried over to N modules
-    (`sweep.hyper_redundant_scenario`: the goal at the case study's offset from the
+    (`scenario.hyper_redundant_scenario`: the goal at the case study's offset from the
     straight start, the rock at 40 % of the path, no disturbance, extension effort
     max(40 N, 2 x the arm's weight)), BELBIC-SMC, the whole diagram (planner, OCA-IK,
     controller, discrete plant, the IK's IR-sensor queries); simulation wall time only, the build
@@ -113,7 +113,8 @@ def measure_kernels(modules: int, repeats: int, rng) -> dict:
 
 
 def closed_loop(modules: int, controller: str, repeats: int = 1) -> dict:
-    from emrm_drake.batch.sweep import case_study_metrics, hyper_redundant_scenario
+    from emrm_drake.batch.sweep import case_study_metrics
+    from emrm_drake.experiments.scenario import hyper_redundant_scenario
 
     s = hyper_redundant_scenario(modules, duration=1.0, controller=controller)
     best = None

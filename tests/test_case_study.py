@@ -5,7 +5,7 @@ import sys
 import numpy as np
 import pytest
 
-from emrm_drake.experiments.case_study import build_case_study, run
+from emrm_drake.experiments.case_study import build_case_study, run_scenario
 from emrm_drake.experiments.scenario import (SCENARIOS_DIR, ScenarioError, load_scenario, scenario_path)
 
 COMMITTED = sorted(SCENARIOS_DIR.glob("*.yaml"))
@@ -16,7 +16,7 @@ CASE = scenario_path("case_study")
 def test_committed_scenarios_load(path):
     s = load_scenario(path)
     assert s.name == path.stem
-    assert len(s.obstacles) >= 1
+    assert len(s.obstacles) >= 1 or s.joint_sine is not None
 
 
 def test_case_study_is_the_seeds():
@@ -30,6 +30,17 @@ def test_case_study_is_the_seeds():
 @pytest.mark.parametrize("text, needle", [
     ("name: x\nfoo: 1\n", "unknown field 'foo'"),
     ("name: x\nmodules: two\n", "modules must be an integer (got 'two')"),
+    ("name: x\nmodules: [2]\n", "modules must be an integer (got [2])"),
+    ("name: x\nobstacles: [{name: r, shape: sphere, radius: big}]\n",
+     "obstacles.r.radius must be a number (got 'big')"),
+    ("name: x\nobstacles: [{name: r, shap: sphere}]\n", "unknown field 'obstacles.r.shap'"),
+    ("name: x\nplanner: {max_speed: [1]}\n", "planner.max_speed must be a number"),
+    ("name: x\ngoal: {position: 3}\n", "goal.position must be a list of numbers (got 3)"),
+    ("name: x\nik: {surface_of_influence: 0.02}\n",
+     "ik.surface_of_influence must be at most sensor_range = 0.01 m"),
+    ("name: ../x\n", "name must be 1-64 characters"),
+    ("name: x\nmodules: 3\ndisturbance: eq78\n", "disturbance: disturbance profile eq78 is"),
+    ("name: x\nduration: 1.0e+9\n", "duration must be a number in (0, 600] s"),
     ("name: x\nmodules: 11\n", "modules must be an integer in 1..10"),
     ("name: x\nobstacles: [{name: r, shape: sphere, radius: -0.01}]\n",
      "obstacles.r.radius must be a number > 0"),
@@ -41,7 +52,7 @@ def test_case_study_is_the_seeds():
     ("name: x\nstart_q: [0.05, 0, 0, 0, 0, 0, 0]\n", "start_q[0] must be within module1_extension"),
     ("name: x\nplanner: {max_speed: -1}\n", "planner.max_speed must be a number >= 0"),
     ("name: x\ncontrol: {switching_gain: [1, 2]}\n", "control.switching_gain must be empty"),
-    ("name: x\ncontrol: {belbic: {mu: 0}}\n", "control.belbic: BelbicGains.mu must be > 0"),
+    ("name: x\ncontrol: {belbic: {mu: 0}}\n", "control.belbic.mu must be > 0"),
     ("name: x\nik: {nope: 1}\n", "unknown field 'ik.nope'"),
     ("- a\n- b\n", "a scenario must be a YAML mapping"),
 ])
@@ -88,6 +99,8 @@ def test_controller_and_ik_see_only_the_nominal_arm():
     assert mass[nominal] != pytest.approx(mass[true])
     sim_plant = case.plant
     assert sim_plant.GetBodyByName(name).default_mass() == pytest.approx(mass[true])
+    assert not any(isinstance(v, type(sim_plant)) and v is sim_plant
+                   for v in vars(case.ik).values())  # the IK never holds the true plant
     for model in (case.controller._plant, case.ik._nominal):
         assert model is not sim_plant
         assert model.GetBodyByName(name).default_mass() == pytest.approx(mass[nominal])
@@ -95,7 +108,7 @@ def test_controller_and_ik_see_only_the_nominal_arm():
 
 def test_short_run_writes_every_output(tmp_path):
     s = load_scenario(CASE, controller="smc", duration=0.3)
-    m = run(s, tmp_path, replay=True)
+    m = run_scenario(s, tmp_path, replay=True)
     for name in ("metrics.json", "log.npz", "replay.html", "path.png", "errors.png",
                  "joint_errors.png"):
         assert (tmp_path / name).stat().st_size > 0, name
@@ -124,7 +137,7 @@ def test_short_run_writes_every_output(tmp_path):
 def test_belbic_smc_reaches_the_goal_surface_without_collision(name):
     """Acceptance (issue 5) with the corrected BELBIC-SMC (reading 12, docs/controllers.md);
     reach_forward does not reach its goal (docs/case_study.md)."""
-    m = run(load_scenario(scenario_path(name), controller="belbic-smc"), None, replay=False,
+    m = run_scenario(load_scenario(scenario_path(name), controller="belbic-smc"), None, replay=False,
             plots=False)
     assert m["reached_goal"], m["final_position_error_m"]
     assert m["collision_steps"] == 0
@@ -160,6 +173,24 @@ def test_goal_reach_shortfall_explains_the_seed_goal():
     values = [goal_reach_shortfall(uncertain_arm(ArmSpec(), 0.05, k).true_spec, goal)
               for k in range(1, 11)]
     assert min(values) < 0 < max(values)
+
+
+def test_gains_are_the_same_for_every_seed():
+    """The design sees eq. 79 at rand = 1, never the run's draws: K = 1.5 (D + 0.05 E)."""
+    a = build_case_study(load_scenario(CASE, seed=1)).design
+    b = build_case_study(load_scenario(CASE, seed=2)).design
+    np.testing.assert_array_equal(a.switching_gain, b.switching_gain)
+    np.testing.assert_array_equal(a.boundary_layer, b.boundary_layer)
+    t = np.arange(0.0, 4.0 + 1e-9, 0.01)
+    np.testing.assert_allclose(a.disturbance_bound[0], np.abs(2 * t * np.sin(5 * t) + 0.01).max())
+    effort = np.array([40.0, 5.0, 10.0, 40.0, 5.0, 10.0, 2.0])
+    np.testing.assert_allclose(a.switching_gain, 1.5 * (a.disturbance_bound + 0.05 * effort))
+    from emrm_drake.systems.disturbances import disturbance_profile_values
+
+    fine = np.arange(0.0, 4.0, 1e-3)
+    for seed in (1, 2, 3):  # every realised draw stays below the bound (up to the 10 ms grid)
+        realised = np.abs(disturbance_profile_values("eq79", fine, 7, seed)).max(axis=0)
+        assert np.all(realised <= a.disturbance_bound * 1.001)
 
 
 def test_the_committed_printed_belbic_fields_are_as_printed():

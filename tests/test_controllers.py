@@ -16,7 +16,8 @@ from emrm_drake.systems.controllers import (
     make_computed_torque_controller, saturate, saturation_free_bandwidth, sliding_surface,
     switching_term)
 from emrm_drake.systems.disturbances import (DisturbanceSource, disturbance_profile_values,
-                                             held_rand, seed_disturbance)
+                                             disturbance_bound, held_rand, sample_index,
+                                             seed_disturbance)
 
 H = 1e-3
 
@@ -480,12 +481,52 @@ def test_eq79_rand_is_seeded_held_per_period_and_uniform():
 
 
 def test_disturbance_profile_errors():
-    with pytest.raises(ValueError, match="eq79 is for 7 joints"):
-        DisturbanceSource("eq79", 3)
+    with pytest.raises(ValueError, match="eq79 is for an EMRM of 3N or 3N . 1 joints"):
+        DisturbanceSource("eq79", 5)
+    with pytest.raises(ValueError, match="eq78 is the single link's"):
+        DisturbanceSource("eq78", 7)
     with pytest.raises(ValueError, match="one of"):
         DisturbanceSource("eq80", 3)
     np.testing.assert_array_equal(disturbance_profile_values("none", [0.0, 1.0], 4),
                                   np.zeros((2, 4)))
+
+
+@pytest.mark.parametrize("modules, end_effector", [(1, False), (1, True), (3, True), (10, False)])
+def test_eq79_for_n_modules_repeats_module_two_and_ends_with_the_end_effector(modules,
+                                                                             end_effector):
+    """Module 1's rows, module 2's rows for every further module, the end-effector's last;
+    the seven-joint arm's first joints see the same draws as any longer arm."""
+    n = 3 * modules + end_effector
+    t = np.array([0.3, 1.0004, 2.5])
+    d = disturbance_profile_values("eq79", t, n, seed=3)
+    seven = disturbance_profile_values("eq79", t, 7, seed=3)
+    r = held_rand(3, sample_index(t, 1e-3), n)
+    np.testing.assert_array_equal(r[:, :min(n, 7)], held_rand(3, sample_index(t, 1e-3))[:, :min(n, 7)])
+    np.testing.assert_allclose(d[:, :3], seven[:, :3])  # module 1
+    s5, s1 = t * np.sin(5 * t), t * np.sin(t)
+    for m in range(1, modules):  # module 2's row: 2 t sin 5t, r t sin t, 0.5 r t sin 5t
+        j = 3 * m
+        np.testing.assert_allclose(d[:, j], 2 * s5 + 0.01)
+        np.testing.assert_allclose(d[:, j + 1], r[:, j + 1] * s1 + 0.01)
+        np.testing.assert_allclose(d[:, j + 2], 0.5 * r[:, j + 2] * s5 + 0.01)
+    if end_effector:
+        np.testing.assert_allclose(d[:, -1], 0.5 * r[:, -1] * s5 + 0.01)
+    src = DisturbanceSource("eq79", n, seed=3)
+    ctx = src.CreateDefaultContext()
+    ctx.SetTime(t[1])
+    np.testing.assert_allclose(src.get_output_port().Eval(ctx), -d[1], atol=1e-15)
+
+
+def test_disturbance_bound_holds_every_seed_and_is_reached():
+    """The gain design's bound (eq. 79 at rand = 1) is above every seed's draws and is the
+    value an always-1 draw gives."""
+    t = np.arange(0.0, 2.0, 1e-3)
+    bound = disturbance_bound("eq79", t, 7)
+    for seed in range(5):
+        assert np.all(np.abs(disturbance_profile_values("eq79", t, 7, seed)).max(0)
+                      <= bound + 1e-12)
+    np.testing.assert_allclose(bound[1], np.abs(t * np.sin(t)).max())  # rand 1 on joint 2
+    np.testing.assert_array_equal(disturbance_bound("none", t, 4), np.zeros(4))
 
 
 def test_disturbance_source_matches_the_profile_values():

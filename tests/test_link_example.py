@@ -9,16 +9,17 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from emrm_drake.cli import main
-from emrm_drake.experiments.link_example import (CONTROLLERS, LinkExampleConfig, LinkSetup,
-                                     reference_parameters, reference_values, run_link_example,
-                                     simulate_controller)
 from emrm_drake.arm.plant import add_plant_and_scene_graph
-from emrm_drake.systems.controllers import DEFAULT_COMPUTED_TORQUE_BANDWIDTH, BelbicGains
-from emrm_drake.systems.disturbances import DisturbanceSource
 from emrm_drake.arm.spec import ArmSpec
+from emrm_drake.cli import main
+from emrm_drake.experiments.link_example import run_link_example, simulate_controller
+from emrm_drake.experiments.scenario import CONTROLLERS, JointSine, load_scenario, scenario_path
+from emrm_drake.systems.controllers import BelbicGains
+from emrm_drake.systems.disturbances import DisturbanceSource
 
-SHORT = LinkExampleConfig(duration=1.0)
+LINK = scenario_path("link_example")
+SHORT = load_scenario(LINK, duration=1.0)
+EFFORT = np.array([40.0, 5.0, 10.0])
 
 
 @pytest.fixture(scope="module")
@@ -27,14 +28,22 @@ def report(tmp_path_factory):
     return out, run_link_example(out, SHORT)
 
 
+def test_the_benchmark_is_the_seeds():
+    s = load_scenario(LINK)
+    assert (s.modules, s.end_effector, s.uncertainty, s.disturbance, s.sliding_slope,
+            s.duration, s.joint_sine.period) == (1, False, 0.10, "eq78", 5.0, 7.5, 2.5)
+    assert s.spec() == ArmSpec(modules=1, end_effector=None)
+
+
 def test_reference_reverses_at_the_seed_times():
     spec = ArmSpec(modules=1, end_effector=None)
-    c, a = reference_parameters(spec, 2.5)
+    ref = JointSine(2.5)
+    c, a = ref.center_and_amplitude(spec)
     chain = spec.chain()
     assert np.all(c - a >= chain.lower_limits) and np.all(c + a <= chain.upper_limits)
-    _, v, _ = reference_values(np.array([1.25, 2.5, 3.75, 5.0, 6.25]), c, a, 2.5)
+    _, v, _ = ref.values(np.array([1.25, 2.5, 3.75, 5.0, 6.25]), c, a)
     np.testing.assert_allclose(v, 0.0, atol=1e-12)
-    _, v, _ = reference_values(np.linspace(0, 7.5, 751), c, a, 2.5)
+    _, v, _ = ref.values(np.linspace(0, 7.5, 751), c, a)
     assert np.all(np.abs(v) <= chain.velocity_limits)
 
 
@@ -60,8 +69,10 @@ def test_every_controller_sees_the_same_plant_reference_and_start(report):
     for r in results.values():
         np.testing.assert_array_equal(r["q_d"], ref["q_d"])
         np.testing.assert_allclose(r["q"][0], ref["q"][0])
-    c, a = reference_parameters(ArmSpec(modules=1, end_effector=None), 2.5)
-    np.testing.assert_allclose(ref["q_d"], reference_values(ref["t"], c, a, 2.5)[0], atol=1e-12)
+    sine = SHORT.joint_sine
+    c, a = sine.center_and_amplitude(ArmSpec(modules=1, end_effector=None))
+    np.testing.assert_allclose(ref["q_d"], sine.values(ref["t"], c, a)[0], atol=1e-12)
+    np.testing.assert_allclose(ref["q"][0], c, atol=1e-4)  # starts at rest at the centre
     assert rep["true_spec"] != rep["spec"]
 
 
@@ -72,36 +83,51 @@ def test_tracking_and_chattering_on_the_geared_link(report):
     amplitude = np.asarray(rep["reference_amplitude"])
     band = np.asarray(rep["quasi_sliding_band"])
     assert np.all(band < 0.2 * amplitude)  # K h / (M alpha): no longer hundreds of degrees
-    for name in ("smc", "computed_torque"):  # last third of 1 s: within 5 % of A
+    for name in ("smc", "computed-torque"):  # last third of 1 s: within 5 % of A
         assert np.all(np.asarray(m[name]["steady_rms_joint_error_rad_per_joint"])
                       < 0.05 * amplitude), name
     # sign SMC chatters: most of its power is above the cutoff; the boundary layer's is not
     assert min(m["smc"]["hf_power_fraction_per_joint"]) > 0.5
-    assert max(m["boundary_layer"]["hf_power_fraction_per_joint"]) < 0.05
+    assert max(m["smc-boundary"]["hf_power_fraction_per_joint"]) < 0.05
     for name in CONTROLLERS:  # identical saturation for every controller
-        u = rep["results"][name]["u"]
-        assert np.all(np.abs(u) <= np.array([40.0, 5.0, 10.0]) + 1e-9)
+        u = rep["results"][name]["tau"]
+        assert np.all(np.abs(u) <= EFFORT + 1e-9)
+
+
+def test_gains_come_from_bounds_known_before_the_run(report):
+    """K = 1.5 (D + 0.1 F): D is eq. 78's peak |T_d| over the run (A sin t + c, rising over
+    the 1 s run), F the nominal force along the reference; neither depends on the seed."""
+    _, rep = report
+    D = np.asarray(rep["disturbance_bound"])
+    np.testing.assert_allclose(D, np.array([2.0, 1.0, 0.5]) * np.sin(1.0) + [0.2, 0.1, 0.1])
+    K = 1.5 * (D + 0.1 * np.asarray(rep["nominal_force_bound"]))
+    np.testing.assert_allclose(rep["switching_gain"], K)
+    from emrm_drake.experiments.case_study import build_case_study
+
+    other = build_case_study(load_scenario(LINK, duration=1.0, seed=7))
+    np.testing.assert_array_equal(other.design.switching_gain, K)
 
 
 def test_computed_torque_default_bandwidth_does_not_saturate_at_the_start(report):
     _, rep = report
-    w = DEFAULT_COMPUTED_TORQUE_BANDWIDTH
+    w = SHORT.control.computed_torque_bandwidth
     assert np.all(np.asarray(rep["computed_torque_saturation_free_bandwidth"]) > w)
-    u = rep["results"]["computed_torque"]["u"]
-    assert np.all(np.abs(u).max(axis=0) < np.array([40.0, 5.0, 10.0]))  # never at the limit
+    u = rep["results"]["computed-torque"]["tau"]
+    assert np.all(np.abs(u).max(axis=0) < EFFORT)  # never at the limit
 
 
 def test_anti_windup_prevents_the_100_rad_s_wind_up():
     """Drake's integral alone winds up on the 5 N m axial joint at 0.1 / h; ours does not."""
     peaks = {}
     for anti_windup in (False, True):
-        setup = LinkSetup.create(LinkExampleConfig(duration=0.6, computed_torque_bandwidth=100.0,
-                                                   computed_torque_anti_windup=anti_windup))
-        r = simulate_controller("computed_torque", setup)
+        s = load_scenario(LINK, duration=0.6, **{
+            "control.computed_torque_bandwidth": 100.0,
+            "control.computed_torque_anti_windup": anti_windup})
+        case, _, r = simulate_controller(s, "computed-torque")
         peaks[anti_windup] = np.abs(r["q_d"] - r["q"]).max(axis=0)
-        assert np.any(np.abs(r["u"]) >= np.array([40.0, 5.0, 10.0]) - 1e-9)  # both saturate
+        assert np.any(np.abs(r["tau"]) >= EFFORT - 1e-9)  # both saturate
     assert peaks[False][1] > 1.0  # rad: the axial joint runs away
-    assert np.all(peaks[True] <= setup.amplitude * (1 + 1e-6))  # never beyond the start error
+    assert np.all(peaks[True] <= case.reference["amplitude"] * (1 + 1e-6))  # never beyond A
 
 
 def test_disturbance_pushes_against_the_controller():
@@ -129,44 +155,54 @@ def test_disturbance_pushes_against_the_controller():
 
 
 def test_period_is_configurable():
-    setup = LinkSetup.create(LinkExampleConfig(duration=0.05, control_period=2e-3,
-                                               plant_time_step=1e-3))
-    r = simulate_controller("smc", setup)
+    s = load_scenario(LINK, duration=0.05, time_step=1e-3, **{"control.period": 2e-3})
+    _, _, r = simulate_controller(s, "smc")
     np.testing.assert_allclose(np.diff(r["t"]), 2e-3)  # logged once per control period
-    assert np.all(np.diff(r["u"][:, 0]) != 0.0)  # sign SMC switches every tick
+    assert np.all(np.diff(r["tau"][:, 0]) != 0.0)  # sign SMC switches every tick
 
 
 def test_cli(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["link-example", "--out", str(out), "--duration", "0.2",
-                 "--controllers", "smc,computed_torque", "--ct-bandwidth", "30",
+                 "--controllers", "smc,computed-torque", "--ct-bandwidth", "30",
                  "--belbic-integrand", "mo", "--belbic-initial-previous-s", "zero"]) == 0
     data = json.loads((out / "metrics.json").read_text())
-    assert set(data["controllers"]) == {"smc", "computed_torque"}
+    assert set(data["controllers"]) == {"smc", "computed-torque"}
     assert data["computed_torque_gains_kp_ki_kd"] == pytest.approx([2700.0, 27000.0, 90.0])
-    assert data["config"]["belbic"]["integrand"] == "mo"
-    assert data["config"]["belbic"]["initial_previous_s"] == "zero"
+    assert data["scenario"]["control"]["belbic"]["integrand"] == "mo"
+    assert data["scenario"]["control"]["belbic"]["initial_previous_s"] == "zero"
     assert main(["link-example", "--out", str(out), "--belbic-integrand", "x"]) == 2
     assert main(["link-example", "--out", str(out), "--duration", "-1"]) == 2
     assert "--duration" in capsys.readouterr().err
     assert main(["link-example", "--out", str(out), "--controllers", "pid"]) == 2
+    assert main(["link-example", "--out", str(out), "--scenario", "case_study"]) == 2
+    assert "joint_sine must be set" in capsys.readouterr().err
+
+
+def test_the_printed_reading_from_the_cli_is_as_printed(tmp_path):
+    out = tmp_path / "run"
+    assert main(["link-example", "--out", str(out), "--duration", "0.05",
+                 "--controllers", "belbic-smc", "--belbic-reading", "printed"]) == 0
+    data = json.loads((out / "metrics.json").read_text())
+    assert BelbicGains(**data["scenario"]["control"]["belbic"]) == BelbicGains.as_printed()
 
 
 def test_the_same_builder_runs_the_seven_dof_arm_with_eq79():
     """The case study's configuration (eq. 79, slope 10) through the same code path."""
-    config = LinkExampleConfig(duration=0.05, disturbance="eq79", slope=10.0,
-                               uncertainty=0.05)
-    setup = LinkSetup.create(config, spec=ArmSpec())
-    assert setup.gains.shape == (7,) and np.all(setup.gains > 0)
+    s = load_scenario(LINK, duration=0.05, modules=2, end_effector=True, disturbance="eq79",
+                      sliding_slope=10.0, uncertainty=0.05)
     for name in CONTROLLERS:
-        r = simulate_controller(name, setup)
-        assert r["q"].shape == (51, 7) and np.all(np.isfinite(r["u"]))
+        case, _, r = simulate_controller(s, name)
+        assert case.design.switching_gain.shape == (7,)
+        assert np.all(case.design.switching_gain > 0)
+        assert r["q"].shape == (51, 7) and np.all(np.isfinite(r["tau"]))
 
 
 def test_per_joint_belbic_parameters_reach_the_json(tmp_path):
     mu = np.array([1e4, 600.0, 600.0])
-    config = LinkExampleConfig(duration=0.05, belbic=BelbicGains.as_printed(mu=mu, integrand="mo"))
-    run_link_example(tmp_path, config, controllers=("belbic_smc",), figures=False)
+    s = load_scenario(LINK, duration=0.05)
+    s.control.belbic = BelbicGains.as_printed(mu=mu, integrand="mo")
+    run_link_example(tmp_path, s, controllers=("belbic-smc",), figures=False)
     data = json.loads((tmp_path / "metrics.json").read_text())
-    assert data["config"]["belbic"]["mu"] == mu.tolist()
+    assert data["scenario"]["control"]["belbic"]["mu"] == mu.tolist()
     assert "mu (10000, 600, 600)" in (tmp_path / "summary.md").read_text()

@@ -5,7 +5,7 @@ from pydrake.systems.framework import DiagramBuilder
 from emrm_drake import ArmSpec
 from emrm_drake.mechanics.kinematics import forward_kinematics, joint_frame_poses, tip_point_jacobian
 from emrm_drake.systems.obstacles import Obstacle, add_obstacles_to_plant
-from emrm_drake.arm.plant import add_plant_and_scene_graph
+from emrm_drake.arm.plant import add_plant_and_scene_graph, arm_collision_geometries
 from emrm_drake.systems.oca_ik import (OcaIk, OcaIkParams, box_qp, obstacle_weight,
                                       solve_wdls)
 
@@ -106,7 +106,7 @@ def _ik_with_obstacle(obstacle):
     plant, scene_graph, _ = add_plant_and_scene_graph(builder, SPEC)
     add_obstacles_to_plant(plant, [obstacle])
     plant.Finalize()
-    ik = OcaIk(SPEC, plant)
+    ik = OcaIk(SPEC, arm_collision_geometries(plant))
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     plant.SetPositions(plant.GetMyMutableContextFromRoot(context), Q)

@@ -73,7 +73,7 @@ def test_sphere_on_the_line_is_cleared():
     # it leaves the straight line only inside the influence zone
     outside = clearance - P.clearance_margin > P.influence_distance + 1e-9
     assert _off_line(path[outside & (np.arange(len(path)) < np.argmin(clearance))], a, b).max() < 1e-9
-    assert np.linalg.norm(path[-1] - b) < core.params.goal_tolerance
+    assert np.linalg.norm(path[-1] - b) < core.goal_tolerance
     assert not any(s.stalled for s in states)
     # the tangent's sense never flips while it is active
     t = np.array([s.tangents[0] for s in states])
@@ -94,7 +94,7 @@ def test_trap_plain_field_stalls_and_tangential_escapes():
     escaping = PotentialField(GOAL, [ob], PlannerParams())
     path, states = plan_path(escaping, START, 8.0)
     assert not any(s.stalled for s in states)
-    assert np.linalg.norm(path[-1] - b) < escaping.params.goal_tolerance
+    assert np.linalg.norm(path[-1] - b) < escaping.goal_tolerance
     assert ob.distance(path)[0].min() > escaping.params.clearance_margin
 
 
@@ -142,7 +142,7 @@ def test_planner_system_matches_its_core():
     planner.GetInputPort("end_effector_pose")  # port exists
     pc = planner.GetMyMutableContextFromRoot(ctx)
     # initial pose: the planner reads its input at initialization; seed the state first
-    pc.SetDiscreteState(planner.core.pack(planner.core.initial_state(START)))
+    planner.set_field_state(pc, planner.core.initial_state(START))
     sim.AdvanceTo(1.0)
     X = planner.GetOutputPort("desired_pose").Eval(pc)
     path, _ = plan_path(PotentialField(GOAL, []), START, 1.0)

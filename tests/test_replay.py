@@ -6,7 +6,8 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from emrm_drake import ArmSpec
-from emrm_drake.experiments.joint_sweep import build_sweep_diagram, joint_sweep, run_joint_sweep_demo
+from emrm_drake.experiments.joint_sweep import (build_sweep_diagram, joint_sweep,
+                                               run_joint_sweep_demo, sweep_scenario)
 from emrm_drake.runtime.files import write_text
 from emrm_drake.runtime.replay import embedded_commands, make_meshcat, record_replay
 
@@ -34,7 +35,7 @@ def test_sweep_covers_every_range_within_velocity_limits():
 def test_replay_is_self_contained_and_complete(tmp_path):
     spec = ArmSpec()
     out = tmp_path / "demo"
-    replay = run_joint_sweep_demo(spec, out)
+    replay = run_joint_sweep_demo(2, out)
     html = replay.read_text()
     assert replay == out / "replay.html"
     assert html.lstrip().lower().startswith("<!doctype html") or "<html" in html[:500].lower()
@@ -55,7 +56,7 @@ def test_replay_is_self_contained_and_complete(tmp_path):
 def test_failed_run_leaves_no_replay(tmp_path):
     spec = ArmSpec()
     meshcat = make_meshcat()
-    diagram, visualizer, *_ = build_sweep_diagram(spec, meshcat, joint_sweep(spec))
+    diagram, visualizer, *_ = build_sweep_diagram(sweep_scenario(2), meshcat, joint_sweep(spec))
     simulator = Simulator(diagram)
     simulator.Initialize()
 
@@ -92,7 +93,7 @@ def test_replay_renders_the_arm_in_chromium(tmp_path):
 
     from emrm_drake.runtime.replay import screenshot
 
-    replay = run_joint_sweep_demo(ArmSpec(), tmp_path)
+    replay = run_joint_sweep_demo(2, tmp_path)
     png = screenshot(replay, tmp_path / "shot.png")
     rgb = imread(png)[..., :3]
     # The knuckles are orange (0.9, 0.5, 0.1) and the tubes light grey: both must show.

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from emrm_drake.batch import sweep
+from emrm_drake.experiments.scenario import hyper_redundant_scenario
 from emrm_drake.cli import main
 from emrm_drake.batch.sweep import SweepError, make_grid, parse_seeds, parse_vary, run_sweep
 
@@ -212,7 +213,7 @@ def test_kill_and_rerun_resumes(client, tmp_path):
 @pytest.mark.parametrize("controller", ["belbic-smc", "smc", "smc-boundary",
                                         "computed-torque"])
 def test_planner_ik_and_controllers_work_for_more_modules(modules, controller):
-    s = sweep.hyper_redundant_scenario(modules, duration=0.5, controller=controller)
+    s = hyper_redundant_scenario(modules, duration=0.5, controller=controller)
     assert s.spec().num_dof == 3 * modules + 1
     m = sweep.case_study_metrics(s)
     start_error = math.dist((0.0, 0.0, s.spec().nominal_length), s.goal.position)
@@ -224,9 +225,9 @@ def test_planner_ik_and_controllers_work_for_more_modules(modules, controller):
 
 
 def test_scaled_effort_lifts_the_arm():
-    s = sweep.hyper_redundant_scenario(10, duration=0.1)
+    s = hyper_redundant_scenario(10, duration=0.1)
     chain = s.spec().chain()
     weight = 9.81 * sum(b.mass for b in chain.bodies[1:])
     extension = [j.effort for j in chain.joints if j.kind == "prismatic"]
     assert extension == [pytest.approx(2.0 * weight)] * 10 and 2.0 * weight > 40.0
-    assert sweep.hyper_redundant_scenario(2, duration=0.1).spec().extension_effort == 40.0
+    assert hyper_redundant_scenario(2, duration=0.1).spec().extension_effort == 40.0

@@ -3,6 +3,7 @@ in this process), its outputs (a gains snippet a scenario includes), a tiny real
 through a local Dask cluster, and one-line refusals."""
 
 import csv
+import functools
 import json
 import math
 
@@ -14,10 +15,9 @@ from emrm_drake.cli import main
 from emrm_drake.experiments.scenario import load_scenario
 
 
-def quadratic_bowl(scenario):
+def quadratic_bowl(k_ref, phi_ref, scenario):
     """Metrics with a known optimum: error is least at K = 2 K_ref(joint 0), chattering at
-    phi = 0.5 phi_ref(joint 0) (the refs are passed in the scenario's name)."""
-    k_ref, phi_ref = (float(v) for v in scenario.name.split(":")[1:])
+    phi = 0.5 phi_ref(joint 0) (the refs are bound with functools.partial)."""
     k, phi = scenario.control.switching_gain[0], scenario.control.boundary_layer[0]
     return {"rms_joint_error_rad": 1.0 + math.log10(k / (2.0 * k_ref)) ** 2,
             "chattering_tv_per_s": 2.0 + 3.0 * math.log10(phi / (0.5 * phi_ref)) ** 2,
@@ -26,12 +26,12 @@ def quadratic_bowl(scenario):
 
 def test_search_finds_a_known_optimum_and_writes_an_includable_snippet(tmp_path):
     problem = tuning.make_problem("case_study", "smc-boundary", "1-2", duration=0.5,
-                                  chattering_weight=0.5, run_fn=quadratic_bowl)
+                                  chattering_weight=0.5)
     assert set(problem.params) == {"control.switching_gain", "control.boundary_layer"}
     k_ref = problem.references["control.switching_gain"]
     phi_ref = problem.references["control.boundary_layer"]
     assert len(k_ref) == len(phi_ref) == 7 and min(k_ref) > 0 and min(phi_ref) > 0
-    problem.base_overrides["name"] = f"bowl:{k_ref[0]}:{phi_ref[0]}"
+    problem.run_fn = functools.partial(quadratic_bowl, k_ref[0], phi_ref[0])
     result = tuning.tune(problem, tmp_path, None, generations=12, popsize=5, search_seed=3)
     base, best = result["baseline"], result["best"]
     # J(baseline) = 1 + w by construction; the best is never worse (baseline is DE's x0)

@@ -45,6 +45,20 @@ def add_plant_and_scene_graph(builder: DiagramBuilder, spec,
     return plant, scene_graph, instance
 
 
+def arm_collision_geometries(plant: MultibodyPlant) -> dict:
+    """{GeometryId: body name} of the collision geometry of every body but the world's
+    (obstacles are world geometry): what a range sensor on the arm needs to tell which link
+    sees an obstacle, without holding the plant."""
+    from pydrake.multibody.tree import BodyIndex
+
+    out = {}
+    for i in range(1, plant.num_bodies()):
+        body = plant.get_body(BodyIndex(i))
+        for gid in plant.GetCollisionGeometriesForBody(body):
+            out[gid] = body.name()
+    return out
+
+
 def tip_frame(plant: MultibodyPlant):
     return plant.GetFrameByName("ee_tip")
 

@@ -53,7 +53,6 @@ from pathlib import Path
 import numpy as np
 
 from emrm_drake.runtime.files import save_figure, write_json, write_text
-from emrm_drake.arm.spec import ArmSpec
 from emrm_drake.experiments.scenario import Scenario
 
 # Aliases for the seed's symbols (chapter VI): K_m = K_r, mu, alpha, beta, lambda, phi.
@@ -328,9 +327,9 @@ def make_grid(scenario_path, vary: list[str], seeds: str, include=None) -> Grid:
 
 def case_study_metrics(scenario) -> dict:
     """The default run: the case study without replay, plots or files."""
-    from emrm_drake.experiments.case_study import run
+    from emrm_drake.experiments.case_study import run_scenario
 
-    return run(scenario, None, replay=False, progress=False, plots=False)
+    return run_scenario(scenario, None, replay=False, progress=False, plots=False)
 
 
 def _one_line(e: BaseException) -> str:
@@ -702,50 +701,6 @@ def box_plots(results_csv: str | Path, png: str | Path, *, x: str, hue: str | No
         axes[0].legend(fontsize=8)
     fig.tight_layout()
     return save_figure(fig, png)
-
-
-# ------------------------------------------------------------------ hyper-redundant arms
-
-
-def hyper_redundant_scenario(modules: int, *, base: str = "case_study", **overrides):
-    """The case study carried over to an N-module arm (7 to 31 DOF for N = 2..10).
-
-    The seed's case study exists only for N = 2, so for any N we keep its geometry
-    *relative to the straight start pose*: the goal is the start tip (0, 0, L_N) plus the
-    case study's offset (40, 50, 50) mm, with its orientation; the rock sits at 40 % of
-    the straight path, as in case_study.yaml. The disturbance is "none" (eq. 79 is written
-    for the seed's 7 joints). The extension actuators lift the whole arm above them:
-    40 N holds about 5 modules, so the prismatic effort is max(the spec's, 2 x the weight
-    of the moving bodies) (`ScaledEffortScenario`). Extra `overrides` are scenario fields.
-    """
-    from emrm_drake.experiments.scenario import load_scenario, scenario_path
-
-    spec = ArmSpec(modules=modules)
-    start = np.array([0.0, 0.0, spec.nominal_length])
-    offset = np.array([0.040, 0.050, 0.050])
-    goal = start + offset
-    rock = start + 0.4 * offset
-    fields = {"modules": modules, "disturbance": "none", "goal.position": goal.tolist(),
-              "obstacles": [{"name": "rock1", "shape": "sphere", "radius": 0.008,
-                             "position": rock.tolist()}],
-              "name": f"hyper_redundant_{modules}", **overrides}
-    s = load_scenario(scenario_path(base), **fields)
-    return ScaledEffortScenario.from_scenario(s)
-
-
-@dataclass
-class ScaledEffortScenario(Scenario):
-    """A scenario whose arm's extension effort lifts it (hyper_redundant_scenario)."""
-
-    def spec(self) -> ArmSpec:
-        arm = ArmSpec(modules=self.modules)
-        weight = 9.81 * sum(b.mass for b in arm.chain().bodies[1:])
-        return dataclasses.replace(arm, extension_effort=max(arm.extension_effort,
-                                                             2.0 * weight))
-
-    @classmethod
-    def from_scenario(cls, s: Scenario) -> "ScaledEffortScenario":
-        return cls(**{f.name: getattr(s, f.name) for f in dataclasses.fields(s)}).validate()
 
 
 def medians_markdown(results_csv: str | Path, *, x: str, hue: str | None = None) -> str:

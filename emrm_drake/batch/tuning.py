@@ -23,10 +23,10 @@ Parameters searched by default (`DEFAULT_PARAMS`): BELBIC-SMC's K_m, mu, alpha, 
 (`control.switching_gain`, `control.belbic.mu`, `.amygdala_rate`, `.orbitofrontal_rate`);
 for fairness the baselines' own gains: sign SMC's K_r, boundary-layer SMC's K_r and phi.
 K and phi are per-joint lists in a scenario (N on the extensions, N m on the revolutes;
-empty: the case study's automatic rule). They are searched as one multiplier kappa of a
-reference vector: the scenario's own list, or the automatic rule's values for the first
-seed (`case_study.switching_gains` / `boundary_layers`), so the search keeps the rule's
-proportions between joints; the best gains are written as the explicit per-joint list.
+empty: the gain design's rule). They are searched as one multiplier kappa of a reference
+vector: the scenario's own list, or the design rule's values
+(`control_design.design_controller`, the same for every seed), so the search keeps the
+rule's proportions between joints; the best gains are written as the explicit per-joint list.
 Scalar gains are searched as their value. The sliding slope stays the scenario's (the
 seed's case study fixes it at 10 for every controller). Computed torque's gains are not
 scenario fields, so it is not tunable here.
@@ -225,20 +225,17 @@ def make_problem(scenario, controller: str, seeds: str, *, params: list[str] = (
 
 def reference_vector(scenario, name: str) -> list[float]:
     """The per-joint values a multiplier of `name` scales: the scenario's list (broadcast
-    to every joint), or the case study's automatic rule for this scenario and seed."""
+    to every joint), or the gain design's rule (control_design: the same for every seed)."""
     n = scenario.spec().num_dof
     leaf = name.split(".")[-1]
     given = getattr(scenario.control, leaf)
     if given:
         return [float(v) for v in np.broadcast_to(np.asarray(given, float), (n,))]
-    from emrm_drake.experiments import case_study
-    from emrm_drake.arm.plant import uncertain_arm
+    from emrm_drake.arm.plant import make_plant
+    from emrm_drake.experiments.control_design import design_controller
 
-    plant = uncertain_arm(scenario.spec(), scenario.uncertainty, scenario.seed).nominal_plant()
-    gains = case_study.switching_gains(scenario, plant)
-    if leaf == "switching_gain":
-        return [float(v) for v in gains]
-    return [float(v) for v in case_study.boundary_layers(scenario, plant, gains)]
+    design = design_controller(scenario, make_plant(scenario.spec()))
+    return [float(v) for v in getattr(design, leaf)]
 
 
 def _nested(flat: dict) -> dict:

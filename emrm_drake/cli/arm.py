@@ -78,8 +78,7 @@ def _joint_sweep(args) -> int:
     from emrm_drake.experiments.joint_sweep import run_joint_sweep_demo
 
     check_out_dir(args.out)
-    replay = run_joint_sweep_demo(spec_from_args("emrm", args.modules), args.out,
-                                  progress=sys.stderr.isatty())
+    replay = run_joint_sweep_demo(args.modules or 2, args.out, progress=sys.stderr.isatty())
     print(f"replay: {replay}")
     return 0
 
@@ -90,12 +89,12 @@ DEMO_CONTROLLER = "belbic-smc"
 
 
 def _demo(args) -> int:
-    from emrm_drake.experiments.case_study import run
+    from emrm_drake.experiments.case_study import run_scenario
     from emrm_drake.experiments.scenario import load_scenario, scenario_path
 
     check_out_dir(args.out)
     scenario = load_scenario(scenario_path("case_study"), controller=DEMO_CONTROLLER)
-    m = run(scenario, args.out, replay=True, progress=sys.stderr.isatty())
+    m = run_scenario(scenario, args.out, replay=True, progress=sys.stderr.isatty())
     verdict = (f"entered the {scenario.goal_tolerance * 1e3:g} mm goal surface at "
                f"{m['time_to_goal_s']:.2f} s" if m["reached_goal"] else "did NOT reach the goal")
     print(f"case study, {DEMO_CONTROLLER}, seed {scenario.seed}: {verdict}; final error "

@@ -39,12 +39,12 @@ def _out_dir(args, scenario) -> Path:
 
 
 def _simulate(args) -> int:
-    from emrm_drake.experiments.case_study import run
+    from emrm_drake.experiments.case_study import run_scenario
 
     scenario = _load(args, controller=args.controller, duration=args.duration, seed=args.seed)
     out = _out_dir(args, scenario)
     try:
-        metrics = run(scenario, out, replay=not args.no_replay, progress=sys.stderr.isatty())
+        metrics = run_scenario(scenario, out, replay=not args.no_replay, progress=sys.stderr.isatty())
     except ScenarioError as e:
         raise UsageError(f"{args.scenario}: {e}") from None
     print(f"{scenario.name} with {scenario.controller}, seed {scenario.seed}: "
@@ -75,7 +75,7 @@ def summary_table(rows: list[dict]) -> str:
 
 
 def _compare(args) -> int:
-    from emrm_drake.experiments.case_study import run
+    from emrm_drake.experiments.case_study import run_scenario
     from emrm_drake.runtime.files import write_json, write_text
 
     base = _load(args, duration=args.duration, seed=args.seed)
@@ -85,7 +85,7 @@ def _compare(args) -> int:
         scenario = _load(args, controller=controller, duration=args.duration, seed=args.seed)
         print(f"running {controller} ...", file=sys.stderr)
         try:
-            m = run(scenario, out / controller, replay=not args.no_replay,
+            m = run_scenario(scenario, out / controller, replay=not args.no_replay,
                     progress=sys.stderr.isatty())
         except ScenarioError as e:
             raise UsageError(f"{args.scenario}: {e}") from None

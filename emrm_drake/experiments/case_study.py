@@ -1,45 +1,42 @@
-"""The seed's case study as one Drake diagram (DESIGN.md "The diagram"), and its runs.
+"""A scenario's closed loop as one Drake diagram, and its runs (the seed's case study).
 
-    PotentialFieldPlanner --(desired pose, twist)--> OcaIk --(q_d, v_d, a_d)--> controller
-        ^ measured ee pose                            ^ state, SceneGraph query    ^ state
-    plant (true, perturbed) <--(tau)-- controller;  plant <--(-tau_d)-- DisturbanceSource
-    SceneGraph --> MeshcatVisualizer (recorded) --> replay.html;  loggers --> log.npz
+    station (plant, SceneGraph, obstacles, disturbance, pose sensor, visualizer)
+        --end_effector_pose--> PotentialFieldPlanner --desired pose, twist--> OcaIk
+        --state, query_object--> OcaIk --desired_state, desired_acceleration--> controller
+        --state--> controller --generalized_force--> station.actuation
+    loggers --> log.npz;  the visualizer (recorded) --> replay.html
 
-The simulated plant is built from `uncertain_arm(...).true_spec`; the IK and the
-controller own plants of the nominal spec. The planner and the IK's calibration see the
-measured end-effector pose (EndEffectorPoseSensor on the true plant's body poses).
+With `joint_sine` (the single-link benchmark) a joint-space sinusoid from Drake's `Sine`
+replaces the planner and the IK. The station's plant is the true (perturbed) arm; the IK
+and the controller own plants of the nominal spec only.
 """
 
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import Rgba, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import VectorLogSink
+from pydrake.systems.primitives import Adder, ConstantVectorSource, Multiplexer, Sine, VectorLogSink
 
-from emrm_drake.runtime.files import save_npz, write_json
+from emrm_drake.experiments.control_design import (ControllerDesign, design_controller,
+                                                   make_controller)
+from emrm_drake.experiments.metrics import tracking_metrics
+from emrm_drake.experiments.scenario import Scenario, ScenarioError
+from emrm_drake.experiments.station import Station, make_station
 from emrm_drake.mechanics.kinematics import forward_kinematics
 from emrm_drake.mechanics.lie import so3_log
-from emrm_drake.experiments.metrics import tracking_metrics
-from emrm_drake.systems.obstacles import add_obstacles_to_plant
-from emrm_drake.arm.plant import add_plant_and_scene_graph, uncertain_arm
-from emrm_drake.experiments.scenario import CONTROLLERS, Scenario, ScenarioError
-from emrm_drake.runtime.simulation import advance
-from emrm_drake.systems.controllers import (BelbicSmcController, BoundaryLayerSmc,
-                                            SlidingModeController, computed_torque_gains,
-                                            make_computed_torque_controller)
-from emrm_drake.systems.disturbances import DisturbanceSource, disturbance_profile_values
+from emrm_drake.runtime.files import save_npz, write_json
+from emrm_drake.runtime.simulation import advance, make_simulator
 from emrm_drake.systems.oca_ik import OcaIk
 from emrm_drake.systems.planner import PotentialFieldPlanner
-from emrm_drake.systems.sensors import EndEffectorPoseSensor, clearance_trace
+from emrm_drake.systems.sensors import clearance_trace
 
-LOG_PERIOD = 1e-3  # s: every plant step, so chattering metrics see the control rate
 DIAGNOSTIC_LOG_PERIOD = 0.01  # s: the planner's and the IK's own outputs
 CLEARANCE_RANGE = 0.05  # m: true clearances beyond this are reported as this
 
@@ -49,129 +46,125 @@ def goal_pose(scenario: Scenario) -> RigidTransform:
                           np.asarray(scenario.goal.position, float))
 
 
-def switching_gains(scenario: Scenario, nominal_plant) -> np.ndarray:
-    """K_r = K_m per joint: the scenario's, or 1.5 x the disturbance's peak over the run
-    plus 5 % of the effort limit (the lumped model uncertainty the seed's eq. 58 bounds)."""
-    n = nominal_plant.num_velocities()
-    given = scenario.control.switching_gain
-    if given:
-        return np.broadcast_to(np.asarray(given, float), (n,)).copy()
-    h = scenario.control.period
-    t = np.arange(int(round(scenario.duration / h)) + 1) * h
-    td = disturbance_profile_values(scenario.disturbance, t, n, scenario.seed,
-                                    scenario.disturbance_hold)
-    effort = scenario.spec().chain().effort_limits
-    return 1.5 * np.abs(td).max(axis=0) + 0.05 * effort
-
-
-def boundary_layers(scenario: Scenario, nominal_plant, gains) -> np.ndarray:
-    """phi per joint: the scenario's, or 2 h K / M0_jj at the start (the width one sign
-    switch moves s by in one control tick)."""
-    n = nominal_plant.num_velocities()
-    given = scenario.control.boundary_layer
-    if given:
-        return np.broadcast_to(np.asarray(given, float), (n,)).copy()
-    ctx = nominal_plant.CreateDefaultContext()
-    nominal_plant.SetPositions(ctx, scenario.q0())
-    return 2.0 * scenario.control.period * gains / np.diag(nominal_plant.CalcMassMatrix(ctx))
-
-
-def make_controller(name: str, nominal_plant, scenario: Scenario):
-    """The four controllers of issue 4, with the scenario's gains (K_r = K_m)."""
-    c = scenario.control
-    if name in ("smc", "smc-boundary", "belbic-smc"):
-        gains = switching_gains(scenario, nominal_plant)
-    if name == "smc":
-        return SlidingModeController(nominal_plant, scenario.sliding_slope, gains, c.period)
-    if name == "smc-boundary":
-        return BoundaryLayerSmc(nominal_plant, scenario.sliding_slope, gains,
-                                boundary_layers(scenario, nominal_plant, gains), c.period)
-    if name == "belbic-smc":  # its layer starts as smc-boundary's and learning narrows it
-        return BelbicSmcController(nominal_plant, scenario.sliding_slope, gains, c.belbic,
-                                   c.period, boundary_layers(scenario, nominal_plant, gains))
-    if name == "computed-torque":
-        return make_computed_torque_controller(nominal_plant, *computed_torque_gains(c.period),
-                                               c.period)
-    raise ScenarioError(f"controller must be one of {', '.join(CONTROLLERS)} (got {name!r})")
-
-
 @dataclass
 class CaseStudy:
+    """The built closed loop; `station` holds the plant, SceneGraph and arm pair."""
+
     scenario: Scenario
     diagram: object
-    plant: object
-    scene_graph: object
-    planner: PotentialFieldPlanner
-    ik: OcaIk
+    station: Station
     controller: object
-    obstacle_ids: list
+    design: ControllerDesign
     logs: dict
-    arm: object
+    planner: PotentialFieldPlanner | None = None
+    ik: OcaIk | None = None
     meshcat: object = None
-    visualizer: object = None
+    reference: dict = field(default_factory=dict)  # joint_sine: center, amplitude
+
+    @property
+    def plant(self):
+        return self.station.plant
+
+    @property
+    def scene_graph(self):
+        return self.station.scene_graph
+
+    @property
+    def arm(self):
+        return self.station.arm
+
+    @property
+    def obstacle_ids(self):
+        return self.station.obstacle_ids
+
+    @property
+    def visualizer(self):
+        return self.station.visualizer
+
+
+def _add_joint_sine(builder, scenario: Scenario, n: int):
+    """q_d = c - A cos(w t) from Drake's Sine (its outputs: the value and two
+    derivatives); returns the (desired_state, desired_acceleration) ports and c, A."""
+    center, amplitude = scenario.joint_sine.center_and_amplitude(scenario.spec())
+    w = 2.0 * math.pi / scenario.joint_sine.period
+    sine = builder.AddNamedSystem("reference_sine", Sine(
+        -amplitude, np.full(n, w), np.full(n, math.pi / 2), True))  # -A cos(w t)
+    offset = builder.AddNamedSystem("reference_center", ConstantVectorSource(center))
+    q_d = builder.AddNamedSystem("reference_position", Adder(2, n))
+    builder.Connect(sine.get_output_port(0), q_d.get_input_port(0))
+    builder.Connect(offset.get_output_port(), q_d.get_input_port(1))
+    x_d = builder.AddNamedSystem("desired_state", Multiplexer([n, n]))
+    builder.Connect(q_d.get_output_port(), x_d.get_input_port(0))
+    builder.Connect(sine.get_output_port(1), x_d.get_input_port(1))
+    return x_d.get_output_port(), sine.get_output_port(2), {"center": center,
+                                                              "amplitude": amplitude}
 
 
 def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
-    """Wire the whole case-study diagram for `scenario` (validated)."""
-    arm = uncertain_arm(scenario.spec(), scenario.uncertainty, scenario.seed)
+    """Wire the closed loop of `scenario` (validated) around its station."""
     builder = DiagramBuilder()
-    plant, scene_graph, _ = add_plant_and_scene_graph(builder, arm.true_spec, scenario.time_step)
-    obstacle_ids = add_obstacles_to_plant(plant, scenario.obstacles)
-    plant.Finalize()
-    plant.SetDefaultPositions(scenario.q0())
-    n = plant.num_positions()
-
-    sensor = builder.AddNamedSystem("end_effector_pose_sensor", EndEffectorPoseSensor(plant))
-    builder.Connect(plant.get_body_poses_output_port(), sensor.get_input_port())
-    tool_length = float(np.linalg.norm(arm.nominal_spec.chain().tip_offset))
-    planner = builder.AddNamedSystem("planner", PotentialFieldPlanner(
-        goal_pose(scenario), scenario.obstacles, scenario.planner, tool_length))
-    builder.Connect(sensor.get_output_port(), planner.GetInputPort("end_effector_pose"))
-    ik = builder.AddNamedSystem("oca_ik", OcaIk(arm.nominal_spec, plant, scenario.ik))
-    builder.Connect(planner.GetOutputPort("desired_pose"), ik.GetInputPort("desired_pose"))
-    builder.Connect(planner.GetOutputPort("desired_spatial_velocity"),
-                    ik.GetInputPort("desired_spatial_velocity"))
-    builder.Connect(sensor.get_output_port(), ik.GetInputPort("end_effector_pose"))
-    builder.Connect(plant.get_state_output_port(), ik.GetInputPort("estimated_state"))
-    builder.Connect(scene_graph.get_query_output_port(), ik.GetInputPort("geometry_query"))
-
-    controller = builder.AddNamedSystem(
-        "controller", make_controller(scenario.controller, arm.nominal_plant(), scenario))
-    builder.Connect(ik.GetOutputPort("desired_state"), controller.GetInputPort("desired_state"))
-    builder.Connect(ik.GetOutputPort("desired_acceleration"),
-                    controller.GetInputPort("desired_acceleration"))
-    builder.Connect(plant.get_state_output_port(), controller.GetInputPort("estimated_state"))
+    station = make_station(scenario, meshcat)
+    builder.AddSystem(station.diagram)
+    arm = station.arm
+    n = station.plant.num_positions()
+    nominal = arm.nominal_plant()
+    design = design_controller(scenario, nominal)
+    controller = builder.AddNamedSystem("controller",
+                                        make_controller(scenario, nominal, design))
+    state = station.diagram.GetOutputPort("state")
+    pose = station.diagram.GetOutputPort("end_effector_pose")
+    planner = ik = None
+    reference = {}
+    if scenario.joint_sine is not None:
+        desired_state, desired_acceleration, reference = _add_joint_sine(builder, scenario, n)
+    else:
+        tool_length = float(np.linalg.norm(arm.nominal_spec.chain().tip_offset))
+        planner = builder.AddNamedSystem("planner", PotentialFieldPlanner(
+            goal_pose(scenario), scenario.obstacles, scenario.planner, tool_length,
+            scenario.goal_tolerance))
+        builder.Connect(pose, planner.GetInputPort("end_effector_pose"))
+        ik = builder.AddNamedSystem("oca_ik", OcaIk(arm.nominal_spec, station.arm_geometries,
+                                                     scenario.ik, scenario.sensor_range))
+        builder.Connect(planner.GetOutputPort("desired_pose"), ik.GetInputPort("desired_pose"))
+        builder.Connect(planner.GetOutputPort("desired_spatial_velocity"),
+                        ik.GetInputPort("desired_spatial_velocity"))
+        builder.Connect(pose, ik.GetInputPort("end_effector_pose"))
+        builder.Connect(state, ik.GetInputPort("estimated_state"))
+        builder.Connect(station.diagram.GetOutputPort("query_object"),
+                        ik.GetInputPort("geometry_query"))
+        desired_state = ik.GetOutputPort("desired_state")
+        desired_acceleration = ik.GetOutputPort("desired_acceleration")
+    builder.Connect(desired_state, controller.GetInputPort("desired_state"))
+    builder.Connect(desired_acceleration, controller.GetInputPort("desired_acceleration"))
+    builder.Connect(state, controller.GetInputPort("estimated_state"))
     builder.Connect(controller.GetOutputPort("generalized_force"),
-                    plant.get_actuation_input_port())
-    disturbance = builder.AddNamedSystem("disturbance", DisturbanceSource(
-        scenario.disturbance, n, seed=scenario.seed, hold_period=scenario.disturbance_hold))
-    builder.Connect(disturbance.get_output_port(), plant.get_applied_generalized_force_input_port())
+                    station.diagram.GetInputPort("actuation"))
 
+    h = scenario.control.period  # every control tick, so chattering metrics see the rate
+    ports = [("state", state, h), ("desired_state", desired_state, h),
+             ("tau", controller.GetOutputPort("generalized_force"), h),
+             ("disturbance", station.diagram.GetOutputPort("disturbance"), h)]
+    if planner is not None:
+        ports += [("reference_position", planner.GetOutputPort("desired_position"),
+                   DIAGNOSTIC_LOG_PERIOD),
+                  ("planner_status", planner.GetOutputPort("status"), DIAGNOSTIC_LOG_PERIOD),
+                  ("sensed_clearance", ik.GetOutputPort("clearance"), DIAGNOSTIC_LOG_PERIOD),
+                  ("active_tasks", ik.GetOutputPort("active_tasks"), DIAGNOSTIC_LOG_PERIOD)]
+    else:  # the benchmark's verdict reads the robust term and the emotional learning
+        ports += [(name, controller.GetOutputPort(name), h)
+                  for name in ("robust_force", "belbic_state") if controller.HasOutputPort(name)]
     logs = {}
-    for name, port, period in (
-            ("state", plant.get_state_output_port(), LOG_PERIOD),
-            ("desired_state", ik.GetOutputPort("desired_state"), LOG_PERIOD),
-            ("tau", controller.GetOutputPort("generalized_force"), LOG_PERIOD),
-            ("disturbance", disturbance.get_output_port(), LOG_PERIOD),
-            ("reference_position", planner.GetOutputPort("desired_position"),
-             DIAGNOSTIC_LOG_PERIOD),
-            ("planner_status", planner.GetOutputPort("status"), DIAGNOSTIC_LOG_PERIOD),
-            ("sensed_clearance", ik.GetOutputPort("clearance"), DIAGNOSTIC_LOG_PERIOD),
-            ("active_tasks", ik.GetOutputPort("active_tasks"), DIAGNOSTIC_LOG_PERIOD)):
+    for name, port, period in ports:
         sink = builder.AddNamedSystem(f"log_{name}", VectorLogSink(port.size(), period))
         builder.Connect(port, sink.get_input_port())
         logs[name] = sink
 
-    visualizer = None
-    if meshcat is not None:
-        from emrm_drake.runtime.replay import add_visualizer
-
-        visualizer = add_visualizer(builder, scene_graph, meshcat)
+    if meshcat is not None and scenario.joint_sine is None:
         _draw_goal(meshcat, scenario)
     diagram = builder.Build()
     diagram.set_name(f"case_study_{scenario.name}")
-    return CaseStudy(scenario, diagram, plant, scene_graph, planner, ik, controller, obstacle_ids,
-                     logs, arm, meshcat, visualizer)
+    return CaseStudy(scenario, diagram, station, controller, design, logs, planner, ik,
+                     meshcat, reference)
 
 
 def _draw_goal(meshcat, scenario: Scenario) -> None:
@@ -205,35 +198,23 @@ def check_geometry(case: CaseStudy) -> None:
     """Refuse a scenario the arm cannot start: a goal out of reach, an obstacle overlapping
     the arm at the start (ScenarioError naming the field)."""
     s = case.scenario
-    spec = case.arm.nominal_spec
-    reach = spec.max_length
-    distance = float(np.linalg.norm(s.goal.position))
-    if distance > reach:
-        raise ScenarioError(f"goal.position is outside the arm's reach: {distance * 1e3:.1f} mm "
-                            f"from the base, the arm reaches at most {reach * 1e3:.1f} mm")
+    if s.joint_sine is None:
+        reach = case.arm.nominal_spec.max_length
+        distance = float(np.linalg.norm(s.goal.position))
+        if distance > reach:
+            raise ScenarioError(f"goal.position is outside the arm's reach: {distance * 1e3:.1f} "
+                                f"mm from the base, the arm reaches at most {reach * 1e3:.1f} mm")
+    if not s.obstacles:
+        return
     context = case.diagram.CreateDefaultContext()
     query = case.scene_graph.get_query_output_port().Eval(
         case.scene_graph.GetMyContextFromRoot(context))
-    inspector = query.inspector()
+    names = {gid: ob.name for gid, ob in zip(case.obstacle_ids, s.obstacles)}
     for pair in query.ComputeSignedDistancePairwiseClosestPoints(0.0):
-        names = [inspector.GetName(g) for g in (pair.id_A, pair.id_B)]
-        obstacle = [nm for nm in names if nm.startswith("obstacle_")]
-        if len(obstacle) == 1 and pair.distance <= 0.0:
-            name = obstacle[0].split("::")[-1][len("obstacle_"):]
-            raise ScenarioError(f"obstacles.{name} overlaps the arm at the start "
+        hit = [names[g] for g in (pair.id_A, pair.id_B) if g in names]
+        if len(hit) == 1 and pair.distance <= 0.0:
+            raise ScenarioError(f"obstacles.{hit[0]} overlaps the arm at the start "
                                 f"(penetration {-pair.distance * 1e3:.1f} mm)")
-
-
-def make_simulator(case: CaseStudy) -> Simulator:
-    """A Simulator for the case-study diagram. Everything in it is discrete except, with
-    the computed-torque baseline, the integrator state inside Drake's
-    InverseDynamicsController (unused there: its ki is 0 and ours is ClampedIntegral); the
-    default error-controlled integrator would take sub-steps between the 1 ms events for
-    it, so it is integrated by explicit Euler at the plant step instead."""
-    simulator = Simulator(case.diagram)
-    if case.diagram.num_continuous_states():
-        ResetIntegratorFromFlags(simulator, "explicit_euler", case.scenario.time_step)
-    return simulator
 
 
 def _log(case: CaseStudy, context, name):
@@ -241,31 +222,39 @@ def _log(case: CaseStudy, context, name):
     return log.sample_times(), log.data().T
 
 
-def run(scenario: Scenario, out_dir: str | Path | None = None, *, replay: bool = True,
-        progress: bool = False, plots: bool = True) -> dict:
+def simulate(case: CaseStudy, *, progress: bool = False) -> tuple[dict, dict]:
+    """Run a built closed loop for its scenario's duration (recording the replay when it
+    has a Meshcat); returns (metrics, arrays) of `evaluate`."""
+    from emrm_drake.runtime.replay import record_replay
+
+    check_geometry(case)
+    simulator = make_simulator(case.diagram, case.scenario.time_step)
+    simulator.Initialize()
+    wall = time.perf_counter()
+    if case.visualizer is not None:
+        record_replay(simulator, case.visualizer, case.meshcat, case.scenario.duration, None,
+                      progress=progress)
+    else:
+        advance(simulator, case.scenario.duration, progress=progress)
+    wall = time.perf_counter() - wall
+    return evaluate(case, simulator.get_context(), wall)
+
+
+def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *, replay: bool = True,
+                 progress: bool = False, plots: bool = True) -> dict:
     """Simulate `scenario`; with `out_dir`, write metrics.json, log.npz, the PNGs and
     (with `replay`) replay.html. Returns the metrics. Nothing is written when the
     scenario is refused."""
-    from emrm_drake.runtime.replay import draw_path, make_meshcat, record_replay, write_replay
+    from emrm_drake.runtime.replay import draw_path, make_meshcat, write_replay
 
     meshcat = make_meshcat() if (replay and out_dir is not None) else None
     case = build_case_study(scenario, meshcat)
-    check_geometry(case)
-    simulator = make_simulator(case)
-    simulator.Initialize()
-    wall = time.perf_counter()
-    if meshcat is not None:
-        record_replay(simulator, case.visualizer, meshcat, scenario.duration, None,
-                      progress=progress)
-    else:
-        advance(simulator, scenario.duration, progress=progress)
-    wall = time.perf_counter() - wall
-    context = simulator.get_context()
-    metrics, arrays = evaluate(case, context, wall)
+    metrics, arrays = simulate(case, progress=progress)
     if out_dir is not None:
         out_dir = Path(out_dir)
         if meshcat is not None:  # the paths are known only now
-            draw_path(meshcat, "reference", arrays["reference_position"])
+            if "reference_position" in arrays:
+                draw_path(meshcat, "reference", arrays["reference_position"])
             draw_path(meshcat, "end_effector", arrays["ee_position"], Rgba(0.9, 0.2, 0.1, 1.0))
             write_replay(meshcat, out_dir / "replay.html")
         save_npz(out_dir / "log.npz", **arrays)
@@ -284,8 +273,32 @@ def evaluate(case: CaseStudy, context, wall_time: float):
     t, x = _log(case, context, "state")
     _, xd = _log(case, context, "desired_state")
     _, tau = _log(case, context, "tau")
+    _, dist = _log(case, context, "disturbance")
     q, q_d = x[:, :n], xd[:, :n]
     X_ee = forward_kinematics(case.arm.true_spec, q)  # the true arm's measured tip
+    metrics = {"scenario": s.name, "controller": s.controller, "seed": s.seed,
+               "uncertainty": s.uncertainty, "disturbance": s.disturbance}
+    arrays = {"t": t, "q": q, "v": x[:, n:], "q_d": q_d, "v_d": xd[:, n:], "tau": tau,
+              "disturbance": dist, "ee_pose": X_ee, "ee_position": X_ee[:, :3, 3]}
+    if s.joint_sine is None:
+        _goal_metrics(case, context, metrics, arrays)
+        reference_frequency = 1.0 / s.duration
+    else:
+        reference_frequency = 1.0 / s.joint_sine.period
+        _benchmark_metrics(case, context, metrics, arrays)
+    metrics.update({
+        "sim_time_s": float(t[-1]),
+        "wall_time_s": float(wall_time),
+        "real_time_factor": float(t[-1] / wall_time) if wall_time > 0 else None,
+        "true_arm_max_length_m": case.arm.true_spec.max_length,
+    })
+    metrics.update(tracking_metrics(t, q, q_d, tau, reference_frequency_hz=reference_frequency))
+    return metrics, arrays
+
+
+def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None:
+    s = case.scenario
+    t, q, X_ee = arrays["t"], arrays["q"], arrays["ee_pose"]
     goal = goal_pose(s)
     Rg, pg = goal.rotation().matrix(), goal.translation()
     pos_err = np.linalg.norm(X_ee[:, :3, 3] - pg, axis=1)
@@ -297,14 +310,8 @@ def evaluate(case: CaseStudy, context, wall_time: float):
     _, status = _log(case, context, "planner_status")
     _, sensed = _log(case, context, "sensed_clearance")
     _, active = _log(case, context, "active_tasks")
-    _, dist = _log(case, context, "disturbance")
     inside = np.flatnonzero(pos_err <= s.goal_tolerance)
-    metrics = {
-        "scenario": s.name,
-        "controller": s.controller,
-        "seed": s.seed,
-        "uncertainty": s.uncertainty,
-        "disturbance": s.disturbance,
+    metrics.update({
         # the seed's "reaches the surface area (4 mm ...) of a goal": entering it; how well
         # it then stays is the next two numbers
         "reached_goal": bool(len(inside)),
@@ -319,16 +326,25 @@ def evaluate(case: CaseStudy, context, wall_time: float):
         "max_active_obstacle_tasks": int(active.max()),
         "planner_stalled": bool(status[:, 0].max() > 0.5),
         "max_reference_tracking_error_m": float(np.linalg.norm(X_ee[:, :3, 3] - ref, axis=1).max()),
-        "sim_time_s": float(t[-1]),
-        "wall_time_s": float(wall_time),
-        "real_time_factor": float(t[-1] / wall_time) if wall_time > 0 else None,
-        "true_arm_max_length_m": case.arm.true_spec.max_length,
         "goal_reach_shortfall_m": goal_reach_shortfall(case.arm.true_spec, goal),
-    }
-    metrics.update(tracking_metrics(t, q, q_d, tau, reference_frequency_hz=1.0 / s.duration))
-    arrays = {"t": t, "q": q, "v": x[:, n:], "q_d": q_d, "v_d": xd[:, n:], "tau": tau,
-              "disturbance": dist, "ee_pose": X_ee, "ee_position": X_ee[:, :3, 3],
-              "reference_position": ref, "position_error": pos_err, "angle_error": ang_err,
-              "clearance": clearance, "t_diagnostic": t_diag, "sensed_clearance": sensed,
-              "active_tasks": active[:, 0], "planner_status": status}
-    return metrics, arrays
+    })
+    arrays.update({"reference_position": ref, "position_error": pos_err, "angle_error": ang_err,
+                   "clearance": clearance, "t_diagnostic": t_diag, "sensed_clearance": sensed,
+                   "active_tasks": active[:, 0], "planner_status": status})
+
+
+def _benchmark_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None:
+    """How much of its switching gain the robust term uses, and where BELBIC's learning
+    ends (the single-link benchmark's verdict reads these)."""
+    n = arrays["q"].shape[1]
+    if "robust_force" in case.logs:
+        _, robust = _log(case, context, "robust_force")
+        arrays["robust"] = robust
+        metrics["robust_max_over_gain_per_joint"] = (
+            np.abs(robust).max(axis=0) / case.design.switching_gain).tolist()
+    if "belbic_state" in case.logs:
+        _, b = _log(case, context, "belbic_state")
+        arrays["belbic_state"] = b
+        metrics["belbic_final_amygdala_weight"] = b[-1, :n].tolist()
+        metrics["belbic_final_orbitofrontal_weight"] = b[-1, n:2 * n].tolist()
+        metrics["belbic_final_integral"] = b[-1, 2 * n:3 * n].tolist()

@@ -1,4 +1,4 @@
-"""The joint-sweep demo: the arm's diagram driven through every joint's range, recorded.
+"""The joint-sweep demo: the arm's station driven through every joint's range, recorded.
 
 Every joint moves at once, 0 -> upper -> lower -> 0 (98 % of each range, so the
 controller never pushes into the plant's joint-limit constraints), on cubic Hermite
@@ -6,8 +6,8 @@ segments with zero velocity at the knots. Each segment lasts long enough that no
 exceeds its velocity limit (a cubic's peak speed is 1.5x its mean), which makes the axial
 rotations (+-176 deg at pi/4 rad/s) set the pace: about 24 s of simulated time.
 
-Drake's InverseDynamicsController (computed torque, on a separate nominal plant) tracks
-the sweep on the discrete simulated plant; tracking errors go to `demo.json`.
+The scenario is the nominal arm (no uncertainty, no disturbance, no obstacles) tracked by
+the computed-torque baseline of `control_design`; tracking errors go to `demo.json`.
 """
 
 from __future__ import annotations
@@ -16,17 +16,18 @@ import time
 from pathlib import Path
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Demultiplexer, TrajectorySource, VectorLogSink
 from pydrake.trajectories import PiecewisePolynomial
 
-from emrm_drake.runtime.files import write_json
+from emrm_drake.arm.spec import as_chain
+from emrm_drake.experiments.control_design import make_controller
+from emrm_drake.experiments.scenario import Scenario
+from emrm_drake.experiments.station import make_station
 from emrm_drake.mechanics.kinematics import forward_kinematics
-from emrm_drake.arm.spec import ArmSpec, as_chain
-from emrm_drake.arm.plant import add_plant_and_scene_graph, make_plant
-from emrm_drake.runtime.replay import add_visualizer, draw_path, make_meshcat, record_replay
+from emrm_drake.runtime.files import write_json
+from emrm_drake.runtime.replay import draw_path, make_meshcat, record_replay
+from emrm_drake.runtime.simulation import make_simulator
 
 SWEEP_FRACTION = 0.98
 HOLD = 0.5  # s at rest before and after the sweep
@@ -46,47 +47,53 @@ def joint_sweep(spec, fraction: float = SWEEP_FRACTION) -> PiecewisePolynomial:
     return PiecewisePolynomial.CubicHermite(times, samples, np.zeros_like(samples))
 
 
-def build_sweep_diagram(spec, meshcat, trajectory: PiecewisePolynomial,
-                        kp: float = 100.0, kd: float = 20.0):
-    """Plant + SceneGraph + computed-torque tracking of `trajectory` + Meshcat."""
+def sweep_scenario(modules: int = 2, duration: float = 1.0) -> Scenario:
+    """The nominal `modules`-module arm, alone, under the computed-torque baseline."""
+    return Scenario(name="joint_sweep", modules=modules, uncertainty=0.0, disturbance="none",
+                    controller="computed-torque", duration=duration).validate()
+
+
+def build_sweep_diagram(scenario: Scenario, meshcat, trajectory: PiecewisePolynomial):
+    """The station tracking `trajectory` ([q; v] and qdd from a TrajectorySource)."""
     builder = DiagramBuilder()
-    plant, scene_graph, _ = add_plant_and_scene_graph(builder, spec)
-    plant.Finalize()
-    n = plant.num_positions()
-    nominal = make_plant(spec)
-    controller = builder.AddSystem(InverseDynamicsController(
-        nominal, kp=np.full(n, kp), ki=np.zeros(n), kd=np.full(n, kd),
-        has_reference_acceleration=True))
-    controller.set_name("computed_torque")
-    source = builder.AddSystem(TrajectorySource(trajectory, output_derivative_order=2))
-    source.set_name("joint_sweep")
-    demux = builder.AddSystem(Demultiplexer([2 * n, n]))
+    station = make_station(scenario, meshcat)
+    builder.AddSystem(station.diagram)
+    n = station.plant.num_positions()
+    controller = builder.AddNamedSystem("controller", make_controller(
+        scenario, station.arm.nominal_plant()))
+    source = builder.AddNamedSystem("joint_sweep", TrajectorySource(
+        trajectory, output_derivative_order=2))
+    demux = builder.AddNamedSystem("split", Demultiplexer([2 * n, n]))
     builder.Connect(source.get_output_port(), demux.get_input_port())
-    builder.Connect(demux.get_output_port(0), controller.get_input_port_desired_state())
-    builder.Connect(demux.get_output_port(1), controller.get_input_port_desired_acceleration())
-    builder.Connect(plant.get_state_output_port(), controller.get_input_port_estimated_state())
-    builder.Connect(controller.get_output_port_control(), plant.get_actuation_input_port())
-    visualizer = add_visualizer(builder, scene_graph, meshcat)
-    state_log = builder.AddSystem(VectorLogSink(2 * n, publish_period=0.01))
-    state_log.set_name("state_log")
-    builder.Connect(plant.get_state_output_port(), state_log.get_input_port())
-    desired_log = builder.AddSystem(VectorLogSink(2 * n, publish_period=0.01))
-    desired_log.set_name("desired_log")
+    builder.Connect(demux.get_output_port(0), controller.GetInputPort("desired_state"))
+    builder.Connect(demux.get_output_port(1), controller.GetInputPort("desired_acceleration"))
+    builder.Connect(station.diagram.GetOutputPort("state"),
+                    controller.GetInputPort("estimated_state"))
+    builder.Connect(controller.GetOutputPort("generalized_force"),
+                    station.diagram.GetInputPort("actuation"))
+    state_log = builder.AddNamedSystem("state_log", VectorLogSink(2 * n, publish_period=0.01))
+    builder.Connect(station.diagram.GetOutputPort("state"), state_log.get_input_port())
+    desired_log = builder.AddNamedSystem("desired_log", VectorLogSink(2 * n, publish_period=0.01))
     builder.Connect(demux.get_output_port(0), desired_log.get_input_port())
     diagram = builder.Build()
-    return diagram, visualizer, state_log, desired_log
+    return diagram, station.visualizer, state_log, desired_log
 
 
-def run_joint_sweep_demo(spec: ArmSpec, out_dir: str | Path, progress: bool = False) -> Path:
-    """Run the sweep, write `replay.html` and `demo.json` into `out_dir`; returns the replay."""
+def run_joint_sweep_demo(modules: int, out_dir: str | Path, progress: bool = False) -> Path:
+    """Run the sweep of the `modules`-module arm, write `replay.html` and `demo.json` into
+    `out_dir`; returns the replay."""
     out_dir = Path(out_dir)
+    probe = sweep_scenario(modules)
+    spec = probe.spec()
     trajectory = joint_sweep(spec)
+    scenario = sweep_scenario(modules, trajectory.end_time())
     meshcat = make_meshcat()
-    diagram, visualizer, state_log, desired_log = build_sweep_diagram(spec, meshcat, trajectory)
+    diagram, visualizer, state_log, desired_log = build_sweep_diagram(scenario, meshcat,
+                                                                      trajectory)
     ts = np.linspace(trajectory.start_time(), trajectory.end_time(), 400)
     tip_path = forward_kinematics(spec, np.array([trajectory.value(t).ravel() for t in ts]))
     draw_path(meshcat, "ee_tip_planned", tip_path[:, :3, 3])
-    simulator = Simulator(diagram)
+    simulator = make_simulator(diagram, scenario.time_step)
     simulator.Initialize()
     wall = time.perf_counter()
     replay = record_replay(simulator, visualizer, meshcat, trajectory.end_time(),

@@ -1,8 +1,22 @@
-"""Advancing a Drake simulator in chunks, with an optional progress bar."""
+"""Making and advancing a Drake simulator: in chunks, with an optional progress bar."""
 
 from __future__ import annotations
 
 import numpy as np
+
+
+def make_simulator(diagram, time_step: float):
+    """A Simulator for a diagram whose dynamics are discrete at `time_step`. A continuous
+    state that is left (e.g. the unused integral inside Drake's InverseDynamicsController
+    of the computed-torque baseline, whose ki is 0) would make the default error-controlled
+    integrator take sub-steps between the discrete events; it is integrated by explicit
+    Euler at the plant step instead."""
+    from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+
+    simulator = Simulator(diagram)
+    if diagram.num_continuous_states():
+        ResetIntegratorFromFlags(simulator, "explicit_euler", time_step)
+    return simulator
 
 
 def advance(simulator, duration: float, *, progress: bool = False, chunk: float = 0.05,

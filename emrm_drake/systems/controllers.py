@@ -73,8 +73,6 @@ Readings of the seed where it is ambiguous or wrong (see docs/controllers.md):
    the narrowest layer the sampled loop with one tick of delay holds.
 """
 
-from __future__ import annotations
-
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -144,7 +142,7 @@ def lyapunov_gain_bound(M, slope, edot, qdd_d, qdd, f0, disturbance_bound, u_n, 
 # --------------------------------------------------------------------------- BELBIC core
 
 
-@dataclass(frozen=True)
+@dataclass
 class BelbicGains:
     """Parameters of eq. 60-68, stated per tick at `reference_period` (module doc, 5).
 
@@ -190,6 +188,10 @@ class BelbicGains:
         return cls(**{**printed, **changes})
 
     def __post_init__(self):
+        self.validate()
+
+    def validate(self, where: str = "BelbicGains") -> None:
+        """ValueError naming the field (`where.mu`) for a value outside its range."""
         checks = {"mu": (self.mu, 0.0, False), "gamma": (self.gamma, 0.0, True),
                   "delta": (self.delta, 0.0, True),
                   "amygdala_rate": (self.amygdala_rate, 0.0, True),
@@ -202,19 +204,19 @@ class BelbicGains:
             v = np.asarray(value, dtype=float)
             ok = np.all(np.isfinite(v)) and (np.all(v >= lo) if closed else np.all(v > lo))
             if not ok:
-                raise ValueError(f"BelbicGains.{name} must be {'>=' if closed else '>'} {lo:g} "
+                raise ValueError(f"{where}.{name} must be {'>=' if closed else '>'} {lo:g} "
                                  f"(got {value!r})")
         if self.integrand not in ("si_mo", "mo", "none"):
-            raise ValueError("BelbicGains.integrand must be 'si_mo', 'mo' or 'none' "
+            raise ValueError(f"{where}.integrand must be 'si_mo', 'mo' or 'none' "
                              f"(got {self.integrand!r})")
         if self.initial_previous_s not in ("first", "zero"):
-            raise ValueError("BelbicGains.initial_previous_s must be 'first' or 'zero' "
+            raise ValueError(f"{where}.initial_previous_s must be 'first' or 'zero' "
                              f"(got {self.initial_previous_s!r})")
         if self.sensory_input not in ("difference", "surface"):
-            raise ValueError("BelbicGains.sensory_input must be 'difference' or 'surface' "
+            raise ValueError(f"{where}.sensory_input must be 'difference' or 'surface' "
                              f"(got {self.sensory_input!r})")
         if np.any(np.asarray(self.initial_amygdala_weight) > np.asarray(self.weight_bound)):
-            raise ValueError("BelbicGains.initial_amygdala_weight must be <= weight_bound")
+            raise ValueError(f"{where}.initial_amygdala_weight must be <= weight_bound")
 
 
 class BelbicState(NamedTuple):

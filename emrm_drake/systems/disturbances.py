@@ -15,6 +15,8 @@ Conventions (see docs/controllers.md):
   the port. The draw for period k is a pure function of (seed, k)
   (`numpy.random.default_rng([seed, k])`), so the source has no hidden state: re-running,
   cloning a context or evaluating out of order gives the same numbers.
+* N modules: eq. 79 is printed for the two-module arm; `eq79_rows` reads it for any module
+  count (module 2's rows repeat for every further module), eq. 78 is the single link's.
 """
 
 from __future__ import annotations
@@ -26,10 +28,40 @@ import numpy as np
 
 from pydrake.systems.framework import LeafSystem
 
-PROFILES = {"none": None, "eq78": 3, "eq79": 7}  # profile -> joint count (None: any)
+PROFILES = ("none", "eq78", "eq79")
+
+# Eq. 79, one row per joint of the seed's 7-DOF arm (module 1: extension, rotation, bend;
+# module 2: the same; the end-effector): the coefficient of t sin 5t, of t sin t, whether
+# rand(0, 1) multiplies it, and the constant.
+_EQ79_ROWS = np.array([
+    # t sin 5t, t sin t, rand?, constant
+    [2.0, 0.0, 0.0, 0.01],
+    [0.0, 1.0, 1.0, 0.0],
+    [1.0, 0.0, 1.0, 0.01],
+    [2.0, 0.0, 0.0, 0.01],
+    [0.0, 1.0, 1.0, 0.01],
+    [0.5, 0.0, 1.0, 0.01],
+    [0.5, 0.0, 1.0, 0.01],
+])
 
 
-# T_d(t) = sum_j basis_j(t) A_j(rand) + c: eq. 78 on the basis (sin t), eq. 79 on
+def eq79_rows(num_joints: int) -> np.ndarray:
+    """Which of eq. 79's seven rows drives each joint of an N-module arm.
+
+    The seed prints eq. 79 for its two-module arm only. We read it for N modules as: module
+    1's three rows for module 1, module 2's three rows for every further module, the
+    end-effector's row last; an arm of 3N joints has no end-effector row. The seed's arm
+    (7 joints) gets exactly eq. 79.
+    """
+    modules, ee = divmod(num_joints, 3)
+    if ee not in (0, 1) or modules < 1:
+        raise ValueError(f"disturbance profile eq79 is for an EMRM of 3N or 3N + 1 joints "
+                         f"(got {num_joints})")
+    rows = [0, 1, 2] + [3, 4, 5] * (modules - 1) + [6] * ee
+    return np.array(rows)
+
+
+# T_d(t) = sum_b basis_b(t) A_b(rand) + c: eq. 78 on the basis (sin t), eq. 79 on
 # (t sin 5t, t sin t). `seed_disturbance` and `DisturbanceSource` both evaluate this form.
 def _basis(profile: str, t):
     if profile == "eq78":
@@ -38,26 +70,27 @@ def _basis(profile: str, t):
 
 
 def _coefficients(profile: str, rand=None):
-    """(A, c): A of shape rand.shape[:-1] + (basis, joints) (eq. 78: (1, 3)), c (joints,)."""
+    """(A, c): A of shape rand.shape[:-1] + (basis, joints) (eq. 78: (1, 3)), c (joints,).
+    For eq. 79 the joint count is rand's last axis (`eq79_rows`)."""
     if profile == "eq78":
         return np.array([[2.0, 1.0, 0.5]]), np.array([0.2, 0.1, 0.1])
     r = np.asarray(rand, dtype=float)
-    one, zero = np.ones(r.shape[:-1]), np.zeros(r.shape[:-1])
-    t_sin_5t = np.stack([2.0 * one, zero, r[..., 2], 2.0 * one, zero, 0.5 * r[..., 5],
-                         0.5 * r[..., 6]], axis=-1)
-    t_sin_t = np.stack([zero, r[..., 1], zero, zero, r[..., 4], zero, zero], axis=-1)
-    return np.stack([t_sin_5t, t_sin_t], axis=-2), np.array([0.01, 0, 0.01, 0.01, 0.01,
-                                                             0.01, 0.01])
+    table = _EQ79_ROWS[eq79_rows(r.shape[-1])]
+    scale = np.where(table[:, 2] > 0.0, r, 1.0)  # (..., joints)
+    A = np.stack([table[:, 0] * scale, table[:, 1] * scale], axis=-2)
+    return A, table[:, 3].copy()
 
 
 def seed_disturbance(profile: str, t, rand=None) -> np.ndarray:
-    """T_d(t) of the seed, shape t.shape + (joints,). `rand` (t.shape + (7,)) feeds eq. 79."""
+    """T_d(t) of the seed, shape t.shape + (joints,). `rand` (t.shape + (joints,)) feeds
+    eq. 79; rand = 1 gives its bound over every seed (each joint has one term, whose
+    coefficient is non-negative)."""
     t = np.asarray(t, dtype=float)
     if profile == "eq79":
         if rand is None:
-            raise ValueError("seed_disturbance: profile 'eq79' needs rand (shape (..., 7))")
-        if np.shape(rand) != t.shape + (7,):
-            raise ValueError(f"seed_disturbance: rand must have shape {t.shape + (7,)} "
+            raise ValueError("seed_disturbance: profile 'eq79' needs rand (shape (..., joints))")
+        if np.shape(rand)[:-1] != t.shape:
+            raise ValueError(f"seed_disturbance: rand must have shape {t.shape} + (joints,) "
                              f"(got {np.shape(rand)})")
     elif profile != "eq78":
         raise ValueError(f"disturbance profile must be one of eq78, eq79 (got {profile!r})")
@@ -70,25 +103,25 @@ RAND_BLOCK = 1024  # hold periods per cached block of draws
 
 
 @functools.lru_cache(maxsize=256)
-def _rand_block(seed: int, block: int) -> np.ndarray:
+def _rand_block(seed: int, block: int, num_joints: int) -> np.ndarray:
     start = block * RAND_BLOCK
-    return np.array([np.random.default_rng([seed, k]).random(7)
+    return np.array([np.random.default_rng([seed, k]).random(num_joints)
                      for k in range(start, start + RAND_BLOCK)])
 
 
-def held_rand(seed: int, sample) -> np.ndarray:
-    """The 7 rand(0, 1) values of hold period `sample` (int or int array, >= 0). Draws are
-    cached per block of periods: a run's gains (`switching_gains`) and its source share
-    them."""
+def held_rand(seed: int, sample, num_joints: int = 7) -> np.ndarray:
+    """The rand(0, 1) values (one per joint) of hold period `sample` (int or int array,
+    >= 0). Period k draws `default_rng([seed, k]).random(num_joints)`, so the first 7
+    joints of any arm see the same numbers as the seed's 7-DOF arm. Cached per block."""
     k = np.asarray(sample, dtype=np.int64)
     if np.any(k < 0):
         raise ValueError("held_rand: sample must be >= 0 (t >= 0)")
     flat = k.ravel()
-    out = np.empty((flat.size, 7))
+    out = np.empty((flat.size, num_joints))
     for block in np.unique(flat // RAND_BLOCK):
         sel = flat // RAND_BLOCK == block
-        out[sel] = _rand_block(int(seed), int(block))[flat[sel] - block * RAND_BLOCK]
-    return out.reshape(k.shape + (7,))
+        out[sel] = _rand_block(int(seed), int(block), int(num_joints))[flat[sel] - block * RAND_BLOCK]
+    return out.reshape(k.shape + (num_joints,))
 
 
 def sample_index(t, hold_period: float):
@@ -100,21 +133,35 @@ def disturbance_profile_values(profile: str, t, num_joints: int, seed: int = 0,
                                hold_period: float = 1e-3) -> np.ndarray:
     """T_d at times t exactly as `DisturbanceSource` produces it (for plots and tests)."""
     t = np.asarray(t, dtype=float)
-    _check_profile(profile, num_joints)
+    check_profile(profile, num_joints)
     if profile == "none":
         return np.zeros(t.shape + (num_joints,))
-    rand = held_rand(seed, sample_index(t, hold_period)) if profile == "eq79" else None
+    rand = (held_rand(seed, sample_index(t, hold_period), num_joints) if profile == "eq79"
+            else None)
     return seed_disturbance(profile, t, rand)
 
 
-def _check_profile(profile: str, num_joints: int) -> None:
+def disturbance_bound(profile: str, t, num_joints: int) -> np.ndarray:
+    """max over the times t of |T_d| per joint, for every seed at once (eq. 79 at rand = 1):
+    what a controller may be designed for before the run (it never sees the draws)."""
+    t = np.asarray(t, dtype=float)
+    check_profile(profile, num_joints)
+    if profile == "none":
+        return np.zeros(num_joints)
+    rand = np.ones(t.shape + (num_joints,)) if profile == "eq79" else None
+    return np.abs(seed_disturbance(profile, t, rand)).max(axis=0)
+
+
+def check_profile(profile: str, num_joints: int) -> None:
+    """ValueError unless `profile` can drive an arm of `num_joints` joints."""
     if profile not in PROFILES:
         raise ValueError(f"disturbance profile must be one of {', '.join(PROFILES)} "
                          f"(got {profile!r})")
-    want = PROFILES[profile]
-    if want is not None and want != num_joints:
-        raise ValueError(f"disturbance profile {profile} is for {want} joints; the plant has "
-                         f"{num_joints}")
+    if profile == "eq78" and num_joints != 3:
+        raise ValueError(f"disturbance profile eq78 is the single link's (3 joints); the "
+                         f"plant has {num_joints}")
+    if profile == "eq79":
+        eq79_rows(num_joints)
 
 
 class DisturbanceSource(LeafSystem):
@@ -124,7 +171,7 @@ class DisturbanceSource(LeafSystem):
     def __init__(self, profile: str, num_joints: int, seed: int = 0,
                  hold_period: float = 1e-3, scale: float = 1.0):
         LeafSystem.__init__(self)
-        _check_profile(profile, num_joints)
+        check_profile(profile, num_joints)
         if not (math.isfinite(hold_period) and hold_period > 0.0):
             raise ValueError(f"hold_period must be > 0 s (got {hold_period!r})")
         if not (math.isfinite(scale) and scale >= 0.0):
@@ -133,7 +180,7 @@ class DisturbanceSource(LeafSystem):
         self._hold, self._scale = float(hold_period), float(scale)
         self._memo = (None, None)  # (block, its coefficients A): a lookup per hold
         if profile != "none":
-            self._A, c = _coefficients(profile, np.zeros(7))
+            self._A, c = _coefficients(profile, np.zeros(num_joints))
             self._c = -self._scale * c
         self.DeclareVectorOutputPort("generalized_force", num_joints, self._calc)
 
@@ -145,7 +192,8 @@ class DisturbanceSource(LeafSystem):
             raise ValueError(f"DisturbanceSource: time must be >= 0 s (got {t!r})")
         block, i = divmod(k, RAND_BLOCK)
         if self._memo[0] != block:
-            self._memo = (block, _coefficients("eq79", _rand_block(self._seed, block))[0])
+            self._memo = (block, _coefficients(
+                "eq79", _rand_block(self._seed, block, self._n))[0])
         return self._memo[1][i]
 
     def _calc(self, context, output):

@@ -5,8 +5,6 @@ One `Obstacle` serves the scenario YAML, the potential field and the SceneGraph,
 planner's map and the simulated world cannot drift apart.
 """
 
-from __future__ import annotations
-
 import functools
 import math
 from dataclasses import dataclass, field

@@ -37,8 +37,7 @@ Choices where the seed is silent or wrong (tested in tests/test_oca_ik.py):
   updates, desired_acceleration the finite difference of v_d.
 """
 
-from __future__ import annotations
-
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,9 +47,9 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from emrm_drake.mechanics.lie import so3_exp, so3_log
-from emrm_drake.arm.spec import as_chain
 from emrm_drake.arm.plant import make_plant
+from emrm_drake.arm.spec import as_chain
+from emrm_drake.mechanics.lie import so3_exp, so3_log
 
 
 @dataclass
@@ -59,8 +58,7 @@ class OcaIkParams:
     position_gain: float = 10.0  # 1/s, task-space error feedback
     orientation_gain: float = 10.0  # 1/s
     rotation_weight: float = 0.05 ** 2  # m^2/rad^2: 1 rad of error weighs like 50 mm
-    surface_of_influence: float = 0.008  # R_o, m (within the 10 mm sensor range)
-    sensor_range: float = 0.010  # m, the IR sensors
+    surface_of_influence: float = 0.008  # R_o, m (within the sensors' range)
     obstacle_weight: float = 20.0  # w_i at d <= R_o / 2 (position task weight is 1)
     obstacle_gain: float = 20.0  # k_z, 1/s
     damping: float = 0.01  # sqrt of W_v, m
@@ -72,11 +70,9 @@ class OcaIkParams:
         for name, value in vars(self).items():
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise ValueError(f"{where}.{name} must be a number >= 0 (got {value!r})")
-        if self.period <= 0:
-            raise ValueError(f"{where}.period must be > 0 (got {self.period!r})")
-        if not 0 < self.surface_of_influence <= self.sensor_range:
-            raise ValueError(f"{where}.surface_of_influence must be in (0, sensor_range = "
-                             f"{self.sensor_range}] m (got {self.surface_of_influence!r})")
+        for name in ("period", "surface_of_influence"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{where}.{name} must be > 0 (got {getattr(self, name)!r})")
 
 
 def smoothstep(x):
@@ -188,18 +184,34 @@ def solve_wdls(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
                                 vmax, v_prev, amax))[0]
 
 
+DEFAULT_SENSOR_RANGE = 0.010  # m: the IR sensors see this far
+
+
 class OcaIk(LeafSystem):
     """Discrete OCA-IK. Inputs: `desired_pose` (RigidTransform), `desired_spatial_velocity`
     ([omega; v] of the tip), `end_effector_pose` (measured RigidTransform),
     `estimated_state` ([q; v] measured), `geometry_query` (the simulated SceneGraph's
     QueryObject). Outputs: `desired_state`, `desired_acceleration`, `clearance`
     (per arm body, the sensed distance, `sensor_range` when nothing is seen) and
-    `active_tasks` (number of active obstacle tasks)."""
+    `active_tasks` (number of active obstacle tasks).
 
-    def __init__(self, nominal_spec, true_plant, params: OcaIkParams | None = None):
+    It knows the nominal arm only: `arm_geometries` maps each collision GeometryId of the
+    simulated arm to its body's name (`arm.plant.arm_collision_geometries`), which is all
+    the IR sensors need to tell which link sees an obstacle. Its discrete state is one
+    named group per quantity (`_GROUPS`); the outputs but `desired_state` are state ports.
+    """
+
+    def __init__(self, nominal_spec, arm_geometries: dict, params: OcaIkParams | None = None,
+                 sensor_range: float = DEFAULT_SENSOR_RANGE):
         super().__init__()
         self.params = params or OcaIkParams()
         self.params.validate()
+        if not (math.isfinite(sensor_range) and sensor_range > 0):
+            raise ValueError(f"sensor_range must be > 0 m (got {sensor_range!r})")
+        if self.params.surface_of_influence > sensor_range:
+            raise ValueError(f"ik.surface_of_influence must be at most the sensor range "
+                             f"{sensor_range:g} m (got {self.params.surface_of_influence:g})")
+        self.sensor_range = float(sensor_range)
         self.spec = nominal_spec
         chain = as_chain(nominal_spec)
         self.n = n = chain.num_dof
@@ -210,8 +222,12 @@ class OcaIk(LeafSystem):
         self._nominal = make_plant(nominal_spec)
         self._nominal_context = self._nominal.CreateDefaultContext()
         self._tip = self._nominal.GetFrameByName("ee_tip")
-        self._true_plant = true_plant
-        self._body_of_geometry = {}
+        index = {name: i for i, name in enumerate(self.body_names)}
+        unknown = sorted({b for b in arm_geometries.values() if b not in index})
+        if unknown:
+            raise ValueError(f"arm_geometries name bodies the nominal arm lacks: {unknown}")
+        self._body_of_geometry = {gid: index[b] for gid, b in arm_geometries.items()}
+        self._nb = nb = len(self.body_names)
 
         self._desired_pose = self.DeclareAbstractInputPort("desired_pose", Value(RigidTransform()))
         self._desired_velocity = self.DeclareVectorInputPort("desired_spatial_velocity", 6)
@@ -219,31 +235,28 @@ class OcaIk(LeafSystem):
                                                             Value(RigidTransform()))
         self._state_in = self.DeclareVectorInputPort("estimated_state", 2 * n)
         self._query = self.DeclareAbstractInputPort("geometry_query", Value(QueryObject()))
-        # discrete state: q_d, v_d, a_d, offset (rotation vector, position), t_k,
-        # clearances, active obstacle tasks, the rate bounds' active set (box_qp's start)
-        self._nb = len(self.body_names)
-        self._xs = self.DeclareDiscreteState(3 * n + 6 + 1 + self._nb + 1 + n)
+        # q_d, v_d, a_d of the last update; the calibration offset [rotation vector;
+        # position]; t_k, the time of the last update; per-body sensed clearance; the
+        # number of active obstacle tasks; the rate bounds' active set (box_qp's start)
+        sizes = {"q_d": n, "v_d": n, "a_d": n, "offset": 6, "t_k": 1, "clearance": nb,
+                 "active_tasks": 1, "bounds_active": n}
+        self._group = {name: self.DeclareDiscreteState(size) for name, size in sizes.items()}
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(self.params.period, 0.0, self._update)
-        ticket = {self.discrete_state_ticket(self._xs), self.time_ticket()}
+        ticket = {self.discrete_state_ticket(self._group[k]) for k in ("q_d", "v_d", "t_k")}
         self.DeclareVectorOutputPort("desired_state", 2 * n, self._calc_desired_state,
-                                     prerequisites_of_calc=ticket)
-        self.DeclareVectorOutputPort("desired_acceleration", n, self._calc_acceleration,
-                                     prerequisites_of_calc={self.discrete_state_ticket(self._xs)})
-        self.DeclareVectorOutputPort("clearance", self._nb, self._calc_clearance,
-                                     prerequisites_of_calc={self.discrete_state_ticket(self._xs)})
-        self.DeclareVectorOutputPort("active_tasks", 1, self._calc_active,
-                                     prerequisites_of_calc={self.discrete_state_ticket(self._xs)})
+                                     prerequisites_of_calc=ticket | {self.time_ticket()})
+        self.DeclareStateOutputPort("desired_acceleration", self._group["a_d"])
+        self.DeclareStateOutputPort("clearance", self._group["clearance"])
+        self.DeclareStateOutputPort("active_tasks", self._group["active_tasks"])
 
-    # ----------------------------------------------------------------- state layout
-    def _split(self, x):
-        n = self.n
-        k = 3 * n + 7 + self._nb
-        return (x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:3 * n + 6], x[3 * n + 6],
-                x[3 * n + 7:k], x[k], x[k + 1:])
+    def _store(self, discrete_state, **values) -> None:
+        for name, value in values.items():
+            discrete_state.get_mutable_vector(self._group[name]).SetFromVector(
+                np.atleast_1d(value))
 
-    def _pack(self, q_d, v_d, a_d, offset, t_k, clearance, active, bounds):
-        return np.concatenate([q_d, v_d, a_d, offset, [t_k], clearance, [active], bounds])
+    def _value(self, context, name) -> np.ndarray:
+        return context.get_discrete_state(self._group[name]).value()
 
     # ----------------------------------------------------------------- kinematics
     def tip_pose_and_jacobian(self, q, jacobian: bool = True):
@@ -274,28 +287,20 @@ class OcaIk(LeafSystem):
         q_m = self._state_in.Eval(context)[:self.n]
         q_d = np.clip(q_m, self.lower, self.upper)
         offset = self.model_offset(self._measured_pose.Eval(context).GetAsMatrix4(), q_m)
-        clearance = np.full(self._nb, self.params.sensor_range)
-        discrete_state.set_value(self._pack(q_d, np.zeros(self.n), np.zeros(self.n), offset,
-                                            context.get_time(), clearance, 0.0,
-                                            np.zeros(self.n)))
+        self._store(discrete_state, q_d=q_d, v_d=np.zeros(self.n), a_d=np.zeros(self.n),
+                    offset=offset, t_k=context.get_time(),
+                    clearance=np.full(self._nb, self.sensor_range), active_tasks=0.0,
+                    bounds_active=np.zeros(self.n))
 
     # ----------------------------------------------------------------- sensing
-    def _arm_body_index(self, inspector, geometry_id):
-        if geometry_id not in self._body_of_geometry:
-            body = self._true_plant.GetBodyFromFrameId(inspector.GetFrameId(geometry_id))
-            name = body.name() if body is not None else ""
-            self._body_of_geometry[geometry_id] = (
-                self.body_names.index(name) if name in self.body_names else -1)
-        return self._body_of_geometry[geometry_id]
-
     def sense(self, query: QueryObject):
         """Per arm body: (distance, witness point in the body frame, unit normal from the
         obstacle to the body) of its closest sensed pair within `sensor_range`."""
         inspector = query.inspector()
         best = {}
-        for pair in query.ComputeSignedDistancePairwiseClosestPoints(self.params.sensor_range):
-            ia = self._arm_body_index(inspector, pair.id_A)
-            ib = self._arm_body_index(inspector, pair.id_B)
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(self.sensor_range):
+            ia = self._body_of_geometry.get(pair.id_A, -1)
+            ib = self._body_of_geometry.get(pair.id_B, -1)
             for i, gid, p_G, sign in ((ia, pair.id_A, pair.p_ACa, 1.0),
                                       (ib, pair.id_B, pair.p_BCb, -1.0)):
                 if i <= 0:  # world geometry, or the welded base (index 0) which cannot move
@@ -308,16 +313,17 @@ class OcaIk(LeafSystem):
 
     # ----------------------------------------------------------------- update
     def _update(self, context, discrete_state):
-        q_d, v_d, _, offset, _, _, _, bounds = self._split(
-            context.get_discrete_state_vector().value())
         x_m = self._state_in.Eval(context)
-        out = self.step(q_d, v_d, offset, self._desired_pose.Eval(context).GetAsMatrix4(),
+        out = self.step(self._value(context, "q_d"), self._value(context, "v_d"),
+                        self._value(context, "offset"),
+                        self._desired_pose.Eval(context).GetAsMatrix4(),
                         self._desired_velocity.Eval(context), x_m[:self.n],
                         self._measured_pose.Eval(context).GetAsMatrix4(),
-                        self.sense(self._query.Eval(context)), bounds)
-        discrete_state.set_value(self._pack(out["q_d"], out["v_d"], out["a_d"], out["offset"],
-                                            context.get_time(), out["clearance"],
-                                            float(out["active"]), out["bounds_active"]))
+                        self.sense(self._query.Eval(context)),
+                        self._value(context, "bounds_active"))
+        self._store(discrete_state, q_d=out["q_d"], v_d=out["v_d"], a_d=out["a_d"],
+                    offset=out["offset"], t_k=context.get_time(), clearance=out["clearance"],
+                    active_tasks=float(out["active"]), bounds_active=out["bounds_active"])
 
     def step(self, q_d, v_d, offset, X_d, V_d, q_m, X_m, sensed, bounds_active=None) -> dict:
         """One period of eq. 19: the numeric core, callable without a diagram.
@@ -337,12 +343,12 @@ class OcaIk(LeafSystem):
         xdot = V_d + np.concatenate([P.orientation_gain * e[:3], P.position_gain * e[3:]])
         Wx = np.array([P.rotation_weight] * 3 + [1.0] * 3)
 
-        clearance = np.full(self._nb, P.sensor_range)
+        clearance = np.full(self._nb, self.sensor_range)
         Jz, wz, zdot = [], [], []
         self._nominal.SetPositions(self._nominal_context, q_m)
         world = self._nominal.world_frame()
         for i, (d, p_B, u) in sensed.items():
-            clearance[i] = min(d, P.sensor_range)
+            clearance[i] = min(d, self.sensor_range)
             w = float(obstacle_weight(d, P))
             if w <= 0:
                 continue
@@ -364,20 +370,9 @@ class OcaIk(LeafSystem):
 
     # ----------------------------------------------------------------- outputs
     def _calc_desired_state(self, context, output: BasicVector):
-        x = context.get_discrete_state_vector().value()
-        n, h = self.n, self.params.period
         # q_d is already the value at t_k + period; hold v_d (first-order hold toward it).
         # Evaluated every plant step: kept to plain slicing.
-        tau = min(max(context.get_time() - x[3 * n + 6] - h, -h), 0.0)
-        out = x[:2 * n].copy()
-        out[:n] += x[n:2 * n] * tau
-        output.SetFromVector(out)
-
-    def _calc_acceleration(self, context, output: BasicVector):
-        output.SetFromVector(self._split(context.get_discrete_state_vector().value())[2])
-
-    def _calc_clearance(self, context, output: BasicVector):
-        output.SetFromVector(self._split(context.get_discrete_state_vector().value())[5])
-
-    def _calc_active(self, context, output: BasicVector):
-        output.SetFromVector([self._split(context.get_discrete_state_vector().value())[6]])
+        q_d, v_d = self._value(context, "q_d"), self._value(context, "v_d")
+        h = self.params.period
+        tau = min(max(context.get_time() - self._value(context, "t_k")[0] - h, -h), 0.0)
+        output.SetFromVector(np.concatenate([q_d + v_d * tau, v_d]))

@@ -34,8 +34,6 @@ a stall) stays below `stall_speed` for `stall_time` while the goal is farther th
 `goal_tolerance`.
 """
 
-from __future__ import annotations
-
 import functools
 import math
 from dataclasses import dataclass
@@ -43,10 +41,12 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.common.value import Value
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from emrm_drake.mechanics.lie import so3_exp, so3_log
 from emrm_drake.systems.obstacles import Obstacle
+
+DEFAULT_GOAL_TOLERANCE = 0.004  # m: the seed's goal surface
 
 
 @dataclass
@@ -64,14 +64,13 @@ class PlannerParams:
     replan_lag: float = 0.025  # m: farther than this behind, the reference restarts at the tool
     stall_speed: float = 2e-4  # m/s
     stall_time: float = 0.3  # s
-    goal_tolerance: float = 0.004  # m
     period: float = 0.01  # s
 
     def validate(self, where: str = "planner") -> None:
         for name, value in vars(self).items():
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise ValueError(f"{where}.{name} must be a number >= 0 (got {value!r})")
-        for name in ("influence_distance", "max_speed", "period", "goal_tolerance"):
+        for name in ("influence_distance", "max_speed", "period"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{where}.{name} must be > 0 (got {getattr(self, name)!r})")
 
@@ -176,10 +175,14 @@ class PotentialField:
     """The planner's numeric core: `step` advances the reference by one period."""
 
     def __init__(self, goal: RigidTransform, obstacles: list[Obstacle],
-                 params: PlannerParams | None = None, tool_length: float = 0.0):
+                 params: PlannerParams | None = None, tool_length: float = 0.0,
+                 goal_tolerance: float = DEFAULT_GOAL_TOLERANCE):
         self.params = params or PlannerParams()
         self.tool_length = float(tool_length)
         self.params.validate()
+        if not (math.isfinite(goal_tolerance) and goal_tolerance > 0):
+            raise ValueError(f"goal_tolerance must be > 0 m (got {goal_tolerance!r})")
+        self.goal_tolerance = float(goal_tolerance)
         self.goal_p = np.asarray(goal.translation(), float).copy()
         self.goal_R = goal.rotation().matrix().copy()
         self.obstacles = list(obstacles)
@@ -213,28 +216,13 @@ class PotentialField:
         state.R_ref = RotationMatrix.ProjectToRotationMatrix(  # stay on SO(3)
             so3_exp(omega * dt) @ state.R_ref).matrix()
         state.v, state.omega = v, omega
-        far = _norm(self.goal_p - state.p_ref) > P.goal_tolerance
+        far = _norm(self.goal_p - state.p_ref) > self.goal_tolerance
         if far and field_speed < P.stall_speed:
             state.stall_timer += dt
         else:
             state.stall_timer = 0.0
         state.stalled = bool(far and state.stall_timer >= P.stall_time)
         return state
-
-    # Flat packing for Drake's discrete state.
-    def size(self) -> int:
-        return 3 + 9 + 3 + 3 + 4 * len(self.obstacles) + 2
-
-    def pack(self, s: FieldState) -> np.ndarray:
-        return np.concatenate([s.p_ref, s.R_ref.ravel(), s.v, s.omega, s.tangents.ravel(),
-                               s.passed, [s.stall_timer, float(s.stalled)]])
-
-    def unpack(self, x: np.ndarray) -> FieldState:
-        m = len(self.obstacles)
-        return FieldState(p_ref=x[0:3].copy(), R_ref=x[3:12].reshape(3, 3).copy(), v=x[12:15].copy(),
-                          omega=x[15:18].copy(), tangents=x[18:18 + 3 * m].reshape(m, 3).copy(),
-                          passed=x[18 + 3 * m:18 + 4 * m].copy(), stall_timer=float(x[-2]),
-                          stalled=bool(x[-1] > 0.5))
 
 
 def plan_path(core: PotentialField, start: RigidTransform,
@@ -253,54 +241,73 @@ def plan_path(core: PotentialField, start: RigidTransform,
 
 
 class PotentialFieldPlanner(LeafSystem):
-    """Discrete planner: `end_effector_pose` (RigidTransform) in; `desired_pose`
-    (RigidTransform), `desired_spatial_velocity` ([omega; v] of the tip, world frame),
-    `desired_position` (the reference point, for logs) and `status` ([stalled, distance from the reference to the goal in m]) out."""
+    """Discrete planner (period `params.period`): `end_effector_pose` (RigidTransform) in;
+    `desired_pose` (RigidTransform), `desired_spatial_velocity` ([omega; v] of the tip,
+    world frame), `desired_position` (the reference point) and `status` ([stalled,
+    distance from the reference to the goal in m]) out.
+
+    Its discrete state is one group per quantity of `FieldState` (the named groups in
+    `_GROUPS`); every output but `desired_pose` is a state output port."""
+
+    # group name -> size (m: per obstacle); `spatial_velocity` is [omega; v], `status`
+    # [stalled, distance to goal], `stall_timer` the time the field has been slow (s)
+    _GROUPS = (("desired_position", 3), ("rotation", 9), ("spatial_velocity", 6),
+               ("tangents", "3m"), ("passed", "m"), ("stall_timer", 1), ("status", 2))
 
     def __init__(self, goal: RigidTransform, obstacles: list[Obstacle],
-                 params: PlannerParams | None = None, tool_length: float = 0.0):
+                 params: PlannerParams | None = None, tool_length: float = 0.0,
+                 goal_tolerance: float = DEFAULT_GOAL_TOLERANCE):
         super().__init__()
-        self.core = PotentialField(goal, obstacles, params, tool_length)
-        period = self.core.params.period
+        self.core = PotentialField(goal, obstacles, params, tool_length, goal_tolerance)
+        m = len(self.core.obstacles)
+        sizes = {"3m": 3 * m, "m": m}
         self._pose_in = self.DeclareAbstractInputPort("end_effector_pose",
                                                       Value(RigidTransform()))
-        self._state = self.DeclareDiscreteState(self.core.size())
+        self._group = {name: self.DeclareDiscreteState(sizes.get(size, size))
+                       for name, size in self._GROUPS}
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        self.DeclareAbstractOutputPort("desired_pose", lambda: Value(RigidTransform()),
-                                       self._calc_pose,
-                                       prerequisites_of_calc={self.discrete_state_ticket(self._state)})
-        self.DeclareVectorOutputPort("desired_spatial_velocity", 6, self._calc_velocity,
-                                     prerequisites_of_calc={self.discrete_state_ticket(self._state)})
-        self.DeclareVectorOutputPort("desired_position", 3, self._calc_position,
-                                     prerequisites_of_calc={self.discrete_state_ticket(self._state)})
-        self.DeclareVectorOutputPort("status", 2, self._calc_status,
-                                     prerequisites_of_calc={self.discrete_state_ticket(self._state)})
+        self.DeclarePeriodicDiscreteUpdateEvent(self.core.params.period, 0.0, self._update)
+        self.DeclareAbstractOutputPort(
+            "desired_pose", lambda: Value(RigidTransform()), self._calc_pose,
+            prerequisites_of_calc={self.discrete_state_ticket(self._group["desired_position"]),
+                                   self.discrete_state_ticket(self._group["rotation"])})
+        self.DeclareStateOutputPort("desired_spatial_velocity", self._group["spatial_velocity"])
+        self.DeclareStateOutputPort("desired_position", self._group["desired_position"])
+        self.DeclareStateOutputPort("status", self._group["status"])
+
+    def field_state(self, context) -> FieldState:
+        """The core's state as held in `context` (copies)."""
+        g = {name: context.get_discrete_state(i).value() for name, i in self._group.items()}
+        m = len(self.core.obstacles)
+        return FieldState(p_ref=g["desired_position"].copy(),
+                          R_ref=g["rotation"].reshape(3, 3).copy(),
+                          v=g["spatial_velocity"][3:].copy(),
+                          omega=g["spatial_velocity"][:3].copy(),
+                          tangents=g["tangents"].reshape(m, 3).copy(), passed=g["passed"].copy(),
+                          stall_timer=float(g["stall_timer"][0]),
+                          stalled=bool(g["status"][0] > 0.5))
+
+    def _store(self, s: FieldState, discrete_state) -> None:
+        values = {"desired_position": s.p_ref, "rotation": s.R_ref.ravel(),
+                  "spatial_velocity": np.concatenate([s.omega, s.v]),
+                  "tangents": s.tangents.ravel(), "passed": s.passed,
+                  "stall_timer": [s.stall_timer],
+                  "status": [float(s.stalled), _norm(self.core.goal_p - s.p_ref)]}
+        for name, i in self._group.items():
+            discrete_state.get_mutable_vector(i).SetFromVector(values[name])
+
+    def set_field_state(self, context, s: FieldState) -> None:
+        """Write `s` into `context` (tests and tools that start the planner mid-plan)."""
+        self._store(s, context.get_mutable_discrete_state())
 
     def _initialize(self, context, discrete_state):
-        pose = self._pose_in.Eval(context)
-        discrete_state.set_value(self.core.pack(self.core.initial_state(pose)))
+        self._store(self.core.initial_state(self._pose_in.Eval(context)), discrete_state)
 
     def _update(self, context, discrete_state):
-        s = self.core.unpack(context.get_discrete_state_vector().value())
-        s = self.core.step(s, self._pose_in.Eval(context))
-        discrete_state.set_value(self.core.pack(s))
-
-    # The outputs slice the state (layout: `PotentialField.pack`) rather than unpack it all.
-    def _x(self, context) -> np.ndarray:
-        return context.get_discrete_state_vector().value()
+        s = self.core.step(self.field_state(context), self._pose_in.Eval(context))
+        self._store(s, discrete_state)
 
     def _calc_pose(self, context, output):
-        x = self._x(context)
-        output.set_value(RigidTransform(RotationMatrix(x[3:12].reshape(3, 3)), x[0:3]))
-
-    def _calc_position(self, context, output: BasicVector):
-        output.SetFromVector(self._x(context)[0:3])
-
-    def _calc_velocity(self, context, output: BasicVector):
-        x = self._x(context)
-        output.SetFromVector(np.concatenate([x[15:18], x[12:15]]))  # [omega; v]
-
-    def _calc_status(self, context, output: BasicVector):
-        x = self._x(context)
-        output.SetFromVector([float(x[-1] > 0.5), _norm(self.core.goal_p - x[0:3])])
+        p = context.get_discrete_state(self._group["desired_position"]).value()
+        R = context.get_discrete_state(self._group["rotation"]).value().reshape(3, 3)
+        output.set_value(RigidTransform(RotationMatrix(R), p))
