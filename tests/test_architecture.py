@@ -5,6 +5,8 @@ import cannot hide an upward dependency.
 """
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -120,3 +122,37 @@ def test_the_rules_can_fail():
         "a.x", "a.y", "a.z", "a.x"]
     assert find_cycle({"a.x": {"a.y"}, "a.y": set()}) is None
     assert "emrm_drake.arm.spec" in GRAPH["emrm_drake.mechanics.kinematics"]
+
+
+def test_the_library_chooses_no_matplotlib_backend():
+    """No `matplotlib.use` and no pyplot anywhere in the package: figures are `Figure`
+    objects, so a notebook's inline backend keeps working after any library call."""
+    offenders = []
+    for module, path in MODULES.items():
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and node.attr == "use" and \
+                    isinstance(node.value, ast.Name) and node.value.id == "matplotlib":
+                offenders.append(f"{module}: matplotlib.use")
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                names = [a.name for a in node.names] + [getattr(node, "module", "") or ""]
+                if any(n and n.startswith("matplotlib.pyplot") for n in names):
+                    offenders.append(f"{module}: imports pyplot")
+    assert not offenders
+
+
+def test_importing_and_plotting_leave_pyplot_unloaded(tmp_path):
+    code = f"""
+import importlib, sys
+for m in {sorted(m for m in MODULES if not m.endswith("__main__"))!r}:
+    importlib.import_module(m)
+from emrm_drake.experiments.scenario import load_scenario, scenario_path
+from emrm_drake.experiments.case_study import run_scenario
+run_scenario(load_scenario(scenario_path("case_study"), duration=0.05), {str(tmp_path)!r},
+             replay=False)
+assert "matplotlib.pyplot" not in sys.modules, "pyplot was imported"
+"""
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert (tmp_path / "path.png").stat().st_size > 0

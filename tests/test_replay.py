@@ -99,3 +99,13 @@ def test_replay_renders_the_arm_in_chromium(tmp_path):
     # The knuckles are orange (0.9, 0.5, 0.1) and the tubes light grey: both must show.
     orange = (rgb[..., 0] > 0.7) & (rgb[..., 1] > 0.3) & (rgb[..., 1] < 0.65) & (rgb[..., 2] < 0.3)
     assert orange.sum() > 30, "no knuckle pixels: the arm is not in view"
+
+
+def test_a_recording_meshcat_logs_nothing_a_live_one_says_where(caplog):
+    import logging
+
+    with caplog.at_level(logging.INFO, logger="drake"):
+        make_meshcat()
+        assert not [r for r in caplog.records if "Meshcat listening" in r.getMessage()]
+        live = make_meshcat(quiet=False)
+        assert any(live.web_url() in r.getMessage() for r in caplog.records)

@@ -236,11 +236,10 @@ def plot_design(seed_rows: dict, model_rows: dict, title=None):
     """Fig. 6 (objective space), Fig. 8 (AU per module count) and the argmax against K1.
 
     seed_rows / model_rows: {"modules", "W_m3", "T_Nm", "decision"}."""
-    import matplotlib
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
-    fig, axs = plt.subplots(1, 3, figsize=(16, 4.8))
+    fig = Figure(figsize=(16, 4.8))
+    axs = fig.subplots(1, 3)
     for rows, label, mk in ((seed_rows, "seed closed forms", "s"), (model_rows, "model", "o")):
         W, T = np.asarray(rows["W_m3"]) * 1e3, np.asarray(rows["T_Nm"])
         axs[0].plot(T, W, mk + "-", label=label)

@@ -200,11 +200,10 @@ def workspace_map(spec, samples: int = 40_000, bins: int = 40, seed: int = 0,
 
 
 def plot_workspace_map(wmap, goal_tip=None, title=None):
-    import matplotlib
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
-    fig, axs = plt.subplots(1, len(MAP_MEASURES), figsize=(4.6 * len(MAP_MEASURES), 4.4))
+    fig = Figure(figsize=(4.6 * len(MAP_MEASURES), 4.4))
+    axs = fig.subplots(1, len(MAP_MEASURES))
     re, ze = wmap["r_edges_m"] * 1e3, wmap["z_edges_m"] * 1e3
     for ax, (k, (label, _)) in zip(axs, MAP_MEASURES.items()):
         im = ax.pcolormesh(re, ze, wmap["maps"][k].T, shading="flat", cmap="viridis")

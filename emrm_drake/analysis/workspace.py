@@ -387,9 +387,7 @@ def projection(result: WorkspaceResult, plane: str) -> tuple[np.ndarray, tuple]:
 
 def plot_projections(results, labels=None, title=None):
     """One row of x-y, x-z, y-z projections per result, on common axes limits (mm)."""
-    import matplotlib
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     results = list(results)
     labels = labels or [r.name for r in results]
@@ -398,7 +396,8 @@ def plot_projections(results, labels=None, title=None):
     pad = 0.05 * (hi - lo).max()
     names = {"xy": ("x", "y"), "xz": ("x", "z"), "yz": ("y", "z")}
     index = {"x": 0, "y": 1, "z": 2}
-    fig, axs = plt.subplots(len(results), 3, figsize=(13, 4.1 * len(results)), squeeze=False)
+    fig = Figure(figsize=(13, 4.1 * len(results)))
+    axs = fig.subplots(len(results), 3, squeeze=False)
     for row, (r, label) in enumerate(zip(results, labels)):
         for col, plane in enumerate(("xy", "xz", "yz")):
             ax = axs[row, col]
@@ -477,11 +476,9 @@ def link_study(spec=None, samples: int = 400_000, voxel_size: float = 0.005, see
 
 
 def plot_link_study(study):
-    import matplotlib
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
-    fig = plt.figure(figsize=(14, 4.6))
+    fig = Figure(figsize=(14, 4.6))
     kinds = {0: "point", 1: "curve", 2: "surface", 3: "solid"}
     for k, (case, d) in enumerate(study.items(), start=1):
         ax = fig.add_subplot(1, 3, k, projection="3d")

@@ -660,11 +660,6 @@ def box_plots(results_csv: str | Path, png: str | Path, *, x: str, hue: str | No
                        ("chattering_tv_per_s", "control total variation [N m/s]", 1.0)),
               log_metrics=("chattering_tv_per_s", "rms_joint_error_rad")) -> Path:
     """One panel per metric: a box per value of `x`, side by side per value of `hue`."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     fields, rows = read_results(results_csv)
     ok = [r for r in rows if r["status"] == "ok"]
     for name in (x, hue):
@@ -673,10 +668,14 @@ def box_plots(results_csv: str | Path, png: str | Path, *, x: str, hue: str | No
                              f"({', '.join(fields)})")
     xs = sorted({r[x] for r in rows}, key=_sort_key)
     hues = sorted({r[hue] for r in rows}, key=_sort_key) if hue else [None]
-    fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.8))
+    from matplotlib import rcParams
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(4.2 * len(metrics), 3.8))
+    axes = fig.subplots(1, len(metrics))
     axes = np.atleast_1d(axes)
     width = 0.8 / len(hues)
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colors = rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, (name, label, scale) in zip(axes, metrics):
         for h, hv in enumerate(hues):
             data, pos = [], []

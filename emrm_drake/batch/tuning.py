@@ -279,15 +279,13 @@ def _history_csv(problem: Problem) -> str:
 
 
 def _plot_history(problem: Problem, png: Path, baseline: float) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     j = np.array([r["objective"] for r in problem.history])
     ok = j < FAILED_SCORE
     k = np.arange(len(j))
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    fig = Figure(figsize=(6, 3.6))
+    ax = fig.subplots()
     ax.plot(k[ok], j[ok], ".", label="candidate")
     ax.plot(k, np.minimum.accumulate(np.where(ok, j, np.inf)), "-", label="best so far")
     ax.axhline(baseline, color="0.5", ls="--", label="scenario's gains")

@@ -36,11 +36,10 @@ def _io():
 
 
 def _convergence_figure(results, labels):
-    import matplotlib
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    fig = Figure(figsize=(6.4, 4.4))
+    ax = fig.subplots()
     for r, label in zip(results, labels):
         s = [c[0] for c in r.convergence]
         v = np.array([c[1] for c in r.convergence]) * 1e3

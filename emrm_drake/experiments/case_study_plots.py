@@ -5,13 +5,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from emrm_drake.runtime.files import save_figure  # noqa: E402
+from emrm_drake.runtime.files import save_figure
 
 
 def _obstacle_outline(ax, ob, k):
@@ -34,7 +32,7 @@ def write_plots(out_dir: str | Path, scenario, arrays: dict) -> list[Path]:
     goal = np.asarray(scenario.goal.position) * 1e3
     written = []
 
-    fig = plt.figure(figsize=(11, 5))
+    fig = Figure(figsize=(11, 5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     ax.plot(*ref.T, color="tab:green", label="planned (potential field)")
     ax.plot(*ee.T, color="tab:red", label="end-effector (true arm)")
@@ -53,7 +51,7 @@ def write_plots(out_dir: str | Path, scenario, arrays: dict) -> list[Path]:
     for ob in scenario.obstacles:
         c = np.asarray(ob.position) * 1e3
         r = (ob.radius if ob.shape != "box" else 0.5 * max(ob.size[:2])) * 1e3
-        ax2.add_patch(plt.Circle(c[:2], r, color="sienna", alpha=0.4))
+        ax2.add_patch(Circle(c[:2], r, color="sienna", alpha=0.4))
     ax2.scatter(*goal[:2], color="tab:green", marker="*", s=120)
     ax2.set_xlabel("x [mm]")
     ax2.set_ylabel("y [mm]")
@@ -62,7 +60,8 @@ def write_plots(out_dir: str | Path, scenario, arrays: dict) -> list[Path]:
     ax2.legend(fontsize=8)
     written.append(save_figure(fig, out_dir / "path.png"))
 
-    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig = Figure(figsize=(8, 6))
+    (a, b) = fig.subplots(2, 1, sharex=True)
     a.plot(t, arrays["position_error"] * 1e3, label="end-effector to goal")
     a.plot(t, np.linalg.norm(arrays["ee_position"] - arrays["reference_position"], axis=1) * 1e3,
            label="end-effector to planned reference")
@@ -80,7 +79,8 @@ def write_plots(out_dir: str | Path, scenario, arrays: dict) -> list[Path]:
 
     chain = as_chain(scenario.spec())
     e = arrays["q_d"] - arrays["q"]
-    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig = Figure(figsize=(8, 6))
+    (a, b) = fig.subplots(2, 1, sharex=True)
     for j, joint in enumerate(chain.joints):
         if joint.kind == "prismatic":
             a.plot(t, e[:, j] * 1e3, label=joint.name)

@@ -7,6 +7,7 @@ recorded animation and meshcat's JavaScript into one file.
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -16,13 +17,23 @@ from pydrake.geometry import (Meshcat, MeshcatParams, MeshcatVisualizer,
 from emrm_drake.runtime.files import write_text
 from emrm_drake.runtime.simulation import advance
 
-# The default camera shows a 0.4 m arm as a speck (DESIGN.md field notes).
+# Drake's default camera shows a 0.4 m arm as a speck.
 CAMERA_POSITION = (0.45, -0.45, 0.42)
 CAMERA_TARGET = (0.0, 0.0, 0.22)
 
 
-def make_meshcat() -> Meshcat:
-    return Meshcat(MeshcatParams(host="localhost", show_stats_plot=False))
+def make_meshcat(*, quiet: bool = True) -> Meshcat:
+    """A Meshcat server on localhost (127.0.0.1) only. `quiet` drops Drake's INFO line
+    "Meshcat listening for connections at ...": a run that only records a static replay
+    has nothing to connect to; a live viewer passes quiet=False (or prints web_url())."""
+    logger = logging.getLogger("drake")
+    level = logger.level
+    if quiet:
+        logger.setLevel(max(level, logging.WARNING))
+    try:
+        return Meshcat(MeshcatParams(host="localhost", show_stats_plot=False))
+    finally:
+        logger.setLevel(level)
 
 
 def add_visualizer(builder, scene_graph, meshcat: Meshcat,
