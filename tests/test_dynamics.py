@@ -190,7 +190,7 @@ def test_mass_matrix_spd_and_passivity(name, rng):
 
 
 def test_seed_coriolis_is_not_skew(rng):
-    """Erratum 6: the seed's C satisfies only v'(Mdot - 2C)v = 0."""
+    """Erratum 7 (docs/dynamics.md): the seed's C satisfies only v'(Mdot - 2C)v = 0."""
     spec = CASES["emrm2"]
     q, v, _ = random_state(spec, rng, 20)
     h = 1e-6

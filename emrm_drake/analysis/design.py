@@ -1,33 +1,10 @@
 """Module-count design optimisation (seed ch. II, eq. 2-5, Fig. 5-8).
 
-Two objectives per candidate arm of i modules plus the end-effector: the reachable
-workspace volume W(i) (larger is better) and the maximum static torque T(i) at Joint 3,
-module 1's bend, over all joints swept 0 to 30 deg (smaller is better). Both are given
-twice: by the seed's closed forms (i = 1..4) and computed from the model (i = 1..6).
-
-Choices where the seed is silent
---------------------------------
-- Torque sweep: "all joints over 0 to 30 deg" is read as the box in which every revolute
-  joint lies in [0, 30 deg] (clipped to its limits) and every prismatic joint anywhere in
-  its stroke; T(i) is the maximum of |tau_g| at Joint 3 over that box, found by sampling
-  plus a bounded local maximisation from the best samples (`max_joint3_torque`). The
-  gravity torque is a numpy sum over the bodies beyond Joint 3 (tested against Drake's
-  CalcGravityGeneralizedForces), and the command re-evaluates the maximiser with Drake.
-- Symbols of the seed's closed forms (eq. 3's list; the seed defines none of them): in W,
-  L0 = a module's length and L3 = the extension stroke (the reading under which W(i) > 0
-  for every i: with L3 = the module length W(3) and W(4) come out negative); in T, L1, L2
-  = the module's lower and upper lengths, M1, M2 = module 2's slider and tube + knuckle
-  masses, L3, M3 = the end-effector's length and mass (T(1) is then the end-effector's
-  load on Joint 3, as it must be for one module).
-- Utilities (Fig. 7 exists only as a picture, described as "defined by considering the
-  physical significance"): monotone maps onto [0, 1] over the candidate set,
-      U1 = u_a((W - W_min) / (W_max - W_min)),   U2 = u_a((T_max - T) / (T_max - T_min)),
-      u_a(x) = (1 - exp(-a x)) / (1 - exp(-a))   (u_0(x) = x),
-  the exponential (constant risk-aversion) utility of multi-attribute utility theory,
-  concave for a > 0: each extra unit of workspace, or of torque saved, is worth less than
-  the last. The default a = 1 is a mild diminishing return; `argmax_map` shows the answer
-  for a = 0..4 and K1 = 0..1 so nothing hinges on it silently.
-- Aggregate (eq. 5): AU(i) = K1 U1 + K2 U2 with K1 = 0.65, K2 = 0.35 = 1 - K1.
+Two objectives per arm of i modules plus the end-effector, the workspace volume W(i) (larger
+is better) and the maximum static torque T(i) at Joint 3 (`max_joint3_torque`; smaller is
+better), from the seed's closed forms (`seed_closed_forms`, i = 1..4) and from the model
+(`model_objectives`, i = 1..6); `utilities`, `aggregate` (eq. 5) and `decide` rank them.
+The choices where the seed is silent: docs/analysis.md, "4. Module-count design".
 """
 
 from __future__ import annotations
@@ -52,7 +29,7 @@ DEFAULT_SHAPE = 1.0
 def seed_closed_forms(module=None, end_effector=None, stroke: float | None = None,
                       g: float = GRAVITY) -> dict:
     """W(i) (m^3) and T(i) (N m) for i = 1..4 from the seed's eq. 3 list, with the symbol
-    reading of the module docstring."""
+    reading of docs/analysis.md, section 4."""
     arm = ArmSpec()
     m = module or arm.module_specs[0]
     ee = end_effector or arm.end_effector
@@ -162,8 +139,8 @@ def _u(x, a: float):
 
 
 def utilities(W, T, shape: float = DEFAULT_SHAPE):
-    """(U1, U2) of the module docstring: increasing in W, decreasing in T, 0..1 over the
-    candidates."""
+    """(U1, U2) of docs/analysis.md, section 4: increasing in W, decreasing in T, 0..1 over
+    the candidates."""
     W, T = np.asarray(W, float), np.asarray(T, float)
     x = (W - W.min()) / (W.max() - W.min()) if W.max() > W.min() else np.ones_like(W)
     y = (T.max() - T) / (T.max() - T.min()) if T.max() > T.min() else np.ones_like(T)

@@ -1,38 +1,10 @@
 """Kinematic singularities (seed eq. 23, Table 2): rank(J) < 6, checked numerically.
 
-Rank test and its tolerance
----------------------------
-J is the tip-point Jacobian with its translational rows divided by the arm's straight
-length L (so both row blocks are per-radian-like and the singular values comparable; rank
-does not depend on the point, the frame or this scaling). q is singular when
-
-    sigma_6 / sigma_1 < SINGULAR_TOL = 1e-8.
-
-Exact singular configurations give 1e-19 .. 2e-16 (rounding); over 2 x 10^5 random
-configurations inside the limits the median ratio is about 0.04 and the ratio never falls
-below 0.061 |theta_3| (bend 1 straightening is the only way in, see below), so the
-threshold sits many decades from both: it flags |theta_3| below about 1e-7 rad.
-
-Reading of Table 2 (OCR-damaged)
---------------------------------
-Seed theta_1..theta_7 map onto our joints in order: theta_1 module1_extension, theta_2
-module1_rotation, theta_3 module1_bend, theta_4 module2_extension, theta_5
-module2_rotation, theta_6 module2_bend, theta_7 end_effector_rotation (the order of the
-seed's eq. 10-11 and of its Fig. 9). "2n pi" etc. are read over one period
-(n = 0, +-1 as needed); "theta != value" leaves the joint free (a measure-zero exclusion);
-joints a row does not name are free. A = L1 + L2 + L3 + theta_1 is module 1's length plus
-its extension, B = L4 + L5 + L6 + theta_4 module 2's; the seed's L6 (its second knuckle,
-between the last bend and the end-effector) is read as our end-effector length, because
-our knuckles have no length. Row 3's "theta_6 = L6/(3B)" is read as that angle in
-radians; row 7's "cos^-1[L6/(c3A - c3 - B)]" as cos^-1[L6 / (c3 (A - B))]. Rows 3, 5 and
-7 also fix theta_3 at 0 or pi, which alone makes our arm singular (see docs/analysis.md),
-so their verdicts do not depend on these readings. A row whose formula has no real
-solution (|cos| > 1) is reported as such.
-
-Free angles are sampled inside the joint limits, except that a row's own conditions are
-applied as printed even where they lie outside the limits (e.g. theta_3 = pi against the
-+-45 deg bend range): such a row is kinematically evaluated and flagged `within_limits`
-false, since the arm cannot reach it.
+`is_singular` tests sigma_6 / sigma_1 < `SINGULAR_TOL` on `normalized_jacobian` (the
+tip-point Jacobian with its translational rows divided by the straight length);
+`check_table2` evaluates the seed's Table 2 rows and `search` looks for singular
+configurations. The tolerance and our reading of the OCR-damaged Table 2:
+docs/analysis.md, "3. Singularities".
 """
 
 from __future__ import annotations
@@ -67,7 +39,7 @@ def singular_ratio(spec, q) -> np.ndarray:
 
 
 def is_singular(spec, q, tol: float = SINGULAR_TOL) -> np.ndarray:
-    """rank(J) < 6 (eq. 23), with the tolerance of the module docstring."""
+    """rank(J) < 6 (eq. 23), with the tolerance of docs/analysis.md, section 3."""
     return singular_ratio(spec, q) < tol
 
 

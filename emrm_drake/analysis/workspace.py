@@ -1,46 +1,10 @@
 """Reachable workspace by Monte-Carlo sampling of the joint ranges (seed ch. VII, Fig. 18-20).
 
-Method
-------
-Joint values are drawn uniformly inside their limits, in chunks (memory stays flat at any
-sample count), and the `ee_tip` position of every sample is computed by `tip_positions`, a
-position-only product of the chain's joint motions (no 4x4 products: about 10x faster than
-`kinematics.forward_kinematics`, which it is tested against). Tip positions mark voxels of a
-cubic grid of edge `voxel_size`; the volume estimate is (occupied voxels) x voxel_size^3.
-
-That estimate has two biases, and we report both so a reader can judge it:
-- too few samples leave voxels empty (under-estimate): `convergence` lists the volume
-  after every doubling of the sample count; the run is `converged` when the last doubling
-  changed it by less than 1 %. It converges slowly: a boundary voxel that the set only
-  clips holds a sliver of the tip density, so it is found late (measured: +2 to +8 % per
-  doubling at 16-32 M samples). `volume_extrapolated_m3` fits a geometric series to the
-  last three doublings (Aitken's delta-squared) as an estimate of the infinite-sample
-  occupancy; it is a model, reported beside the measurement, never instead of it;
-- boundary voxels count whole: the resolution uncertainty is about the occupancy's surface
-  area x voxel / 2, reported as `boundary_layer_m3`; `volume_coarse_m3` is the same
-  occupancy at twice the voxel edge.
-Neither a Chao1 (unseen-species) estimate nor boundary-biased joint sampling fixed the slow
-convergence in our probes (both still grew 5-10 % per doubling), so they are not used.
-
-Symmetry indices (1 = symmetric, lower = less)
------------------------------------------------
-Let A and B be the occupancies of two independent halves of the samples (even and odd
-chunks) and IoU(X, Y) = |X & Y| / |X | Y|. For a transform T of space, B_T is the occupancy
-of B's tip positions mapped by T. The index of T is
-
-    s_T = IoU(A, B_T) / IoU(A, B)       (clipped to [0, 1])
-
-The denominator is the sampling-noise floor (two samplings of the same set never overlap
-exactly), so an exactly invariant set scores 1 at any sample count, whereas the raw
-IoU(A, B_T) would approach 1 only as the sample count grows.
-- `rotational_symmetry`: the mean of s_T over rotations about z by 30, 60, ..., 330 deg
-  (1 = the occupancy is the same at every azimuth, to the 30 deg quadrature);
-- `mirror_symmetry_xz`: T = reflection across the x-z plane (y -> -y);
-- `mirror_symmetry_yz`: T = reflection across the y-z plane (x -> -x).
-The grid is symmetric about x = 0 and y = 0, so the reflections are exact index flips.
-The 13 transformed occupancies are kept on a grid of at most 252^3 voxels: for long arms
-(6 modules at 5 mm) the symmetry voxel is a multiple of the volume voxel, reported as
-`symmetry_voxel_size_m`.
+`reachable_workspace` draws joint values uniformly in their limits, marks the `ee_tip`
+positions (`tip_positions`, a position-only walk) in a voxel grid and returns a
+`WorkspaceResult`: the volume with its convergence record and resolution bounds, and the
+symmetry indices; `link_study` is Fig. 18's one-module study. The method, the volume's two
+biases and the symmetry indices: docs/analysis.md, "1. Reachable workspace".
 """
 
 from __future__ import annotations
@@ -302,7 +266,7 @@ def _rotation_z(deg: float) -> np.ndarray:
 def reachable_workspace(spec, samples: int = 2_000_000, voxel_size: float = 0.005,
                         seed: int = 0, chunk: int = DEFAULT_CHUNK, free=None,
                         symmetry: bool = True, progress: bool = False) -> WorkspaceResult:
-    """Monte-Carlo reachable workspace of `spec`'s `ee_tip` (see the module docstring)."""
+    """Monte-Carlo reachable workspace of `spec`'s `ee_tip` (docs/analysis.md, section 1)."""
     chain = as_chain(spec)
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1000:
         raise ValueError(f"samples must be an integer >= 1000 (got {samples!r})")

@@ -1,35 +1,15 @@
 """The arms' parameters: the one source of truth for the SDF, the kinematics and the dynamics.
 
-`ArmSpec` is the seed's extendable modular redundant manipulator (EMRM), `SerpentineSpec`
-the JPL serpentine comparator of its chapter VII. Both reduce to a `Chain` (bodies, joints
-and the `ee_tip` frame) from which `emrm_drake.arm.sdf` writes SDFormat and
-`emrm_drake.mechanics.kinematics` derives its twists, so the two can never disagree silently.
+`ArmSpec` (the seed's EMRM) and `SerpentineSpec` (its ch. VII JPL comparator) reduce to a
+`Chain` (bodies, joints, `ee_tip`) from which `arm.sdf` and `mechanics.kinematics` derive.
+One EMRM module in its root frame (the previous bending axis, or the base), extension d:
 
-Geometry of one EMRM module, in its root frame (the previous bending axis, or the base),
-at zero extension d = 0 (seed Fig. 2 and 9; the seed gives no drawing dimensions, these
-are our choices, see README "Parameter choices"):
+    z = 0 root | z = d prismatic (slider) | z = d + 90 mm axial revolute (tube)
+    z = d + 180 mm bend about y (knuckle, no length: the next module sits on its axis)
 
-    z = 0        module root; the previous knuckle (or the base flange) is centred here
-    z = d        prismatic joint frame (child: the *slider*, the extension stage)
-    z = d + 90   axial revolute (child: the *tube*, which turns about the link axis z)
-    z = d + 180  bending revolute about y at the module's end (child: the *knuckle*)
-
-The knuckle has no length along the chain: the next module's root, or the end-effector
-revolute about x, sits on the bending axis, so the last bend and the end-effector
-revolute form an intersecting two-axis wrist. With two modules and a 40 mm end-effector the
-straight length at q = 0 is 2 * 180 + 40 = 400 mm, the case study's start pose.
-
-All body frames are parallel to the world frame at q = 0 (the arm is straight along z),
-so a joint's frame is fixed by its origin in the parent body frame alone.
-
-Actuators: every joint is driven through a gear (ball screw, spur gears, bevel gears), so
-its motor's rotor adds the reflected inertia rotor_inertia * gear_ratio^2 to the joint
-(Drake's `drake:rotor_inertia` and `drake:gear_ratio`). The seed gives no drive data; we
-take a 16 mm DC-motor class rotor (1e-7 kg m^2) on a 2 mm-lead ball screw (0.99 kg) and
-300:1 gearing (0.009 kg m^2; the end-effector 200:1, 0.004 kg m^2). Without it the axial
-and bending joints of a light module carry 1e-5 to 1e-4 kg m^2, and no 1 kHz sampled
-controller can hold them against the seed's disturbances (a switching gain K then moves
-a joint by K h / M per tick: hundreds of degrees; docs/controllers.md).
+All body frames are parallel to the world at q = 0. Actuators: each geared joint adds
+its rotor's reflected inertia rotor_inertia * gear_ratio^2. Values and reasons: README,
+"The model".
 """
 
 from __future__ import annotations
@@ -246,7 +226,7 @@ class ArmSpec:
     rotation_effort: float = 5.0  # N m
     bend_effort: float = 10.0  # N m
     ee_effort: float = 2.0  # N m
-    # Actuators (module docstring "Actuators"): a 16 mm DC-motor class rotor, geared.
+    # Actuators (README, "The model"): a 16 mm DC-motor class rotor, geared.
     rotor_inertia: float = 1.0e-7  # kg m^2, every joint's motor
     extension_gear_ratio: float = 2 * math.pi / 0.002  # rad/m: a 2 mm-lead ball screw
     rotation_gear_ratio: float = 300.0  # spur-gear train and gearhead

@@ -1,33 +1,10 @@
 """Monte-Carlo sweeps of scenarios on Dask's distributed scheduler (`emrm sweep`).
 
-A sweep is the cartesian product of varied scenario fields (`--vary controller=smc,
-belbic-smc --vary uncertainty=0.05,0.1`) over a range of seeds. Every run is one task on
-a Dask cluster: a local cluster of worker processes by default, or an existing cluster
-(`--scheduler tcp://host:port`); the client ships the scenario's YAML *text* and the
-run's overrides, so the workers need the package but not the client's files.
-
-Choices (the seed has no sweeps; see docs/sweeps.md):
-
-* The table `DIR/results.csv` is an append-only log, one row per finished run, written
-  with one `write()` and an fsync as each run finishes: an interruption loses only runs
-  in flight. A row cut short by a hard kill (no newline at the end) is dropped when the
-  table is read again. Its columns are the varied fields (canonical dotted names), the
-  seed, `status` ("ok" or "error"), `error` (one line) and the fixed `METRICS` below; a
-  metric a run does not report is left empty. Each run's full metrics (per joint too)
-  are also written to `DIR/runs/<key>.json`.
-* A rerun skips every (values, seed) already in the table, failed ones included (a
-  failure is a result; `--retry-failed` reruns them). Values are compared in canonical
-  text (`0.05`, `5e-2` and `0.050` are the same run), so a grid widened with new values
-  or seeds runs only what is new. The table refuses a sweep over other fields, and
-  `DIR/sweep.json` records the base scenario's hash: a changed scenario needs another
-  `--out` (old and new results would otherwise mix silently).
-* A run that raises inside a worker is recorded with `ExceptionType: message` and the
-  sweep goes on; a worker that dies is recorded the same way (Dask's `KilledWorker`).
-* Every combination is loaded and validated before the first task is submitted, so a bad
-  `--vary` (unknown field, wrong type, out of range) is one line and no run starts.
-* `summary.md` / `summary.json` group the table by the varied fields and give, per
-  group, the run count, the failures and mean and sample standard deviation (ddof = 1)
-  of the summary metrics over the successful seeds.
+`make_grid` expands the varied scenario fields (`--vary`) over the seeds and validates
+every combination first; `run_sweep` runs each as one Dask task (a local cluster by
+default, or `--scheduler`) and appends it to the resumable `ResultsTable`
+(`DIR/results.csv`); `write_summary` and `box_plots` summarise it. The table, resume,
+failure and summary rules: docs/sweeps.md, "`emrm sweep`".
 """
 
 from __future__ import annotations
@@ -347,7 +324,7 @@ def execute(run_fn, scenario_text: str, overrides: dict) -> dict:
         metrics = run_fn(scenario)
         return {"status": "ok", "error": "", "metrics": metrics,
                 "elapsed_s": time.perf_counter() - start}
-    except Exception as e:  # a failed run is a result (module doc)
+    except Exception as e:  # a failed run is a result (docs/sweeps.md)
         return {"status": "error", "error": _one_line(e), "metrics": {},
                 "traceback": traceback.format_exc(limit=8),
                 "elapsed_s": time.perf_counter() - start}
@@ -367,7 +344,8 @@ def _cell(value) -> str:
 
 
 class ResultsTable:
-    """`DIR/results.csv`: read what is there, append rows durably (module doc)."""
+    """`DIR/results.csv`: read what is there, append rows durably (docs/sweeps.md,
+    "`emrm sweep`")."""
 
     def __init__(self, path: Path, fields: list[str]):
         self.path = Path(path)

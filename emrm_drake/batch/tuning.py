@@ -1,35 +1,10 @@
 """Gain search for the case-study controllers (`emrm tune`): the seed's "future research".
 
-The search is scipy's differential evolution (DE) over the base-10 logarithms of the
-gains (they span decades and must stay positive), with every generation's candidates x
-seeds fanned out as one batch of tasks through the same Dask client as `emrm sweep`
-(scipy's `workers=` map hook; `updating="deferred"`, the parallel form of DE).
-
-Objective (documented in docs/sweeps.md), to be minimised, for a candidate g over the
-seeds S (the same seeds for every candidate: common random numbers, so two candidates
-differ only by their gains):
-
-    J(g) = E(g) / E0 + w * C(g) / C0
-
-E = mean over S of `rms_joint_error_rad` (joint tracking of the IK's reference: the
-controller's job), C = mean over S of `chattering_tv_per_s` (the control signal's total
-variation per second), E0 and C0 the same means for the scenario's own gains (the
-baseline), w = `chattering_weight` (default 0.5). J is dimensionless and J(baseline) =
-1 + w. A candidate with a failed run scores `FAILED_SCORE`. The baseline is also DE's
-`x0` (the first member of the first generation) when it lies inside the bounds, so the
-best candidate is never worse than the scenario's gains.
-
-Parameters searched by default (`DEFAULT_PARAMS`): BELBIC-SMC's K_m, mu, alpha, beta
-(`control.switching_gain`, `control.belbic.mu`, `.amygdala_rate`, `.orbitofrontal_rate`);
-for fairness the baselines' own gains: sign SMC's K_r, boundary-layer SMC's K_r and phi.
-K and phi are per-joint lists in a scenario (N on the extensions, N m on the revolutes;
-empty: the gain design's rule). They are searched as one multiplier kappa of a reference
-vector: the scenario's own list, or the design rule's values
-(`control_design.design_controller`, the same for every seed), so the search keeps the
-rule's proportions between joints; the best gains are written as the explicit per-joint list.
-Scalar gains are searched as their value. The sliding slope stays the scenario's (the
-seed's case study fixes it at 10 for every controller). Computed torque's gains are not
-scenario fields, so it is not tunable here.
+`make_problem` sets up the objective J = E / E0 + w C / C0 (joint tracking error and
+chattering, each relative to the scenario's own gains) on common seeds; `tune` minimises it
+by scipy's differential evolution over the log10 of the gains (`DEFAULT_PARAMS`), each
+generation fanned out through the same Dask client as `emrm sweep`. The objective, the
+gains searched and the outputs: docs/sweeps.md, "Gain tuning: `emrm tune`".
 """
 
 from __future__ import annotations
@@ -151,7 +126,7 @@ class Problem:
 
 def objective_value(mean_error: float, mean_chatter: float, scales: dict,
                     chattering_weight: float) -> float:
-    """J = E / E0 + w C / C0 (module doc)."""
+    """J = E / E0 + w C / C0 (docs/sweeps.md, "Gain tuning")."""
     return float(mean_error / scales["E0"] + chattering_weight * mean_chatter / scales["C0"])
 
 

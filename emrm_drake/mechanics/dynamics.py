@@ -1,70 +1,11 @@
 """Lie-group rigid-body dynamics (seed ch. IV, eq. 34-39; Park, Bobrow and Ploen 1995).
 
-Two evaluations of the same equations of motion
-
-    M(q) vdot + C(q, v) v + phi(q) + J_t(q)' F_t = tau                       (eq. 39)
-
-for any serial `Chain` (every `ArmSpec`, with or without end-effector, and the JPL
-`SerpentineSpec`), revolute and prismatic joints, vectorised over leading batch axes:
-
-* `inverse_dynamics`: the recursive Newton-Euler algorithm (eq. 35-37), O(n) per state.
-  Three short loops over the joints (velocities, accelerations out, forces back), each
-  step one batched 6x6 product; everything else is vectorised over the joints.
-* `mass_matrix`, `coriolis_matrix`, `gravity_forces`: the global matrix form (eq. 38-39),
-  M = S'G'JGS, C = S'G'(JG ad_Sqd Gamma + ad*_V J)GS, phi = S'G'JGP0 Vdot0, with the
-  lower-triangular G = (I - Gamma)^-1 formed densely (block G_ij = Ad(f_ji^-1)) and the
-  block-diagonal S, J, ad_Sqd, ad*_V applied block by block. O(n^2) memory, O(n^3) time.
-  `global_matrices` returns every matrix of eq. 38 as a dense array, for reading.
-
-Conventions (Drake's and Modern Robotics'): twists and accelerations are [omega; v],
-wrenches [torque; force], all in the body frames of the `Chain` (a body frame is its
-joint's frame; all are parallel to the world at q = 0, so f_{i-1,i}(q_i) =
-Trans(origin_i) exp([S_i] q_i) with S_i = [axis; 0] for a revolute and [0; axis] for a
-prismatic joint). ad_V = [[w^, 0], [v^, w^]] (so ad_X Y = [X, Y]), ad*_V = ad_V'.
-The base is welded at the world origin (body 0 of the chain).
-
-Errata and gaps in the seed's ch. IV, and what we do:
-
-1. Eq. 35-36: "V_0 = 0, Vdot_0 = 0, F_{n+1} = 0 are assumed where g denotes the gravity
-   vector" lost its formula. Gravity enters as a fictitious upward acceleration of the
-   base, Vdot_0 = [0; -g]; that is also what phi = S'G'JGP0 Vdot0 (eq. 39) needs, since
-   with Vdot_0 = 0 phi would vanish.
-2. Eq. 36's last term, -ad_{S_i qd_i} Ad_{f^-1}(V_{i-1}), is correct as printed with
-   ad_X Y = [X, Y]: it equals ad_{V_i}(S_i qd_i) (the form we use), because
-   [S qd, S qd] = 0.
-3. Eq. 37 writes Ad*_{f_{i+1,i}^-1}: the transform is f_{i,i+1}^-1 (the wrench of link
-   i+1 brought back into frame i, F_i = Ad_{f_{i,i+1}^-1}' F_{i+1}); "tau_i = S_i' F"
-   means S_i' F_i.
-4. Eq. 38: "GS Vdot" in the acceleration line is GS qdd; "ad_V^* = [-ad*_V1, ...]" is
-   block diagonal, like ad_Sqd = diag[-ad_{S_i qd_i}]: the minus signs live inside the
-   block-diagonal operators, so eq. 38-39 carry + signs. "ad_{sqd}" in eq. 39's C is the
-   same ad_Sqd. Eq. 39 cites "Equation (34)" for (38).
-5. Eq. 36 defines S_i = (omega_i, 0), revolute only; a prismatic joint's S_i is (0, axis),
-   which the EMRM's extension joint needs.
-6. The seed's C (eq. 39) is one of many C with C(q, v) v the Coriolis/centrifugal term.
-   It satisfies v'(Mdot - 2C)v = 0 (since ad_V V = 0) but Mdot - 2C is not skew
-   symmetric in general. `coriolis_matrix(..., form="skew")` replaces -ad*_V J by the
-   skew operator -bar(J V), bar([h; l]) = [[h^, l^], [l^, 0]], which has the same product
-   with V; then Mdot - 2C is skew symmetric (what passivity-based proofs use). The default
-   is the seed's form.
-7. The appendix's expanded M and C entries are OCR-damaged; Drake's MultibodyPlant is our
-   reference instead (tests/test_dynamics.py). The appendix uses our joint order, and its
-   short entries hold in our model: M11 = all moving mass, M44 = K19 (the mass above
-   joint 4), M14 = K19 c3, M12 = M45 = M67 = 0, M77 = Ixx7 + m7 (L7/2)^2.
-8. Eq. 34 calls the mass M_i, the symbol eq. 36 uses for the home pose; the mass is m_i.
-
-Numerics: `mass_matrix` symmetrises its result (S'G'JGS is symmetric to rounding, which
-tests check on the unsymmetrised dense product). Small 6n x 6n products run fastest on one
-BLAS thread; on a busy machine set OPENBLAS_NUM_THREADS=1 (bench/dynamics.py does).
-
-The seed's single 3-DOF link (eq. 77) is `ArmSpec(modules=1, end_effector=None)`. Its bend
-moves only the knuckle, a cylinder centred on the bend axis, so in our geometry M is
-constant and diagonal, C v = 0 and phi = [m g, 0, 0]; eq. 77 instead puts the third
-body's centre of mass half a link beyond the bend. `ArmSpec(modules=1)` has that coupling.
-
-The tip wrench F_t of eq. 39 is the wrench the end-effector exerts on its environment,
-[torque; force] in the `ee_tip` frame; J_t = P_t G S is then the body Jacobian at `ee_tip`
-(`kinematics.body_jacobian`). Joints have no damping or friction (nor does our SDF).
+M(q) vdot + C(q, v) v + phi(q) + J_t(q)' F_t = tau (eq. 39) for any serial `Chain`, batched:
+`inverse_dynamics` (recursive Newton-Euler, eq. 35-37, O(n)), `mass_matrix`,
+`coriolis_matrix`, `gravity_forces` and `global_matrices` (the global form, eq. 38-39),
+`bias_forces`, `forward_dynamics`. Conventions and the algorithm: docs/dynamics.md; the
+seed's errata, numbered and cited below as "erratum N": docs/dynamics.md, "Seed errata in
+chapter IV".
 """
 
 from __future__ import annotations
@@ -249,14 +190,15 @@ def inverse_dynamics(spec, q, v, vdot, gravity=GRAVITY, tip_wrench=None) -> np.n
     prev = np.zeros(shape + (6, 1))  # V_0 = 0: the base is fixed
     for i in range(n):  # eq. 36, velocities
         prev = V[i] = Ad[i] @ prev + Sqd[i]
-    # S_i qdd_i + ad_{V_i} S_i qd_i (erratum 2), with ad_{V} S = -ad_S V and ad_S constant
+    # S_i qdd_i + ad_{V_i} S_i qd_i (docs/dynamics.md, erratum 3), with ad_{V} S = -ad_S V
+    # and ad_S constant
     lead = (n,) + (1,) * len(shape)
     adS = m.adS.reshape(lead + (6, 6))
     rhs = Sqdd - np.moveaxis(v, -1, 0)[..., None, None] * (adS @ V)
 
     A = np.empty((n,) + shape + (6, 1))
     prev = np.zeros(g.shape[:-1] + (6, 1))
-    prev[..., 3:, 0] = -g  # Vdot_0 = [0; -g] (erratum 1)
+    prev[..., 3:, 0] = -g  # Vdot_0 = [0; -g] (docs/dynamics.md, erratum 1)
     for i in range(n):  # eq. 36, accelerations
         prev = A[i] = Ad[i] @ prev + rhs[i]
     J = m.J.reshape(lead + (6, 6))
@@ -271,10 +213,10 @@ def inverse_dynamics(spec, q, v, vdot, gravity=GRAVITY, tip_wrench=None) -> np.n
         prev = prev + m.tip_AdT @ Ft[..., None]
     for i in range(n - 1, -1, -1):  # eq. 37, forces back from the tip
         prev = F[i] = prev + b[i]
-        prev = AdT[i] @ prev  # into the parent's frame (erratum 3)
+        prev = AdT[i] @ prev  # into the parent's frame (docs/dynamics.md, erratum 4)
     F = F[..., 0]  # (n, ..., 6)
     tau = np.moveaxis(np.einsum("i...j,ij->i...", F, m.S), 0, -1)  # tau_i = S_i' F_i
-    return tau + m.reflected * vdot  # the geared motors' rotors (model.py "Actuators")
+    return tau + m.reflected * vdot  # the geared motors' rotors (arm/spec.py, "Actuators")
 
 
 def bias_forces(spec, q, v, gravity=GRAVITY) -> np.ndarray:
@@ -342,9 +284,10 @@ def mass_matrix(spec, q) -> np.ndarray:
 def coriolis_matrix(spec, q, v, form: str = "seed") -> np.ndarray:
     """C(q, v) (..., n, n) with C v the Coriolis and centrifugal forces (eq. 39).
 
-    form "seed": C = S'G'(JG ad_Sqd Gamma + ad*_V J)GS, the seed's (erratum 4 for signs);
+    form "seed": C = S'G'(JG ad_Sqd Gamma + ad*_V J)GS, the seed's (docs/dynamics.md,
+    erratum 5 for signs);
     form "skew": ad*_V J replaced by -bar(JV), so that Mdot - 2C is skew symmetric
-    (erratum 6). Both give the same C v.
+    (docs/dynamics.md, erratum 7). Both give the same C v.
     """
     if form not in ("seed", "skew"):
         raise ValueError(f"coriolis_matrix: form must be 'seed' or 'skew' (got {form!r})")
@@ -370,7 +313,8 @@ def coriolis_matrix(spec, q, v, form: str = "seed") -> np.ndarray:
 
 
 def gravity_forces(spec, q, gravity=GRAVITY) -> np.ndarray:
-    """phi(q) = S'G'JGP0 Vdot0 with Vdot0 = [0; -g] (eq. 39, erratum 1), (..., n).
+    """phi(q) = S'G'JGP0 Vdot0 with Vdot0 = [0; -g] (eq. 39; docs/dynamics.md,
+    erratum 1), (..., n).
 
     On the left-hand side of eq. 33: phi = -tau_g of Drake's CalcGravityGeneralizedForces.
     """

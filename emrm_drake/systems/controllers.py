@@ -1,76 +1,11 @@
 """Joint-space tracking controllers of the seed's chapter VI, as discrete Drake systems.
 
-Numeric cores (plain numpy, vectorised over joints, testable without a diagram):
-
-* `sliding_surface`, `equivalent_control`, `switching_term`: conventional SMC, eq. 55-59,
-  u = f0 + M0 (qdd_d + alpha edot) + K_r sign(s), with s = edot + alpha e, e = q_d - q;
-  with a boundary layer phi, sign(s) becomes sat(s / phi).
-* `belbic_step`: one tick of the brain-emotional-learning term of eq. 60-68.
-* `lyapunov_gain_bound`: the switching-gain condition of eq. 75-76.
-* `computed_torque_gains`, `saturation_free_bandwidth`, `clamped_integral_step`: the
-  computed-torque baseline's gains and its anti-windup integral (reading 8).
-
-Systems (each clocked at `control_period`, default 1 ms; the output is a zero-order hold of
-discrete state, so a controller never has direct feedthrough and never makes an algebraic
-loop): `SlidingModeController`, `BoundaryLayerSmc`, `BelbicSmcController`, and
-`make_computed_torque_controller` (Drake's `InverseDynamicsController` followed by a
-zero-order hold and a saturation). All share the ports `estimated_state`, `desired_state`,
-`desired_acceleration` (inputs) and `generalized_force` (output), own a *nominal* plant for
-M0 and f0 = C0 v + g0 (g0 = -tau_g: Drake's gravity term is on the right-hand side), and
-saturate at the nominal plant's effort limits with the same `saturate`.
-
-Readings of the seed where it is ambiguous or wrong (see docs/controllers.md):
-
-1. Eq. 63 prints dG_A = alpha SI max(0, EC - A). With a signed SI (eq. 65 is a difference)
-   that rule *decreases* G_A whenever SI < 0, contrary to Moren and Balkenius' amygdala
-   (which never unlearns; the orbitofrontal cortex inhibits instead). We use
-   dG_A = alpha max(0, SI (EC - A)): identical when SI >= 0, never negative, and still a
-   descent step on (EC - A)^2 / 2.
-2. Eq. 64's dG_OC = beta SI (A - OC - EC) = beta SI (MO - EC) is a descent step on
-   (MO - EC)^2 / 2 (MO learns EC); we keep that sign (a flipped sign diverges, tested).
-3. Weights are per joint (never one weight shared by all joints) and projected onto
-   [0, g_max] (amygdala) and [-g_oc, g_oc] (orbitofrontal, `orbitofrontal_bound`):
-   parameter projection, the standard robust-adaptive guard against drift; the integral
-   is clipped to [-1, 1] (eq. 68). EC uses the previous tick's u_p (no algebraic loop).
-4. Eq. 67 prints gamma_i = sqrt(sum (x_i - x_{i-1})^2), which is neither dimensionally
-   consistent with EC nor defined for i = 1; we take gamma_i as a constant gain.
-5. Per-tick rules and the control period: parameters are stated at `reference_period`
-   (1 ms). At period h, SI is scaled by reference_period / h (so SI ~ mu reference_period
-   ds/dt whatever h), the learning rates by h / reference_period (constant per second), and
-   the integral uses dt = h. The continuous-time limit is then period-independent.
-6. Eq. 76's case 2 prints k >= -m_ii[...] - [...] - u_n; eq. 75 with s < 0 gives
-   k >= m_ii[...] + [...] + u_n. Both cases are k >= X_i - sign(s_i) u_n,i (see
-   `lyapunov_gain_bound`); we use |m_ij| in the coupling sum.
-7. Eq. 68's integrand. As printed, u_p = K_m int(SI x MO) dt ("si_mo", the default): the
-   integrand (G_A - G_OC) SI^2 has the sign of the net weight, never that of s. The other
-   reading, `integrand="mo"`, u_p = K_m int(MO) dt, does carry the sign of s, but with SI a
-   difference of s it telescopes: with slowly varying weights the integral is
-   (G_A - G_OC) mu h_ref (s - s_anchor), clipped, i.e. a boundary layer of width
-   1 / ((G_A - G_OC) mu h_ref) centred on s_anchor, not on s = 0. s_anchor is s_0 when the
-   first tick only primes (`initial_previous_s="first"`), 0 with s_{-1} = 0 ("zero"), and
-   moves every time the integral clips. Both readings are tested; neither tracks the
-   benchmark (docs/controllers.md).
-8. Computed torque (not in the seed): a triple pole at omega_n = 20 rad/s by default,
-   below the bandwidth at which the seed's single module saturates on the benchmark's start
-   (`saturation_free_bandwidth`: about 22 rad/s on the axial joint), and never above
-   0.1 / h. Drake's InverseDynamicsController integrates the error whatever the actuator
-   does, and once a joint saturates it winds up; `make_computed_torque_controller` gives it
-   ki = 0 and adds ki z to its reference acceleration, z from `ClampedIntegral`
-   (conditional integration: frozen on a joint whose command is beyond its limit in the
-   direction the error pushes). Unsaturated, this is the same law as Drake's integral up to
-   the sampling of z (one tick earlier).
-12. The corrected BELBIC-SMC (`BelbicGains()`, the default; `BelbicGains.as_printed()` is
-   eq. 65-68 as printed). Readings 7 show why the printed law cannot track: its integrand
-   has no sign of s, a difference of s says nothing about where s = 0 is, and an integral
-   of a learned product drifts its anchor whenever the weights move. So SI = mu s / phi
-   (the sliding variable itself, per unit of the boundary layer phi the builders give
-   smc-boundary) and u_p = K_m clip(MO, -1, 1) (no integral); eq. 60-64 and 66 are
-   unchanged. At fixed weights this is K_m sat(s G / phi), G = G_A - G_OC: a boundary
-   layer of width phi / G. The learning drives MO to EC = gamma SI + delta u_p, so inside
-   the layer G -> gamma / (1 - delta K_m): the layer narrows while an error persists and
-   s = 0 teaches nothing. G_A(0) = gamma = 1 (it starts as smc-boundary), G_A <= 1.5 and
-   |G_OC| <= 0.5 keep G in [0.5, 2]: positive, and never narrower than phi / 2 = h K / M0,
-   the narrowest layer the sampled loop with one tick of delay holds.
+Systems: `SlidingModeController`, `BoundaryLayerSmc`, `BelbicSmcController` (eq. 69) and
+`make_computed_torque_controller`; numeric cores, testable without a diagram:
+`sliding_surface`, `equivalent_control`, `switching_term`, `belbic_step`,
+`lyapunov_gain_bound`, `computed_torque_gains`, `clamped_integral_step`. Laws and ports:
+docs/controllers.md, "The systems"; readings of the seed where it is ambiguous or wrong,
+numbered and cited below as "reading N": docs/controllers.md, "Readings of the seed".
 """
 
 from dataclasses import dataclass
@@ -144,11 +79,13 @@ def lyapunov_gain_bound(M, slope, edot, qdd_d, qdd, f0, disturbance_bound, u_n, 
 
 @dataclass
 class BelbicGains:
-    """Parameters of eq. 60-68, stated per tick at `reference_period` (module doc, 5).
+    """Parameters of eq. 60-68, stated per tick at `reference_period` (docs/controllers.md,
+    reading 5).
 
-    Scalars or per-joint arrays. The seed gives no values. The defaults are reading 12 (the
-    corrected BELBIC-SMC, the one that tracks); `BelbicGains.as_printed()` is eq. 65-68 as
-    printed, kept so the negative result stays reproducible (docs/controllers.md).
+    Scalars or per-joint arrays. The seed gives no values. The defaults are reading 12
+    (docs/controllers.md: the corrected BELBIC-SMC, the one that tracks);
+    `BelbicGains.as_printed()` is eq. 65-68 as printed, kept so the negative result stays
+    reproducible (docs/controllers.md).
     """
 
     # SI weight (eq. 65), > 0; under "surface" per unit of the controller's boundary layer
@@ -165,13 +102,14 @@ class BelbicGains:
     initial_amygdala_weight: float = 1.0
     reference_period: float = DEFAULT_CONTROL_PERIOD
     # "difference": SI = mu (s_r - s_{r-1}), eq. 65 as printed; "surface": SI = mu s / phi,
-    # the sliding variable itself (reading 12)
+    # the sliding variable itself (docs/controllers.md, reading 12)
     sensory_input: str = "surface"
     # "si_mo": eq. 68 as printed, u_p = K_m int(SI x MO) dt, whose integrand (G_A - G_OC)
     # SI^2 never carries the sign of s; "mo": u_p = K_m int(MO) dt, the reading in which
     # the integral of MO = (G_A - G_OC) mu ds tracks (G_A - G_OC) mu (s - s_anchor): a
-    # boundary layer anchored where s started or the integral last clipped (module doc, 7);
-    # "none": u_p = K_m clip(MO, -1, 1), no integral (reading 12)
+    # boundary layer anchored where s started or the integral last clipped
+    # (docs/controllers.md, readings 9 and 10);
+    # "none": u_p = K_m clip(MO, -1, 1), no integral (docs/controllers.md, reading 12)
     integrand: str = "none"
     # s_{-1} in SI_0 = mu (s_0 - s_{-1}), which the seed leaves undefined: "first" (s_{-1} =
     # s_0, so the first tick only primes) or "zero" (s_{-1} = 0, so the first SI carries
@@ -414,7 +352,8 @@ class BoundaryLayerSmc(SlidingModeController):
 class BelbicSmcController(_JointSpaceController):
     """BELBIC-SMC, eq. 69: u = f0 + M0 (qdd_d + alpha edot) + u_p, u_p from `belbic_step`.
 
-    With the default (corrected, reading 12) gains u_p = K_m clip((G_A - G_OC) mu s / phi):
+    With the default (corrected, docs/controllers.md, reading 12) gains
+    u_p = K_m clip((G_A - G_OC) mu s / phi):
     a boundary layer of width phi / ((G_A - G_OC) mu) that the emotional learning narrows
     while the error persists; `boundary_layer` (phi per joint) is then required. With
     `BelbicGains.as_printed()`, u_p = K_m int(SI x MO) dt and phi is not used.
@@ -450,7 +389,7 @@ class BelbicSmcController(_JointSpaceController):
         return out.u_p
 
 
-DEFAULT_COMPUTED_TORQUE_BANDWIDTH = 20.0  # rad/s (module doc, 8)
+DEFAULT_COMPUTED_TORQUE_BANDWIDTH = 20.0  # rad/s (docs/controllers.md, reading 11)
 
 
 def computed_torque_gains(control_period: float = DEFAULT_CONTROL_PERIOD,
@@ -458,8 +397,9 @@ def computed_torque_gains(control_period: float = DEFAULT_CONTROL_PERIOD,
     """(kp, ki, kd) with s^3 + kd s^2 + kp s + ki = (s + omega_n)^3.
 
     omega_n = min(bandwidth, 0.1 / control_period): the bandwidth is an actuator-authority
-    choice (module doc, 8; `saturation_free_bandwidth`), and omega_n h <= 0.1 keeps the
-    sampled loop, with its one tick of hold delay, close to its continuous design.
+    choice (docs/controllers.md, reading 11; `saturation_free_bandwidth`), and
+    omega_n h <= 0.1 keeps the sampled loop, with its one tick of hold delay, close to its
+    continuous design.
     """
     h = _check_period(control_period)
     if not (isinstance(bandwidth, (int, float)) and np.isfinite(bandwidth) and bandwidth > 0):

@@ -1,40 +1,10 @@
 """Obstacle-collision-avoidance inverse kinematics (seed ch. III, eq. 17-22 and 19).
 
-Weighted damped least squares over the 6-D end-effector task X and one task per link that
-an IR sensor sees within the surface of influence (SOI) R_o:
-
-    qdot = [Jx' Wx Jx + sum_i w_i Jz_i' Jz_i + Wv]^-1 [Jx' Wx Xdot_d + sum_i w_i Jz_i' Zdot_d,i]
-
-with Z_i = R_o - d_i (eq. 20) and Jz_i = dZ_i/dq = -u_i' dX_ci/dq (eq. 22, u_i the unit
-normal from the obstacle to the link's closest point). The desired Zdot_d,i = -k_z Z_i
-pushes the link back out to the SOI.
-
-Choices where the seed is silent or wrong (tested in tests/test_oca_ik.py):
-
-- Table 1 switches W_z and W_v between 0 and non-zero. A step in the weights makes qdot
-  jump, and W_v = 0 leaves Jx' Wx Jx (rank 6) singular for a redundant arm. Here each
-  link's weight w_i ramps smoothly (a smoothstep) from 0 at d_i = R_o to `obstacle_weight`
-  at d_i = R_o / 2 and then grows like (R_o / 2 d_i)^2 toward contact (a barrier), and
-  W_v = `damping`^2 I is always on (a minimum-norm tie-breaker).
-- Distances are what the seed's IR sensors measure: SceneGraph signed distances on the
-  simulated (true) arm, clipped at `sensor_range` (10 mm); beyond it a link sees nothing.
-  Jacobians of the witness points come from the controller-side nominal plant.
-- Length uncertainty: the IK knows only the nominal model, so it aims the nominal
-  forward kinematics plus a calibration offset b (low-pass filtered at `offset_time`)
-  of measured-minus-nominal end-effector pose at the measured q. The task error
-  X_d - (FK_nom(q_d) + b) then drives the true end-effector to the goal without closing
-  a loop around the controller's tracking lag.
-- Limits: each joint's rate is bounded so its step stays in its position range (less
-  `limit_margin`), under its velocity limit and within `max_acceleration` of the last
-  rate (the seed gives none; without it the finite-difference acceleration
-  feed-forward spikes and saturates the actuators). Eq. 19 is then the minimum of its
-  quadratic cost over that box, solved exactly (`box_qp`, an active-set method). Our
-  first version clamped the joints that left the box and re-solved the rest; that is
-  not the minimum, and in reach_right it kept the saturated axial rotations turning
-  where the lagging end-effector task sent them while the obstacle task wanted them
-  back, and the tool cut into the rock.
-- The output is a first-order hold: desired_state = [q_d + v_d (t - t_k); v_d] between
-  updates, desired_acceleration the finite difference of v_d.
+`OcaIk` (a discrete Drake system, parameters `OcaIkParams`) turns the planner's desired
+pose and velocity into desired joint states: weighted damped least squares over the 6-D
+end-effector task and one task per link that an IR sensor sees (`solve_wdls`), minimised
+exactly over the joint-rate box (`box_qp`). The law and the choices where the seed is
+silent or wrong: docs/case_study.md, "OCA inverse kinematics (ch. III, eq. 17-22)".
 """
 
 import math

@@ -1,37 +1,10 @@
 """Potential-field planner for the end-effector (seed ch. V, eq. 40-51).
 
-The field acts on a *reference point* p_ref that the planner integrates (its discrete
-state), starting at the measured end-effector position; the fields are read as
-velocities (m/s), which makes the gains physical:
-
-- attractive (eq. 44-45): v_att = xi (p_g - p), the negative gradient of 1/2 xi d^2;
-- repulsive (eq. 46-47), Khatib's standard form: with rho the distance from the tool
-  segment (the tip p back to the wrist, `tool_points` points; the seed's end-effector is
-  a point, which let the wrist hit a rock the tip cleared) to the obstacle's surface, less
-  `clearance_margin` (the wrist knuckle's radius), and rho_0
-  the influence distance, v_rep = eta (1/rho - 1/rho_0) / rho^2 grad(rho) for
-  rho < rho_0. The seed prints d(P_g - P_o) (goal to obstacle) where the distance from
-  the end-effector to the obstacle is meant, squares the bracket in eq. 47 and mixes
-  1/P_o with 1/r in eq. 46; we take Khatib's forms. eta is set from `repulsive_speed`,
-  the repulsive speed at rho = rho_0 / 2: eta = repulsive_speed * rho_0^3 / 4;
-- tangential escape (eq. 48-51): the seed rotates the repulsive field by 90 deg (its
-  eq. 41-42 repeat one angle, so the rotation is ill-defined as printed). We use a
-  field of magnitude `tangential_gain` |v_rep| along a unit tangent t of the obstacle's
-  surface: first the goal direction projected on the tangent plane (or, when the goal is
-  straight behind the obstacle, a fixed deterministic perpendicular), afterwards the
-  previous t transported onto the current tangent plane, so its sense never flips. It is
-  switched off once the obstacle is passed (the goal direction no longer points into the
-  obstacle) and re-armed only after leaving the influence zone.
-
-The command is the sum, saturated at `max_speed`; orientation is driven to the goal on
-SO(3) by omega = k_R log(R_g R_ref^T), saturated at `max_angular_speed`. The reference
-slows down when the measured end-effector lags it by more than `max_lag` (stopped at
-twice that), so the plan never runs away from the arm; beyond `replan_lag` (the arm is
-held back, e.g. a link against an obstacle) it restarts from the measured tip, so the
-field plans around from where the tool really is. A *stall* (a local minimum) is
-reported when the field's own speed (before the lag scaling: waiting for the arm is not
-a stall) stays below `stall_speed` for `stall_time` while the goal is farther than
-`goal_tolerance`.
+`PotentialFieldPlanner` (a discrete Drake system, parameters `PlannerParams`) integrates a
+reference pose for the end-effector under attractive, repulsive and tangential fields,
+read as velocities (`field_velocity`, `PotentialField`); `plan_path` runs the field alone.
+The fields, our readings of eq. 41-51 and the lag, replan and stall rules:
+docs/case_study.md, "Potential-field planner (ch. V)".
 """
 
 import functools
@@ -134,7 +107,8 @@ def field_velocity(p: np.ndarray, goal: np.ndarray, obstacles: list[Obstacle],
 
     With `state`, the per-obstacle tangent memory and passed flags are updated in place;
     without it the tangential term uses the goal projection afresh (no memory). With
-    `tool` (tip -> wrist vector), distances are to the tool segment (module doc).
+    `tool` (tip -> wrist vector), distances are to the tool segment (docs/case_study.md,
+    "Potential-field planner").
     """
     v_att = params.attractive_gain * (goal - p)
     v_rep = np.zeros(3)
