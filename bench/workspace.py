@@ -12,7 +12,7 @@ uniformly in the limits and compute the `ee_tip` position. Columns, all in this 
     symmetry transforms (what a user waits for);
   * `poe_4x4`: kinematics.forward_kinematics (4x4 products) on the same batch size;
   * `drake_loop`: per sample, plant.SetPositions + ee_tip CalcPoseInWorld on one context.
-Goal (issue 6): >= 1e6 samples/s per core on the position path and >= 50x the Drake loop.
+Goal: >= 1e6 samples/s per core on the position path and >= 50x the Drake loop.
 numpy is pinned to one thread, so "per core" is what is measured. Best of --repeats
 rounds; each round runs every column back to back.
 Writes <out>.json.

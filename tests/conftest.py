@@ -3,7 +3,7 @@ import pytest
 
 from emrm_drake import ArmSpec, SerpentineSpec
 
-# The specs every kinematic/dynamic cross-check runs on (issue 2: N = 1, 2, 3, 6 and JPL).
+# The specs every kinematic/dynamic cross-check runs on (N = 1, 2, 3, 6 and the JPL arm).
 SPECS = {
     "emrm1": ArmSpec(modules=1),
     "emrm2": ArmSpec(),

@@ -92,12 +92,12 @@ def test_refused_scenarios_write_nothing(tmp_path, yaml_text, needle):
 
 def test_controller_and_ik_see_only_the_nominal_arm():
     case = build_case_study(load_scenario(CASE, controller="smc"))
-    nominal, true = case.arm.nominal_spec, case.arm.true_spec
+    nominal, true = case.station.arm.nominal_spec, case.station.arm.true_spec
     assert nominal != true
     name = "module2_tube"
     mass = {s: next(b.mass for b in s.chain().bodies if b.name == name) for s in (nominal, true)}
     assert mass[nominal] != pytest.approx(mass[true])
-    sim_plant = case.plant
+    sim_plant = case.station.plant
     assert sim_plant.GetBodyByName(name).default_mass() == pytest.approx(mass[true])
     assert not any(isinstance(v, type(sim_plant)) and v is sim_plant
                    for v in vars(case.ik).values())  # the IK never holds the true plant
@@ -135,7 +135,7 @@ def test_short_run_writes_every_output(tmp_path):
 
 @pytest.mark.parametrize("name", ["case_study", "reach_left", "reach_right"])
 def test_belbic_smc_reaches_the_goal_surface_without_collision(name):
-    """Acceptance (issue 5) with the corrected BELBIC-SMC (reading 12, docs/controllers.md);
+    """Acceptance with the corrected BELBIC-SMC (reading 12, docs/controllers.md);
     reach_forward does not reach its goal (docs/case_study.md)."""
     m = run_scenario(load_scenario(scenario_path(name), controller="belbic-smc"), None, replay=False,
             plots=False)

@@ -13,7 +13,7 @@ from pydrake.systems.framework import DiagramBuilder
 from emrm_drake.arm.sdf import spec_to_sdf
 
 
-DEFAULT_TIME_STEP = 1e-3  # s; a discrete plant enforces joint limits (DESIGN.md field notes)
+DEFAULT_TIME_STEP = 1e-3  # s: a discrete plant enforces the joint limits as constraints
 
 
 def add_arm(plant: MultibodyPlant, spec):

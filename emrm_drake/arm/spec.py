@@ -106,6 +106,12 @@ class Joint:
         return self.rotor_inertia * self.gear_ratio ** 2
 
 
+def _per_joint(attribute: str, doc: str) -> property:
+    """A Chain property: one value of every joint, in joint order, as an array."""
+    return property(lambda self: np.array([getattr(j, attribute) for j in self.joints]),
+                    doc=f"(n,) {doc}")
+
+
 @dataclass(frozen=True)
 class Chain:
     """A serial chain: bodies[0] is welded to the world, joints[i] moves bodies[i + 1]."""
@@ -129,25 +135,11 @@ class Chain:
         """`ee_tip` origin in the world at q = 0."""
         return self.joint_origins_world[-1] + np.asarray(self.tip_offset)
 
-    @property
-    def lower_limits(self) -> np.ndarray:
-        return np.array([j.lower for j in self.joints])
-
-    @property
-    def upper_limits(self) -> np.ndarray:
-        return np.array([j.upper for j in self.joints])
-
-    @property
-    def velocity_limits(self) -> np.ndarray:
-        return np.array([j.velocity for j in self.joints])
-
-    @property
-    def effort_limits(self) -> np.ndarray:
-        return np.array([j.effort for j in self.joints])
-
-    @property
-    def reflected_inertias(self) -> np.ndarray:
-        return np.array([j.reflected_inertia for j in self.joints])
+    lower_limits = _per_joint("lower", "position lower limits (m or rad)")
+    upper_limits = _per_joint("upper", "position upper limits (m or rad)")
+    velocity_limits = _per_joint("velocity", "velocity limits (m/s or rad/s)")
+    effort_limits = _per_joint("effort", "effort limits (N or N m)")
+    reflected_inertias = _per_joint("reflected_inertia", "rotor_inertia * gear_ratio^2")
 
 
 # --------------------------------------------------------------------------- EMRM
@@ -204,8 +196,16 @@ def _scaled(obj, rng: np.random.Generator, fraction: float, names: tuple[str, ..
     return dataclasses.replace(obj, **{n: getattr(obj, n) * f for n, f in zip(names, factors)})
 
 
+class _Arm:
+    """What every arm spec shares: its chain (cached) and what follows from it."""
+
+    @property
+    def num_dof(self) -> int:
+        return self.chain().num_dof
+
+
 @dataclass(frozen=True)
-class ArmSpec:
+class ArmSpec(_Arm):
     """The EMRM: `modules` 3-DOF modules plus, optionally, the end-effector revolute.
 
     `ArmSpec()` is the seed's arm (2 modules, 7 DOF). `ArmSpec(modules=1,
@@ -255,10 +255,6 @@ class ArmSpec:
         lo, hi = self.extension_range
         if not 0.0 <= lo < hi:
             raise ValueError(f"ArmSpec.extension_range must satisfy 0 <= lower < upper (got {lo}, {hi})")
-
-    @property
-    def num_dof(self) -> int:
-        return 3 * self.modules + (1 if self.end_effector is not None else 0)
 
     @property
     def nominal_length(self) -> float:
@@ -360,7 +356,7 @@ def _emrm_chain(spec: ArmSpec) -> Chain:
 
 
 @dataclass(frozen=True)
-class SerpentineSpec:
+class SerpentineSpec(_Arm):
     """The JPL serpentine comparator (seed ch. VII, its ref. [101]).
 
     `links` fixed-length links, each on a two-axis joint at its root (pitch about y, then
@@ -386,10 +382,6 @@ class SerpentineSpec:
     def __post_init__(self):
         _check_range("SerpentineSpec", "links", self.links, 1, MAX_MODULES)
         _check_positive("SerpentineSpec", "link_length", self.link_length, 2 * KNUCKLE_RADIUS)
-
-    @property
-    def num_dof(self) -> int:
-        return 2 * self.links + (1 if self.end_effector is not None else 0)
 
     @property
     def nominal_length(self) -> float:

@@ -9,27 +9,17 @@ from pathlib import Path
 
 import numpy as np
 
-from emrm_drake.cli.args import SEED_ARG, UsageError, check_out_dir, float_in_range, int_in_range
+from emrm_drake.cli.args import (UsageError, add_out_arg, add_seed_arg, float_in_range,
+                                 int_in_range, writes_run_directory)
 from emrm_drake.cli.arm import add_model_args, spec_from_args
 from emrm_drake.analysis.manipulability import GOAL_POSITION, GOAL_RPY, SEED_CONDITION
 from emrm_drake.arm.spec import ArmSpec, as_chain
+from emrm_drake.runtime import files
 
-
-
-def _out_dir(path: Path) -> Path:
-    check_out_dir(path)
-    path.mkdir(parents=True, exist_ok=True)
-    return path
 
 
 def _progress() -> bool:
     return sys.stderr.isatty()
-
-
-def _io():
-    from emrm_drake.runtime import files as io
-
-    return io
 
 
 # --------------------------------------------------------------------------- workspace
@@ -55,11 +45,11 @@ def _convergence_figure(results, labels):
     return fig
 
 
+@writes_run_directory
 def _workspace(args) -> int:
     from emrm_drake.analysis import workspace as ws
 
-    io = _io()
-    out = _out_dir(args.out)
+    out = args.work
     spec = spec_from_args(args.model, args.modules)
     if args.compare and not isinstance(spec, ArmSpec):
         raise UsageError("--compare compares an EMRM with the JPL arms: use --model emrm")
@@ -69,11 +59,11 @@ def _workspace(args) -> int:
     except ValueError as e:
         raise UsageError(str(e)) from None
     data = main.to_json()
-    io.write_json(out / "workspace.json", data)
+    files.write_json(out / "workspace.json", data)
     name = as_chain(spec).name
-    io.save_figure(ws.plot_projections([main], [name], f"{name}: reachable workspace "
+    files.save_figure(ws.plot_projections([main], [name], f"{name}: reachable workspace "
                                        f"({main.samples:,} samples)"), out / "workspace_projections.png")
-    io.save_figure(_convergence_figure([main], [name]), out / "workspace_convergence.png")
+    files.save_figure(_convergence_figure([main], [name]), out / "workspace_convergence.png")
     print(f"{name}: volume {main.volume_m3 * 1e3:.3f} L at {args.voxel:g} mm voxels "
           f"({main.volume_coarse_m3 * 1e3:.3f} L at {2 * args.voxel:g} mm), converged: "
           f"{main.converged}; symmetry rot {main.rotational_symmetry:.3f}, "
@@ -82,20 +72,19 @@ def _workspace(args) -> int:
         _compare(spec, main, args, out)
     if args.link_study:
         study = ws.link_study(samples=min(args.samples, 2_000_000), voxel_size=h, seed=args.seed)
-        io.save_figure(ws.plot_link_study(study), out / "link_study.png")
-        io.write_json(out / "link_study.json", {
+        files.save_figure(ws.plot_link_study(study), out / "link_study.png")
+        files.write_json(out / "link_study.json", {
             case: {"dimension": d["dimension"], "volume_m3": d["result"].volume_m3,
                    "voxel_size_m": d["result"].voxel_size_m, "samples": d["result"].samples,
                    "bbox_min_m": d["result"].bbox_min_m, "bbox_max_m": d["result"].bbox_max_m}
             for case, d in study.items()})
-    print(f"wrote {out}")
+    print(f"wrote {args.out}")
     return 0
 
 
 def _compare(spec, main, args, out):
     from emrm_drake.analysis import workspace as ws
 
-    io = _io()
     h = args.voxel * 1e-3
     jpls = {"JPL, same link length": ws.jpl_same_link_length(),
             "JPL, same maximum length": ws.jpl_same_total_length(spec)}
@@ -109,13 +98,13 @@ def _compare(spec, main, args, out):
                         max_length_m=lengths[label][1],
                         link_length_m=getattr(jpls.get(label), "link_length", None))
             for label, r in results.items()}
-    io.write_json(out / "comparison.json", data)
-    io.save_figure(ws.plot_projections(results.values(), list(results),
+    files.write_json(out / "comparison.json", data)
+    files.save_figure(ws.plot_projections(results.values(), list(results),
                                        "EMRM and JPL serpentine workspaces (seed Fig. 20)"),
                    out / "comparison_projections.png")
-    io.save_figure(_convergence_figure(results.values(), list(results)),
+    files.save_figure(_convergence_figure(results.values(), list(results)),
                    out / "comparison_convergence.png")
-    io.write_text(out / "comparison.md", comparison_markdown(data))
+    files.write_text(out / "comparison.md", comparison_markdown(data))
 
 
 def comparison_markdown(data: dict) -> str:
@@ -135,7 +124,7 @@ def comparison_markdown(data: dict) -> str:
                      f"{d['mirror_symmetry_xz']:.3f} | {d['mirror_symmetry_yz']:.3f} |")
     smaller = all(emrm[v] < d[v] for d in (same_link, same_len)
                   for v in ("volume_m3", "volume_coarse_m3"))
-    # The EMRM is exactly invariant about z (module docstring of workspace.py), so its
+    # The EMRM is exactly invariant about z (docs/analysis.md, section 1), so its
     # departure from 1 measures the sampling noise of the index at this sample count.
     noise = max(1 - emrm["rotational_symmetry"], 1e-4)
     emrm_sym = 1 - emrm["rotational_symmetry"] < 0.01
@@ -214,11 +203,11 @@ def _pose_report(spec, q) -> dict:
     }
 
 
+@writes_run_directory
 def _manipulability(args) -> int:
     from emrm_drake.analysis import manipulability as mn
 
-    io = _io()
-    out = _out_dir(args.out)
+    out = args.work
     spec = spec_from_args(args.model, args.modules)
     chain = as_chain(spec)
     seed_arm = isinstance(spec, ArmSpec) and chain.num_dof == 7
@@ -261,10 +250,10 @@ def _manipulability(args) -> int:
     data["workspace_map"] = {"samples": wmap["samples"], "overall": wmap["overall"],
                              "statistic": "max over the configurations in each (r, z) bin"}
     goal_tip = np.array(data["goal_pose"]["tip_position_m"]) if seed_arm else None
-    io.save_figure(mn.plot_workspace_map(wmap, goal_tip, f"{chain.name}: best manipulability "
+    files.save_figure(mn.plot_workspace_map(wmap, goal_tip, f"{chain.name}: best manipulability "
                                          f"per (r, z), {wmap['samples']:,} configurations"),
                    out / "manipulability_map.png")
-    io.write_json(out / "manipulability.json", data)
+    files.write_json(out / "manipulability.json", data)
     if seed_arm:
         s = data["seed_condition"]
         print(f"seed condition: kappa {s['condition_number']:.2f}, 1/kappa "
@@ -272,44 +261,44 @@ def _manipulability(args) -> int:
         g = data["goal_pose"]
         print(f"goal pose: residual {g['position_error_m'] * 1e3:.2f} mm / "
               f"{g['rotation_error_rad']:.2e} rad; 1/kappa {g['inverse_condition_number']:.4f}")
-    print(f"wrote {out}")
+    print(f"wrote {args.out}")
     return 0
 
 
 # --------------------------------------------------------------------------- singularities
 
 
+@writes_run_directory
 def _singularities(args) -> int:
     from emrm_drake.analysis import singularity as sg
 
-    io = _io()
-    out = _out_dir(args.out)
+    out = args.work
     spec = ArmSpec()
     rows = sg.check_table2(spec, args.samples, args.seed)
     found_in = sg.search(spec, args.starts, args.seed, limits=True, progress=_progress())
     found_out = sg.search(spec, args.starts, args.seed + 1, limits=False, progress=_progress())
     g_in, g_out = sg.summarize_search(found_in), sg.summarize_search(found_out)
-    io.write_json(out / "singularities.json", {
+    files.write_json(out / "singularities.json", {
         "tolerance": {"ratio": sg.SINGULAR_TOL, "definition": "sigma_6/sigma_1 of the tip "
                       "Jacobian with v rows / straight length"},
         "joint_order": list(sg.SEED_JOINT_ORDER), "table2": rows,
         "search_within_limits": {"groups": g_in, "minima": found_in},
         "search_full_turn": {"groups": g_out, "minima": found_out}})
-    io.write_text(out / "table2.md", sg.table_markdown(rows, g_in, g_out))
+    files.write_text(out / "table2.md", sg.table_markdown(rows, g_in, g_out))
     for r in rows:
         print(f"row {r['row']:2d}: {r['verdict']}")
-    print(f"wrote {out}")
+    print(f"wrote {args.out}")
     return 0
 
 
 # --------------------------------------------------------------------------- design
 
 
+@writes_run_directory
 def _design(args) -> int:
     from emrm_drake.analysis import design as ds
 
-    io = _io()
-    out = _out_dir(args.out)
+    out = args.work
     seed_forms = ds.seed_closed_forms()
     counts_seed = list(seed_forms["W_m3"])
     Ws, Ts = list(seed_forms["W_m3"].values()), list(seed_forms["T_Nm"].values())
@@ -334,18 +323,18 @@ def _design(args) -> int:
                       Wm, Tm, range(1, len(rows) + 1), shapes)},
         "sweep_deg": list(ds.SWEEP_DEG), "K1": args.K1, "utility_shape_a": args.shape,
     }
-    io.write_json(out / "design.json", data)
+    files.write_json(out / "design.json", data)
     seed_rows = {"modules": counts_seed, "W_m3": Ws, "T_Nm": Ts,
                  "decision": data["seed_closed_forms"]["decision"]}
     model_rows = {"modules": list(range(1, n4 + 1)), "W_m3": Wm[:n4], "T_Nm": Tm[:n4],
                   "decision": data["model"]["decision_1_to_4"]}
-    io.save_figure(ds.plot_design(seed_rows, model_rows, "Module-count design (seed Fig. 6-8)"),
+    files.save_figure(ds.plot_design(seed_rows, model_rows, "Module-count design (seed Fig. 6-8)"),
                    out / "design.png")
     print(f"argmax (K1 = {args.K1:g}, a = {args.shape:g}): seed forms "
           f"{data['seed_closed_forms']['decision']['argmax_modules']}, model 1..4 "
           f"{data['model']['decision_1_to_4']['argmax_modules']}, model 1..{len(rows)} "
           f"{data['model'][f'decision_1_to_{len(rows)}']['argmax_modules']}")
-    print(f"wrote {out}")
+    print(f"wrote {args.out}")
     return 0
 
 
@@ -360,12 +349,12 @@ def register(sub) -> None:
                    metavar="S", help="joint samples (default 16e6)")
     p.add_argument("--voxel", type=float_in_range(0.5, 100.0, "mm"), default=5.0, metavar="MM",
                    help="voxel edge in mm (default 5)")
-    p.add_argument("--seed", type=SEED_ARG, default=0)
+    add_seed_arg(p)
     p.add_argument("--compare", action="store_true",
                    help="also the JPL serpentine arms of the same link and maximum length")
     p.add_argument("--link-study", action="store_true",
                    help="also the single link's Fig. 18 study (bend / + rotation / all three)")
-    p.add_argument("--out", type=Path, default=Path("runs/workspace"))
+    add_out_arg(p, "runs/workspace")
     p.set_defaults(run=_workspace)
 
     p = sub.add_parser("manipulability", help="scaled-Jacobian ellipsoids, condition number, "
@@ -375,8 +364,8 @@ def register(sub) -> None:
                    help="a configuration to report (SI: m for extensions, rad otherwise)")
     p.add_argument("--samples", type=int_in_range(1_000, 10_000_000), default=200_000)
     p.add_argument("--ik-starts", type=int_in_range(1, 1000), default=12)
-    p.add_argument("--seed", type=SEED_ARG, default=0)
-    p.add_argument("--out", type=Path, default=Path("runs/manipulability"))
+    add_seed_arg(p)
+    add_out_arg(p, "runs/manipulability")
     p.set_defaults(run=_manipulability)
 
     p = sub.add_parser("singularities", help="check the seed's Table 2 and search for "
@@ -385,8 +374,8 @@ def register(sub) -> None:
                    help="configurations per Table 2 row")
     p.add_argument("--starts", type=int_in_range(1, 10_000), default=40,
                    help="random starts of the sigma_min search, per search")
-    p.add_argument("--seed", type=SEED_ARG, default=0)
-    p.add_argument("--out", type=Path, default=Path("runs/singularities"))
+    add_seed_arg(p)
+    add_out_arg(p, "runs/singularities")
     p.set_defaults(run=_singularities)
 
     p = sub.add_parser("design", help="module-count design optimisation (seed eq. 2-5, "
@@ -398,6 +387,6 @@ def register(sub) -> None:
                    help="weight of the workspace utility (K2 = 1 - K1)")
     p.add_argument("--shape", type=float_in_range(0.0, 50.0), default=1.0,
                    help="utility concavity a (0 = linear)")
-    p.add_argument("--seed", type=SEED_ARG, default=0)
-    p.add_argument("--out", type=Path, default=Path("runs/design"))
+    add_seed_arg(p)
+    add_out_arg(p, "runs/design")
     p.set_defaults(run=_design)

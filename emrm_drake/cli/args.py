@@ -4,9 +4,13 @@ argument prints one line naming it and the allowed range, and exits with code 2.
 from __future__ import annotations
 
 import argparse
+import functools
 import math
+from pathlib import Path
 
 from emrm_drake.arm.spec import MAX_MODULES
+from emrm_drake.experiments.scenario import MAX_SEED
+from emrm_drake.runtime.files import OutputError, check_run_directory, run_directory
 
 
 class UsageError(Exception):
@@ -43,10 +47,38 @@ def float_in_range(lo: float, hi: float = math.inf, unit: str = ""):
 
 
 MODULES_ARG = int_in_range(1, MAX_MODULES)
-SEED_ARG = int_in_range(0, 2 ** 31 - 1)  # numpy's seeds, as every command takes them
+SEED_ARG = int_in_range(0, MAX_SEED)  # numpy's seeds, as every command takes them
+
+
+def add_seed_arg(parser, default=0, what: str = "the random draws") -> None:
+    shown = "the scenario's" if default is None else default
+    parser.add_argument("--seed", type=SEED_ARG, default=default, metavar="S",
+                        help=f"seed of {what}, an integer in 0..{MAX_SEED} (default {shown})")
+
+
+def add_out_arg(parser, default: str | None, required: bool = False) -> None:
+    parser.add_argument("--out", type=Path, default=None if default is None else Path(default),
+                        required=required, metavar="DIR",
+                        help="output directory, replaced whole by the run's files"
+                             + ("" if default is None else f" (default {default})"))
 
 
 def check_out_dir(out) -> None:
-    """--out may exist, but as a directory: refuse before any work is done."""
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out must be a directory (got the file {out})")
+    """Refuse an --out a run could not write or must not replace, before any work."""
+    try:
+        check_run_directory(out)
+    except OutputError as e:
+        raise UsageError(f"--out: {e}") from None
+
+
+def writes_run_directory(command):
+    """A command whose outputs form one unit: it writes into `args.work`, a temporary
+    directory that becomes --out whole when the command succeeds (nothing of it otherwise;
+    runtime.files.run_directory)."""
+    @functools.wraps(command)
+    def run(args):
+        check_out_dir(args.out)
+        with run_directory(args.out) as work:
+            args.work = work
+            return command(args)
+    return run

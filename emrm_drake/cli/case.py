@@ -76,29 +76,31 @@ def summary_table(rows: list[dict]) -> str:
 
 def _compare(args) -> int:
     from emrm_drake.experiments.case_study import run_scenario
-    from emrm_drake.runtime.files import write_json, write_text
+    from emrm_drake.runtime.files import run_directory, write_json, write_text
 
     base = _load(args, duration=args.duration, seed=args.seed)
     out = _out_dir(args, base)
     rows = []
-    for controller in CONTROLLERS:
-        scenario = _load(args, controller=controller, duration=args.duration, seed=args.seed)
-        print(f"running {controller} ...", file=sys.stderr)
-        try:
-            m = run_scenario(scenario, out / controller, replay=not args.no_replay,
-                    progress=sys.stderr.isatty())
-        except ScenarioError as e:
-            raise UsageError(f"{args.scenario}: {e}") from None
-        rows.append(m)
-    write_json(out / "compare.json", {"scenario": base.name, "seed": base.seed,
-                                      "uncertainty": base.uncertainty,
-                                      "disturbance": base.disturbance, "runs": rows})
-    table = summary_table(rows)
-    write_text(out / "summary.md",
-               f"# {base.name}: every controller on the same plant, disturbance and seed\n\n"
-               f"seed {base.seed}, uncertainty {base.uncertainty:g}, disturbance "
-               f"{base.disturbance}, duration {base.duration:g} s. Regenerate: "
-               f"`emrm compare {args.scenario} --out {out}`\n\n{table}\n")
+    with run_directory(out) as work:  # every controller's run, then the table: one unit
+        for controller in CONTROLLERS:
+            scenario = _load(args, controller=controller, duration=args.duration,
+                             seed=args.seed)
+            print(f"running {controller} ...", file=sys.stderr)
+            try:
+                m = run_scenario(scenario, work / controller, replay=not args.no_replay,
+                                 progress=sys.stderr.isatty())
+            except ScenarioError as e:
+                raise UsageError(f"{args.scenario}: {e}") from None
+            rows.append(m)
+        write_json(work / "compare.json", {"scenario": base.name, "seed": base.seed,
+                                           "uncertainty": base.uncertainty,
+                                           "disturbance": base.disturbance, "runs": rows})
+        table = summary_table(rows)
+        write_text(work / "summary.md",
+                   f"# {base.name}: every controller on the same plant, disturbance and seed"
+                   f"\n\nseed {base.seed}, uncertainty {base.uncertainty:g}, disturbance "
+                   f"{base.disturbance}, duration {base.duration:g} s. Regenerate: "
+                   f"`emrm compare {args.scenario} --out {out}`\n\n{table}\n")
     print(table)
     print(f"summary: {out / 'summary.md'}")
     return 0

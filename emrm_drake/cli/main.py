@@ -13,6 +13,15 @@ import sys
 
 from emrm_drake.cli import analysis, arm, batch, case, link
 from emrm_drake.cli.args import UsageError
+from emrm_drake.experiments.scenario import ScenarioError
+from emrm_drake.runtime.files import OutputError
+
+MAX_ERROR_CHARACTERS = 280  # an error is one line a person reads
+
+
+def _one_line(e: Exception) -> str:
+    text = " ".join(str(e).split())
+    return text if len(text) <= MAX_ERROR_CHARACTERS else text[:MAX_ERROR_CHARACTERS - 3] + "..."
 
 SUBCOMMAND_MODULES = (arm, case, analysis, link, batch)
 
@@ -38,8 +47,8 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger("drake").setLevel(logging.WARNING)
         args = parser.parse_args(argv)
         return int(args.run(args) or 0)
-    except UsageError as e:
-        print(f"emrm: error: {e}", file=sys.stderr)
+    except (UsageError, ScenarioError, OutputError) as e:
+        print(f"emrm: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # e.g. `emrm info | head`
         return 0

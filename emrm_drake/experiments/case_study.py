@@ -31,7 +31,8 @@ from emrm_drake.experiments.scenario import Scenario, ScenarioError
 from emrm_drake.experiments.station import Station, make_station
 from emrm_drake.mechanics.kinematics import forward_kinematics
 from emrm_drake.mechanics.lie import so3_log
-from emrm_drake.runtime.files import save_npz, write_json
+from emrm_drake.runtime.files import (check_run_directory, run_directory, save_npz,
+                                      write_json)
 from emrm_drake.runtime.simulation import advance, make_simulator
 from emrm_drake.systems.oca_ik import OcaIk
 from emrm_drake.systems.planner import PotentialFieldPlanner
@@ -60,26 +61,6 @@ class CaseStudy:
     ik: OcaIk | None = None
     meshcat: object = None
     reference: dict = field(default_factory=dict)  # joint_sine: center, amplitude
-
-    @property
-    def plant(self):
-        return self.station.plant
-
-    @property
-    def scene_graph(self):
-        return self.station.scene_graph
-
-    @property
-    def arm(self):
-        return self.station.arm
-
-    @property
-    def obstacle_ids(self):
-        return self.station.obstacle_ids
-
-    @property
-    def visualizer(self):
-        return self.station.visualizer
 
 
 def _add_joint_sine(builder, scenario: Scenario, n: int):
@@ -199,7 +180,7 @@ def check_geometry(case: CaseStudy) -> None:
     the arm at the start (ScenarioError naming the field)."""
     s = case.scenario
     if s.joint_sine is None:
-        reach = case.arm.nominal_spec.max_length
+        reach = case.station.arm.nominal_spec.max_length
         distance = float(np.linalg.norm(s.goal.position))
         if distance > reach:
             raise ScenarioError(f"goal.position is outside the arm's reach: {distance * 1e3:.1f} "
@@ -207,9 +188,9 @@ def check_geometry(case: CaseStudy) -> None:
     if not s.obstacles:
         return
     context = case.diagram.CreateDefaultContext()
-    query = case.scene_graph.get_query_output_port().Eval(
-        case.scene_graph.GetMyContextFromRoot(context))
-    names = {gid: ob.name for gid, ob in zip(case.obstacle_ids, s.obstacles)}
+    query = case.station.scene_graph.get_query_output_port().Eval(
+        case.station.scene_graph.GetMyContextFromRoot(context))
+    names = {gid: ob.name for gid, ob in zip(case.station.obstacle_ids, s.obstacles)}
     for pair in query.ComputeSignedDistancePairwiseClosestPoints(0.0):
         hit = [names[g] for g in (pair.id_A, pair.id_B) if g in names]
         if len(hit) == 1 and pair.distance <= 0.0:
@@ -231,8 +212,8 @@ def simulate(case: CaseStudy, *, progress: bool = False) -> tuple[dict, dict]:
     simulator = make_simulator(case.diagram, case.scenario.time_step)
     simulator.Initialize()
     wall = time.perf_counter()
-    if case.visualizer is not None:
-        record_replay(simulator, case.visualizer, case.meshcat, case.scenario.duration, None,
+    if case.station.visualizer is not None:
+        record_replay(simulator, case.station.visualizer, case.meshcat, case.scenario.duration, None,
                       progress=progress)
     else:
         advance(simulator, case.scenario.duration, progress=progress)
@@ -243,39 +224,44 @@ def simulate(case: CaseStudy, *, progress: bool = False) -> tuple[dict, dict]:
 def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *, replay: bool = True,
                  progress: bool = False, plots: bool = True) -> dict:
     """Simulate `scenario`; with `out_dir`, write metrics.json, log.npz, the PNGs and
-    (with `replay`) replay.html. Returns the metrics. Nothing is written when the
-    scenario is refused."""
+    (with `replay`) replay.html as one unit (`runtime.files.run_directory`: the directory
+    is the previous run or this one, never a mix). Returns the metrics. Nothing is written
+    when the scenario or the directory is refused, which happens before the simulation."""
     from emrm_drake.runtime.replay import draw_path, make_meshcat, write_replay
 
+    if out_dir is not None:
+        check_run_directory(out_dir)
     meshcat = make_meshcat() if (replay and out_dir is not None) else None
     case = build_case_study(scenario, meshcat)
     metrics, arrays = simulate(case, progress=progress)
-    if out_dir is not None:
-        out_dir = Path(out_dir)
+    if out_dir is None:
+        return metrics
+    with run_directory(out_dir) as tmp:
         if meshcat is not None:  # the paths are known only now
             if "reference_position" in arrays:
                 draw_path(meshcat, "reference", arrays["reference_position"])
             draw_path(meshcat, "end_effector", arrays["ee_position"], Rgba(0.9, 0.2, 0.1, 1.0))
-            write_replay(meshcat, out_dir / "replay.html")
-        save_npz(out_dir / "log.npz", **arrays)
-        write_json(out_dir / "metrics.json", metrics)
+            write_replay(meshcat, tmp / "replay.html")
+        save_npz(tmp / "log.npz", **arrays)
         if plots:
             from emrm_drake.experiments.case_study_plots import write_plots
 
-            write_plots(out_dir, scenario, arrays)
+            write_plots(tmp, scenario, arrays)
+        metrics["files"] = sorted([p.name for p in tmp.iterdir()] + ["metrics.json"])
+        write_json(tmp / "metrics.json", metrics)
     return metrics
 
 
 def evaluate(case: CaseStudy, context, wall_time: float):
     """The metrics of a finished run and the arrays of log.npz."""
     s = case.scenario
-    n = case.plant.num_positions()
+    n = case.station.plant.num_positions()
     t, x = _log(case, context, "state")
     _, xd = _log(case, context, "desired_state")
     _, tau = _log(case, context, "tau")
     _, dist = _log(case, context, "disturbance")
     q, q_d = x[:, :n], xd[:, :n]
-    X_ee = forward_kinematics(case.arm.true_spec, q)  # the true arm's measured tip
+    X_ee = forward_kinematics(case.station.arm.true_spec, q)  # the true arm's measured tip
     metrics = {"scenario": s.name, "controller": s.controller, "seed": s.seed,
                "uncertainty": s.uncertainty, "disturbance": s.disturbance}
     arrays = {"t": t, "q": q, "v": x[:, n:], "q_d": q_d, "v_d": xd[:, n:], "tau": tau,
@@ -290,7 +276,7 @@ def evaluate(case: CaseStudy, context, wall_time: float):
         "sim_time_s": float(t[-1]),
         "wall_time_s": float(wall_time),
         "real_time_factor": float(t[-1] / wall_time) if wall_time > 0 else None,
-        "true_arm_max_length_m": case.arm.true_spec.max_length,
+        "true_arm_max_length_m": case.station.arm.true_spec.max_length,
     })
     metrics.update(tracking_metrics(t, q, q_d, tau, reference_frequency_hz=reference_frequency))
     return metrics, arrays
@@ -305,8 +291,8 @@ def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None
     ang_err = np.array([np.linalg.norm(so3_log(Rg @ X[:3, :3].T)) for X in X_ee])
     t_diag, ref_diag = _log(case, context, "reference_position")
     ref = np.column_stack([np.interp(t, t_diag, ref_diag[:, k]) for k in range(3)])
-    clearance = clearance_trace(case.diagram, case.plant, case.scene_graph, q,
-                                case.obstacle_ids, CLEARANCE_RANGE)
+    clearance = clearance_trace(case.diagram, case.station.plant, case.station.scene_graph, q,
+                                case.station.obstacle_ids, CLEARANCE_RANGE)
     _, status = _log(case, context, "planner_status")
     _, sensed = _log(case, context, "sensed_clearance")
     _, active = _log(case, context, "active_tasks")
@@ -326,7 +312,7 @@ def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None
         "max_active_obstacle_tasks": int(active.max()),
         "planner_stalled": bool(status[:, 0].max() > 0.5),
         "max_reference_tracking_error_m": float(np.linalg.norm(X_ee[:, :3, 3] - ref, axis=1).max()),
-        "goal_reach_shortfall_m": goal_reach_shortfall(case.arm.true_spec, goal),
+        "goal_reach_shortfall_m": goal_reach_shortfall(case.station.arm.true_spec, goal),
     })
     arrays.update({"reference_position": ref, "position_error": pos_err, "angle_error": ang_err,
                    "clearance": clearance, "t_diagnostic": t_diag, "sensed_clearance": sensed,

@@ -25,8 +25,8 @@ from emrm_drake.experiments.control_design import make_controller
 from emrm_drake.experiments.scenario import Scenario
 from emrm_drake.experiments.station import make_station
 from emrm_drake.mechanics.kinematics import forward_kinematics
-from emrm_drake.runtime.files import write_json
-from emrm_drake.runtime.replay import draw_path, make_meshcat, record_replay
+from emrm_drake.runtime.files import check_run_directory, run_directory, write_json
+from emrm_drake.runtime.replay import draw_path, make_meshcat, record_replay, write_replay
 from emrm_drake.runtime.simulation import make_simulator
 
 SWEEP_FRACTION = 0.98
@@ -82,7 +82,7 @@ def build_sweep_diagram(scenario: Scenario, meshcat, trajectory: PiecewisePolyno
 def run_joint_sweep_demo(modules: int, out_dir: str | Path, progress: bool = False) -> Path:
     """Run the sweep of the `modules`-module arm, write `replay.html` and `demo.json` into
     `out_dir`; returns the replay."""
-    out_dir = Path(out_dir)
+    out_dir = check_run_directory(out_dir)
     probe = sweep_scenario(modules)
     spec = probe.spec()
     trajectory = joint_sweep(spec)
@@ -96,27 +96,33 @@ def run_joint_sweep_demo(modules: int, out_dir: str | Path, progress: bool = Fal
     simulator = make_simulator(diagram, scenario.time_step)
     simulator.Initialize()
     wall = time.perf_counter()
-    replay = record_replay(simulator, visualizer, meshcat, trajectory.end_time(),
-                           out_dir / "replay.html", progress=progress)
+    record_replay(simulator, visualizer, meshcat, trajectory.end_time(), None,
+                  progress=progress)
     wall = time.perf_counter() - wall
     context = simulator.get_context()
     n = as_chain(spec).num_dof
     q = state_log.FindLog(context).data()[:n]
     q_d = desired_log.FindLog(context).data()[:n]
+    with run_directory(out_dir) as work:
+        write_replay(meshcat, work / "replay.html")
+        write_json(work / "demo.json", _sweep_report(spec, q, q_d, trajectory.end_time(), wall))
+    return out_dir / "replay.html"
+
+
+def _sweep_report(spec, q, q_d, duration: float, wall: float) -> dict:
     err = np.abs(q - q_d)
     chain = as_chain(spec)
-    write_json(out_dir / "demo.json", {
+    return {
         "model": repr(spec),
         "joints": [j.name for j in chain.joints],
         "sweep_fraction_of_range": SWEEP_FRACTION,
-        "sim_time_s": trajectory.end_time(),
+        "sim_time_s": duration,
         "wall_time_s": wall,
-        "real_time_factor": trajectory.end_time() / wall,
+        "real_time_factor": duration / wall,
         "max_abs_tracking_error": err.max(axis=1).tolist(),  # m or rad, per joint
         "reached_lower_limit": (q.min(axis=1) <= chain.lower_limits * SWEEP_FRACTION * 0.99
                                 + 1e-9).tolist(),
         "reached_upper_limit": (q.max(axis=1) >= chain.upper_limits * SWEEP_FRACTION * 0.99
                                 - 1e-9).tolist(),
-        "replay": replay.name,
-    })
-    return replay
+        "replay": "replay.html",
+    }

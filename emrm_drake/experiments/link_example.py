@@ -30,7 +30,8 @@ from matplotlib.figure import Figure
 from emrm_drake.experiments.case_study import build_case_study, simulate
 from emrm_drake.experiments.control_design import design_times
 from emrm_drake.experiments.scenario import CONTROLLER_LABELS, CONTROLLERS, Scenario
-from emrm_drake.runtime.files import save_figure, write_json, write_text
+from emrm_drake.runtime.files import (check_run_directory, run_directory, save_figure,
+                                      write_json, write_text)
 from emrm_drake.systems.controllers import (computed_torque_gains,
                                             effort_limits_in_velocity_order,
                                             saturation_free_bandwidth)
@@ -44,7 +45,7 @@ def quasi_sliding_band(case) -> np.ndarray:
     no usable sign, and e = s / alpha is only known to within this width (joint units).
     """
     s = case.scenario
-    nominal = case.arm.nominal_plant()
+    nominal = case.station.arm.nominal_plant()
     ctx = nominal.CreateDefaultContext()
     nominal.SetPositions(ctx, case.reference["center"])
     m = np.diag(nominal.CalcMassMatrix(ctx))
@@ -56,7 +57,7 @@ def ct_saturation_free_bandwidth(case) -> np.ndarray:
     at the benchmark's start (error A_j from rest at the range centre), with the gravity
     bias and the largest disturbance already spending part of the limit."""
     s = case.scenario
-    nominal = case.arm.nominal_plant()
+    nominal = case.station.arm.nominal_plant()
     ctx = nominal.CreateDefaultContext()
     nominal.SetPositions(ctx, case.reference["center"])
     n = nominal.num_velocities()
@@ -368,9 +369,7 @@ def run_link_example(out_dir, scenario: Scenario, controllers=CONTROLLERS,
     if scenario.joint_sine is None:
         raise ValueError("the single-link benchmark needs a joint_sine scenario "
                          "(models/scenarios/link_example.yaml)")
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"out_dir must be a directory (got the file {out})")
+    out = check_run_directory(out_dir)
     for name in controllers:
         if name not in CONTROLLERS:
             raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {name!r})")
@@ -380,8 +379,8 @@ def run_link_example(out_dir, scenario: Scenario, controllers=CONTROLLERS,
         results[name] = {**arrays, "wall_time_s": m["wall_time_s"]}
         metrics[name] = m
     s = scenario
-    report = {"scenario": dataclasses.asdict(s), "spec": repr(case.arm.nominal_spec),
-              "true_spec": repr(case.arm.true_spec),
+    report = {"scenario": dataclasses.asdict(s), "spec": repr(case.station.arm.nominal_spec),
+              "true_spec": repr(case.station.arm.true_spec),
               "reference_center": case.reference["center"].tolist(),
               "reference_amplitude": case.reference["amplitude"].tolist(),
               "switching_gain": case.design.switching_gain.tolist(),
@@ -395,9 +394,10 @@ def run_link_example(out_dir, scenario: Scenario, controllers=CONTROLLERS,
                   case).tolist(),
               "controllers": metrics,
               "verdict": verdict(metrics, results, case.reference["amplitude"])}
-    if figures:
-        report["figures"] = [p.name for p in write_figures(out, results, s)]
-    write_json(out / "metrics.json", report)
-    write_text(out / "summary.md", summary_markdown(report, case.arm.nominal_spec))
+    with run_directory(out) as work:  # the figures, the metrics and the summary: one unit
+        if figures:
+            report["figures"] = [p.name for p in write_figures(work, results, s)]
+        write_json(work / "metrics.json", report)
+        write_text(work / "summary.md", summary_markdown(report, case.station.arm.nominal_spec))
     report["results"] = results
     return report

@@ -21,10 +21,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
+import yaml
+from pydrake.common.yaml import yaml_dump, yaml_load_typed
 
 from emrm_drake.arm.sdf import MODELS_DIR
-from emrm_drake.arm.spec import MAX_MODULES, ArmSpec
+from emrm_drake.arm.spec import KNUCKLE_RADIUS, LINK_WIDTH, MAX_MODULES, ArmSpec
 from emrm_drake.systems.controllers import (DEFAULT_COMPUTED_TORQUE_BANDWIDTH,
                                             DEFAULT_CONTROL_PERIOD, BelbicGains)
 from emrm_drake.systems.disturbances import PROFILES, check_profile
@@ -39,7 +40,10 @@ SCENARIOS_DIR = MODELS_DIR / "scenarios"
 MAX_DURATION = 600.0  # s: the longest run any scenario, flag or sweep may ask for
 MAX_SEED = 2 ** 31 - 1  # numpy's seeds, as every command takes them
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+MAX_SCENARIO_BYTES = 1 << 20  # 1 MiB: a scenario file, or a text given to load_scenario
+MAX_YAML_NODES = 100_000  # nodes with YAML aliases expanded: refuses an alias bomb cheaply
 GRAVITY = 9.81  # m/s^2
+BASE_TOP = KNUCKLE_RADIUS  # m: the base block spans z in [-15, 15] mm
 
 
 class ScenarioError(ValueError):
@@ -179,6 +183,8 @@ class Scenario:
             _wrap(ob.validate, "obstacles")
             if names.count(ob.name) > 1:
                 raise ScenarioError(f"obstacles[{k}].name {ob.name!r} is used twice")
+        if self.joint_sine is None:
+            self._check_goal(spec)
         _check(self.disturbance in PROFILES, "disturbance", f"one of {', '.join(PROFILES)}",
                self.disturbance)
         try:
@@ -215,6 +221,24 @@ class Scenario:
                c.computed_torque_bandwidth)
         _wrap(lambda: c.belbic.validate("control.belbic"), None)
         return self
+
+
+    def _check_goal(self, spec) -> None:
+        """A goal the arm could touch: not below the base's top, not inside module 1 (which
+        only extends and turns about z), not inside an obstacle."""
+        p = np.asarray(self.goal.position, float)
+        if p[2] <= BASE_TOP:
+            raise ScenarioError(f"goal.position must lie above the base's top at z = "
+                                f"{BASE_TOP * 1e3:g} mm (got z = {p[2] * 1e3:.1f} mm)")
+        column = spec.module_specs[0].length + spec.extension_range[1]
+        radius = LINK_WIDTH / math.sqrt(2.0)  # the 30 mm square link turned about z
+        if math.hypot(p[0], p[1]) < radius and p[2] < column:
+            raise ScenarioError(f"goal.position is inside the arm's first module (within "
+                                f"{radius * 1e3:.1f} mm of the z axis below "
+                                f"{column * 1e3:.0f} mm)")
+        for ob in self.obstacles:
+            if float(ob.distance(p)[0]) <= 0.0:
+                raise ScenarioError(f"goal.position is inside obstacles.{ob.name}")
 
 
 def _finite(v) -> bool:
@@ -297,16 +321,112 @@ def _locate(schema, data, where: str) -> str:
     return f"{where or 'scenario'}: not loadable"
 
 
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2 floats (`5e-2`, `1e308`: YAML 1.1 reads them as
+    text) and duplicate keys refused (YAML 1.1 keeps the last one silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if isinstance(key, typing.Hashable) and key in seen:
+                raise ScenarioError(f"the key {_short(key)} appears twice in one mapping "
+                                    f"(line {key_node.start_mark.line + 1})")
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+_FLOAT_12 = re.compile(r"""^(?:[-+]?(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?
+                             |[-+]?[0-9]+[eE][-+]?[0-9]+
+                             |[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$""", re.X)
+_Loader.yaml_implicit_resolvers = {
+    first: [(tag, _FLOAT_12 if tag == "tag:yaml.org,2002:float" else regexp)
+            for tag, regexp in resolvers]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+for _first in "0123456789-+.":
+    if not any(tag == "tag:yaml.org,2002:float"
+               for tag, _ in _Loader.yaml_implicit_resolvers.get(_first, [])):
+        _Loader.yaml_implicit_resolvers.setdefault(_first, []).insert(
+            0, ("tag:yaml.org,2002:float", _FLOAT_12))
+
+
+def _expanded_size(node, limit: int) -> int:
+    """Nodes of `node` with every alias expanded (what constructing and re-dumping it
+    costs), counted without expanding anything; stops counting past `limit`."""
+    memo, stack, order = {}, [node], []
+    while stack:  # post-order without recursion: a deep document cannot overflow it
+        n = stack.pop()
+        if id(n) in memo:
+            continue
+        memo[id(n)] = None
+        order.append(n)
+        if isinstance(n, yaml.SequenceNode):
+            stack.extend(n.value)
+        elif isinstance(n, yaml.MappingNode):
+            stack.extend(x for pair in n.value for x in pair)
+    for n in reversed(order):
+        if isinstance(n, yaml.SequenceNode):
+            children = n.value
+        elif isinstance(n, yaml.MappingNode):
+            children = [x for pair in n.value for x in pair]
+        else:
+            children = []
+        memo[id(n)] = min(limit + 1, 1 + sum(memo[id(c)] or 0 for c in children))
+    return memo[id(node)]
+
+
 def _raw(text: str) -> dict:
+    """The YAML mapping of `text`, parsed within the bounds of the module constants."""
+    if len(text.encode()) > MAX_SCENARIO_BYTES:
+        raise ScenarioError(f"a scenario is at most {MAX_SCENARIO_BYTES} bytes (got "
+                            f"{len(text.encode())})")
+    loader = None
     try:
-        data = yaml_load(data=text) if text.strip() else {}
-    except Exception as e:  # PyYAML's errors (a YAMLError) and Drake's RuntimeError
+        loader = _Loader(text)
+        node = loader.get_single_node()
+        if node is None:
+            return {}
+        size = _expanded_size(node, MAX_YAML_NODES)
+        if size > MAX_YAML_NODES:
+            raise ScenarioError(f"a scenario holds at most {MAX_YAML_NODES} YAML nodes with "
+                                f"its aliases expanded (this one more)")
+        data = loader.construct_document(node)
+    except ScenarioError:
+        raise
+    except RecursionError:
+        raise ScenarioError("not valid YAML: nested too deeply") from None
+    except yaml.YAMLError as e:
         raise ScenarioError(f"not valid YAML: {' '.join(str(e).split())[:200]}") from None
-    if data is None:
-        data = {}
+    finally:
+        if loader is not None:
+            loader.dispose()
     if not isinstance(data, dict):
         raise ScenarioError("a scenario must be a YAML mapping of fields")
+    private = sorted(str(k) for k in data if isinstance(k, str) and k.startswith("_"))
+    if private:
+        raise ScenarioError(f"unknown field {private[0]!r} (keys starting with '_' are not "
+                            f"scenario fields)")
     return data
+
+
+def read_scenario_text(path: str | Path) -> str:
+    """A scenario file's text: a file (not a directory) of at most MAX_SCENARIO_BYTES of
+    UTF-8."""
+    path = Path(path)
+    if path.is_dir():
+        raise ScenarioError(f"{path} is a directory, not a scenario file")
+    if not path.is_file():
+        raise ScenarioError(f"scenario file not found: {path}")
+    size = path.stat().st_size
+    if size > MAX_SCENARIO_BYTES:
+        raise ScenarioError(f"{path}: a scenario is at most {MAX_SCENARIO_BYTES} bytes "
+                            f"(got {size})")
+    try:
+        return path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {e.start})") from None
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot be read ({e.strerror})") from None
 
 
 def _set(data: dict, dotted: str, value) -> None:
@@ -325,12 +445,7 @@ def load_scenario(path: str | Path | None = None, *, text: str | None = None,
     fields (as the CLI's --controller, --duration, --seed do); a nested field is named
     with dots or double underscores: `**{"control.switching_gain": [4.0]}`."""
     if text is None:
-        path = Path(path)
-        if path.is_dir():
-            raise ScenarioError(f"{path} is a directory, not a scenario file")
-        if not path.is_file():
-            raise ScenarioError(f"scenario file not found: {path}")
-        text = path.read_text()
+        text = read_scenario_text(path)
     data = _raw(text)
     for key, value in overrides.items():
         if value is not None:
