@@ -22,3 +22,28 @@ def rng():
 def random_q(spec, rng, count):
     chain = spec.chain()
     return rng.uniform(chain.lower_limits, chain.upper_limits, size=(count, chain.num_dof))
+
+
+def listening_addresses(port: int) -> set[str]:
+    """The local addresses with a socket listening on TCP `port` (Linux /proc/net)."""
+    import ipaddress
+    import socket
+
+    found = set()
+    for path, family in (("/proc/net/tcp", socket.AF_INET), ("/proc/net/tcp6", socket.AF_INET6)):
+        try:
+            lines = open(path).read().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            local, state = line.split()[1], line.split()[3]
+            address, p = local.split(":")
+            if state != "0A" or int(p, 16) != port:  # 0A: LISTEN
+                continue
+            raw = bytes.fromhex(address)
+            if family == socket.AF_INET:
+                found.add(str(ipaddress.IPv4Address(raw[::-1])))
+            else:  # four little-endian 32-bit words
+                words = b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4))
+                found.add(str(ipaddress.IPv6Address(words)))
+    return found

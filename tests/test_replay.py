@@ -11,11 +11,14 @@ from emrm_drake.experiments.joint_sweep import (build_sweep_diagram, joint_sweep
 from emrm_drake.runtime.files import write_text
 from emrm_drake.runtime.replay import embedded_commands, make_meshcat, record_replay
 
+from conftest import listening_addresses
+
 
 def test_two_meshcats_do_not_collide():
     a, b = make_meshcat(), make_meshcat()
     assert a.port() != b.port()
-    assert a.web_url().startswith("http://localhost:")
+    assert a.web_url().startswith("http://127.0.0.1:")
+    assert listening_addresses(a.port()) == {"127.0.0.1"}  # loopback only
 
 
 def test_sweep_covers_every_range_within_velocity_limits():

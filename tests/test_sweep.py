@@ -231,3 +231,112 @@ def test_scaled_effort_lifts_the_arm():
     extension = [j.effort for j in chain.joints if j.kind == "prismatic"]
     assert extension == [pytest.approx(2.0 * weight)] * 10 and 2.0 * weight > 40.0
     assert hyper_redundant_scenario(2, duration=0.1).spec().extension_effort == 40.0
+
+
+# ------------------------------------------------------------------ servers and crashes
+
+
+def test_a_local_cluster_listens_on_loopback_only(client):
+    from conftest import listening_addresses
+
+    info = client.scheduler_info()
+    assert info["address"].startswith("tcp://127.0.0.1:")
+    ports = [int(info["address"].rsplit(":", 1)[1])]
+    ports += [int(a.rsplit(":", 1)[1]) for a in info["workers"]]
+    assert all(a.startswith("tcp://127.0.0.1:") for a in info["workers"])
+    dashboard = int(info["services"]["dashboard"])
+    for port in ports + [dashboard]:
+        assert listening_addresses(port) == {"127.0.0.1"}, port
+
+
+def test_a_second_sweep_into_the_same_directory_is_refused(tmp_path):
+    grid = make_grid("case_study", ["controller=smc"], "1")
+    with sweep.sweep_lock(tmp_path):
+        with pytest.raises(SweepError, match="another sweep is writing"):
+            run_sweep(grid, tmp_path, None)
+        result = subprocess.run([sys.executable, "-m", "emrm_drake", "sweep", "case_study",
+                                 "--vary", "controller=smc", "--out", str(tmp_path)],
+                                capture_output=True, text=True, timeout=120)
+        assert result.returncode == 2 and "another sweep is writing" in result.stderr
+        assert result.stderr.strip().count("\n") == 0
+
+
+def test_duplicate_rows_count_once_and_are_removed(tmp_path):
+    """A table written twice for one run (e.g. by two sweeps before the lock) is read and
+    summarised with one row per run, and rewritten that way."""
+    header = "controller,seed,status,error,final_position_error_m\n"
+    (tmp_path / "results.csv").write_text(
+        header + "smc,1,ok,,0.001\nsmc,1,ok,,0.001\nsmc,2,error,boom,\nsmc,2,ok,,0.003\n")
+    table = sweep.ResultsTable(tmp_path / "results.csv", ["controller"])
+    assert [(r["seed"], r["status"]) for r in table.rows] == [("1", "ok"), ("2", "ok")]
+    assert len(rows_of(tmp_path / "results.csv")) == 2
+    stats = sweep.group_stats(table.rows, ["controller"])
+    assert stats[0]["runs"] == 2
+
+
+def _slow_run(scenario):
+    from emrm_drake.batch.sweep import case_study_metrics
+
+    return case_study_metrics(scenario)
+
+
+def test_a_run_past_its_time_limit_is_a_failed_row():
+    grid = make_grid("case_study", [], "1", overrides={"duration": 5.0})
+    result = sweep.execute(_slow_run, grid.scenario_text, grid.overrides(grid.runs()[0]),
+                           time_limit_s=0.5)
+    assert result["status"] == "error" and "RunTimeout" in result["error"]
+    assert "wall-time limit of 0.5 s" in result["error"]
+
+
+def test_a_killed_worker_loses_no_row_and_duplicates_none(tmp_path):
+    """SIGKILL one worker process of a local cluster mid-sweep: Dask's nanny restarts it,
+    its task runs again elsewhere, and every run is in the table once."""
+    grid = make_grid("case_study", ["controller=smc,smc-boundary", SHORT], "1-3")
+    with sweep.dask_client(None, 2) as c:
+        pids = c.run(os.getpid)
+        state = {"killed": False}
+
+        def kill_one(row):
+            if not state["killed"]:
+                os.kill(next(iter(pids.values())), signal.SIGKILL)
+                state["killed"] = True
+
+        report = run_sweep(grid, tmp_path, c, on_result=kill_one)
+    rows = rows_of(tmp_path / "results.csv")
+    keys = [(r["controller"], r["duration"], r["seed"]) for r in rows]
+    assert state["killed"] and len(keys) == len(set(keys)) == 6 == report.total
+    ok = [r for r in rows if r["status"] == "ok"]
+    assert len(ok) >= 5  # at most the killed worker's task may be recorded as lost
+
+
+def test_a_sweep_through_a_separate_scheduler_and_workers(tmp_path):
+    """The way a cluster user runs it: `dask scheduler` and `dask worker` as their own
+    processes on 127.0.0.1, and `emrm sweep --scheduler`."""
+    dask = os.path.join(os.path.dirname(sys.executable), "dask")
+    port = 18786 + os.getpid() % 1000
+    address = f"tcp://127.0.0.1:{port}"
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard"], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)]
+    try:
+        time.sleep(3)
+        procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "1",
+                                       "--nthreads", "1", "--host", "127.0.0.1",
+                                       "--no-dashboard"], stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL))
+        time.sleep(3)
+        result = subprocess.run([sys.executable, "-m", "emrm_drake", "sweep", "case_study",
+                                 "--vary", "controller=smc", "--duration", "0.1", "--seeds",
+                                 "1-2", "--scheduler", address, "--out", str(tmp_path)],
+                                capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0, result.stderr[-1000:]
+        rows = rows_of(tmp_path / "results.csv")
+        assert sorted(r["seed"] for r in rows) == ["1", "2"]
+        assert all(r["status"] == "ok" for r in rows)
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()

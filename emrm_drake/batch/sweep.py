@@ -267,32 +267,26 @@ class Grid:
                 raise SweepError(f"{label or 'the scenario'}: {e}") from None
 
 
-def make_grid(scenario_path, vary: list[str], seeds: str, include=None) -> Grid:
-    """The validated grid of an `emrm sweep` command line (SweepError on any bad part)."""
-    from emrm_drake.experiments.scenario import ScenarioError, load_scenario, scenario_path as resolve
-    from pydrake.common.yaml import yaml_load
+def make_grid(scenario_path, vary: list[str], seeds: str, include=None,
+              overrides: dict | None = None) -> Grid:
+    """The validated grid of an `emrm sweep` command line (SweepError on any bad part);
+    `overrides` (e.g. the duration) apply to every run, after `include`'s fields."""
+    from emrm_drake.experiments.scenario import (ScenarioError, load_scenario,
+                                                 parse_yaml_mapping, read_scenario_text)
+    from emrm_drake.experiments.scenario import scenario_path as resolve
 
-    path = resolve(scenario_path)
-    if not path.is_file():
-        raise SweepError(f"scenario file not found: {path}")
-    text = path.read_text()
+    try:
+        text = read_scenario_text(resolve(scenario_path))
+    except ScenarioError as e:
+        raise SweepError(str(e)) from None
     base = {}
     if include is not None:
-        include = Path(include)
-        if not include.is_file():
-            raise SweepError(f"--include: file not found: {include}")
         try:
-            data = yaml_load(data=include.read_text())
-        except RuntimeError as e:
-            raise SweepError(f"--include {include}: not valid YAML: "
-                             f"{str(e).splitlines()[0]}") from None
-        if not isinstance(data, dict):
-            raise SweepError(f"--include {include}: must be a mapping of scenario fields")
-        base = flatten_overrides(data)
-        try:
+            base = flatten_overrides(parse_yaml_mapping(read_scenario_text(include)))
             load_scenario(text=text, **base)
         except ScenarioError as e:
             raise SweepError(f"--include {include}: {e}") from None
+    base.update({k: v for k, v in (overrides or {}).items() if v is not None})
     grid_map = parse_vary(vary)
     grid = Grid(text, list(grid_map), list(grid_map.values()), parse_seeds(seeds), base)
     grid.validate()
@@ -300,6 +294,8 @@ def make_grid(scenario_path, vary: list[str], seeds: str, include=None) -> Grid:
 
 
 # ------------------------------------------------------------------ the worker side
+
+DEFAULT_RUN_TIME_LIMIT = 600.0  # s of wall time per run; a run past it is a failed row
 
 
 def case_study_metrics(scenario) -> dict:
@@ -314,14 +310,18 @@ def _one_line(e: BaseException) -> str:
     return f"{type(e).__name__}: {text}" if text else type(e).__name__
 
 
-def execute(run_fn, scenario_text: str, overrides: dict) -> dict:
-    """One run in a worker: never raises; a failure is returned as its one-line error."""
+def execute(run_fn, scenario_text: str, overrides: dict,
+            time_limit_s: float | None = DEFAULT_RUN_TIME_LIMIT) -> dict:
+    """One run in a worker: never raises; a failure (a run past its wall-time limit
+    included) is returned as its one-line error."""
     from emrm_drake.experiments.scenario import load_scenario
+    from emrm_drake.runtime.simulation import time_limit
 
     start = time.perf_counter()
     try:
         scenario = load_scenario(text=scenario_text, **overrides)
-        metrics = run_fn(scenario)
+        with time_limit(time_limit_s):
+            metrics = run_fn(scenario)
         return {"status": "ok", "error": "", "metrics": metrics,
                 "elapsed_s": time.perf_counter() - start}
     except Exception as e:  # a failed run is a result (docs/sweeps.md)
@@ -369,9 +369,22 @@ class ResultsTable:
             raise SweepError(f"{self.path} holds a sweep over ({', '.join(old)}); this one "
                              f"varies ({', '.join(self.fields)}): use another --out")
         self.header = header  # append in the file's columns, whatever METRICS is now
-        for cells in reader:
-            if len(cells) == len(header):
-                self.rows.append(dict(zip(header, cells)))
+        rows = [dict(zip(header, cells)) for cells in reader if len(cells) == len(header)]
+        by_key: dict[tuple, dict] = {}
+        for r in rows:  # one row per run: an "ok" row wins, else the first
+            k = self.key(r)
+            if k not in by_key or (by_key[k]["status"] != "ok" and r["status"] == "ok"):
+                by_key[k] = r
+        self.rows = list(by_key.values())
+        if len(self.rows) < len(rows):  # written twice (e.g. by two sweeps at once)
+            self._rewrite()
+
+    def _rewrite(self) -> None:
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, self.header, extrasaction="ignore", lineterminator="\n")
+        w.writeheader()
+        w.writerows(self.rows)
+        write_text(self.path, buf.getvalue())
 
     def key(self, row: dict) -> tuple[str, ...]:
         return tuple(row[f] for f in self.fields) + (row["seed"],)
@@ -384,11 +397,7 @@ class ResultsTable:
         dropped = len(self.rows) - len(kept)
         if dropped:
             self.rows = kept
-            buf = io.StringIO()
-            w = csv.DictWriter(buf, self.header, extrasaction="ignore", lineterminator="\n")
-            w.writeheader()
-            w.writerows(kept)
-            write_text(self.path, buf.getvalue())
+            self._rewrite()
         return dropped
 
     def append(self, key: tuple[str, ...], result: dict) -> dict:
@@ -423,10 +432,25 @@ def run_file_name(fields: list[str], key: tuple[str, ...]) -> str:
 # ------------------------------------------------------------------ Dask
 
 
+LOCAL_HOST = "127.0.0.1"  # every server a local cluster starts listens here by default
+_SCHEDULER_ADDRESS = re.compile(r"(?:(tcp|tls)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})")
+
+
+def check_scheduler_address(address: str) -> str:
+    """`tcp://host:port` (or `host:port`, `tls://...`): what --scheduler accepts."""
+    m = _SCHEDULER_ADDRESS.fullmatch(address or "")
+    if not m or not 0 < int(m.group(3)) < 65536:
+        raise SweepError(f"--scheduler must be an address like tcp://127.0.0.1:8786 "
+                         f"(got {address[:80]!r})")
+    return address if m.group(1) else f"tcp://{address}"
+
+
 @contextmanager
-def dask_client(scheduler: str | None = None, workers: int | None = None):
+def dask_client(scheduler: str | None = None, workers: int | None = None,
+                host: str = LOCAL_HOST):
     """A Dask client: on `scheduler` (an existing cluster) or on a local cluster of
-    `workers` single-threaded processes (default: one per core)."""
+    `workers` single-threaded processes (default: one per core) whose scheduler, workers
+    and dashboard listen on `host` only (default 127.0.0.1; unauthenticated servers)."""
     import logging
 
     try:
@@ -434,9 +458,10 @@ def dask_client(scheduler: str | None = None, workers: int | None = None):
     except ImportError:
         raise SweepError("emrm sweep needs Dask: pip install 'emrm_drake[sweep]'") from None
     if scheduler is not None:
+        address = check_scheduler_address(scheduler)
         try:
-            client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError) as e:
+            client = Client(address, timeout="10s")
+        except Exception as e:  # OSError, TimeoutError, ValueError: one line
             raise SweepError(f"--scheduler {scheduler}: cannot connect ({_one_line(e)})") \
                 from None
         try:
@@ -445,7 +470,8 @@ def dask_client(scheduler: str | None = None, workers: int | None = None):
             client.close()
         return
     with LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                      processes=True, dashboard_address=":0",  # no fixed port to clash on
+                      processes=True, host=host,
+                      dashboard_address=f"{host}:0",  # no fixed port to clash on
                       silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
         yield client
 
@@ -502,15 +528,61 @@ def pending_runs(grid: Grid, out: str | Path, retry_failed: bool = False) -> int
 
 def run_sweep(grid: Grid, out: str | Path, client, *, run_fn=case_study_metrics,
               retry_failed: bool = False, progress: bool | None = None,
-              command: str | None = None, on_result=None) -> SweepReport:
+              command: str | None = None, on_result=None,
+              time_limit_s: float | None = DEFAULT_RUN_TIME_LIMIT,
+              lock: bool = True) -> SweepReport:
     """Run every (combination, seed) of `grid` not yet in `out/results.csv` on `client`,
-    appending each row as it finishes; then write summary.md. `on_result(row)` is called
-    after each row is written (tests use it to interrupt)."""
-    from dask.distributed import as_completed
+    appending each row as it finishes; then write summary.md. One sweep at a time writes
+    to a directory (an exclusive lock on DIR/.sweep.lock; a second one is refused). Each
+    run stops after `time_limit_s` of wall time as a failed row. `on_result(row)` is called
+    after each row is written (tests use it to interrupt). With `lock=False` the caller
+    holds `sweep_lock(out)` already."""
+    out = Path(out)
+    if not lock:
+        return _run_sweep(grid, out, client, run_fn, retry_failed, progress, command,
+                          on_result, time_limit_s)
+    with sweep_lock(out):
+        return _run_sweep(grid, out, client, run_fn, retry_failed, progress, command,
+                          on_result, time_limit_s)
+
+
+LOCK_FILE = ".sweep.lock"
+
+
+@contextmanager
+def sweep_lock(out):
+    """The exclusive right to write to a sweep directory (created if missing, and removed
+    again if the sweep wrote nothing into it)."""
+    import fcntl
 
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise SweepError(f"--out must be a directory (got the file {out})")
+    created = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise SweepError(f"--out {out} cannot be created ({e.strerror})") from None
+    path = out / LOCK_FILE
+    with open(path, "a") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise SweepError(f"another sweep is writing to {path.parent} (it holds "
+                             f"{path.name}); wait for it or use another --out") from None
+        try:
+            yield
+        finally:
+            if created and [p.name for p in out.iterdir()] == [LOCK_FILE]:
+                path.unlink()
+                out.rmdir()
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_result,
+               time_limit_s) -> SweepReport:
+    from dask.distributed import as_completed
+
     table = ResultsTable(out / "results.csv", grid.fields)
     _check_manifest(out, grid, command)
     if retry_failed:
@@ -525,7 +597,8 @@ def run_sweep(grid: Grid, out: str | Path, client, *, run_fn=case_study_metrics,
     if todo and client is None:
         raise ValueError("run_sweep: runs to do need a Dask client")
     for r in todo:
-        fut = client.submit(execute, run_fn, grid.scenario_text, grid.overrides(r), pure=False)
+        fut = client.submit(execute, run_fn, grid.scenario_text, grid.overrides(r),
+                            time_limit_s, pure=False)
         futures[fut] = r
     failed = 0
     from tqdm import tqdm

@@ -7,7 +7,9 @@ import shlex
 import sys
 from pathlib import Path
 
-from emrm_drake.cli.args import SEED_ARG, UsageError, int_in_range
+from emrm_drake.batch.sweep import DEFAULT_RUN_TIME_LIMIT
+from emrm_drake.cli.args import SEED_ARG, UsageError, float_in_range, int_in_range
+from emrm_drake.experiments.scenario import MAX_DURATION
 
 
 def _command_line() -> str:
@@ -19,33 +21,48 @@ def _add_cluster_args(p) -> None:
                    help="an existing Dask scheduler (tcp://host:port); default: a local "
                         "cluster of processes on this machine")
     p.add_argument("--workers", type=int_in_range(1, 1024), default=None, metavar="N",
-                   help="worker processes of the local cluster (default: one per core)")
+                   help="worker processes of the local cluster, 1..1024 (default: one per "
+                        "core)")
+    p.add_argument("--host", default="127.0.0.1", metavar="ADDR",
+                   help="address the local cluster's scheduler, workers and dashboard "
+                        "listen on (default 127.0.0.1; any other exposes unauthenticated "
+                        "servers to the network)")
 
 
 def _check_cluster_args(args) -> None:
+    from emrm_drake.batch.sweep import SweepError, check_scheduler_address
+
     if args.scheduler is not None and args.workers is not None:
         raise UsageError("--workers applies to the local cluster only; an existing cluster "
                          "(--scheduler) has its own workers")
+    if args.scheduler is not None:
+        try:
+            check_scheduler_address(args.scheduler)
+        except SweepError as e:
+            raise UsageError(str(e)) from None
 
 
 def _sweep(args) -> int:
-    from emrm_drake.batch.sweep import SweepError, dask_client, make_grid, pending_runs, run_sweep
+    from emrm_drake.batch.sweep import (SweepError, dask_client, make_grid, pending_runs,
+                                        run_sweep, sweep_lock)
 
     _check_cluster_args(args)
     try:
-        grid = make_grid(args.scenario, args.vary or [], args.seeds, args.include)
+        grid = make_grid(args.scenario, args.vary or [], args.seeds, args.include,
+                         {"duration": args.duration})
         if args.out.exists() and not args.out.is_dir():
             raise SweepError(f"--out must be a directory (got the file {args.out})")
         total = len(grid.runs())
-        print(f"sweep: {total} runs ({total // len(grid.seeds)} combinations x "
-              f"{len(grid.seeds)} seeds) -> {args.out / 'results.csv'}", file=sys.stderr)
-        if pending_runs(grid, args.out, args.retry_failed) == 0:  # no cluster to start
-            report = run_sweep(grid, args.out, None, retry_failed=args.retry_failed,
-                               command=_command_line())
-        else:
-            with dask_client(args.scheduler, args.workers) as client:
-                report = run_sweep(grid, args.out, client, retry_failed=args.retry_failed,
-                                   command=_command_line())
+        options = dict(retry_failed=args.retry_failed, command=_command_line(),
+                       time_limit_s=args.run_time_limit, lock=False)
+        with sweep_lock(args.out):  # before a cluster starts: a second writer is refused
+            print(f"sweep: {total} runs ({total // len(grid.seeds)} combinations x "
+                  f"{len(grid.seeds)} seeds) -> {args.out / 'results.csv'}", file=sys.stderr)
+            if pending_runs(grid, args.out, args.retry_failed) == 0:  # no cluster to start
+                report = run_sweep(grid, args.out, None, **options)
+            else:
+                with dask_client(args.scheduler, args.workers, args.host) as client:
+                    report = run_sweep(grid, args.out, client, **options)
     except SweepError as e:
         raise UsageError(str(e)) from None
     print(f"{report.ran} runs done ({report.failed} failed), {report.skipped} already in "
@@ -84,7 +101,7 @@ def _tune(args) -> int:
                                chattering_weight=args.chattering_weight)
         if args.out.exists() and not args.out.is_dir():
             raise SweepError(f"--out must be a directory (got the file {args.out})")
-        with dask_client(args.scheduler, args.workers) as client:
+        with dask_client(args.scheduler, args.workers, args.host) as client:
             result = tune(problem, args.out, client, generations=args.generations,
                           popsize=args.popsize, search_seed=args.search_seed,
                           command=_command_line())
@@ -109,6 +126,13 @@ def register(sub) -> None:
                    help="a scenario field (dotted: control.switching_gain; aliases K_m, mu, "
                         "alpha, beta, phi, slope) and its values; repeat for a product")
     p.add_argument("--seeds", default="1", metavar="A-B", help="seeds, e.g. 1-30 (default 1)")
+    p.add_argument("--duration", type=float_in_range(1e-3, MAX_DURATION, "s"), default=None,
+                   help=f"simulated time per run, s, at most {MAX_DURATION:g} (default: the "
+                        "scenario's)")
+    p.add_argument("--run-time-limit", type=float_in_range(1.0, 86400.0, "s"),
+                   default=DEFAULT_RUN_TIME_LIMIT, metavar="S",
+                   help="wall time after which a run stops and is recorded as failed, s "
+                        f"(default {DEFAULT_RUN_TIME_LIMIT:g})")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--include", type=Path, default=None, metavar="GAINS.yaml",
                    help="scenario fields applied to every run (e.g. emrm tune's best_gains.yaml)")
@@ -134,7 +158,9 @@ def register(sub) -> None:
                    help="seeds every candidate is scored on (default 1-3)")
     p.add_argument("--param", action="append", metavar="FIELD=LO:HI",
                    help="search FIELD in [LO, HI] (log scale) instead of the default ranges")
-    p.add_argument("--duration", type=float, default=None, help="override the scenario's s")
+    p.add_argument("--duration", type=float_in_range(1e-3, MAX_DURATION, "s"), default=None,
+                   help=f"simulated time per run, s, at most {MAX_DURATION:g} (default: the "
+                        "scenario's)")
     p.add_argument("--chattering-weight", type=float, default=0.5, metavar="W",
                    help="weight of the chattering term of the objective (default 0.5)")
     p.add_argument("--generations", type=int_in_range(0, 1000), default=4)

@@ -375,7 +375,7 @@ def _expanded_size(node, limit: int) -> int:
     return memo[id(node)]
 
 
-def _raw(text: str) -> dict:
+def parse_yaml_mapping(text: str) -> dict:
     """The YAML mapping of `text`, parsed within the bounds of the module constants."""
     if len(text.encode()) > MAX_SCENARIO_BYTES:
         raise ScenarioError(f"a scenario is at most {MAX_SCENARIO_BYTES} bytes (got "
@@ -446,7 +446,7 @@ def load_scenario(path: str | Path | None = None, *, text: str | None = None,
     with dots or double underscores: `**{"control.switching_gain": [4.0]}`."""
     if text is None:
         text = read_scenario_text(path)
-    data = _raw(text)
+    data = parse_yaml_mapping(text)
     for key, value in overrides.items():
         if value is not None:
             _set(data, key, value)

@@ -17,13 +17,15 @@ from pydrake.geometry import (Meshcat, MeshcatParams, MeshcatVisualizer,
 from emrm_drake.runtime.files import write_text
 from emrm_drake.runtime.simulation import advance
 
+LOCAL_HOST = "127.0.0.1"  # the Meshcat server listens on loopback only
+
 # Drake's default camera shows a 0.4 m arm as a speck.
 CAMERA_POSITION = (0.45, -0.45, 0.42)
 CAMERA_TARGET = (0.0, 0.0, 0.22)
 
 
 def make_meshcat(*, quiet: bool = True) -> Meshcat:
-    """A Meshcat server on localhost (127.0.0.1) only. `quiet` drops Drake's INFO line
+    """A Meshcat server on 127.0.0.1 only. `quiet` drops Drake's INFO line
     "Meshcat listening for connections at ...": a run that only records a static replay
     has nothing to connect to; a live viewer passes quiet=False (or prints web_url())."""
     logger = logging.getLogger("drake")
@@ -31,7 +33,7 @@ def make_meshcat(*, quiet: bool = True) -> Meshcat:
     if quiet:
         logger.setLevel(max(level, logging.WARNING))
     try:
-        return Meshcat(MeshcatParams(host="localhost", show_stats_plot=False))
+        return Meshcat(MeshcatParams(host=LOCAL_HOST, show_stats_plot=False))
     finally:
         logger.setLevel(level)
 

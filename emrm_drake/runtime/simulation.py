@@ -2,7 +2,31 @@
 
 from __future__ import annotations
 
+import contextvars
+import time
+from contextlib import contextmanager
+
 import numpy as np
+
+_DEADLINE = contextvars.ContextVar("emrm_run_deadline", default=None)
+
+
+class RunTimeout(RuntimeError):
+    """A simulation that ran past the wall-time limit its caller set (`time_limit`)."""
+
+
+@contextmanager
+def time_limit(seconds: float | None):
+    """Every `advance` inside stops with RunTimeout once `seconds` of wall time have
+    passed (checked after each chunk of simulated time); None: no limit."""
+    if seconds is None:
+        yield
+        return
+    token = _DEADLINE.set((time.monotonic() + float(seconds), float(seconds)))
+    try:
+        yield
+    finally:
+        _DEADLINE.reset(token)
 
 
 def make_simulator(diagram, time_step: float):
@@ -38,6 +62,10 @@ def advance(simulator, duration: float, *, progress: bool = False, chunk: float 
         for k in range(1, steps + 1):
             t = min(t_end, t0 + k * duration / steps)
             simulator.AdvanceTo(t)
+            deadline = _DEADLINE.get()
+            if deadline is not None and time.monotonic() > deadline[0]:
+                raise RunTimeout(f"the run exceeded its wall-time limit of {deadline[1]:g} s "
+                                 f"at t = {t:.2f} s of {t_end:g} s simulated")
             if bar is not None:
                 bar.update(t - t0 - bar.n)
             if on_chunk is not None:
