@@ -2,8 +2,7 @@
 # roll-pitch-yaw (0.2, 0.4, 0.25) rad, 5 % uncertainty on every length and mass, sliding
 # slope 10, eq. 79 disturbances. The seed gives no obstacle layout; ours puts a 16 mm rock
 # on the straight path at 40 % of the way, where the seed's path deviates
-# ((5-15, 5-20, 410-420) mm), and a second rock beside module 2, inside the IR sensors'
-# 10 mm range once the arm bends toward the goal.
+# ((5-15, 5-20, 410-420) mm).
 name: case_study
 modules: 2
 uncertainty: 0.05
