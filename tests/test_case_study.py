@@ -101,7 +101,8 @@ def test_controller_and_ik_see_only_the_nominal_arm():
     assert sim_plant.GetBodyByName(name).default_mass() == pytest.approx(mass[true])
     assert not any(isinstance(v, type(sim_plant)) and v is sim_plant
                    for v in vars(case.ik).values())  # the IK never holds the true plant
-    for model in (case.controller._plant, case.ik._nominal):
+    controller_plant = case.controller.GetSubsystemByName("nominal_plant").get()
+    for model in (controller_plant, case.ik._nominal):
         assert model is not sim_plant
         assert model.GetBodyByName(name).default_mass() == pytest.approx(mass[nominal])
 
@@ -203,3 +204,25 @@ def test_the_committed_printed_belbic_fields_are_as_printed():
     s = load_scenario(CASE, **flatten_overrides(yaml_load(data=path.read_text())))
     assert s.control.belbic == BelbicGains.as_printed()
     assert load_scenario(CASE).control.belbic == BelbicGains()
+
+
+@pytest.mark.parametrize("name, controller", [
+    ("case_study", c) for c in ("belbic-smc", "smc", "smc-boundary", "computed-torque")] + [
+    ("link_example", c) for c in ("belbic-smc", "computed-torque")])
+def test_the_cpp_closed_loop_pins_the_python_one(name, controller):
+    """The closed loop built of C++ blocks (disturbance table, IK hold, controller
+    diagrams) against the Python systems it replaces, on a 0.5 s run: the same trajectory
+    (sign SMC to the bit; the others, whose products and sums Drake's symbolic evaluator
+    may order differently, to 1e-12 m or rad)."""
+    from emrm_drake.experiments.case_study import simulate
+
+    s = load_scenario(scenario_path(name), controller=controller, duration=0.5)
+    m_py, py = simulate(build_case_study(s, reference=True))
+    m_cpp, cpp = simulate(build_case_study(s))
+    assert py["q"].shape == cpp["q"].shape
+    tolerance = 0.0 if controller == "smc" else 1e-12
+    np.testing.assert_allclose(cpp["q"], py["q"], rtol=0, atol=tolerance)
+    np.testing.assert_allclose(cpp["tau"], py["tau"], rtol=0, atol=1e3 * tolerance)
+    np.testing.assert_array_equal(cpp["disturbance"], py["disturbance"])
+    for key in ("rms_joint_error_rad", "chattering_tv_per_s"):
+        assert m_cpp[key] == pytest.approx(m_py[key], rel=1e-9)

@@ -22,7 +22,8 @@ import numpy as np
 from pydrake.geometry import Rgba, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import Adder, ConstantVectorSource, Multiplexer, Sine, VectorLogSink
+from pydrake.systems.primitives import (Adder, ConstantVectorSource, Multiplexer, Sine,
+                                        VectorLogSink)
 
 from emrm_drake.experiments.control_design import (ControllerDesign, design_controller,
                                                    make_controller)
@@ -34,7 +35,7 @@ from emrm_drake.mechanics.lie import so3_log
 from emrm_drake.runtime.files import (check_run_directory, run_directory, save_npz,
                                       write_json)
 from emrm_drake.runtime.simulation import advance, make_simulator
-from emrm_drake.systems.oca_ik import OcaIk
+from emrm_drake.systems.oca_ik import OcaIk, add_desired_state_hold
 from emrm_drake.systems.planner import PotentialFieldPlanner
 from emrm_drake.systems.sensors import clearance_trace
 
@@ -81,23 +82,26 @@ def _add_joint_sine(builder, scenario: Scenario, n: int):
                                                               "amplitude": amplitude}
 
 
-def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
-    """Wire the closed loop of `scenario` (validated) around its station."""
+def build_case_study(scenario: Scenario, meshcat=None, *, reference: bool = False) -> CaseStudy:
+    """Wire the closed loop of `scenario` (validated) around its station. Everything that
+    runs at the control rate is a C++ block (the disturbance table, the IK's hold, the
+    controller); `reference=True` builds the Python systems instead (the same numbers,
+    tested: the reference the C++ path is checked against)."""
     builder = DiagramBuilder()
-    station = make_station(scenario, meshcat)
+    station = make_station(scenario, meshcat, table=not reference)
     builder.AddSystem(station.diagram)
     arm = station.arm
     n = station.plant.num_positions()
     nominal = arm.nominal_plant()
     design = design_controller(scenario, nominal)
-    controller = builder.AddNamedSystem("controller",
-                                        make_controller(scenario, nominal, design))
+    controller = builder.AddNamedSystem(
+        "controller", make_controller(scenario, nominal, design, reference=reference))
     state = station.diagram.GetOutputPort("state")
     pose = station.diagram.GetOutputPort("end_effector_pose")
     planner = ik = None
-    reference = {}
+    sine = {}
     if scenario.joint_sine is not None:
-        desired_state, desired_acceleration, reference = _add_joint_sine(builder, scenario, n)
+        desired_state, desired_acceleration, sine = _add_joint_sine(builder, scenario, n)
     else:
         tool_length = float(np.linalg.norm(arm.nominal_spec.chain().tip_offset))
         planner = builder.AddNamedSystem("planner", PotentialFieldPlanner(
@@ -113,7 +117,8 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
         builder.Connect(state, ik.GetInputPort("estimated_state"))
         builder.Connect(station.diagram.GetOutputPort("query_object"),
                         ik.GetInputPort("geometry_query"))
-        desired_state = ik.GetOutputPort("desired_state")
+        desired_state = (ik.GetOutputPort("desired_state") if reference
+                         else add_desired_state_hold(builder, ik))
         desired_acceleration = ik.GetOutputPort("desired_acceleration")
     builder.Connect(desired_state, controller.GetInputPort("desired_state"))
     builder.Connect(desired_acceleration, controller.GetInputPort("desired_acceleration"))
@@ -134,18 +139,26 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
     else:  # the benchmark's verdict reads the robust term and the emotional learning
         ports += [(name, controller.GetOutputPort(name), h)
                   for name in ("robust_force", "belbic_state") if controller.HasOutputPort(name)]
-    logs = {}
-    for name, port, period in ports:
-        sink = builder.AddNamedSystem(f"log_{name}", VectorLogSink(port.size(), period))
-        builder.Connect(port, sink.get_input_port())
-        logs[name] = sink
+    logs = {}  # name -> (sink, slice of its columns): one sink per log period is cheaper
+    for period in sorted({p for _, _, p in ports}):
+        group = [(name, port) for name, port, p in ports if p == period]
+        mux = builder.AddNamedSystem(f"log_inputs_{period:g}s", Multiplexer(
+            [port.size() for _, port in group]))
+        sink = builder.AddNamedSystem(f"log_{period:g}s", VectorLogSink(
+            mux.get_output_port().size(), period))
+        builder.Connect(mux.get_output_port(), sink.get_input_port())
+        start = 0
+        for k, (name, port) in enumerate(group):
+            builder.Connect(port, mux.get_input_port(k))
+            logs[name] = (sink, slice(start, start + port.size()))
+            start += port.size()
 
     if meshcat is not None and scenario.joint_sine is None:
         _draw_goal(meshcat, scenario)
     diagram = builder.Build()
     diagram.set_name(f"case_study_{scenario.name}")
     return CaseStudy(scenario, diagram, station, controller, design, logs, planner, ik,
-                     meshcat, reference)
+                     meshcat, sine)
 
 
 def _draw_goal(meshcat, scenario: Scenario) -> None:
@@ -199,8 +212,9 @@ def check_geometry(case: CaseStudy) -> None:
 
 
 def _log(case: CaseStudy, context, name):
-    log = case.logs[name].FindLog(context)
-    return log.sample_times(), log.data().T
+    sink, columns = case.logs[name]
+    log = sink.FindLog(context)
+    return log.sample_times(), log.data()[columns].T
 
 
 def simulate(case: CaseStudy, *, progress: bool = False) -> tuple[dict, dict]:

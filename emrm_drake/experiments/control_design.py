@@ -30,7 +30,10 @@ from emrm_drake.experiments.scenario import CONTROLLERS, Scenario, ScenarioError
 from emrm_drake.systems.controllers import (BelbicSmcController, BoundaryLayerSmc,
                                             SlidingModeController, computed_torque_gains,
                                             effort_limits_in_velocity_order,
-                                            make_computed_torque_controller)
+                                            make_belbic_smc_controller,
+                                            make_computed_torque_controller,
+                                            make_computed_torque_diagram,
+                                            make_sliding_mode_controller)
 from emrm_drake.systems.disturbances import disturbance_bound
 
 DESIGN_SAMPLE_PERIOD = 0.01  # s
@@ -98,22 +101,30 @@ def design_controller(scenario: Scenario, nominal_plant) -> ControllerDesign:
                                                                 c.computed_torque_bandwidth))
 
 
-def make_controller(scenario: Scenario, nominal_plant, design: ControllerDesign | None = None):
+def make_controller(scenario: Scenario, nominal_plant, design: ControllerDesign | None = None,
+                    *, reference: bool = False):
     """The scenario's controller (`scenario.controller`) on the nominal plant, with the
     design's gains (K_r = K_m). Every controller has the ports `estimated_state`,
-    `desired_state`, `desired_acceleration` and `generalized_force`."""
+    `desired_state`, `desired_acceleration` and `generalized_force`.
+
+    By default the C++ diagrams of systems/controllers.py (nothing in Python at the control
+    rate); `reference=True` builds the Python systems the laws are tested on (the same
+    numbers: tests/test_case_study.py pins runs of each against the other; without
+    anti-windup the C++ integral is sampled where Drake's is continuous)."""
     design = design or design_controller(scenario, nominal_plant)
     c, name = scenario.control, scenario.controller
-    K, phi = design.switching_gain, design.boundary_layer
+    K, phi, slope = design.switching_gain, design.boundary_layer, scenario.sliding_slope
     if name == "smc":
-        return SlidingModeController(nominal_plant, scenario.sliding_slope, K, c.period)
+        return (SlidingModeController(nominal_plant, slope, K, c.period) if reference else
+                make_sliding_mode_controller(nominal_plant, slope, K, c.period))
     if name == "smc-boundary":
-        return BoundaryLayerSmc(nominal_plant, scenario.sliding_slope, K, phi, c.period)
+        return (BoundaryLayerSmc(nominal_plant, slope, K, phi, c.period) if reference else
+                make_sliding_mode_controller(nominal_plant, slope, K, c.period, phi))
     if name == "belbic-smc":  # its layer starts as smc-boundary's and learning narrows it
-        return BelbicSmcController(nominal_plant, scenario.sliding_slope, K, c.belbic,
-                                   c.period, phi)
+        build = BelbicSmcController if reference else make_belbic_smc_controller
+        return build(nominal_plant, slope, K, c.belbic, c.period, phi)
     if name == "computed-torque":
-        return make_computed_torque_controller(nominal_plant, *design.computed_torque_gains,
-                                               c.period,
-                                               anti_windup=c.computed_torque_anti_windup)
+        build = make_computed_torque_controller if reference else make_computed_torque_diagram
+        return build(nominal_plant, *design.computed_torque_gains, c.period,
+                     anti_windup=c.computed_torque_anti_windup)
     raise ScenarioError(f"controller must be one of {', '.join(CONTROLLERS)} (got {name!r})")

@@ -28,7 +28,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 from emrm_drake.arm.plant import (UncertainArm, add_plant_and_scene_graph,
                                   arm_collision_geometries, uncertain_arm)
 from emrm_drake.experiments.scenario import Scenario
-from emrm_drake.systems.disturbances import DisturbanceSource
+from emrm_drake.systems.disturbances import DisturbanceSource, disturbance_trajectory_source
 from emrm_drake.systems.obstacles import add_obstacles_to_plant
 from emrm_drake.systems.sensors import EndEffectorPoseSensor
 
@@ -46,9 +46,14 @@ class Station:
     visualizer: object = None  # MeshcatVisualizer, when a Meshcat was given
 
 
-def make_station(scenario: Scenario, meshcat=None) -> Station:
+def make_station(scenario: Scenario, meshcat=None, *, table: bool = True) -> Station:
     """The station of a validated `scenario` (module doc); with `meshcat`, its
-    illustration geometry is published there (and can be recorded)."""
+    illustration geometry is published there (and can be recorded).
+
+    With `table` the disturbance is the run's values at the plant's steps up to the
+    scenario's duration, played by a C++ TrajectorySource (past the duration it holds the
+    last value: simulate the scenario's duration, or pass table=False for the Python
+    source, which is exact at any time and costs a Python call per plant step)."""
     arm = uncertain_arm(scenario.spec(), scenario.uncertainty, scenario.seed)
     builder = DiagramBuilder()
     plant, scene_graph, _ = add_plant_and_scene_graph(builder, arm.true_spec,
@@ -60,12 +65,18 @@ def make_station(scenario: Scenario, meshcat=None) -> Station:
 
     sensor = builder.AddNamedSystem("end_effector_pose_sensor", EndEffectorPoseSensor(plant))
     builder.Connect(plant.get_body_poses_output_port(), sensor.get_input_port())
+    disturbance = None
     if scenario.disturbance == "none":  # a C++ zero source: nothing to evaluate per step
-        disturbance = builder.AddNamedSystem("disturbance", ConstantVectorSource(np.zeros(n)))
-    else:
-        disturbance = builder.AddNamedSystem("disturbance", DisturbanceSource(
-            scenario.disturbance, n, seed=scenario.seed,
-            hold_period=scenario.disturbance_hold, scale=scenario.disturbance_scale))
+        disturbance = ConstantVectorSource(np.zeros(n))
+    elif table:  # the run's values, played back in C++ (identical at the plant's steps)
+        disturbance = disturbance_trajectory_source(
+            scenario.disturbance, n, scenario.time_step, scenario.duration, scenario.seed,
+            scenario.disturbance_hold, scenario.disturbance_scale)
+    if disturbance is None:  # evaluated in Python at every plant step, at any time
+        disturbance = DisturbanceSource(scenario.disturbance, n, seed=scenario.seed,
+                                        hold_period=scenario.disturbance_hold,
+                                        scale=scenario.disturbance_scale)
+    builder.AddNamedSystem("disturbance", disturbance)
     builder.Connect(disturbance.get_output_port(),
                     plant.get_applied_generalized_force_input_port())
 

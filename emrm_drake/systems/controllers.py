@@ -17,7 +17,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import MultibodyForces
 from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
-from pydrake.systems.primitives import Adder, Saturation, ZeroOrderHold
+from pydrake.systems.primitives import Adder, Multiplexer, Saturation, ZeroOrderHold
 
 DEFAULT_CONTROL_PERIOD = 1e-3  # s
 
@@ -28,6 +28,81 @@ DEFAULT_CONTROL_PERIOD = 1e-3  # s
 def _clip(x, lo, hi):
     """np.clip without its dispatch overhead (these run once per joint per control tick)."""
     return np.minimum(np.maximum(x, lo), hi)
+
+
+class _NumpyOps:
+    """The operations the laws below need, on numpy arrays of floats: the reference
+    evaluation, which the Python systems and the tests use."""
+
+    @staticmethod
+    def asarray(x):
+        return np.asarray(x, dtype=float)
+
+    clip = staticmethod(_clip)
+    maximum = staticmethod(np.maximum)
+    sign = staticmethod(np.sign)
+    where = staticmethod(np.where)
+    greater = staticmethod(np.greater)
+    less = staticmethod(np.less)
+    greater_equal = staticmethod(np.greater_equal)
+    less_equal = staticmethod(np.less_equal)
+    logical_and = staticmethod(np.logical_and)
+    logical_or = staticmethod(np.logical_or)
+
+
+class _SymbolicOps:
+    """The same operations on arrays of pydrake.symbolic Expressions: the laws written once
+    are then compiled into SymbolicVectorSystems, which Drake evaluates in C++."""
+
+    def __init__(self):
+        import pydrake.symbolic as sym
+
+        self.sym = sym
+
+    def _zip(self, *args):
+        arrays = np.broadcast_arrays(*[np.asarray(a, dtype=object) for a in args])
+        return zip(*(a.ravel() for a in arrays)), arrays[0].shape
+
+    def _map(self, fn, *args):
+        items, shape = self._zip(*args)
+        return np.array([fn(*x) for x in items], dtype=object).reshape(shape)
+
+    def asarray(self, x):
+        return np.asarray(x, dtype=object)
+
+    def clip(self, x, lo, hi):
+        return self._map(lambda a, b, c: self.sym.min(self.sym.max(a, b), c), x, lo, hi)
+
+    def maximum(self, a, b):
+        return self._map(lambda x, y: self.sym.max(x, y), a, b)
+
+    def sign(self, x):
+        ite = self.sym.if_then_else
+        return self._map(lambda a: ite(a > 0.0, 1.0, ite(a < 0.0, -1.0, 0.0)), x)
+
+    def where(self, cond, a, b):
+        return self._map(lambda c, x, y: self.sym.if_then_else(c, x, y), cond, a, b)
+
+    def greater(self, a, b):
+        return self._map(lambda x, y: x > y, a, b)
+
+    def less(self, a, b):
+        return self._map(lambda x, y: x < y, a, b)
+
+    def greater_equal(self, a, b):
+        return self._map(lambda x, y: x >= y, a, b)
+
+    def less_equal(self, a, b):
+        return self._map(lambda x, y: x <= y, a, b)
+
+    def logical_and(self, a, b):
+        return self._map(lambda x, y: self.sym.logical_and(x, y), a, b)
+
+    def logical_or(self, a, b):
+        return self._map(lambda x, y: self.sym.logical_or(x, y), a, b)
+
+
+NUMPY = _NumpyOps()
 
 
 def sliding_surface(e, edot, slope):
@@ -41,18 +116,18 @@ def equivalent_control(M0, f0, qdd_d, edot, slope):
     return np.asarray(f0) + np.einsum("...ij,...j->...i", np.asarray(M0), a)
 
 
-def switching_term(s, gain, boundary_layer=None):
+def switching_term(s, gain, boundary_layer=None, ops=NUMPY):
     """u_r = K_r sign(s) (eq. 58), or K_r sat(s / phi) with a boundary layer phi."""
-    s = np.asarray(s, dtype=float)
+    s = ops.asarray(s)
     if boundary_layer is None:
-        return np.asarray(gain) * np.sign(s)
-    return np.asarray(gain) * _clip(s / np.asarray(boundary_layer), -1.0, 1.0)
+        return np.asarray(gain) * ops.sign(s)
+    return np.asarray(gain) * ops.clip(s / np.asarray(boundary_layer), -1.0, 1.0)
 
 
-def saturate(u, limit):
+def saturate(u, limit, ops=NUMPY):
     """Clip generalized forces at the effort limits (the same for every controller)."""
     limit = np.asarray(limit)
-    return _clip(u, -limit, limit)
+    return ops.clip(u, -limit, limit)
 
 
 def lyapunov_gain_bound(M, slope, edot, qdd_d, qdd, f0, disturbance_bound, u_n, s):
@@ -175,6 +250,11 @@ class BelbicState(NamedTuple):
         n = len(x) // 5
         return cls(x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:4 * n], x[4 * n:])
 
+    @classmethod
+    def unpack_symbolic(cls, x) -> "BelbicState":
+        n = len(x) // 5
+        return cls(*(np.asarray(x[k * n:(k + 1) * n], dtype=object) for k in range(5)))
+
 
 def belbic_initial_state(num_joints: int, gains: BelbicGains = BelbicGains()) -> BelbicState:
     z = np.zeros(num_joints)
@@ -193,7 +273,7 @@ class BelbicOutput(NamedTuple):
 
 
 def belbic_step(state: BelbicState, s, gain, gains: BelbicGains, period: float,
-                boundary_layer=1.0) -> BelbicOutput:
+                boundary_layer=1.0, ops=NUMPY) -> BelbicOutput:
     """One control tick of eq. 60-68 for every joint at once.
 
     SI = mu (s_r - s_{r-1}) (or mu s / phi under "surface", phi = `boundary_layer`);
@@ -202,29 +282,30 @@ def belbic_step(state: BelbicState, s, gain, gains: BelbicGains, period: float,
     (or MO dt), clipped to [-1, 1], or clip(MO, -1, 1) under "none"; u_p = K_m integral.
     MO uses the weights before this tick's update (Moren: respond, then learn).
     """
-    s = np.asarray(s, dtype=float)
+    s = ops.asarray(s)
     rate = period / gains.reference_period
     if gains.sensory_input == "surface":
         si = gains.mu * s / np.asarray(boundary_layer, dtype=float)
     else:  # a difference per reference period
-        si = np.where(state.primed > 0.0, gains.mu / rate * (s - state.s_prev), 0.0)
+        si = ops.where(ops.greater(state.primed, 0.0), gains.mu / rate * (s - state.s_prev),
+                       0.0)
     a = state.amygdala * si
     oc = state.orbitofrontal * si
     mo = a - oc
     u_p_prev = np.asarray(gain) * state.integral
     ec = gains.gamma * si + gains.delta * u_p_prev
     g_max = np.asarray(gains.weight_bound, dtype=float)
-    g_a = _clip(state.amygdala + gains.amygdala_rate * rate * np.maximum(0.0, si * (ec - a)),
-                0.0, g_max)
+    g_a = ops.clip(state.amygdala + gains.amygdala_rate * rate
+                   * ops.maximum(0.0, si * (ec - a)), 0.0, g_max)
     oc_max = np.asarray(gains.orbitofrontal_bound, dtype=float)
-    g_oc = _clip(state.orbitofrontal + gains.orbitofrontal_rate * rate * si * (mo - ec),
-                 -oc_max, oc_max)
+    g_oc = ops.clip(state.orbitofrontal + gains.orbitofrontal_rate * rate * si * (mo - ec),
+                    -oc_max, oc_max)
     if gains.integrand == "none":
-        integral = _clip(mo, -1.0, 1.0)
+        integral = ops.clip(mo, -1.0, 1.0)
     else:
         integrand = si * mo if gains.integrand == "si_mo" else mo
-        integral = _clip(state.integral + integrand * period, -1.0, 1.0)
-    new = BelbicState(g_a, g_oc, integral, s.copy(), np.ones_like(s))
+        integral = ops.clip(state.integral + integrand * period, -1.0, 1.0)
+    new = BelbicState(g_a, g_oc, integral, s.copy(), ops.asarray(np.ones(len(s))))
     return BelbicOutput(new, np.asarray(gain) * integral, si, ec, mo)
 
 
@@ -423,17 +504,19 @@ def saturation_free_bandwidth(M0_diag, bias, error, limit, disturbance_bound=0.0
     return np.sqrt(w2)
 
 
-def clamped_integral_step(z, e, command, limit, period: float):
+def clamped_integral_step(z, e, command, limit, period: float, ops=NUMPY):
     """One tick of the computed-torque integral with conditional-integration anti-windup.
 
     z += h e, except on a joint whose unsaturated command is at or beyond its effort limit
     with e pushing it further out (z enters the command as + M0 ki z, so e > 0 raises it):
     there the integral is frozen, so it cannot wind up while the actuator is saturated.
     """
-    z, e = np.asarray(z, dtype=float), np.asarray(e, dtype=float)
-    command, limit = np.asarray(command, dtype=float), np.asarray(limit, dtype=float)
-    outward = ((command >= limit) & (e > 0.0)) | ((command <= -limit) & (e < 0.0))
-    return np.where(outward, z, z + period * e)
+    z, e, command = ops.asarray(z), ops.asarray(e), ops.asarray(command)
+    limit = np.asarray(limit, dtype=float)
+    outward = ops.logical_or(
+        ops.logical_and(ops.greater_equal(command, limit), ops.greater(e, 0.0)),
+        ops.logical_and(ops.less_equal(command, -limit), ops.less(e, 0.0)))
+    return ops.where(outward, z, z + period * e)
 
 
 class ClampedIntegral(LeafSystem):
@@ -510,4 +593,216 @@ def make_computed_torque_controller(nominal_plant: MultibodyPlant, kp, ki, kd,
     builder.ExportOutput(sat.get_output_port(), "generalized_force")
     diagram = builder.Build()
     diagram.set_name("computed_torque")
+    return diagram
+
+
+# --------------------------------------------------------------------------- C++ diagrams
+#
+# The same laws as the systems above, built from Drake's C++ blocks so that nothing runs in
+# Python at the control rate: the error and the commanded acceleration from Adder and Gain,
+# u_n from Drake's InverseDynamics on the nominal plant, the switching or BELBIC term and
+# the saturation as a SymbolicVectorSystem compiled from the numeric cores above (written
+# once, evaluated by Drake), then a ZeroOrderHold at the control period. The ports and the
+# timing are the Python systems': the hold samples at t_k the law evaluated on the inputs
+# at t_k, as their discrete update does.
+
+
+def _error_and_inverse_dynamics(builder, nominal_plant, n: int, slope=None, kp=None,
+                                kd=None, extra_inputs: int = 0):
+    """Exports estimated_state, desired_state, desired_acceleration. From Adder and Gain:
+    e = q_d - q, edot = v_d - v and, with `slope`, s = edot + slope e and the commanded
+    acceleration qdd_d + slope edot; with kp and kd, qdd_d + kd edot + kp e (+ the
+    adder's last `extra_inputs` inputs, the caller's). Drake's InverseDynamics on the
+    nominal plant turns it into u_n. Returns (e, s or None, InverseDynamics, adder)."""
+    from pydrake.systems.controllers import InverseDynamics
+    from pydrake.systems.primitives import Demultiplexer, Gain, SharedPointerSystem
+
+    def gain(name, k, port):
+        g = builder.AddNamedSystem(name, Gain(np.asarray(k, float)))
+        builder.Connect(port, g.get_input_port())
+        return g.get_output_port()
+
+    builder.AddNamedSystem("nominal_plant", SharedPointerSystem(nominal_plant))  # kept alive
+    minus = builder.AddNamedSystem("minus_estimated_state", Gain(-1.0, 2 * n))
+    error = builder.AddNamedSystem("error", Adder(2, 2 * n))
+    builder.Connect(minus.get_output_port(), error.get_input_port(1))
+    split = builder.AddNamedSystem("split_error", Demultiplexer([n, n]))
+    builder.Connect(error.get_output_port(), split.get_input_port())
+    e, edot = split.get_output_port(0), split.get_output_port(1)
+    s = None
+    if slope is not None:
+        terms = [gain("slope_edot", slope, edot)]
+        surface = builder.AddNamedSystem("sliding_surface", Adder(2, n))
+        builder.Connect(edot, surface.get_input_port(0))
+        builder.Connect(gain("slope_e", slope, e), surface.get_input_port(1))
+        s = surface.get_output_port()
+    else:
+        terms = [gain("kd_edot", kd, edot), gain("kp_e", kp, e)]
+    acceleration = builder.AddNamedSystem("commanded_acceleration",
+                                          Adder(1 + len(terms) + extra_inputs, n))
+    for k, port in enumerate(terms, start=1):
+        builder.Connect(port, acceleration.get_input_port(k))
+    inverse = builder.AddNamedSystem("inverse_dynamics", InverseDynamics(nominal_plant))
+    builder.Connect(acceleration.get_output_port(), inverse.get_input_port_desired_acceleration())
+    x_in = builder.ExportInput(minus.get_input_port(), "estimated_state")
+    builder.ConnectInput(x_in, inverse.get_input_port_estimated_state())
+    builder.ExportInput(error.get_input_port(0), "desired_state")
+    builder.ExportInput(acceleration.get_input_port(0), "desired_acceleration")
+    return e, s, inverse, acceleration
+
+
+def _expression(x):
+    import pydrake.symbolic as sym
+
+    return x if isinstance(x, sym.Expression) else sym.Expression(x)
+
+
+def _law_system(n: int, law, initial_state=None, period: float = 0.0):
+    """A SymbolicVectorSystem of `law(s, u_n, z) -> (u, robust, z_next)`: inputs [s; u_n],
+    outputs [u; robust; z] (z: the state as it is, like a Python system's state port),
+    discrete at `period` when it has a state.
+
+    Drake starts a SymbolicVectorSystem's state at zero; the state's nonzero entries of
+    `initial_state` are selected (no arithmetic) until a `started` entry is set by the
+    first update."""
+    import pydrake.symbolic as sym
+    from pydrake.systems.primitives import SymbolicVectorSystem
+
+    s = sym.MakeVectorVariable(n, "s")
+    u_n = sym.MakeVectorVariable(n, "u_n")
+    stored = z = np.array([], dtype=object)
+    if initial_state is not None:
+        z0 = np.asarray(initial_state, float)
+        stored = sym.MakeVectorVariable(len(z0) + 1, "z")
+        z = np.array([sym.if_then_else(stored[-1] > 0.5, stored[k], z0[k]) if z0[k] != 0.0
+                      else stored[k] for k in range(len(z0))], dtype=object)
+    with np.errstate(all="ignore"):  # numpy's float flags mean nothing on Expressions
+        u, robust, z_next = law(s, u_n, z)
+    dynamics = [] if initial_state is None else list(z_next) + [1.0]
+    return SymbolicVectorSystem(
+        state=stored, input=np.concatenate([s, u_n]),
+        dynamics=[_expression(x) for x in dynamics],
+        output=[_expression(x) for x in np.concatenate([u, robust, z])],
+        time_period=period if initial_state is not None else 0.0)
+
+
+def _add_law(builder, n, s, inverse, law, period, initial_state=None, state_port=None):
+    """The law's system on [s; u_n], its holds and the exported outputs generalized_force,
+    robust_force and, with a state, `state_port` (its name)."""
+    from pydrake.systems.primitives import Demultiplexer
+
+    system = builder.AddNamedSystem("law", _law_system(n, law, initial_state, period))
+    inputs = builder.AddNamedSystem("law_inputs", Multiplexer([n, n]))
+    builder.Connect(s, inputs.get_input_port(0))
+    builder.Connect(inverse.get_output_port_generalized_force(), inputs.get_input_port(1))
+    builder.Connect(inputs.get_output_port(), system.get_input_port())
+    outputs = builder.AddNamedSystem("law_outputs", Demultiplexer(
+        [n, n] + ([len(initial_state)] if initial_state is not None else [])))
+    builder.Connect(system.get_output_port(), outputs.get_input_port())
+    hold = builder.AddNamedSystem("hold", ZeroOrderHold(period, n))
+    robust_hold = builder.AddNamedSystem("robust_hold", ZeroOrderHold(period, n))
+    builder.Connect(outputs.get_output_port(0), hold.get_input_port())
+    builder.Connect(outputs.get_output_port(1), robust_hold.get_input_port())
+    builder.ExportOutput(hold.get_output_port(), "generalized_force")
+    builder.ExportOutput(robust_hold.get_output_port(), "robust_force")
+    if initial_state is not None:
+        builder.ExportOutput(outputs.get_output_port(2), state_port)
+
+
+def make_sliding_mode_controller(nominal_plant: MultibodyPlant, slope, switching_gain,
+                                 control_period: float = DEFAULT_CONTROL_PERIOD,
+                                 boundary_layer=None):
+    """`SlidingModeController` (sign) or `BoundaryLayerSmc` (with `boundary_layer`) as a
+    C++ diagram: the same ports and law."""
+    period = _check_period(control_period)
+    n = nominal_plant.num_velocities()
+    slope = _per_joint("slope", slope, n)
+    gain = _per_joint("switching_gain", switching_gain, n)
+    phi = None if boundary_layer is None else _per_joint("boundary_layer", boundary_layer, n)
+    limit = effort_limits_in_velocity_order(nominal_plant)
+    ops = _SymbolicOps()
+
+    def law(s, u_n, z):
+        robust = switching_term(s, gain, phi, ops)
+        return saturate(u_n + robust, limit, ops), robust, z
+
+    builder = DiagramBuilder()
+    _, s, inverse, _ = _error_and_inverse_dynamics(builder, nominal_plant, n, slope)
+    _add_law(builder, n, s, inverse, law, period)
+    diagram = builder.Build()
+    diagram.set_name("smc" if phi is None else "smc-boundary")
+    return diagram
+
+
+def make_belbic_smc_controller(nominal_plant: MultibodyPlant, slope, gain,
+                               gains: BelbicGains = BelbicGains(),
+                               control_period: float = DEFAULT_CONTROL_PERIOD,
+                               boundary_layer=None):
+    """`BelbicSmcController` as a C++ diagram; the learning state (the Python system's
+    layout) is the law system's discrete state, output as `belbic_state`."""
+    period = _check_period(control_period)
+    n = nominal_plant.num_velocities()
+    slope = _per_joint("slope", slope, n)
+    gain = _per_joint("gain", gain, n)
+    if gains.sensory_input == "surface" and boundary_layer is None:
+        raise ValueError("BELBIC-SMC with sensory_input 'surface' needs boundary_layer "
+                         "(phi per joint, > 0)")
+    phi = 1.0 if boundary_layer is None else _per_joint("boundary_layer", boundary_layer, n)
+    limit = effort_limits_in_velocity_order(nominal_plant)
+    ops = _SymbolicOps()
+
+    def law(s, u_n, z):
+        out = belbic_step(BelbicState.unpack_symbolic(z), s, gain, gains, period, phi, ops)
+        return saturate(u_n + out.u_p, limit, ops), out.u_p, np.concatenate(out.state)
+
+    builder = DiagramBuilder()
+    _, s, inverse, _ = _error_and_inverse_dynamics(builder, nominal_plant, n, slope)
+    _add_law(builder, n, s, inverse, law, period, belbic_initial_state(n, gains).pack(),
+             "belbic_state")
+    diagram = builder.Build()
+    diagram.set_name("belbic-smc")
+    return diagram
+
+
+def make_computed_torque_diagram(nominal_plant: MultibodyPlant, kp, ki, kd,
+                                 control_period: float = DEFAULT_CONTROL_PERIOD,
+                                 anti_windup: bool = True):
+    """`make_computed_torque_controller` as C++ blocks: u = M0 (qdd_d + kp e + kd edot +
+    ki z) + f0, held and saturated; z from `clamped_integral_step` (or, without
+    `anti_windup`, z += h e unguarded) compiled into a discrete SymbolicVectorSystem (ki z
+    is its output, from its state only: no algebraic loop). No continuous state: Drake's
+    SymbolicVectorSystem aborts in a diagram integrated in continuous time, so the C++
+    controllers never mix with one (the Python reference path may)."""
+    import pydrake.symbolic as sym
+    from pydrake.systems.primitives import SymbolicVectorSystem
+
+    period = _check_period(control_period)
+    n = nominal_plant.num_velocities()
+    limit = effort_limits_in_velocity_order(nominal_plant)
+    kp, ki, kd = (_per_joint(k, v, n, False) for k, v in (("kp", kp), ("ki", ki), ("kd", kd)))
+    builder = DiagramBuilder()
+    e, _, inverse, acceleration = _error_and_inverse_dynamics(
+        builder, nominal_plant, n, kp=kp, kd=kd, extra_inputs=1)
+    z = sym.MakeVectorVariable(n, "z")
+    e_var, command = sym.MakeVectorVariable(n, "e"), sym.MakeVectorVariable(n, "command")
+    with np.errstate(all="ignore"):  # numpy's float flags mean nothing on Expressions
+        z_next = (clamped_integral_step(z, e_var, command, limit, period, _SymbolicOps())
+                  if anti_windup else z + period * e_var)
+        y = ki * z
+    integral = builder.AddNamedSystem("integral", SymbolicVectorSystem(
+        state=z, input=np.concatenate([e_var, command]),
+        dynamics=[_expression(x) for x in z_next], output=[_expression(x) for x in y],
+        time_period=period))
+    inputs = builder.AddNamedSystem("integral_inputs", Multiplexer([n, n]))
+    builder.Connect(e, inputs.get_input_port(0))
+    builder.Connect(inverse.get_output_port_generalized_force(), inputs.get_input_port(1))
+    builder.Connect(inputs.get_output_port(), integral.get_input_port())
+    builder.Connect(integral.get_output_port(), acceleration.get_input_port(3))
+    hold = builder.AddNamedSystem("hold", ZeroOrderHold(period, n))
+    sat = builder.AddNamedSystem("saturation", Saturation(-limit, limit))
+    builder.Connect(inverse.get_output_port_generalized_force(), hold.get_input_port())
+    builder.Connect(hold.get_output_port(), sat.get_input_port())
+    builder.ExportOutput(sat.get_output_port(), "generalized_force")
+    diagram = builder.Build()
+    diagram.set_name("computed-torque")
     return diagram

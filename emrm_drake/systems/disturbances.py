@@ -206,3 +206,44 @@ class DisturbanceSource(LeafSystem):
         basis = _basis(self._profile, t)
         value = basis[0] * A[0] if len(basis) == 1 else basis[0] * A[0] + basis[1] * A[1]
         output.SetFromVector(self._c - self._scale * value)
+
+
+MAX_TABLE_VALUES = 400_000  # joints x samples: about 5 min of the seed's arm at 1 ms
+
+
+def applied_disturbance_table(profile: str, num_joints: int, times, seed: int = 0,
+                              hold_period: float = 1e-3, scale: float = 1.0) -> np.ndarray:
+    """-scale T_d at `times` (shape (len(times), joints)), computed exactly as
+    `DisturbanceSource` computes each value (the same operations in the same order)."""
+    t = np.asarray(times, dtype=float)
+    check_profile(profile, num_joints)
+    if profile == "none":
+        return np.zeros((t.size, num_joints))
+    A0, c = _coefficients(profile, np.zeros(num_joints))
+    c_applied = -float(scale) * c
+    if profile == "eq78":
+        A = np.broadcast_to(A0, (t.size,) + A0.shape)
+    else:
+        A = _coefficients("eq79", held_rand(seed, sample_index(t, hold_period), num_joints))[0]
+    basis = _basis(profile, t)
+    value = (basis[0][:, None] * A[:, 0] if len(basis) == 1
+             else basis[0][:, None] * A[:, 0] + basis[1][:, None] * A[:, 1])
+    return c_applied - float(scale) * value
+
+
+def disturbance_trajectory_source(profile: str, num_joints: int, time_step: float,
+                                  duration: float, seed: int = 0, hold_period: float = 1e-3,
+                                  scale: float = 1.0):
+    """The run's applied disturbance as a C++ `TrajectorySource`: a zero-order hold of
+    its values at the plant's steps k time_step, k = 0 .. duration / time_step + 1 (the
+    discrete plant reads its input only there), identical to `DisturbanceSource` at those
+    times. None when the table would exceed MAX_TABLE_VALUES (use DisturbanceSource)."""
+    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    steps = int(math.ceil(duration / time_step - 1e-9)) + 2
+    if steps * num_joints > MAX_TABLE_VALUES:
+        return None
+    t = np.arange(steps) * time_step
+    values = applied_disturbance_table(profile, num_joints, t, seed, hold_period, scale)
+    return TrajectorySource(PiecewisePolynomial.ZeroOrderHold(t, values.T))

@@ -219,6 +219,8 @@ class OcaIk(LeafSystem):
         self.DeclareStateOutputPort("desired_acceleration", self._group["a_d"])
         self.DeclareStateOutputPort("clearance", self._group["clearance"])
         self.DeclareStateOutputPort("active_tasks", self._group["active_tasks"])
+        for name in ("q_d", "v_d", "t_k"):  # what `add_desired_state_hold` interpolates
+            self.DeclareStateOutputPort(name, self._group[name])
 
     def _store(self, discrete_state, **values) -> None:
         for name, value in values.items():
@@ -346,3 +348,25 @@ class OcaIk(LeafSystem):
         h = self.params.period
         tau = min(max(context.get_time() - self._value(context, "t_k")[0] - h, -h), 0.0)
         output.SetFromVector(np.concatenate([q_d + v_d * tau, v_d]))
+
+
+def add_desired_state_hold(builder, ik: OcaIk):
+    """`ik`'s `desired_state` evaluated in C++: a SymbolicVectorSystem of the same
+    first-order hold, [q_d + v_d tau; v_d], tau = min(max(t - t_k - h, -h), 0), fed by the
+    IK's state ports. Returns its output port (identical values; no Python call at the
+    rate the controller and the loggers read it)."""
+    import pydrake.symbolic as sym
+    from pydrake.systems.primitives import Multiplexer, SymbolicVectorSystem
+
+    n, h = ik.n, ik.params.period
+    t = sym.Variable("t")
+    q, v, t_k = sym.MakeVectorVariable(n, "q_d"), sym.MakeVectorVariable(n, "v_d"), sym.Variable("t_k")
+    tau = sym.min(sym.max(t - t_k - h, -h), 0.0)
+    hold = builder.AddNamedSystem(f"{ik.get_name()}_desired_state", SymbolicVectorSystem(
+        time=t, input=np.concatenate([q, v, [t_k]]),
+        output=[q[i] + v[i] * tau for i in range(n)] + [sym.Expression(v[i]) for i in range(n)]))
+    inputs = builder.AddNamedSystem(f"{ik.get_name()}_hold_inputs", Multiplexer([n, n, 1]))
+    for k, name in enumerate(("q_d", "v_d", "t_k")):
+        builder.Connect(ik.GetOutputPort(name), inputs.get_input_port(k))
+    builder.Connect(inputs.get_output_port(), hold.get_input_port())
+    return hold.get_output_port()
