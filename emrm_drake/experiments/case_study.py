@@ -95,7 +95,8 @@ def build_case_study(scenario: Scenario, meshcat=None, *, reference: bool = Fals
     nominal = arm.nominal_plant()
     design = design_controller(scenario, nominal)
     controller = builder.AddNamedSystem(
-        "controller", make_controller(scenario, nominal, design, reference=reference))
+        "controller", make_controller(scenario, nominal, design, reference=reference,
+                                      diagnostics=scenario.joint_sine is not None))
     state = station.diagram.GetOutputPort("state")
     pose = station.diagram.GetOutputPort("end_effector_pose")
     planner = ik = None

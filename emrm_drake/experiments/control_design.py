@@ -102,7 +102,7 @@ def design_controller(scenario: Scenario, nominal_plant) -> ControllerDesign:
 
 
 def make_controller(scenario: Scenario, nominal_plant, design: ControllerDesign | None = None,
-                    *, reference: bool = False):
+                    *, reference: bool = False, diagnostics: bool = True):
     """The scenario's controller (`scenario.controller`) on the nominal plant, with the
     design's gains (K_r = K_m). Every controller has the ports `estimated_state`,
     `desired_state`, `desired_acceleration` and `generalized_force`.
@@ -110,7 +110,8 @@ def make_controller(scenario: Scenario, nominal_plant, design: ControllerDesign 
     By default the C++ diagrams of systems/controllers.py (nothing in Python at the control
     rate); `reference=True` builds the Python systems the laws are tested on (the same
     numbers: tests/test_case_study.py pins runs of each against the other; without
-    anti-windup the C++ integral is sampled where Drake's is continuous)."""
+    anti-windup the C++ integral is sampled where Drake's is continuous). Without
+    `diagnostics` the C++ BELBIC-SMC has no `belbic_state` port (not evaluated per tick)."""
     design = design or design_controller(scenario, nominal_plant)
     c, name = scenario.control, scenario.controller
     K, phi, slope = design.switching_gain, design.boundary_layer, scenario.sliding_slope
@@ -121,8 +122,10 @@ def make_controller(scenario: Scenario, nominal_plant, design: ControllerDesign 
         return (BoundaryLayerSmc(nominal_plant, slope, K, phi, c.period) if reference else
                 make_sliding_mode_controller(nominal_plant, slope, K, c.period, phi))
     if name == "belbic-smc":  # its layer starts as smc-boundary's and learning narrows it
-        build = BelbicSmcController if reference else make_belbic_smc_controller
-        return build(nominal_plant, slope, K, c.belbic, c.period, phi)
+        if reference:
+            return BelbicSmcController(nominal_plant, slope, K, c.belbic, c.period, phi)
+        return make_belbic_smc_controller(nominal_plant, slope, K, c.belbic, c.period, phi,
+                                          state_output=diagnostics)
     if name == "computed-torque":
         build = make_computed_torque_controller if reference else make_computed_torque_diagram
         return build(nominal_plant, *design.computed_torque_gains, c.period,

@@ -657,10 +657,12 @@ def _expression(x):
     return x if isinstance(x, sym.Expression) else sym.Expression(x)
 
 
-def _law_system(n: int, law, initial_state=None, period: float = 0.0):
+def _law_system(n: int, law, initial_state=None, period: float = 0.0,
+                state_output: bool = True):
     """A SymbolicVectorSystem of `law(s, u_n, z) -> (u, robust, z_next)`: inputs [s; u_n],
-    outputs [u; robust; z] (z: the state as it is, like a Python system's state port),
-    discrete at `period` when it has a state.
+    outputs [u; robust] and, with `state_output`, z (the state as it is, like a Python
+    system's state port; Drake evaluates a port's every entry, so leave it out unless it
+    is read), discrete at `period` when it has a state.
 
     Drake starts a SymbolicVectorSystem's state at zero; the state's nonzero entries of
     `initial_state` are selected (no arithmetic) until a `started` entry is set by the
@@ -682,22 +684,24 @@ def _law_system(n: int, law, initial_state=None, period: float = 0.0):
     return SymbolicVectorSystem(
         state=stored, input=np.concatenate([s, u_n]),
         dynamics=[_expression(x) for x in dynamics],
-        output=[_expression(x) for x in np.concatenate([u, robust, z])],
+        output=[_expression(x) for x in np.concatenate([u, robust] + ([z] if state_output
+                                                                       else []))],
         time_period=period if initial_state is not None else 0.0)
 
 
 def _add_law(builder, n, s, inverse, law, period, initial_state=None, state_port=None):
     """The law's system on [s; u_n], its holds and the exported outputs generalized_force,
-    robust_force and, with a state, `state_port` (its name)."""
+    robust_force and, when named, `state_port` (the law's state)."""
     from pydrake.systems.primitives import Demultiplexer
 
-    system = builder.AddNamedSystem("law", _law_system(n, law, initial_state, period))
+    system = builder.AddNamedSystem("law", _law_system(n, law, initial_state, period,
+                                                       state_port is not None))
     inputs = builder.AddNamedSystem("law_inputs", Multiplexer([n, n]))
     builder.Connect(s, inputs.get_input_port(0))
     builder.Connect(inverse.get_output_port_generalized_force(), inputs.get_input_port(1))
     builder.Connect(inputs.get_output_port(), system.get_input_port())
     outputs = builder.AddNamedSystem("law_outputs", Demultiplexer(
-        [n, n] + ([len(initial_state)] if initial_state is not None else [])))
+        [n, n] + ([len(initial_state)] if state_port is not None else [])))
     builder.Connect(system.get_output_port(), outputs.get_input_port())
     hold = builder.AddNamedSystem("hold", ZeroOrderHold(period, n))
     robust_hold = builder.AddNamedSystem("robust_hold", ZeroOrderHold(period, n))
@@ -705,7 +709,7 @@ def _add_law(builder, n, s, inverse, law, period, initial_state=None, state_port
     builder.Connect(outputs.get_output_port(1), robust_hold.get_input_port())
     builder.ExportOutput(hold.get_output_port(), "generalized_force")
     builder.ExportOutput(robust_hold.get_output_port(), "robust_force")
-    if initial_state is not None:
+    if state_port is not None:
         builder.ExportOutput(outputs.get_output_port(2), state_port)
 
 
@@ -737,9 +741,10 @@ def make_sliding_mode_controller(nominal_plant: MultibodyPlant, slope, switching
 def make_belbic_smc_controller(nominal_plant: MultibodyPlant, slope, gain,
                                gains: BelbicGains = BelbicGains(),
                                control_period: float = DEFAULT_CONTROL_PERIOD,
-                               boundary_layer=None):
+                               boundary_layer=None, state_output: bool = True):
     """`BelbicSmcController` as a C++ diagram; the learning state (the Python system's
-    layout) is the law system's discrete state, output as `belbic_state`."""
+    layout) is the law system's discrete state, output as `belbic_state` unless
+    `state_output` is False (then nothing evaluates it at every tick)."""
     period = _check_period(control_period)
     n = nominal_plant.num_velocities()
     slope = _per_joint("slope", slope, n)
@@ -758,7 +763,7 @@ def make_belbic_smc_controller(nominal_plant: MultibodyPlant, slope, gain,
     builder = DiagramBuilder()
     _, s, inverse, _ = _error_and_inverse_dynamics(builder, nominal_plant, n, slope)
     _add_law(builder, n, s, inverse, law, period, belbic_initial_state(n, gains).pack(),
-             "belbic_state")
+             "belbic_state" if state_output else None)
     diagram = builder.Build()
     diagram.set_name("belbic-smc")
     return diagram

@@ -205,11 +205,13 @@ class OcaIk(LeafSystem):
                                                             Value(RigidTransform()))
         self._state_in = self.DeclareVectorInputPort("estimated_state", 2 * n)
         self._query = self.DeclareAbstractInputPort("geometry_query", Value(QueryObject()))
-        # q_d, v_d, a_d of the last update; the calibration offset [rotation vector;
-        # position]; t_k, the time of the last update; per-body sensed clearance; the
-        # number of active obstacle tasks; the rate bounds' active set (box_qp's start)
-        sizes = {"q_d": n, "v_d": n, "a_d": n, "offset": 6, "t_k": 1, "clearance": nb,
-                 "active_tasks": 1, "bounds_active": n}
+        # q_d, v_d, a_d of the last update; t_k, its time; per-body sensed clearance; the
+        # number of active obstacle tasks (each an output); and the IK's own `memory`: the
+        # calibration offset [rotation vector; position] and the rate bounds' active set
+        # (box_qp's start), named slices of one group
+        sizes = {"q_d": n, "v_d": n, "a_d": n, "t_k": 1, "clearance": nb, "active_tasks": 1,
+                 "memory": 6 + n}
+        self._memory = {"offset": slice(0, 6), "bounds_active": slice(6, 6 + n)}
         self._group = {name: self.DeclareDiscreteState(size) for name, size in sizes.items()}
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(self.params.period, 0.0, self._update)
@@ -222,12 +224,15 @@ class OcaIk(LeafSystem):
         for name in ("q_d", "v_d", "t_k"):  # what `add_desired_state_hold` interpolates
             self.DeclareStateOutputPort(name, self._group[name])
 
-    def _store(self, discrete_state, **values) -> None:
+    def _store(self, discrete_state, offset, bounds_active, **values) -> None:
+        values["memory"] = np.concatenate([offset, bounds_active])
         for name, value in values.items():
             discrete_state.get_mutable_vector(self._group[name]).SetFromVector(
                 np.atleast_1d(value))
 
     def _value(self, context, name) -> np.ndarray:
+        if name in self._memory:
+            return context.get_discrete_state(self._group["memory"]).value()[self._memory[name]]
         return context.get_discrete_state(self._group[name]).value()
 
     # ----------------------------------------------------------------- kinematics
@@ -286,13 +291,14 @@ class OcaIk(LeafSystem):
     # ----------------------------------------------------------------- update
     def _update(self, context, discrete_state):
         x_m = self._state_in.Eval(context)
+        memory = self._value(context, "memory")
         out = self.step(self._value(context, "q_d"), self._value(context, "v_d"),
-                        self._value(context, "offset"),
+                        memory[self._memory["offset"]],
                         self._desired_pose.Eval(context).GetAsMatrix4(),
                         self._desired_velocity.Eval(context), x_m[:self.n],
                         self._measured_pose.Eval(context).GetAsMatrix4(),
                         self.sense(self._query.Eval(context)),
-                        self._value(context, "bounds_active"))
+                        memory[self._memory["bounds_active"]])
         self._store(discrete_state, q_d=out["q_d"], v_d=out["v_d"], a_d=out["a_d"],
                     offset=out["offset"], t_k=context.get_time(), clearance=out["clearance"],
                     active_tasks=float(out["active"]), bounds_active=out["bounds_active"])

@@ -220,13 +220,14 @@ class PotentialFieldPlanner(LeafSystem):
     world frame), `desired_position` (the reference point) and `status` ([stalled,
     distance from the reference to the goal in m]) out.
 
-    Its discrete state is one group per quantity of `FieldState` (the named groups in
-    `_GROUPS`); every output but `desired_pose` is a state output port."""
+    Its discrete state: one group per output read by others, and the field's memory as
+    named slices of one group (`_MEMORY`); every output but `desired_pose` is a state
+    output port."""
 
-    # group name -> size (m: per obstacle); `spatial_velocity` is [omega; v], `status`
-    # [stalled, distance to goal], `stall_timer` the time the field has been slow (s)
-    _GROUPS = (("desired_position", 3), ("rotation", 9), ("spatial_velocity", 6),
-               ("tangents", "3m"), ("passed", "m"), ("stall_timer", 1), ("status", 2))
+    # state groups: the outputs' (`desired_position`; `spatial_velocity`, [omega; v];
+    # `status`, [stalled, distance to goal]) and the field's `memory` (named slices of one
+    # group: what only the planner reads, one read and one write per period)
+    _MEMORY = (("rotation", 9), ("tangents", "3m"), ("passed", "m"), ("stall_timer", 1))
 
     def __init__(self, goal: RigidTransform, obstacles: list[Obstacle],
                  params: PlannerParams | None = None, tool_length: float = 0.0,
@@ -235,40 +236,48 @@ class PotentialFieldPlanner(LeafSystem):
         self.core = PotentialField(goal, obstacles, params, tool_length, goal_tolerance)
         m = len(self.core.obstacles)
         sizes = {"3m": 3 * m, "m": m}
+        self._slices, start = {}, 0
+        for name, size in self._MEMORY:
+            size = sizes.get(size, size)
+            self._slices[name] = slice(start, start + size)
+            start += size
         self._pose_in = self.DeclareAbstractInputPort("end_effector_pose",
                                                       Value(RigidTransform()))
-        self._group = {name: self.DeclareDiscreteState(sizes.get(size, size))
-                       for name, size in self._GROUPS}
+        self._group = {name: self.DeclareDiscreteState(size) for name, size in (
+            ("desired_position", 3), ("spatial_velocity", 6), ("status", 2),
+            ("memory", start))}
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(self.core.params.period, 0.0, self._update)
         self.DeclareAbstractOutputPort(
             "desired_pose", lambda: Value(RigidTransform()), self._calc_pose,
             prerequisites_of_calc={self.discrete_state_ticket(self._group["desired_position"]),
-                                   self.discrete_state_ticket(self._group["rotation"])})
+                                   self.discrete_state_ticket(self._group["memory"])})
         self.DeclareStateOutputPort("desired_spatial_velocity", self._group["spatial_velocity"])
         self.DeclareStateOutputPort("desired_position", self._group["desired_position"])
         self.DeclareStateOutputPort("status", self._group["status"])
 
     def field_state(self, context) -> FieldState:
         """The core's state as held in `context` (copies)."""
-        g = {name: context.get_discrete_state(i).value() for name, i in self._group.items()}
-        m = len(self.core.obstacles)
-        return FieldState(p_ref=g["desired_position"].copy(),
-                          R_ref=g["rotation"].reshape(3, 3).copy(),
-                          v=g["spatial_velocity"][3:].copy(),
-                          omega=g["spatial_velocity"][:3].copy(),
-                          tangents=g["tangents"].reshape(m, 3).copy(), passed=g["passed"].copy(),
-                          stall_timer=float(g["stall_timer"][0]),
-                          stalled=bool(g["status"][0] > 0.5))
+        p = context.get_discrete_state(self._group["desired_position"]).value()
+        V = context.get_discrete_state(self._group["spatial_velocity"]).value()
+        status = context.get_discrete_state(self._group["status"]).value()
+        memory = context.get_discrete_state(self._group["memory"]).value()
+        sl = self._slices
+        return FieldState(p_ref=p.copy(), R_ref=memory[sl["rotation"]].reshape(3, 3).copy(),
+                          v=V[3:].copy(), omega=V[:3].copy(),
+                          tangents=memory[sl["tangents"]].reshape(-1, 3).copy(),
+                          passed=memory[sl["passed"]].copy(),
+                          stall_timer=float(memory[sl["stall_timer"]][0]),
+                          stalled=bool(status[0] > 0.5))
 
     def _store(self, s: FieldState, discrete_state) -> None:
-        values = {"desired_position": s.p_ref, "rotation": s.R_ref.ravel(),
-                  "spatial_velocity": np.concatenate([s.omega, s.v]),
-                  "tangents": s.tangents.ravel(), "passed": s.passed,
-                  "stall_timer": [s.stall_timer],
-                  "status": [float(s.stalled), _norm(self.core.goal_p - s.p_ref)]}
-        for name, i in self._group.items():
-            discrete_state.get_mutable_vector(i).SetFromVector(values[name])
+        memory = np.concatenate([s.R_ref.ravel(), s.tangents.ravel(), s.passed,
+                                 [s.stall_timer]])
+        for name, value in (("desired_position", s.p_ref),
+                            ("spatial_velocity", np.concatenate([s.omega, s.v])),
+                            ("status", [float(s.stalled), _norm(self.core.goal_p - s.p_ref)]),
+                            ("memory", memory)):
+            discrete_state.get_mutable_vector(self._group[name]).SetFromVector(value)
 
     def set_field_state(self, context, s: FieldState) -> None:
         """Write `s` into `context` (tests and tools that start the planner mid-plan)."""
@@ -283,5 +292,6 @@ class PotentialFieldPlanner(LeafSystem):
 
     def _calc_pose(self, context, output):
         p = context.get_discrete_state(self._group["desired_position"]).value()
-        R = context.get_discrete_state(self._group["rotation"]).value().reshape(3, 3)
+        memory = context.get_discrete_state(self._group["memory"]).value()
+        R = memory[self._slices["rotation"]].reshape(3, 3)
         output.set_value(RigidTransform(RotationMatrix(R), p))
