@@ -26,5 +26,10 @@ test: $(VENV)/.installed-test
 models: $(VENV)/.installed
 	$(VENV)/bin/emrm models --write
 
+# Every benchmark, at its defaults (several minutes); each prints ratios against a
+# baseline measured in the same run and writes runs/bench/*.json.
+bench: $(VENV)/.installed-test
+	for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
 clean:
 	rm -rf runs .pytest_cache

@@ -1,27 +1,45 @@
-"""Closed-loop case-study diagram vs a plant-only simulation of the same duration.
+"""Closed-loop case-study diagram vs a plant-only simulation of the same scenario.
 
-    .venv/bin/python bench/case_study.py [--duration 2] [--rounds 3] [--out runs/bench/case_study]
+    .venv/bin/python bench/case_study.py [--scenario case_study] [--duration 2] [--rounds 5]
+                                         [--reference] [--out runs/bench/case_study]
 
-The plant-only baseline is the scenario's station (`station.make_station`: the true
-arm's discrete plant at 1 ms, its obstacles and SceneGraph) without disturbance and with
-zero actuation, so no Python system runs in it; it is measured in the same run and
-interleaved with the closed-loop runs (best of `rounds`), so machine noise hits both.
+The plant-only baseline is the scenario's station (`experiments.station.make_station`)
+with the disturbance "none" (a C++ zero source) and zero actuation: Drake's discrete
+MultibodyPlant of the true (perturbed) arm at the scenario's time step (1 ms), its SAP
+solver with the default (lagged) contact approximation and the hydroelastic-with-fallback
+contact model, the scenario's obstacles as world collision geometry, the SDF's collision
+filter between bodies at most two apart, and its SceneGraph; nothing in Python runs in it
+(the pose sensor is not read). The unactuated arm rests on its joint limits, which the
+solver treats as constraints: that is this baseline's cost.
 
-Both are timed from `Simulator.Initialize()` to the end of `AdvanceTo`; building the
-diagrams (and the gain design) and the metrics computed after a run (the true clearance
-at every step, `evaluate`) are outside both timings.
+Every diagram is timed from `Simulator.Initialize()` to the end of `AdvanceTo`, best of
+`rounds`, interleaved (one round runs every diagram once), so machine noise hits all
+alike. Building the diagrams (and the gain design) and the metrics computed after a run
+are outside the timings. `--reference` adds the Python reference path of each controller
+(`build_case_study(reference=True)`).
+
+The plant's own cost depends on what it is driven through (an arm resting on a joint
+limit costs the solver more), so each controller's torques, logged from one closed-loop
+run, are also replayed open-loop into the same station: that column is the plant's share
+of the closed loop, and the difference to the closed loop the control stack's.
+
+After the timed rounds, one more run of each closed loop with `runtime.timing.CallbackTimers`
+on reports where the time goes: the milliseconds per simulated second spent in each Python
+callback, and the rest (Drake's C++: the plant, SceneGraph, the C++ blocks, the event
+loop). The timers add their own overhead, so those runs are not the ratios' timings.
+Everything goes to OUT.json.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
@@ -32,6 +50,19 @@ from emrm_drake.experiments.scenario import CONTROLLERS, load_scenario, scenario
 from emrm_drake.experiments.station import make_station  # noqa: E402
 from emrm_drake.runtime.files import write_json  # noqa: E402
 from emrm_drake.runtime.simulation import make_simulator  # noqa: E402
+from emrm_drake.runtime.timing import CallbackTimers  # noqa: E402
+from emrm_drake.systems import controllers, disturbances, oca_ik, planner, sensors  # noqa: E402
+
+CALLBACKS = {
+    "planner update (100 Hz)": (planner.PotentialFieldPlanner, "_update"),
+    "planner desired_pose": (planner.PotentialFieldPlanner, "_calc_pose"),
+    "OCA-IK update (100 Hz)": (oca_ik.OcaIk, "_update"),
+    "OCA-IK desired_state (Python hold)": (oca_ik.OcaIk, "_calc_desired_state"),
+    "pose sensor": (sensors.EndEffectorPoseSensor, "_calc"),
+    "disturbance (Python source)": (disturbances.DisturbanceSource, "_calc"),
+    "controller update (Python)": (controllers._JointSpaceController, "_update"),
+    "anti-windup integral (Python)": (controllers.ClampedIntegral, "_update"),
+}
 
 
 def plant_only(scenario):
@@ -43,7 +74,22 @@ def plant_only(scenario):
     return builder.Build()
 
 
-def timed(simulator, duration):
+def replayed(scenario, tau_times, tau):
+    """The scenario's station driven open-loop by the torques of a closed-loop run."""
+    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    station = make_station(scenario)
+    builder = DiagramBuilder()
+    builder.AddSystem(station.diagram)
+    source = builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
+        tau_times, tau.T)))
+    builder.Connect(source.get_output_port(), station.diagram.GetInputPort("actuation"))
+    return builder.Build()
+
+
+def timed(diagram, scenario, duration):
+    simulator = make_simulator(diagram, scenario.time_step)
     simulator.Initialize()
     start = time.perf_counter()
     simulator.AdvanceTo(duration)
@@ -53,32 +99,68 @@ def timed(simulator, duration):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="case_study")
-    ap.add_argument("--duration", type=float, default=2.0)
-    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=2.0, help="simulated s per run")
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--reference", action="store_true",
+                    help="also the Python reference path of each controller")
     ap.add_argument("--out", type=Path, default=Path("runs/bench/case_study"))
     args = ap.parse_args(argv)
     base = load_scenario(scenario_path(args.scenario), duration=args.duration)
-    best = {name: np.inf for name in ("plant_only",) + CONTROLLERS}
+    variants = [(c, False) for c in CONTROLLERS]
+    if args.reference:
+        variants += [(c, True) for c in CONTROLLERS]
+
+    def label(controller, reference):
+        return f"{controller} (Python)" if reference else controller
+
+    best = {"plant_only": np.inf, **{label(*v): np.inf for v in variants}}
+    torques = {}
+    for controller in CONTROLLERS:
+        from emrm_drake.experiments.case_study import simulate
+
+        s = dataclasses.replace(base, controller=controller)
+        _, arrays = simulate(build_case_study(s))
+        torques[controller] = (s, arrays["t"], arrays["tau"])
+        best[f"plant driven by {controller}"] = np.inf
     for _ in range(args.rounds):
-        best["plant_only"] = min(best["plant_only"],
-                                 timed(Simulator(plant_only(base)), args.duration))
-        for controller in CONTROLLERS:
-            s = load_scenario(scenario_path(args.scenario), duration=args.duration,
-                              controller=controller)
-            best[controller] = min(best[controller],
-                                   timed(make_simulator(build_case_study(s).diagram, s.time_step),
-                                         args.duration))
+        for controller, (s, t, tau) in torques.items():
+            name = f"plant driven by {controller}"
+            best[name] = min(best[name], timed(replayed(s, t, tau), s, args.duration))
+        best["plant_only"] = min(best["plant_only"], timed(plant_only(base), base,
+                                                          args.duration))
+        for controller, reference in variants:
+            s = dataclasses.replace(base, controller=controller)
+            case = build_case_study(s, reference=reference)
+            best[label(controller, reference)] = min(best[label(controller, reference)],
+                                                     timed(case.diagram, s, args.duration))
+    costs = {}
+    for controller, reference in variants:
+        s = dataclasses.replace(base, controller=controller)
+        with CallbackTimers(CALLBACKS) as timers:  # systems built inside are timed
+            case = build_case_study(s, reference=reference)
+            timers.reset()
+            wall = timed(case.diagram, s, args.duration)
+        per_s = {k: 1e3 * v / args.duration for k, v in timers.seconds.items() if timers.calls[k]}
+        per_s["rest: Drake C++ (plant, SceneGraph, C++ blocks, events)"] = (
+            1e3 * wall / args.duration - sum(per_s.values()))
+        costs[label(controller, reference)] = {"wall_time_s": wall, "ms_per_simulated_s": per_s,
+                                               "calls": {k: v for k, v in timers.calls.items() if v}}
     rows = []
-    print(f"{args.scenario}, {args.duration:g} s simulated, best of {args.rounds}")
-    print(f"{'diagram':<18}{'wall [s]':>10}{'x plant-only':>14}{'real-time factor':>18}")
+    print(f"{args.scenario}, {args.duration:g} s simulated, best of {args.rounds}, "
+          f"{os.cpu_count()} cores")
+    print(f"{'diagram':<34}{'wall [s]':>10}{'x plant-only':>14}{'real-time factor':>18}")
     for name, wall in best.items():
         ratio = wall / best["plant_only"]
         rows.append({"diagram": name, "wall_time_s": wall, "ratio_to_plant_only": ratio,
                      "real_time_factor": args.duration / wall})
-        print(f"{name:<18}{wall:>10.3f}{ratio:>14.2f}{args.duration / wall:>18.2f}")
-    write_json(args.out.with_suffix(".json"), {"scenario": args.scenario,
-                                              "duration_s": args.duration,
-                                              "rounds": args.rounds, "results": rows})
+        print(f"{name:<34}{wall:>10.3f}{ratio:>14.2f}{args.duration / wall:>18.2f}")
+    print("\nwhere the time goes (one timed run each; ms per simulated second):")
+    for name, c in costs.items():
+        parts = ", ".join(f"{k} {v:.0f}" for k, v in c["ms_per_simulated_s"].items())
+        print(f"  {name}: {parts}")
+    write_json(args.out.with_suffix(".json"), {
+        "scenario": args.scenario, "duration_s": args.duration, "rounds": args.rounds,
+        "cores": os.cpu_count(), "results": rows, "where_the_time_goes": costs})
     print(f"wrote {args.out.with_suffix('.json')}")
     return 0
 

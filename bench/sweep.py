@@ -1,0 +1,77 @@
+"""Sweep throughput on 1 and on 2 local Dask workers: the same short runs, timed whole.
+
+    .venv/bin/python bench/sweep.py [--runs 16] [--duration 0.5] [--out runs/bench/sweep]
+
+The runs are `emrm sweep`'s (`batch.sweep.run_sweep` on a local cluster of
+single-threaded worker processes on 127.0.0.1): the case study with sign SMC for
+`duration` simulated seconds, seeds 1..runs, no files but the table. The cluster is
+started (and its workers warmed by one throw-away run each) before the clock starts, so
+the timings are of the sweep itself. Reports runs per second, the parallel efficiency of
+2 workers (throughput on 2 / (2 x throughput on 1): 100 % is perfect scaling; the machine
+has os.cpu_count() cores and the client process shares them) and each worker's peak
+resident memory. Everything goes to OUT.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from emrm_drake.batch.sweep import (case_study_metrics, dask_client, execute,  # noqa: E402
+                                    make_grid, run_sweep)
+from emrm_drake.runtime.files import write_json  # noqa: E402
+
+
+def _peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
+
+
+def measure(workers: int, grid) -> dict:
+    with dask_client(None, workers) as client, tempfile.TemporaryDirectory() as out:
+        warm = [client.submit(execute, case_study_metrics, grid.scenario_text,
+                              grid.overrides(grid.runs()[0]), pure=False, workers=[w])
+                for w in client.scheduler_info()["workers"]]
+        client.gather(warm)
+        start = time.perf_counter()
+        report = run_sweep(grid, out, client, progress=False)
+        wall = time.perf_counter() - start
+        memory = client.run(_peak_rss_mb)
+    return {"workers": workers, "runs": report.ran, "failed": report.failed, "wall_s": wall,
+            "runs_per_s": report.ran / wall, "peak_rss_mb_per_worker": sorted(memory.values())}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=16)
+    ap.add_argument("--duration", type=float, default=0.5, help="simulated s per run")
+    ap.add_argument("--out", type=Path, default=Path("runs/bench/sweep"))
+    args = ap.parse_args(argv)
+    grid = make_grid("case_study", ["controller=smc"], f"1-{args.runs}",
+                     overrides={"duration": args.duration})
+    rows = [measure(w, grid) for w in (1, 2)]
+    one, two = rows
+    efficiency = two["runs_per_s"] / (2.0 * one["runs_per_s"])
+    print(f"{args.runs} runs of {args.duration:g} s (case study, sign SMC), "
+          f"{os.cpu_count()} cores")
+    print(f"{'workers':>8}{'wall [s]':>10}{'runs/s':>9}{'peak RSS per worker [MB]':>28}")
+    for r in rows:
+        rss = ", ".join(f"{m:.0f}" for m in r["peak_rss_mb_per_worker"])
+        print(f"{r['workers']:>8}{r['wall_s']:>10.2f}{r['runs_per_s']:>9.2f}{rss:>28}")
+    print(f"parallel efficiency on 2 workers: {100 * efficiency:.0f} %")
+    write_json(args.out.with_suffix(".json"), {"runs": args.runs, "duration_s": args.duration,
+                                              "cores": os.cpu_count(), "results": rows,
+                                              "parallel_efficiency_2": efficiency})
+    print(f"wrote {args.out.with_suffix('.json')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
