@@ -6,6 +6,7 @@ committed `models/*.sdf` against the generator byte for byte.
 
 from __future__ import annotations
 
+from importlib.resources import files
 from pathlib import Path
 from xml.sax.saxutils import escape
 
@@ -14,7 +15,9 @@ import numpy as np
 from emrm_drake.runtime.files import write_text
 from emrm_drake.arm.spec import COLORS, ArmSpec, Body, Chain, SerpentineSpec, Shape
 
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"  # the committed SDF and scenarios
+# The committed SDF files and scenarios: models/ of the repository, shipped as the package
+# data emrm_drake.models (so an installed wheel finds them from any working directory).
+MODELS_DIR = Path(str(files("emrm_drake.models")))
 # Bodies closer than this along the chain never collide with each other: they share a
 # joint housing (e.g. a knuckle touches both the tube below and the slider above it).
 NEIGHBOUR_FILTER_SPAN = 2

@@ -1,0 +1,5 @@
+import sys
+
+from emrm_drake.cli import main
+
+sys.exit(main())

@@ -1,0 +1,392 @@
+"""The analysis subcommands: `emrm workspace`, `emrm manipulability`, `emrm singularities`
+and `emrm design` (each writes JSON and PNGs into --out; see docs/analysis.md)."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from emrm_drake.cli.args import (UsageError, add_out_arg, add_seed_arg, float_in_range,
+                                 int_in_range, writes_run_directory)
+from emrm_drake.cli.arm import add_model_args, spec_from_args
+from emrm_drake.analysis.manipulability import GOAL_POSITION, GOAL_RPY, SEED_CONDITION
+from emrm_drake.arm.spec import ArmSpec, as_chain
+from emrm_drake.runtime import files
+
+
+
+def _progress() -> bool:
+    return sys.stderr.isatty()
+
+
+# --------------------------------------------------------------------------- workspace
+
+
+def _convergence_figure(results, labels):
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.4))
+    ax = fig.subplots()
+    for r, label in zip(results, labels):
+        s = [c[0] for c in r.convergence]
+        v = np.array([c[1] for c in r.convergence]) * 1e3
+        ax.plot(s, v, "o-", label=f"{label} ({r.voxel_size_m * 1e3:g} mm voxels)")
+        ax.axhline(r.volume_coarse_m3 * 1e3, ls=":", color=ax.lines[-1].get_color(), lw=0.8)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("samples")
+    ax.set_ylabel("occupied volume (litre = 1e-3 m^3)")
+    ax.set_title("volume against sample count (dotted: at twice the voxel edge)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+@writes_run_directory
+def _workspace(args) -> int:
+    from emrm_drake.analysis import workspace as ws
+
+    out = args.work
+    spec = spec_from_args(args.model, args.modules)
+    if args.compare and not isinstance(spec, ArmSpec):
+        raise UsageError("--compare compares an EMRM with the JPL arms: use --model emrm")
+    h = args.voxel * 1e-3
+    try:
+        main = ws.reachable_workspace(spec, args.samples, h, seed=args.seed, progress=_progress())
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    data = main.to_json()
+    files.write_json(out / "workspace.json", data)
+    name = as_chain(spec).name
+    files.save_figure(ws.plot_projections([main], [name], f"{name}: reachable workspace "
+                                       f"({main.samples:,} samples)"), out / "workspace_projections.png")
+    files.save_figure(_convergence_figure([main], [name]), out / "workspace_convergence.png")
+    print(f"{name}: volume {main.volume_m3 * 1e3:.3f} L at {args.voxel:g} mm voxels "
+          f"({main.volume_coarse_m3 * 1e3:.3f} L at {2 * args.voxel:g} mm), converged: "
+          f"{main.converged}; symmetry rot {main.rotational_symmetry:.3f}, "
+          f"xz {main.mirror_symmetry_xz:.3f}, yz {main.mirror_symmetry_yz:.3f}")
+    if args.compare:
+        _compare(spec, main, args, out)
+    if args.link_study:
+        study = ws.link_study(samples=min(args.samples, 2_000_000), voxel_size=h, seed=args.seed)
+        files.save_figure(ws.plot_link_study(study), out / "link_study.png")
+        files.write_json(out / "link_study.json", {
+            case: {"dimension": d["dimension"], "volume_m3": d["result"].volume_m3,
+                   "voxel_size_m": d["result"].voxel_size_m, "samples": d["result"].samples,
+                   "bbox_min_m": d["result"].bbox_min_m, "bbox_max_m": d["result"].bbox_max_m}
+            for case, d in study.items()})
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _compare(spec, main, args, out):
+    from emrm_drake.analysis import workspace as ws
+
+    h = args.voxel * 1e-3
+    jpls = {"JPL, same link length": ws.jpl_same_link_length(),
+            "JPL, same maximum length": ws.jpl_same_total_length(spec)}
+    results = {f"EMRM ({spec.modules} modules)": main}
+    for label, jspec in jpls.items():
+        results[label] = ws.reachable_workspace(jspec, args.samples, h, seed=args.seed,
+                                                progress=_progress())
+    lengths = {f"EMRM ({spec.modules} modules)": (spec.nominal_length, spec.max_length)}
+    lengths.update({k: (j.nominal_length, j.nominal_length) for k, j in jpls.items()})
+    data = {label: dict(r.to_json(), nominal_length_m=lengths[label][0],
+                        max_length_m=lengths[label][1],
+                        link_length_m=getattr(jpls.get(label), "link_length", None))
+            for label, r in results.items()}
+    files.write_json(out / "comparison.json", data)
+    files.save_figure(ws.plot_projections(results.values(), list(results),
+                                       "EMRM and JPL serpentine workspaces (seed Fig. 20)"),
+                   out / "comparison_projections.png")
+    files.save_figure(_convergence_figure(results.values(), list(results)),
+                   out / "comparison_convergence.png")
+    files.write_text(out / "comparison.md", comparison_markdown(data))
+
+
+def comparison_markdown(data: dict) -> str:
+    """The written verdict on the seed's Fig. 19-20 claims, from the measured numbers."""
+    labels = list(data)
+    emrm, same_link, same_len = (data[k] for k in labels)
+    lines = ["# EMRM against the JPL serpentine arm (seed Fig. 19-20)", "",
+             f"Samples {emrm['samples']:,} per arm, voxel {emrm['voxel_size_m'] * 1e3:g} mm. "
+             "Symmetry indices: 1 = invariant (definitions in "
+             "`emrm_drake/analysis/workspace.py`).", "",
+             "| arm | straight / max length (mm) | volume (L) | at 2x voxel (L) | converged | "
+             "rotational | mirror x-z | mirror y-z |", "|---|---|---|---|---|---|---|---|"]
+    for k, d in data.items():
+        lines.append(f"| {k} | {d['nominal_length_m'] * 1e3:.0f} / {d['max_length_m'] * 1e3:.0f} | "
+                     f"{d['volume_m3'] * 1e3:.2f} | {d['volume_coarse_m3'] * 1e3:.2f} | "
+                     f"{'yes' if d['converged'] else 'no'} | {d['rotational_symmetry']:.3f} | "
+                     f"{d['mirror_symmetry_xz']:.3f} | {d['mirror_symmetry_yz']:.3f} |")
+    smaller = all(emrm[v] < d[v] for d in (same_link, same_len)
+                  for v in ("volume_m3", "volume_coarse_m3"))
+    # The EMRM is exactly invariant about z (docs/analysis.md, section 1), so its
+    # departure from 1 measures the sampling noise of the index at this sample count.
+    noise = max(1 - emrm["rotational_symmetry"], 1e-4)
+    emrm_sym = 1 - emrm["rotational_symmetry"] < 0.01
+    jpl_dep = min(1 - same_link["rotational_symmetry"], 1 - same_len["rotational_symmetry"])
+    jpl_asym = jpl_dep > max(0.01, 5 * noise)
+    jpl_mirror = min(same_link["mirror_symmetry_xz"], same_link["mirror_symmetry_yz"],
+                     same_len["mirror_symmetry_xz"], same_len["mirror_symmetry_yz"]) > 1 - 5 * noise
+    ratio1 = same_link["volume_m3"] / emrm["volume_m3"]
+    ratio2 = same_len["volume_m3"] / emrm["volume_m3"]
+    lines += ["", "## Verdict", "",
+              f"- *EMRM smaller than JPL*: {'holds' if smaller else 'does not hold'}. The JPL arm's "
+              f"volume is {ratio1:.0f}x the EMRM's at the same link length (the seed's setting) "
+              f"and still {ratio2:.0f}x at the same maximum length (a fair setting the seed does "
+              "not show), at both voxel sizes and every sample count of the convergence "
+              "record, so the ordering does not rest on the resolution. The reason is the "
+              "bending range, not the length: each EMRM module bends once (+-45 deg) and its "
+              "first link cannot leave the z axis, so two modules turn the tip by at most 90 "
+              "deg and the workspace is a thick cap; three JPL universal joints turn it by up "
+              "to 135 deg about two axes each.",
+              f"- *EMRM symmetric about z*: {'holds' if emrm_sym else 'does not hold'} "
+              f"(rotational index {emrm['rotational_symmetry']:.3f}): the axial joint of module "
+              "1 turns the whole arm about z through +-180 deg, so the set is exactly "
+              "invariant; the index differs from 1 only by sampling noise.",
+              f"- *JPL not symmetric*: {'holds' if jpl_asym else 'does not hold'} for rotation "
+              f"about z, though mildly (index {same_link['rotational_symmetry']:.3f} / "
+              f"{same_len['rotational_symmetry']:.3f}, against {emrm['rotational_symmetry']:.3f} "
+              "for the exactly symmetric EMRM at the same sample count): its x-y projection is a rounded square, because pitch "
+              "and yaw are each limited to +-45 deg, and its x-z and y-z projections differ "
+              "(pitch comes before yaw); a turn by 180 deg maps it onto itself. It "
+              f"{'is' if jpl_mirror else 'is not'} mirror-symmetric across both the x-z and y-z "
+              "planes (symmetric joint ranges about y and x), so the seed's word "
+              "'asymmetric' is true only of rotation about z.", ""]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- manipulability
+
+
+def _parse_q(spec, values):
+    chain = as_chain(spec)
+    if values is None:
+        return None
+    if len(values) != chain.num_dof:
+        raise UsageError(f"--q must give {chain.num_dof} values for {chain.name} "
+                         f"(got {len(values)})")
+    q = np.asarray(values, dtype=float)
+    for j, x in zip(chain.joints, q):
+        if not (j.lower - 1e-12 <= x <= j.upper + 1e-12):
+            unit = "m" if j.kind == "prismatic" else "rad"
+            raise UsageError(f"--q: {j.name} must be in [{j.lower:g}, {j.upper:g}] {unit} (got {x:g})")
+    return q
+
+
+def _pose_report(spec, q) -> dict:
+    from emrm_drake.analysis import manipulability as mn
+    from emrm_drake.mechanics.kinematics import forward_kinematics
+
+    m = mn.measures(spec, q)
+    e = mn.velocity_ellipsoids(spec, q)
+    return {
+        "q": q.tolist(),
+        "tip_position_m": forward_kinematics(spec, q)[:3, 3].tolist(),
+        "singular_values": m["singular_values"].tolist(),
+        "condition_number": float(m["condition_number"]),
+        "inverse_condition_number": float(m["inverse_condition_number"]),
+        "yoshikawa": float(m["yoshikawa"]),
+        "translational": {"semi_axes_m_per_s": e["translational"]["semi_axes"].tolist(),
+                          "axes_columns": e["translational"]["axes"].tolist(),
+                          "eq28_form_diagonal_per_(mm/s)^2":
+                              (e["translational"]["quadratic_form_diagonal"] * 1e-6).tolist()},
+        "rotational": {"semi_axes_rad_per_s": e["rotational"]["semi_axes"].tolist(),
+                       "axes_columns": e["rotational"]["axes"].tolist(),
+                       "eq29_form_diagonal_per_(rad/s)^2":
+                           e["rotational"]["quadratic_form_diagonal"].tolist()},
+        "seed_eq30_candidates": mn.seed_eq30_candidates(spec, q),
+    }
+
+
+@writes_run_directory
+def _manipulability(args) -> int:
+    from emrm_drake.analysis import manipulability as mn
+
+    out = args.work
+    spec = spec_from_args(args.model, args.modules)
+    chain = as_chain(spec)
+    seed_arm = isinstance(spec, ArmSpec) and chain.num_dof == 7
+    q = _parse_q(spec, args.q)
+    data = {"model": chain.name, "jacobian": "tip point, rows [omega; v_tip], scaled by R = "
+                                             "diag(max joint rates)",
+            "max_joint_rates": chain.velocity_limits.tolist()}
+    if q is not None:
+        data["at_q"] = _pose_report(spec, q)
+    if seed_arm:
+        data["seed_condition"] = _pose_report(spec, np.array(SEED_CONDITION))
+        data["seed_condition"]["reading"] = ("revolute values as printed; extensions 0 "
+                                             "(pi/8 m is outside the 0..30 mm stroke)")
+        full = np.array(SEED_CONDITION)
+        full[[0, 3]] = chain.upper_limits[[0, 3]]
+        data["seed_condition_full_extension"] = _pose_report(spec, full)
+        data["seed_printed"] = {"eq28_diagonal_per_(mm/s)^2": [8.00e-5, 1.99e-5, 0.001],
+                                "eq29_diagonal_per_(rad/s)^2": [1.0822, 0.5564, 0.6506],
+                                "eq30": 1.5e-5,
+                                "eq28_29_min_over_max_coefficient": 1.99e-5 / 1.0822}
+        best, best_res = None, None
+        rng = np.random.default_rng(args.seed)
+        starts = [np.zeros(7)] + [rng.uniform(chain.lower_limits, chain.upper_limits)
+                                  for _ in range(args.ik_starts - 1)]
+        solutions = []
+        for q0 in starts:
+            qs, res = mn.solve_pose(spec, GOAL_POSITION, GOAL_RPY, q0)
+            solutions.append((res, qs))
+            if best is None or res < best_res:
+                best, best_res = qs, res
+        goal = _pose_report(spec, best)
+        goal.update({"goal_position_m": list(GOAL_POSITION), "goal_rpy_rad": list(GOAL_RPY),
+                     "position_error_m": best_res[0], "rotation_error_rad": best_res[1],
+                     "ik_starts": len(starts)})
+        inv = [float(mn.measures(spec, s)["inverse_condition_number"]) for r, s in solutions
+               if abs(r[0] - best_res[0]) < 1e-4 and abs(r[1] - best_res[1]) < 1e-3]
+        goal["inverse_condition_number_range_over_equivalent_solutions"] = [min(inv), max(inv)]
+        data["goal_pose"] = goal
+    wmap = mn.workspace_map(spec, args.samples, seed=args.seed)
+    data["workspace_map"] = {"samples": wmap["samples"], "overall": wmap["overall"],
+                             "statistic": "max over the configurations in each (r, z) bin"}
+    goal_tip = np.array(data["goal_pose"]["tip_position_m"]) if seed_arm else None
+    files.save_figure(mn.plot_workspace_map(wmap, goal_tip, f"{chain.name}: best manipulability "
+                                         f"per (r, z), {wmap['samples']:,} configurations"),
+                   out / "manipulability_map.png")
+    files.write_json(out / "manipulability.json", data)
+    if seed_arm:
+        s = data["seed_condition"]
+        print(f"seed condition: kappa {s['condition_number']:.2f}, 1/kappa "
+              f"{s['inverse_condition_number']:.4f}, w {s['yoshikawa']:.3e}")
+        g = data["goal_pose"]
+        print(f"goal pose: residual {g['position_error_m'] * 1e3:.2f} mm / "
+              f"{g['rotation_error_rad']:.2e} rad; 1/kappa {g['inverse_condition_number']:.4f}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+# --------------------------------------------------------------------------- singularities
+
+
+@writes_run_directory
+def _singularities(args) -> int:
+    from emrm_drake.analysis import singularity as sg
+
+    out = args.work
+    spec = ArmSpec()
+    rows = sg.check_table2(spec, args.samples, args.seed)
+    found_in = sg.search(spec, args.starts, args.seed, limits=True, progress=_progress())
+    found_out = sg.search(spec, args.starts, args.seed + 1, limits=False, progress=_progress())
+    g_in, g_out = sg.summarize_search(found_in), sg.summarize_search(found_out)
+    files.write_json(out / "singularities.json", {
+        "tolerance": {"ratio": sg.SINGULAR_TOL, "definition": "sigma_6/sigma_1 of the tip "
+                      "Jacobian with v rows / straight length"},
+        "joint_order": list(sg.SEED_JOINT_ORDER), "table2": rows,
+        "search_within_limits": {"groups": g_in, "minima": found_in},
+        "search_full_turn": {"groups": g_out, "minima": found_out}})
+    files.write_text(out / "table2.md", sg.table_markdown(rows, g_in, g_out))
+    for r in rows:
+        print(f"row {r['row']:2d}: {r['verdict']}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+# --------------------------------------------------------------------------- design
+
+
+@writes_run_directory
+def _design(args) -> int:
+    from emrm_drake.analysis import design as ds
+
+    out = args.work
+    seed_forms = ds.seed_closed_forms()
+    counts_seed = list(seed_forms["W_m3"])
+    Ws, Ts = list(seed_forms["W_m3"].values()), list(seed_forms["T_Nm"].values())
+    rows = ds.model_objectives(range(1, args.max_modules + 1), args.samples, seed=args.seed,
+                               progress=_progress())
+    for r in rows:
+        r["T_drake_Nm"] = ds.drake_joint3_torque(ArmSpec(modules=r["modules"]), r["T_argmax_q"])
+    Wm, Tm = [r["W_m3"] for r in rows], [r["T_Nm"] for r in rows]
+    n4 = min(4, len(rows))
+    shapes = (0.0, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
+    data = {
+        "seed_closed_forms": {"modules": counts_seed, "W_m3": Ws, "T_Nm": Ts,
+                              "symbols": seed_forms["symbols"],
+                              "decision": ds.decide(Ws, Ts, counts_seed, args.K1, args.shape),
+                              "argmax_vs_K1_by_shape": ds.argmax_map(Ws, Ts, counts_seed, shapes)},
+        "model": {"rows": rows,
+                  "decision_1_to_4": ds.decide(Wm[:n4], Tm[:n4], range(1, n4 + 1), args.K1, args.shape),
+                  f"decision_1_to_{len(rows)}": ds.decide(Wm, Tm, range(1, len(rows) + 1),
+                                                          args.K1, args.shape),
+                  "argmax_vs_K1_by_shape_1_to_4": ds.argmax_map(Wm[:n4], Tm[:n4], range(1, n4 + 1), shapes),
+                  f"argmax_vs_K1_by_shape_1_to_{len(rows)}": ds.argmax_map(
+                      Wm, Tm, range(1, len(rows) + 1), shapes)},
+        "sweep_deg": list(ds.SWEEP_DEG), "K1": args.K1, "utility_shape_a": args.shape,
+    }
+    files.write_json(out / "design.json", data)
+    seed_rows = {"modules": counts_seed, "W_m3": Ws, "T_Nm": Ts,
+                 "decision": data["seed_closed_forms"]["decision"]}
+    model_rows = {"modules": list(range(1, n4 + 1)), "W_m3": Wm[:n4], "T_Nm": Tm[:n4],
+                  "decision": data["model"]["decision_1_to_4"]}
+    files.save_figure(ds.plot_design(seed_rows, model_rows, "Module-count design (seed Fig. 6-8)"),
+                   out / "design.png")
+    print(f"argmax (K1 = {args.K1:g}, a = {args.shape:g}): seed forms "
+          f"{data['seed_closed_forms']['decision']['argmax_modules']}, model 1..4 "
+          f"{data['model']['decision_1_to_4']['argmax_modules']}, model 1..{len(rows)} "
+          f"{data['model'][f'decision_1_to_{len(rows)}']['argmax_modules']}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+# --------------------------------------------------------------------------- register
+
+
+def register(sub) -> None:
+    p = sub.add_parser("workspace", help="Monte-Carlo reachable workspace: volume, symmetry, "
+                                         "projections (seed Fig. 18-20)")
+    add_model_args(p)
+    p.add_argument("--samples", type=int_in_range(10_000, 2_000_000_000), default=16_000_000,
+                   metavar="S", help="joint samples (default 16e6)")
+    p.add_argument("--voxel", type=float_in_range(0.5, 100.0, "mm"), default=5.0, metavar="MM",
+                   help="voxel edge in mm (default 5)")
+    add_seed_arg(p)
+    p.add_argument("--compare", action="store_true",
+                   help="also the JPL serpentine arms of the same link and maximum length")
+    p.add_argument("--link-study", action="store_true",
+                   help="also the single link's Fig. 18 study (bend / + rotation / all three)")
+    add_out_arg(p, "runs/workspace")
+    p.set_defaults(run=_workspace)
+
+    p = sub.add_parser("manipulability", help="scaled-Jacobian ellipsoids, condition number, "
+                                              "Yoshikawa measure and their workspace maps")
+    add_model_args(p)
+    p.add_argument("--q", type=float, nargs="+", default=None, metavar="Q",
+                   help="a configuration to report (SI: m for extensions, rad otherwise)")
+    p.add_argument("--samples", type=int_in_range(1_000, 10_000_000), default=200_000)
+    p.add_argument("--ik-starts", type=int_in_range(1, 1000), default=12)
+    add_seed_arg(p)
+    add_out_arg(p, "runs/manipulability")
+    p.set_defaults(run=_manipulability)
+
+    p = sub.add_parser("singularities", help="check the seed's Table 2 and search for "
+                                             "singular configurations")
+    p.add_argument("--samples", type=int_in_range(1, 100_000), default=200,
+                   help="configurations per Table 2 row")
+    p.add_argument("--starts", type=int_in_range(1, 10_000), default=40,
+                   help="random starts of the sigma_min search, per search")
+    add_seed_arg(p)
+    add_out_arg(p, "runs/singularities")
+    p.set_defaults(run=_singularities)
+
+    p = sub.add_parser("design", help="module-count design optimisation (seed eq. 2-5, "
+                                      "Fig. 6-8)")
+    p.add_argument("--samples", type=int_in_range(10_000, 1_000_000_000), default=4_000_000,
+                   help="workspace samples per candidate")
+    p.add_argument("--max-modules", type=int_in_range(1, 10), default=6)
+    p.add_argument("--K1", type=float_in_range(0.0, 1.0), default=0.65,
+                   help="weight of the workspace utility (K2 = 1 - K1)")
+    p.add_argument("--shape", type=float_in_range(0.0, 50.0), default=1.0,
+                   help="utility concavity a (0 = linear)")
+    add_seed_arg(p)
+    add_out_arg(p, "runs/design")
+    p.set_defaults(run=_design)

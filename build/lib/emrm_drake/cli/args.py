@@ -1,0 +1,84 @@
+"""Argument types and the error convention every `emrm` subcommand shares: a bad
+argument prints one line naming it and the allowed range, and exits with code 2."""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import math
+from pathlib import Path
+
+from emrm_drake.arm.spec import MAX_MODULES
+from emrm_drake.experiments.scenario import MAX_SEED
+from emrm_drake.runtime.files import OutputError, check_run_directory, run_directory
+
+
+class UsageError(Exception):
+    """A bad argument or input file: reported in one line, exit code 2."""
+
+
+# argparse prefixes these types' messages with "argument NAME: ".
+def int_in_range(lo: int, hi: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"must be an integer in {lo}..{hi} (got {text!r})") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be an integer in {lo}..{hi} (got {value})")
+        return value
+    return parse
+
+
+def float_in_range(lo: float, hi: float = math.inf, unit: str = ""):
+    hi_text = "inf" if hi == math.inf else f"{hi:g}"
+    allowed = f"a number in [{lo:g}, {hi_text}]{(' ' + unit) if unit else ''}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {allowed} (got {text!r})") from None
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise argparse.ArgumentTypeError(f"must be {allowed} (got {text})")
+        return value
+    return parse
+
+
+MODULES_ARG = int_in_range(1, MAX_MODULES)
+SEED_ARG = int_in_range(0, MAX_SEED)  # numpy's seeds, as every command takes them
+
+
+def add_seed_arg(parser, default=0, what: str = "the random draws") -> None:
+    shown = "the scenario's" if default is None else default
+    parser.add_argument("--seed", type=SEED_ARG, default=default, metavar="S",
+                        help=f"seed of {what}, an integer in 0..{MAX_SEED} (default {shown})")
+
+
+def add_out_arg(parser, default: str | None, required: bool = False) -> None:
+    parser.add_argument("--out", type=Path, default=None if default is None else Path(default),
+                        required=required, metavar="DIR",
+                        help="output directory, replaced whole by the run's files"
+                             + ("" if default is None else f" (default {default})"))
+
+
+def check_out_dir(out) -> None:
+    """Refuse an --out a run could not write or must not replace, before any work."""
+    try:
+        check_run_directory(out)
+    except OutputError as e:
+        raise UsageError(f"--out: {e}") from None
+
+
+def writes_run_directory(command):
+    """A command whose outputs form one unit: it writes into `args.work`, a temporary
+    directory that becomes --out whole when the command succeeds (nothing of it otherwise;
+    runtime.files.run_directory)."""
+    @functools.wraps(command)
+    def run(args):
+        check_out_dir(args.out)
+        with run_directory(args.out) as work:
+            args.work = work
+            return command(args)
+    return run

@@ -1,0 +1,172 @@
+"""`emrm sweep`, `emrm sweep-plot` and `emrm tune`: Monte-Carlo sweeps and gain search on
+Dask (emrm_drake.batch.sweep, emrm_drake.batch.tuning). Dask is imported only when one of them runs."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+
+from emrm_drake.batch.sweep import DEFAULT_RUN_TIME_LIMIT
+from emrm_drake.cli.args import SEED_ARG, UsageError, float_in_range, int_in_range
+from emrm_drake.experiments.scenario import MAX_DURATION
+
+
+def _command_line() -> str:
+    return "emrm " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
+def _add_cluster_args(p) -> None:
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="an existing Dask scheduler (tcp://host:port); default: a local "
+                        "cluster of processes on this machine")
+    p.add_argument("--workers", type=int_in_range(1, 1024), default=None, metavar="N",
+                   help="worker processes of the local cluster, 1..1024 (default: one per "
+                        "core)")
+    p.add_argument("--host", default="127.0.0.1", metavar="ADDR",
+                   help="address the local cluster's scheduler, workers and dashboard "
+                        "listen on (default 127.0.0.1; any other exposes unauthenticated "
+                        "servers to the network)")
+
+
+def _check_cluster_args(args) -> None:
+    from emrm_drake.batch.sweep import SweepError, check_scheduler_address
+
+    if args.scheduler is not None and args.workers is not None:
+        raise UsageError("--workers applies to the local cluster only; an existing cluster "
+                         "(--scheduler) has its own workers")
+    if args.scheduler is not None:
+        try:
+            check_scheduler_address(args.scheduler)
+        except SweepError as e:
+            raise UsageError(str(e)) from None
+
+
+def _sweep(args) -> int:
+    from emrm_drake.batch.sweep import (SweepError, dask_client, make_grid, pending_runs,
+                                        run_sweep, sweep_lock)
+
+    _check_cluster_args(args)
+    try:
+        grid = make_grid(args.scenario, args.vary or [], args.seeds, args.include,
+                         {"duration": args.duration})
+        if args.out.exists() and not args.out.is_dir():
+            raise SweepError(f"--out must be a directory (got the file {args.out})")
+        total = len(grid.runs())
+        options = dict(retry_failed=args.retry_failed, command=_command_line(),
+                       time_limit_s=args.run_time_limit, lock=False)
+        with sweep_lock(args.out):  # before a cluster starts: a second writer is refused
+            print(f"sweep: {total} runs ({total // len(grid.seeds)} combinations x "
+                  f"{len(grid.seeds)} seeds) -> {args.out / 'results.csv'}", file=sys.stderr)
+            if pending_runs(grid, args.out, args.retry_failed) == 0:  # no cluster to start
+                report = run_sweep(grid, args.out, None, **options)
+            else:
+                with dask_client(args.scheduler, args.workers, args.host) as client:
+                    report = run_sweep(grid, args.out, client, **options)
+    except SweepError as e:
+        raise UsageError(str(e)) from None
+    print(f"{report.ran} runs done ({report.failed} failed), {report.skipped} already in "
+          f"the table; results: {report.results_csv}; summary: {report.summary_md}")
+    return 0
+
+
+def _sweep_plot(args) -> int:
+    from emrm_drake.runtime.files import write_text
+    from emrm_drake.batch.sweep import SweepError, box_plots, medians_markdown
+
+    csv_path = args.dir / "results.csv"
+    if not csv_path.is_file():
+        raise UsageError(f"{csv_path}: not found (run emrm sweep --out {args.dir} first)")
+    try:
+        table = medians_markdown(csv_path, x=args.x, hue=args.hue)
+        png = box_plots(csv_path, args.png or args.dir / "box_plots.png", x=args.x,
+                        hue=args.hue)
+    except SweepError as e:
+        raise UsageError(str(e)) from None
+    md = write_text(args.dir / "medians.md", f"# {args.dir}: medians over the seeds\n\n"
+                                              f"{table}")
+    print(table)
+    print(f"box plots: {png}; table: {md}")
+    return 0
+
+
+def _tune(args) -> int:
+    from emrm_drake.batch.sweep import SweepError, dask_client
+    from emrm_drake.batch.tuning import make_problem, tune
+
+    _check_cluster_args(args)
+    try:
+        problem = make_problem(args.scenario, args.controller, args.seeds,
+                               params=args.param or [], duration=args.duration,
+                               chattering_weight=args.chattering_weight)
+        if args.out.exists() and not args.out.is_dir():
+            raise SweepError(f"--out must be a directory (got the file {args.out})")
+        with dask_client(args.scheduler, args.workers, args.host) as client:
+            result = tune(problem, args.out, client, generations=args.generations,
+                          popsize=args.popsize, search_seed=args.search_seed,
+                          command=_command_line())
+    except SweepError as e:
+        raise UsageError(str(e)) from None
+    b, best = result["baseline"], result["best"]
+    print(f"objective: baseline {b['objective']:.4f} -> best {best['objective']:.4f} "
+          f"after {result['evaluations']} candidates ({result['runs']} runs)")
+    for name, value in best["variables"].items():
+        kind = " x reference" if name in problem.references else ""
+        print(f"  {name} = {value:.6g}{kind}")
+    print(f"gains: {args.out / 'best_gains.yaml'}; history: {args.out / 'history.csv'}")
+    return 0
+
+
+def register(sub) -> None:
+    from emrm_drake.experiments.scenario import CONTROLLERS
+
+    p = sub.add_parser("sweep", help="a Monte-Carlo sweep of a scenario on Dask")
+    p.add_argument("scenario", help="a scenario YAML file, or a committed name: case_study")
+    p.add_argument("--vary", action="append", metavar="FIELD=V1,V2,...",
+                   help="a scenario field (dotted: control.switching_gain; aliases K_m, mu, "
+                        "alpha, beta, phi, slope) and its values; repeat for a product")
+    p.add_argument("--seeds", default="1", metavar="A-B", help="seeds, e.g. 1-30 (default 1)")
+    p.add_argument("--duration", type=float_in_range(1e-3, MAX_DURATION, "s"), default=None,
+                   help=f"simulated time per run, s, at most {MAX_DURATION:g} (default: the "
+                        "scenario's)")
+    p.add_argument("--run-time-limit", type=float_in_range(1.0, 86400.0, "s"),
+                   default=DEFAULT_RUN_TIME_LIMIT, metavar="S",
+                   help="wall time after which a run stops and is recorded as failed, s "
+                        f"(default {DEFAULT_RUN_TIME_LIMIT:g})")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--include", type=Path, default=None, metavar="GAINS.yaml",
+                   help="scenario fields applied to every run (e.g. emrm tune's best_gains.yaml)")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="rerun the runs recorded as failed instead of skipping them")
+    _add_cluster_args(p)
+    p.set_defaults(run=_sweep)
+
+    p = sub.add_parser("sweep-plot", help="box plots and a table of medians of a sweep's "
+                                          "results.csv (DIR/medians.md)")
+    p.add_argument("dir", type=Path, help="the sweep's --out directory")
+    p.add_argument("--x", default="controller", help="varied field on the x axis")
+    p.add_argument("--hue", default=None, help="varied field for side-by-side boxes")
+    p.add_argument("--png", type=Path, default=None, help="default DIR/box_plots.png")
+    p.set_defaults(run=_sweep_plot)
+
+    p = sub.add_parser("tune", help="search a controller's gains (differential evolution "
+                                    "on Dask)")
+    p.add_argument("scenario", help="a scenario YAML file, or a committed name: case_study")
+    p.add_argument("--controller", choices=[c for c in CONTROLLERS if c != "computed-torque"],
+                   required=True)
+    p.add_argument("--seeds", default="1-3", metavar="A-B",
+                   help="seeds every candidate is scored on (default 1-3)")
+    p.add_argument("--param", action="append", metavar="FIELD=LO:HI",
+                   help="search FIELD in [LO, HI] (log scale) instead of the default ranges")
+    p.add_argument("--duration", type=float_in_range(1e-3, MAX_DURATION, "s"), default=None,
+                   help=f"simulated time per run, s, at most {MAX_DURATION:g} (default: the "
+                        "scenario's)")
+    p.add_argument("--chattering-weight", type=float, default=0.5, metavar="W",
+                   help="weight of the chattering term of the objective (default 0.5)")
+    p.add_argument("--generations", type=int_in_range(0, 1000), default=4)
+    p.add_argument("--popsize", type=int_in_range(1, 100), default=2, metavar="P",
+                   help="candidates per generation = P x the number of gains (min 5)")
+    p.add_argument("--search-seed", type=SEED_ARG, default=0)
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    _add_cluster_args(p)
+    p.set_defaults(run=_tune)

@@ -1,0 +1,122 @@
+"""`emrm simulate` and `emrm compare`: the case study from the command line."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from emrm_drake.cli.args import SEED_ARG, UsageError, check_out_dir, float_in_range
+from emrm_drake.experiments.scenario import CONTROLLERS, ScenarioError, load_scenario, scenario_path
+
+SUMMARY_KEYS = (
+    ("reached_goal", "reached the goal surface", "{}"),
+    ("time_to_goal_s", "time to goal [s]", "{:.2f}"),
+    ("in_goal_fraction_after_reaching", "time in goal after reaching [%]", "{:.0f}", 100.0),
+    ("final_position_error_m", "final position error [mm]", "{:.2f}", 1e3),
+    ("final_orientation_error_rad", "final orientation error [deg]", "{:.2f}", 57.29577951308232),
+    ("min_obstacle_distance_m", "min obstacle distance [mm]", "{:.2f}", 1e3),
+    ("collision_steps", "collision steps", "{}"),
+    ("rms_joint_error_rad", "RMS joint error [rad, m]", "{:.4f}"),
+    ("steady_rms_joint_error_rad", "steady RMS joint error [rad, m]", "{:.4f}"),
+    ("chattering_tv_per_s", "control TV [N m/s]", "{:.0f}"),
+    ("hf_power_fraction", "HF power fraction", "{:.3f}"),
+    ("control_effort", "control effort [N^2 m^2 s]", "{:.2f}"),
+    ("real_time_factor", "real-time factor", "{:.2f}"),
+)
+
+
+def _load(args, **overrides):
+    try:
+        return load_scenario(scenario_path(args.scenario), **overrides)
+    except ScenarioError as e:
+        raise UsageError(f"{args.scenario}: {e}") from None
+
+
+def _out_dir(args, scenario) -> Path:
+    out = args.out if args.out is not None else Path("runs") / scenario.name
+    check_out_dir(out)
+    return out
+
+
+def _simulate(args) -> int:
+    from emrm_drake.experiments.case_study import run_scenario
+
+    scenario = _load(args, controller=args.controller, duration=args.duration, seed=args.seed)
+    out = _out_dir(args, scenario)
+    try:
+        metrics = run_scenario(scenario, out, replay=not args.no_replay, progress=sys.stderr.isatty())
+    except ScenarioError as e:
+        raise UsageError(f"{args.scenario}: {e}") from None
+    print(f"{scenario.name} with {scenario.controller}, seed {scenario.seed}: "
+          f"{'reached' if metrics['reached_goal'] else 'did NOT reach'} the goal surface; "
+          f"final error {metrics['final_position_error_m'] * 1e3:.2f} mm, "
+          f"{metrics['collision_steps']} collision steps")
+    if not args.no_replay:
+        print(f"replay: {out / 'replay.html'}")
+    print(f"metrics: {out / 'metrics.json'}")
+    return 0
+
+
+def summary_table(rows: list[dict]) -> str:
+    head = "| metric | " + " | ".join(r["controller"] for r in rows) + " |"
+    lines = [head, "|---" * (len(rows) + 1) + "|"]
+    for key, label, fmt, *scale in SUMMARY_KEYS:
+        cells = []
+        for r in rows:
+            v = r.get(key)
+            if v is None:
+                cells.append("-")
+            elif isinstance(v, bool) or not scale:
+                cells.append(fmt.format(v))
+            else:
+                cells.append(fmt.format(v * scale[0]))
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _compare(args) -> int:
+    from emrm_drake.experiments.case_study import run_scenario
+    from emrm_drake.runtime.files import run_directory, write_json, write_text
+
+    base = _load(args, duration=args.duration, seed=args.seed)
+    out = _out_dir(args, base)
+    rows = []
+    with run_directory(out) as work:  # every controller's run, then the table: one unit
+        for controller in CONTROLLERS:
+            scenario = _load(args, controller=controller, duration=args.duration,
+                             seed=args.seed)
+            print(f"running {controller} ...", file=sys.stderr)
+            try:
+                m = run_scenario(scenario, work / controller, replay=not args.no_replay,
+                                 progress=sys.stderr.isatty())
+            except ScenarioError as e:
+                raise UsageError(f"{args.scenario}: {e}") from None
+            rows.append(m)
+        write_json(work / "compare.json", {"scenario": base.name, "seed": base.seed,
+                                           "uncertainty": base.uncertainty,
+                                           "disturbance": base.disturbance, "runs": rows})
+        table = summary_table(rows)
+        write_text(work / "summary.md",
+                   f"# {base.name}: every controller on the same plant, disturbance and seed"
+                   f"\n\nseed {base.seed}, uncertainty {base.uncertainty:g}, disturbance "
+                   f"{base.disturbance}, duration {base.duration:g} s. Regenerate: "
+                   f"`emrm compare {args.scenario} --out {out}`\n\n{table}\n")
+    print(table)
+    print(f"summary: {out / 'summary.md'}")
+    return 0
+
+
+def register(sub) -> None:
+    for name, fn, help_text in (
+            ("simulate", _simulate, "run a scenario (YAML, or a name in models/scenarios)"),
+            ("compare", _compare, "run every controller on the same scenario and seed")):
+        p = sub.add_parser(name, help=help_text)
+        p.add_argument("scenario", help="a scenario YAML file, or a committed name: case_study")
+        if name == "simulate":
+            p.add_argument("--controller", choices=CONTROLLERS, default=None)
+        p.add_argument("--duration", type=float_in_range(1e-3, 600.0, "s"), default=None)
+        p.add_argument("--seed", type=SEED_ARG, default=None)
+        p.add_argument("--out", type=Path, default=None, help="output directory "
+                                                              "(default runs/<scenario name>)")
+        p.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
+        p.set_defaults(run=fn)

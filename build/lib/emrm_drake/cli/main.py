@@ -1,0 +1,61 @@
+"""The `emrm` command line (also `python -m emrm_drake`).
+
+Each subcommand family lives in its own module of this package and registers itself
+through a `register(subparsers)` function; this file holds only the parser and `main`,
+which turns a `UsageError` into one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from emrm_drake.cli import analysis, arm, batch, case, link
+from emrm_drake.cli.args import UsageError
+from emrm_drake.experiments.scenario import ScenarioError
+from emrm_drake.runtime.files import OutputError
+
+MAX_ERROR_CHARACTERS = 280  # an error is one line a person reads
+
+
+def _one_line(e: Exception) -> str:
+    text = " ".join(str(e).split())
+    return text if len(text) <= MAX_ERROR_CHARACTERS else text[:MAX_ERROR_CHARACTERS - 3] + "..."
+
+SUBCOMMAND_MODULES = (arm, case, analysis, link, batch)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line instead of argparse's usage dump
+        raise UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="emrm", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for module in SUBCOMMAND_MODULES:
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        parser = build_parser()  # imports pydrake, which sets up its logger
+        # Drake's INFO lines (e.g. "Meshcat listening...") are noise in a headless run.
+        logging.getLogger("drake").setLevel(logging.WARNING)
+        args = parser.parse_args(argv)
+        return int(args.run(args) or 0)
+    except (UsageError, ScenarioError, OutputError) as e:
+        print(f"emrm: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # e.g. `emrm info | head`
+        return 0
+    except KeyboardInterrupt:
+        print("emrm: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

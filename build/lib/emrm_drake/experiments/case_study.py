@@ -1,0 +1,351 @@
+"""A scenario's closed loop as one Drake diagram, and its runs (the seed's case study).
+
+    station (plant, SceneGraph, obstacles, disturbance, pose sensor, visualizer)
+        --end_effector_pose--> PotentialFieldPlanner --desired pose, twist--> OcaIk
+        --state, query_object--> OcaIk --desired_state, desired_acceleration--> controller
+        --state--> controller --generalized_force--> station.actuation
+    loggers --> log.npz;  the visualizer (recorded) --> replay.html
+
+With `joint_sine` (the single-link benchmark) a joint-space sinusoid from Drake's `Sine`
+replaces the planner and the IK. The station's plant is the true (perturbed) arm; the IK
+and the controller own plants of the nominal spec only.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import Rgba, Sphere
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import (Adder, ConstantVectorSource, Multiplexer, Sine,
+                                        VectorLogSink)
+
+from emrm_drake.experiments.control_design import (ControllerDesign, design_controller,
+                                                   make_controller)
+from emrm_drake.experiments.metrics import tracking_metrics
+from emrm_drake.experiments.scenario import Scenario, ScenarioError
+from emrm_drake.experiments.station import Station, make_station
+from emrm_drake.mechanics.kinematics import forward_kinematics
+from emrm_drake.mechanics.lie import so3_log
+from emrm_drake.runtime.files import (check_run_directory, run_directory, save_npz,
+                                      write_json)
+from emrm_drake.runtime.simulation import advance, make_simulator
+from emrm_drake.systems.oca_ik import OcaIk, add_desired_state_hold
+from emrm_drake.systems.planner import PotentialFieldPlanner
+from emrm_drake.systems.sensors import clearance_trace
+
+DIAGNOSTIC_LOG_PERIOD = 0.01  # s: the planner's and the IK's own outputs
+CLEARANCE_RANGE = 0.05  # m: true clearances beyond this are reported as this
+
+
+def goal_pose(scenario: Scenario) -> RigidTransform:
+    return RigidTransform(RollPitchYaw(np.asarray(scenario.goal.rpy, float)),
+                          np.asarray(scenario.goal.position, float))
+
+
+@dataclass
+class CaseStudy:
+    """The built closed loop; `station` holds the plant, SceneGraph and arm pair."""
+
+    scenario: Scenario
+    diagram: object
+    station: Station
+    controller: object
+    design: ControllerDesign
+    logs: dict
+    planner: PotentialFieldPlanner | None = None
+    ik: OcaIk | None = None
+    meshcat: object = None
+    reference: dict = field(default_factory=dict)  # joint_sine: center, amplitude
+
+
+def _add_joint_sine(builder, scenario: Scenario, n: int):
+    """q_d = c - A cos(w t) from Drake's Sine (its outputs: the value and two
+    derivatives); returns the (desired_state, desired_acceleration) ports and c, A."""
+    center, amplitude = scenario.joint_sine.center_and_amplitude(scenario.spec())
+    w = 2.0 * math.pi / scenario.joint_sine.period
+    sine = builder.AddNamedSystem("reference_sine", Sine(
+        -amplitude, np.full(n, w), np.full(n, math.pi / 2), True))  # -A cos(w t)
+    offset = builder.AddNamedSystem("reference_center", ConstantVectorSource(center))
+    q_d = builder.AddNamedSystem("reference_position", Adder(2, n))
+    builder.Connect(sine.get_output_port(0), q_d.get_input_port(0))
+    builder.Connect(offset.get_output_port(), q_d.get_input_port(1))
+    x_d = builder.AddNamedSystem("desired_state", Multiplexer([n, n]))
+    builder.Connect(q_d.get_output_port(), x_d.get_input_port(0))
+    builder.Connect(sine.get_output_port(1), x_d.get_input_port(1))
+    return x_d.get_output_port(), sine.get_output_port(2), {"center": center,
+                                                              "amplitude": amplitude}
+
+
+def build_case_study(scenario: Scenario, meshcat=None, *, reference: bool = False) -> CaseStudy:
+    """Wire the closed loop of `scenario` (validated) around its station. Everything that
+    runs at the control rate is a C++ block (the disturbance table, the IK's hold, the
+    controller); `reference=True` builds the Python systems instead (the same numbers,
+    tested: the reference the C++ path is checked against)."""
+    builder = DiagramBuilder()
+    station = make_station(scenario, meshcat, table=not reference)
+    builder.AddSystem(station.diagram)
+    arm = station.arm
+    n = station.plant.num_positions()
+    nominal = arm.nominal_plant()
+    design = design_controller(scenario, nominal)
+    controller = builder.AddNamedSystem(
+        "controller", make_controller(scenario, nominal, design, reference=reference,
+                                      diagnostics=scenario.joint_sine is not None))
+    state = station.diagram.GetOutputPort("state")
+    pose = station.diagram.GetOutputPort("end_effector_pose")
+    planner = ik = None
+    sine = {}
+    if scenario.joint_sine is not None:
+        desired_state, desired_acceleration, sine = _add_joint_sine(builder, scenario, n)
+    else:
+        tool_length = float(np.linalg.norm(arm.nominal_spec.chain().tip_offset))
+        planner = builder.AddNamedSystem("planner", PotentialFieldPlanner(
+            goal_pose(scenario), scenario.obstacles, scenario.planner, tool_length,
+            scenario.goal_tolerance))
+        builder.Connect(pose, planner.GetInputPort("end_effector_pose"))
+        ik = builder.AddNamedSystem("oca_ik", OcaIk(arm.nominal_spec, station.arm_geometries,
+                                                     scenario.ik, scenario.sensor_range))
+        builder.Connect(planner.GetOutputPort("desired_pose"), ik.GetInputPort("desired_pose"))
+        builder.Connect(planner.GetOutputPort("desired_spatial_velocity"),
+                        ik.GetInputPort("desired_spatial_velocity"))
+        builder.Connect(pose, ik.GetInputPort("end_effector_pose"))
+        builder.Connect(state, ik.GetInputPort("estimated_state"))
+        builder.Connect(station.diagram.GetOutputPort("query_object"),
+                        ik.GetInputPort("geometry_query"))
+        desired_state = (ik.GetOutputPort("desired_state") if reference
+                         else add_desired_state_hold(builder, ik))
+        desired_acceleration = ik.GetOutputPort("desired_acceleration")
+    builder.Connect(desired_state, controller.GetInputPort("desired_state"))
+    builder.Connect(desired_acceleration, controller.GetInputPort("desired_acceleration"))
+    builder.Connect(state, controller.GetInputPort("estimated_state"))
+    builder.Connect(controller.GetOutputPort("generalized_force"),
+                    station.diagram.GetInputPort("actuation"))
+
+    h = scenario.control.period  # every control tick, so chattering metrics see the rate
+    ports = [("state", state, h), ("desired_state", desired_state, h),
+             ("tau", controller.GetOutputPort("generalized_force"), h),
+             ("disturbance", station.diagram.GetOutputPort("disturbance"), h)]
+    if planner is not None:
+        ports += [("reference_position", planner.GetOutputPort("desired_position"),
+                   DIAGNOSTIC_LOG_PERIOD),
+                  ("planner_status", planner.GetOutputPort("status"), DIAGNOSTIC_LOG_PERIOD),
+                  ("sensed_clearance", ik.GetOutputPort("clearance"), DIAGNOSTIC_LOG_PERIOD),
+                  ("active_tasks", ik.GetOutputPort("active_tasks"), DIAGNOSTIC_LOG_PERIOD)]
+    else:  # the benchmark's verdict reads the robust term and the emotional learning
+        ports += [(name, controller.GetOutputPort(name), h)
+                  for name in ("robust_force", "belbic_state") if controller.HasOutputPort(name)]
+    logs = {}  # name -> (sink, slice of its columns): one sink per log period is cheaper
+    for period in sorted({p for _, _, p in ports}):
+        group = [(name, port) for name, port, p in ports if p == period]
+        mux = builder.AddNamedSystem(f"log_inputs_{period:g}s", Multiplexer(
+            [port.size() for _, port in group]))
+        sink = builder.AddNamedSystem(f"log_{period:g}s", VectorLogSink(
+            mux.get_output_port().size(), period))
+        builder.Connect(mux.get_output_port(), sink.get_input_port())
+        start = 0
+        for k, (name, port) in enumerate(group):
+            builder.Connect(port, mux.get_input_port(k))
+            logs[name] = (sink, slice(start, start + port.size()))
+            start += port.size()
+
+    if meshcat is not None and scenario.joint_sine is None:
+        _draw_goal(meshcat, scenario)
+    diagram = builder.Build()
+    diagram.set_name(f"case_study_{scenario.name}")
+    return CaseStudy(scenario, diagram, station, controller, design, logs, planner, ik,
+                     meshcat, sine)
+
+
+def _draw_goal(meshcat, scenario: Scenario) -> None:
+    X = goal_pose(scenario)
+    meshcat.SetObject("/goal/surface", Sphere(scenario.goal_tolerance), Rgba(0.1, 0.8, 0.2, 0.35))
+    meshcat.SetTransform("/goal", X)
+    for k, rgba in enumerate((Rgba(1, 0, 0, 1), Rgba(0, 1, 0, 1), Rgba(0, 0, 1, 1))):
+        axis = np.zeros((3, 2))
+        axis[k, 1] = 0.02
+        meshcat.SetLine(f"/goal/axis{k}", axis, 2.0, rgba)
+
+
+def goal_reach_shortfall(spec, goal: RigidTransform) -> float | None:
+    """How far (m) the arm's tip stays from the goal position when it holds the goal
+    orientation, at best: module 1 cannot leave the z axis, so the wrist (the tip less the
+    end-effector along the tool axis) must lie within the other modules' fully extended
+    length of module 1's top. Positive: the goal pose is out of reach by that much (a
+    lower bound on the final position error at the goal orientation; exact for two
+    modules within the bend limits). None for an arm without end-effector."""
+    if spec.end_effector is None:
+        return None
+    stroke = spec.extension_range[1]
+    lengths = [m.length for m in spec.module_specs]
+    wrist = goal.translation() - spec.end_effector.length * goal.rotation().matrix()[:, 2]
+    h = np.clip(wrist[2], lengths[0], lengths[0] + stroke)
+    distance = np.linalg.norm(wrist - [0.0, 0.0, h])
+    return float(distance - sum(lengths[1:]) - (len(lengths) - 1) * stroke)
+
+
+def check_geometry(case: CaseStudy) -> None:
+    """Refuse a scenario the arm cannot start: a goal out of reach, an obstacle overlapping
+    the arm at the start (ScenarioError naming the field)."""
+    s = case.scenario
+    if s.joint_sine is None:
+        reach = case.station.arm.nominal_spec.max_length
+        distance = float(np.linalg.norm(s.goal.position))
+        if distance > reach:
+            raise ScenarioError(f"goal.position is outside the arm's reach: {distance * 1e3:.1f} "
+                                f"mm from the base, the arm reaches at most {reach * 1e3:.1f} mm")
+    if not s.obstacles:
+        return
+    context = case.diagram.CreateDefaultContext()
+    query = case.station.scene_graph.get_query_output_port().Eval(
+        case.station.scene_graph.GetMyContextFromRoot(context))
+    names = {gid: ob.name for gid, ob in zip(case.station.obstacle_ids, s.obstacles)}
+    for pair in query.ComputeSignedDistancePairwiseClosestPoints(0.0):
+        hit = [names[g] for g in (pair.id_A, pair.id_B) if g in names]
+        if len(hit) == 1 and pair.distance <= 0.0:
+            raise ScenarioError(f"obstacles.{hit[0]} overlaps the arm at the start "
+                                f"(penetration {-pair.distance * 1e3:.1f} mm)")
+
+
+def _log(case: CaseStudy, context, name):
+    sink, columns = case.logs[name]
+    log = sink.FindLog(context)
+    return log.sample_times(), log.data()[columns].T
+
+
+def simulate(case: CaseStudy, *, progress: bool = False) -> tuple[dict, dict]:
+    """Run a built closed loop for its scenario's duration (recording the replay when it
+    has a Meshcat); returns (metrics, arrays) of `evaluate`."""
+    from emrm_drake.runtime.replay import record_replay
+
+    check_geometry(case)
+    simulator = make_simulator(case.diagram, case.scenario.time_step)
+    simulator.Initialize()
+    wall = time.perf_counter()
+    if case.station.visualizer is not None:
+        record_replay(simulator, case.station.visualizer, case.meshcat, case.scenario.duration, None,
+                      progress=progress)
+    else:
+        advance(simulator, case.scenario.duration, progress=progress)
+    wall = time.perf_counter() - wall
+    return evaluate(case, simulator.get_context(), wall)
+
+
+def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *, replay: bool = True,
+                 progress: bool = False, plots: bool = True) -> dict:
+    """Simulate `scenario`; with `out_dir`, write metrics.json, log.npz, the PNGs and
+    (with `replay`) replay.html as one unit (`runtime.files.run_directory`: the directory
+    is the previous run or this one, never a mix). Returns the metrics. Nothing is written
+    when the scenario or the directory is refused, which happens before the simulation."""
+    from emrm_drake.runtime.replay import draw_path, make_meshcat, write_replay
+
+    if out_dir is not None:
+        check_run_directory(out_dir)
+    meshcat = make_meshcat() if (replay and out_dir is not None) else None
+    case = build_case_study(scenario, meshcat)
+    metrics, arrays = simulate(case, progress=progress)
+    if out_dir is None:
+        return metrics
+    with run_directory(out_dir) as tmp:
+        if meshcat is not None:  # the paths are known only now
+            if "reference_position" in arrays:
+                draw_path(meshcat, "reference", arrays["reference_position"])
+            draw_path(meshcat, "end_effector", arrays["ee_position"], Rgba(0.9, 0.2, 0.1, 1.0))
+            write_replay(meshcat, tmp / "replay.html")
+        save_npz(tmp / "log.npz", **arrays)
+        if plots:
+            from emrm_drake.experiments.case_study_plots import write_plots
+
+            write_plots(tmp, scenario, arrays)
+        metrics["files"] = sorted([p.name for p in tmp.iterdir()] + ["metrics.json"])
+        write_json(tmp / "metrics.json", metrics)
+    return metrics
+
+
+def evaluate(case: CaseStudy, context, wall_time: float):
+    """The metrics of a finished run and the arrays of log.npz."""
+    s = case.scenario
+    n = case.station.plant.num_positions()
+    t, x = _log(case, context, "state")
+    _, xd = _log(case, context, "desired_state")
+    _, tau = _log(case, context, "tau")
+    _, dist = _log(case, context, "disturbance")
+    q, q_d = x[:, :n], xd[:, :n]
+    X_ee = forward_kinematics(case.station.arm.true_spec, q)  # the true arm's measured tip
+    metrics = {"scenario": s.name, "controller": s.controller, "seed": s.seed,
+               "uncertainty": s.uncertainty, "disturbance": s.disturbance}
+    arrays = {"t": t, "q": q, "v": x[:, n:], "q_d": q_d, "v_d": xd[:, n:], "tau": tau,
+              "disturbance": dist, "ee_pose": X_ee, "ee_position": X_ee[:, :3, 3]}
+    if s.joint_sine is None:
+        _goal_metrics(case, context, metrics, arrays)
+        reference_frequency = 1.0 / s.duration
+    else:
+        reference_frequency = 1.0 / s.joint_sine.period
+        _benchmark_metrics(case, context, metrics, arrays)
+    metrics.update({
+        "sim_time_s": float(t[-1]),
+        "wall_time_s": float(wall_time),
+        "real_time_factor": float(t[-1] / wall_time) if wall_time > 0 else None,
+        "true_arm_max_length_m": case.station.arm.true_spec.max_length,
+    })
+    metrics.update(tracking_metrics(t, q, q_d, tau, reference_frequency_hz=reference_frequency))
+    return metrics, arrays
+
+
+def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None:
+    s = case.scenario
+    t, q, X_ee = arrays["t"], arrays["q"], arrays["ee_pose"]
+    goal = goal_pose(s)
+    Rg, pg = goal.rotation().matrix(), goal.translation()
+    pos_err = np.linalg.norm(X_ee[:, :3, 3] - pg, axis=1)
+    ang_err = np.array([np.linalg.norm(so3_log(Rg @ X[:3, :3].T)) for X in X_ee])
+    t_diag, ref_diag = _log(case, context, "reference_position")
+    ref = np.column_stack([np.interp(t, t_diag, ref_diag[:, k]) for k in range(3)])
+    clearance = clearance_trace(case.diagram, case.station.plant, case.station.scene_graph, q,
+                                case.station.obstacle_ids, CLEARANCE_RANGE)
+    _, status = _log(case, context, "planner_status")
+    _, sensed = _log(case, context, "sensed_clearance")
+    _, active = _log(case, context, "active_tasks")
+    inside = np.flatnonzero(pos_err <= s.goal_tolerance)
+    metrics.update({
+        # the seed's "reaches the surface area (4 mm ...) of a goal": entering it; how well
+        # it then stays is the next two numbers
+        "reached_goal": bool(len(inside)),
+        "time_to_goal_s": float(t[inside[0]]) if len(inside) else None,
+        "in_goal_fraction_after_reaching": (float(np.mean(pos_err[inside[0]:] <= s.goal_tolerance))
+                                            if len(inside) else 0.0),
+        "ends_in_goal": bool(pos_err[-1] <= s.goal_tolerance),
+        "final_position_error_m": float(pos_err[-1]),
+        "final_orientation_error_rad": float(ang_err[-1]),
+        "min_obstacle_distance_m": float(clearance.min()) if s.obstacles else None,
+        "collision_steps": int(np.count_nonzero(clearance <= 0.0)) if s.obstacles else 0,
+        "max_active_obstacle_tasks": int(active.max()),
+        "planner_stalled": bool(status[:, 0].max() > 0.5),
+        "max_reference_tracking_error_m": float(np.linalg.norm(X_ee[:, :3, 3] - ref, axis=1).max()),
+        "goal_reach_shortfall_m": goal_reach_shortfall(case.station.arm.true_spec, goal),
+    })
+    arrays.update({"reference_position": ref, "position_error": pos_err, "angle_error": ang_err,
+                   "clearance": clearance, "t_diagnostic": t_diag, "sensed_clearance": sensed,
+                   "active_tasks": active[:, 0], "planner_status": status})
+
+
+def _benchmark_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None:
+    """How much of its switching gain the robust term uses, and where BELBIC's learning
+    ends (the single-link benchmark's verdict reads these)."""
+    n = arrays["q"].shape[1]
+    if "robust_force" in case.logs:
+        _, robust = _log(case, context, "robust_force")
+        arrays["robust"] = robust
+        metrics["robust_max_over_gain_per_joint"] = (
+            np.abs(robust).max(axis=0) / case.design.switching_gain).tolist()
+    if "belbic_state" in case.logs:
+        _, b = _log(case, context, "belbic_state")
+        arrays["belbic_state"] = b
+        metrics["belbic_final_amygdala_weight"] = b[-1, :n].tolist()
+        metrics["belbic_final_orbitofrontal_weight"] = b[-1, n:2 * n].tolist()
+        metrics["belbic_final_integral"] = b[-1, 2 * n:3 * n].tolist()

@@ -1,0 +1,403 @@
+"""The seed's single-link benchmark (ch. VI, eq. 77-78, Fig. 15-17) on Drake.
+
+The benchmark is a scenario like any other (`models/scenarios/link_example.yaml`): one
+3-DOF module without end-effector, its lengths and masses perturbed by up to 10 %, the
+eq. 78 disturbances, sliding slope 5, and the `joint_sine` reference; this module runs
+the four controllers on the same plant, disturbance and reference through the one closed
+loop (`case_study.build_case_study`) and the one gain design (`control_design`), then
+checks the seed's claims and draws its figures. Choices (docs/controllers.md):
+
+* Reference (the seed's Fig. 15 is only a picture): `scenario.JointSine`, period 2.5 s,
+  so every joint is at rest at t = 0 and reverses at t = 1.25, 2.5, 3.75, 5, 6.25 s. The
+  plant starts at rest at the range centre, A_j away from q_d(0), so 'errors converge'
+  is a real question (the seed's Fig. 16 starts with an error too).
+* Switching gain and boundary layer: `control_design` (K_j = 1.5 (D_j + 0.1 F_j), F along
+  the reference; phi_j = 2 h K_j / M0_jj).
+* Computed torque: a triple pole at 20 rad/s, below the saturation-free bandwidth of
+  every joint at the benchmark's start (`ct_saturation_free_bandwidth`: about 25, 22 and
+  34 rad/s), with the anti-windup integral of `make_computed_torque_controller` as a guard.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from emrm_drake.experiments.case_study import build_case_study, simulate
+from emrm_drake.experiments.control_design import design_times
+from emrm_drake.experiments.scenario import CONTROLLER_LABELS, CONTROLLERS, Scenario
+from emrm_drake.runtime.files import (check_run_directory, run_directory, save_figure,
+                                      write_json, write_text)
+from emrm_drake.systems.controllers import (computed_torque_gains,
+                                            effort_limits_in_velocity_order,
+                                            saturation_free_bandwidth)
+from emrm_drake.systems.disturbances import disturbance_bound
+
+
+def quasi_sliding_band(case) -> np.ndarray:
+    """K_j h / (M0_jj alpha): the error band a sign switch can hold at period h.
+
+    One tick of K_j sign(s) changes s by about K_j h / M0_jj; inside that band s carries
+    no usable sign, and e = s / alpha is only known to within this width (joint units).
+    """
+    s = case.scenario
+    nominal = case.station.arm.nominal_plant()
+    ctx = nominal.CreateDefaultContext()
+    nominal.SetPositions(ctx, case.reference["center"])
+    m = np.diag(nominal.CalcMassMatrix(ctx))
+    return case.design.switching_gain * s.control.period / (m * s.sliding_slope)
+
+
+def ct_saturation_free_bandwidth(case) -> np.ndarray:
+    """Per joint, the largest triple-pole bandwidth whose PID stays inside the effort limit
+    at the benchmark's start (error A_j from rest at the range centre), with the gravity
+    bias and the largest disturbance already spending part of the limit."""
+    s = case.scenario
+    nominal = case.station.arm.nominal_plant()
+    ctx = nominal.CreateDefaultContext()
+    nominal.SetPositions(ctx, case.reference["center"])
+    n = nominal.num_velocities()
+    return saturation_free_bandwidth(
+        np.diag(nominal.CalcMassMatrix(ctx)), nominal.CalcGravityGeneralizedForces(ctx),
+        case.reference["amplitude"], effort_limits_in_velocity_order(nominal),
+        s.disturbance_scale * disturbance_bound(s.disturbance, design_times(s), n))
+
+
+def simulate_controller(scenario: Scenario, controller: str, progress: bool = False):
+    """Run one controller on the benchmark: (case, metrics, arrays)."""
+    case = build_case_study(dataclasses.replace(scenario, controller=controller))
+    metrics, arrays = simulate(case, progress=progress)
+    return case, metrics, arrays
+
+
+# --------------------------------------------------------------------------- verdict
+
+
+def _third_rms(e):
+    k = max(1, e.shape[0] // 3)
+    return np.sqrt(np.mean(e[:k] ** 2, axis=0)), np.sqrt(np.mean(e[-k:] ** 2, axis=0))
+
+
+def converging(result: dict, amplitude, tolerance: float = 0.05):
+    """Per joint: the last third's RMS error is below half the first third's and below
+    `tolerance` x the reference amplitude (the test of 'errors converge')."""
+    first, last = _third_rms(result["q_d"] - result["q"])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(first > 0, last / first, 0.0)
+    return (ratio < 0.5) & (last < tolerance * np.asarray(amplitude)), ratio, last
+
+
+def verdict(metrics: dict, results: dict, amplitude) -> dict:
+    """The seed's claims, checked per joint from the numbers (docs/controllers.md)."""
+    out = {}
+    if "belbic-smc" in metrics and "smc" in metrics:
+        b, s = metrics["belbic-smc"], metrics["smc"]
+        less_tv = [x < y for x, y in zip(b["chattering_tv_per_s_per_joint"],
+                                         s["chattering_tv_per_s_per_joint"])]
+        less_hf = [x < y for x, y in zip(b["hf_power_fraction_per_joint"],
+                                         s["hf_power_fraction_per_joint"])]
+        out["belbic_chatters_less_than_smc_per_joint"] = [a and c for a, c in
+                                                         zip(less_tv, less_hf)]
+        out["belbic_chatters_less_than_smc"] = all(out["belbic_chatters_less_than_smc_per_joint"])
+    conv = {}
+    for name, r in results.items():
+        ok, ratio, last = converging(r, amplitude)
+        conv[name] = {"converges_per_joint": [bool(x) for x in ok],
+                      "last_over_first_third_rms_per_joint": [float(x) for x in ratio]}
+    out["convergence"] = conv
+    if "belbic-smc" in conv and "smc" in conv:
+        bj = conv["belbic-smc"]["converges_per_joint"]
+        sj = conv["smc"]["converges_per_joint"]
+        out["belbic_converges_and_smc_does_not_per_joint"] = [a and not c for a, c in
+                                                            zip(bj, sj)]
+        out["belbic_converges_and_smc_does_not"] = all(
+            out["belbic_converges_and_smc_does_not_per_joint"])
+    ranking = sorted(metrics, key=lambda k: metrics[k]["steady_rms_joint_error_rad"])
+    out["ranking_by_steady_rms"] = ranking
+    out["ranking_by_chattering_tv"] = sorted(metrics,
+                                             key=lambda k: metrics[k]["chattering_tv_per_s"])
+    return out
+
+
+# --------------------------------------------------------------------------- output
+
+
+def joint_units(spec):
+    """(scale, position unit, force unit) per joint for what a person reads."""
+    out = []
+    for j in spec.chain().joints:
+        if j.kind == "prismatic":
+            out.append((1e3, "mm", "N"))
+        else:
+            out.append((180.0 / math.pi, "deg", "N m"))
+    return out
+
+
+def _grid(results, spec, title, ylabel_fmt, transform, path, names):
+    joints = spec.chain().joints
+    units = joint_units(spec)
+    fig = Figure(figsize=(3.6 * len(names), 2.4 * len(joints)))
+    axes = fig.subplots(len(joints), len(names), sharex=True, squeeze=False)
+    for c, name in enumerate(names):
+        r = results[name]
+        for j, joint in enumerate(joints):
+            ax = axes[j, c]
+            ax.plot(r["t"], transform(r, j, units[j]), lw=0.7)
+            ax.grid(alpha=0.3)
+            if j == 0:
+                ax.set_title(CONTROLLER_LABELS.get(name, name), fontsize=10)
+            if c == 0:
+                ax.set_ylabel(ylabel_fmt.format(joint=joint.name, pos=units[j][1],
+                                                force=units[j][2]), fontsize=8)
+            if j == len(joints) - 1:
+                ax.set_xlabel("time [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return save_figure(fig, path, dpi=110, bbox_inches=None)
+
+
+def write_figures(out: Path, results: dict, scenario: Scenario) -> list[Path]:
+    spec = scenario.spec()
+    units = joint_units(spec)
+    joints = spec.chain().joints
+    period = scenario.joint_sine.period
+    any_r = next(iter(results.values()))
+    fig = Figure(figsize=(7, 2.2 * len(joints)))
+    axes = fig.subplots(len(joints), 1, sharex=True, squeeze=False)
+    reversals = np.arange(1, int(scenario.duration / (period / 2)) + 1) * period / 2
+    for j, joint in enumerate(joints):
+        ax = axes[j, 0]
+        ax.plot(any_r["t"], any_r["q_d"][:, j] * units[j][0], "k", lw=1.2)
+        for k in reversals:
+            if k < any_r["t"][-1]:
+                ax.axvline(k, color="0.7", lw=0.6, ls="--")
+        ax.set_ylabel(f"{joint.name}\nq_d [{units[j][1]}]", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle("Fig. 15: reference trajectories (dashed: direction changes)")
+    fig.tight_layout()
+    paths = [save_figure(fig, out / "fig15_reference.png", dpi=110, bbox_inches=None)]
+    names = list(results)
+    paths.append(_grid(results, spec, "Fig. 16: tracking error e = q_d - q", "{joint}\ne [{pos}]",
+                       lambda r, j, u: (r["q_d"][:, j] - r["q"][:, j]) * u[0],
+                       out / "fig16_tracking_errors.png", names))
+    paths.append(_grid(results, spec, "Fig. 17: generalized force applied (saturated)",
+                       "{joint}\nu [{force}]", lambda r, j, u: r["tau"][:, j],
+                       out / "fig17_control_inputs.png", names))
+    robust = [n for n in names if "robust" in results[n]]
+    if robust:
+        paths.append(_grid(results, spec, "Robust terms: K_r sign(s), K_r sat(s/phi), u_p",
+                           "{joint}\nrobust [{force}]", lambda r, j, u: r["robust"][:, j],
+                           out / "fig17b_robust_terms.png", robust))
+    return paths
+
+
+def _g(x) -> str:
+    """A scalar or a per-joint list, compactly."""
+    return "(" + ", ".join(f"{v:g}" for v in x) + ")" if np.ndim(x) else f"{x:g}"
+
+
+def _fmt(x) -> str:
+    return f"{x:.3g}" if abs(x) >= 1e-3 or x == 0 else f"{x:.2e}"
+
+
+def summary_markdown(report: dict, spec) -> str:
+    joints = [j.name for j in spec.chain().joints]
+    units = joint_units(spec)
+    cfg = report["scenario"]
+    ctl = cfg["control"]
+    lines = ["# Single-link benchmark (seed ch. VI, eq. 77-78)", "",
+             f"Arm: {spec.modules} module, {len(joints)} joints ({', '.join(joints)}), "
+             f"{cfg['uncertainty'] * 100:g} % length/mass uncertainty (seed {cfg['seed']}), "
+             f"disturbance {cfg['disturbance']} x {cfg['disturbance_scale']:g}, slope "
+             f"{cfg['sliding_slope']:g} 1/s, control period {ctl['period'] * 1e3:g} ms, "
+             f"{cfg['duration']:g} s.", "",
+             f"BELBIC reading: {_belbic_reading(ctl['belbic'])}; "
+             f"mu {_g(ctl['belbic']['mu'])}, gamma {_g(ctl['belbic']['gamma'])}, delta "
+             f"{_g(ctl['belbic']['delta'])}, rates {_g(ctl['belbic']['amygdala_rate'])} / "
+             f"{_g(ctl['belbic']['orbitofrontal_rate'])}, G_A(0) "
+             f"{_g(ctl['belbic']['initial_amygdala_weight'])}, bounds G_A <= "
+             f"{_g(ctl['belbic']['weight_bound'])}, |G_OC| <= "
+             f"{_g(ctl['belbic']['orbitofrontal_bound'])}.", "",
+             "Computed torque: triple pole at "
+             f"{min(ctl['computed_torque_bandwidth'], 0.1 / ctl['period']):g} rad/s "
+             f"(kp, ki, kd = {', '.join(f'{x:.4g}' for x in report['computed_torque_gains_kp_ki_kd'])}), "
+             f"{'with' if ctl['computed_torque_anti_windup'] else 'WITHOUT'} anti-windup; "
+             "saturation-free bandwidth at the start per joint: " + ", ".join(
+                 f"{x:.3g}" for x in report["computed_torque_saturation_free_bandwidth"])
+             + " rad/s.", "",
+             "Switching gain K_r = K_m per joint: " + ", ".join(
+                 f"{g:.3g} {u[2]}" for g, u in zip(report["switching_gain"], units)) + ".",
+             "Boundary layer phi per joint: " + ", ".join(
+                 f"{p:.3g}" for p in report["boundary_layer"]) + " (units of s: m/s or rad/s).",
+             "Quasi-sliding band K h / (M0_jj alpha) per joint (the error a sign switch can "
+             "resolve at this control period): " + ", ".join(
+                 f"{b * u[0]:.3g} {u[1]}" for b, u in zip(report["quasi_sliding_band"], units))
+             + ".",
+             "", "## Per joint", "",
+             "Errors in mm (prismatic) or deg (revolute); TV = total variation of u per "
+             "second; HF = share of u's power above "
+             f"{next(iter(report['controllers'].values()))['hf_cutoff_hz']:g} Hz.", "",
+             "| controller | joint | RMS error | max error | steady RMS (last third) | "
+             "IAE | effort (int u^2 dt) | TV of u (/s) | HF fraction | du sign changes (/s) | "
+             "converges |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    conv = report["verdict"]["convergence"]
+    for name, m in report["controllers"].items():
+        for j, joint in enumerate(joints):
+            s, pu, fu = units[j]
+            lines.append(
+                f"| {CONTROLLER_LABELS.get(name, name)} | {joint} | "
+                f"{_fmt(m['rms_joint_error_rad_per_joint'][j] * s)} {pu} | "
+                f"{_fmt(m['max_joint_error_rad_per_joint'][j] * s)} {pu} | "
+                f"{_fmt(m['steady_rms_joint_error_rad_per_joint'][j] * s)} {pu} | "
+                f"{_fmt(m['iae_per_joint'][j] * s)} {pu} s | "
+                f"{_fmt(m['control_effort_per_joint'][j])} {fu}^2 s | "
+                f"{_fmt(m['chattering_tv_per_s_per_joint'][j])} {fu}/s | "
+                f"{m['hf_power_fraction_per_joint'][j]:.3f} | "
+                f"{_fmt(m['du_sign_changes_per_s_per_joint'][j])} | "
+                f"{'yes' if conv[name]['converges_per_joint'][j] else 'no'} |")
+    lines += ["", "## Wall time", ""]
+    lines += [f"- {CONTROLLER_LABELS.get(n, n)}: {m['wall_time_s']:.2f} s" for n, m in
+              report["controllers"].items()]
+    v = report["verdict"]
+    lines += ["", "## The seed's claims, checked", ""]
+    if "belbic_chatters_less_than_smc" in v:
+        per = v["belbic_chatters_less_than_smc_per_joint"]
+        lines.append(
+            f"- *BELBIC-SMC chatters less than sign SMC* (lower TV and HF fraction): "
+            f"{'holds' if v['belbic_chatters_less_than_smc'] else 'does not hold'} "
+            f"(per joint: {', '.join('yes' if x else 'no' for x in per)}).")
+    if "belbic_converges_and_smc_does_not" in v:
+        per = v["belbic_converges_and_smc_does_not_per_joint"]
+        lines.append(
+            f"- *BELBIC-SMC's errors converge while SMC's do not*: "
+            f"{'holds' if v['belbic_converges_and_smc_does_not'] else 'does not hold'} "
+            f"(per joint: {', '.join('yes' if x else 'no' for x in per)}). 'Converges' = "
+            "last-third RMS < half the first third's and < 5 % of the reference amplitude.")
+        bconv = conv["belbic-smc"]["converges_per_joint"]
+        sconv = conv["smc"]["converges_per_joint"]
+        if not v["belbic_converges_and_smc_does_not"]:
+            parts = []
+            if not all(bconv):
+                parts.append("BELBIC-SMC does not converge on "
+                             + ", ".join(j for j, ok in zip(joints, bconv) if not ok))
+            if any(sconv):
+                parts.append("sign SMC converges on "
+                             + ", ".join(j for j, ok in zip(joints, sconv) if ok))
+            lines.append("  Why it fails: " + "; ".join(parts) + ".")
+    b = report["controllers"].get("belbic-smc")
+    if b is not None and v.get("belbic_chatters_less_than_smc") and \
+            ctl["belbic"]["integrand"] != "none" and \
+            not all(conv["belbic-smc"]["converges_per_joint"]):
+        peaks = b["robust_max_over_gain_per_joint"]
+        lines.append("  But this is no merit where BELBIC-SMC does not track: its u_p peaks at "
+                     + ", ".join(f"{100 * x:.2g} %" for x in peaks) + " of K_m per joint, "
+                     + ("so its u is mostly the equivalent control alone." if max(peaks) < 0.5
+                        else "a smooth term that does not regulate s to 0."))
+    band = np.asarray(report["quasi_sliding_band"])
+    wide = [joints[j] for j in np.flatnonzero(band > np.asarray(report["reference_amplitude"]))]
+    if wide:
+        lines.append(f"- Reason on {', '.join(wide)}: the quasi-sliding band K h / (M0_jj alpha) "
+                     "exceeds the reference amplitude, so no switching law can hold these "
+                     "joints at this control period (a scale problem of the model and eq. 78).")
+    b = report["controllers"].get("belbic-smc")
+    if b is not None and not v.get("belbic_chatters_less_than_smc", True):
+        noisy = [f"{joints[j]} ({b['hf_power_fraction_per_joint'][j]:.2f})"
+                 for j, ok in enumerate(v["belbic_chatters_less_than_smc_per_joint"]) if not ok]
+        lines.append("- Reason BELBIC-SMC chatters on " + ", ".join(noisy) + " (HF fraction): "
+                     "a large per-tick change of s makes the integral's increment throw it "
+                     "across [-1, 1], so u_p itself switches between -K_m and +K_m.")
+    if b is not None and not all(conv["belbic-smc"]["converges_per_joint"]):
+        pinned = sum(abs(x) > 0.999 for x in b["belbic_final_integral"])
+        rel = np.asarray(b["steady_rms_joint_error_rad_per_joint"]) / np.asarray(
+            report["reference_amplitude"])
+        held = "u_p / K_m" if ctl["belbic"]["integrand"] == "none" else "integrals"
+        tail = (f" Final {held}: " + ", ".join(f"{x:.3g}" for x in b["belbic_final_integral"])
+                + f" ({pinned} of {len(joints)} pinned at the +-1 clip); steady RMS error = "
+                + ", ".join(f"{100 * x:.0f} %" for x in rel) + " of the start error A.")
+        if ctl["belbic"]["integrand"] == "none":
+            net = np.asarray(b["belbic_final_amygdala_weight"]) - np.asarray(
+                b["belbic_final_orbitofrontal_weight"])
+            lines.append(
+                "- Where BELBIC-SMC (corrected reading) does not converge: it is a boundary "
+                "layer of width phi / G, G = G_A - G_OC; final G " + ", ".join(
+                    f"{x:.3g}" for x in net) + ", so s settles where the layer's slope holds "
+                "the disturbance, as with the boundary-layer SMC, only nearer s = 0." + tail)
+        elif ctl["belbic"]["integrand"] == "mo":
+            lines.append(
+                "- Reason BELBIC-SMC (reading \"mo\") does not converge: SI is a difference of "
+                "s, so int(MO) dt telescopes to (G_A - G_OC) mu h_ref (s - s_anchor), clipped: "
+                "a boundary layer centred on s_anchor (s_0, or where the integral last "
+                "clipped), never on s = 0; a layer narrow enough to hold the disturbance clips "
+                "during the start and re-anchors near s_0." + tail)
+        else:
+            lines.append(
+                "- Reason BELBIC-SMC (eq. 68 as printed) does not converge: its integrand "
+                "SI x MO = (G_A - G_OC) SI^2 has the sign of the net weight, never that of s, "
+                "and SI is a difference of s, so u_p has no rest point at s = 0." + tail)
+    lines.append("- Ranking by steady RMS error (total): " + ", ".join(
+        CONTROLLER_LABELS.get(n, n) for n in v["ranking_by_steady_rms"]) + ".")
+    lines.append("- Ranking by chattering (total TV of u): " + ", ".join(
+        CONTROLLER_LABELS.get(n, n) for n in v["ranking_by_chattering_tv"]) + ".")
+    lines += ["", "Why, and what the numbers mean: docs/controllers.md.", ""]
+    return "\n".join(lines)
+
+
+def _belbic_reading(b: dict) -> str:
+    """One line naming the BELBIC reading of a config (its dict form)."""
+    si = ("SI = mu s / phi" if b["sensory_input"] == "surface"
+          else "SI = mu (s_r - s_r-1), s_-1 = "
+          + ("s_0" if b["initial_previous_s"] == "first" else "0"))
+    u_p = {"si_mo": "u_p = K_m int(SI x MO) dt (eq. 68 as printed)",
+           "mo": "u_p = K_m int(MO) dt", "none": "u_p = K_m clip(MO)"}[b["integrand"]]
+    name = ("as printed" if (b["sensory_input"], b["integrand"]) == ("difference", "si_mo")
+            else "corrected, reading 12" if (b["sensory_input"], b["integrand"]) == (
+                "surface", "none") else "mixed")
+    return f"{name}: {si}, {u_p}"
+
+
+def run_link_example(out_dir, scenario: Scenario, controllers=CONTROLLERS,
+                     progress: bool = False, figures: bool = True) -> dict:
+    """Run the benchmark `scenario` (a `joint_sine` one) with each controller; write
+    metrics.json, summary.md and the figures into out_dir. Returns the report, with the
+    per-controller arrays under "results"."""
+    if scenario.joint_sine is None:
+        raise ValueError("the single-link benchmark needs a joint_sine scenario "
+                         "(models/scenarios/link_example.yaml)")
+    out = check_run_directory(out_dir)
+    for name in controllers:
+        if name not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {name!r})")
+    results, metrics, case = {}, {}, None
+    for name in controllers:
+        case, m, arrays = simulate_controller(scenario, name, progress)
+        results[name] = {**arrays, "wall_time_s": m["wall_time_s"]}
+        metrics[name] = m
+    s = scenario
+    report = {"scenario": dataclasses.asdict(s), "spec": repr(case.station.arm.nominal_spec),
+              "true_spec": repr(case.station.arm.true_spec),
+              "reference_center": case.reference["center"].tolist(),
+              "reference_amplitude": case.reference["amplitude"].tolist(),
+              "switching_gain": case.design.switching_gain.tolist(),
+              "boundary_layer": case.design.boundary_layer.tolist(),
+              "disturbance_bound": case.design.disturbance_bound.tolist(),
+              "nominal_force_bound": case.design.nominal_force_bound.tolist(),
+              "quasi_sliding_band": quasi_sliding_band(case).tolist(),
+              "computed_torque_gains_kp_ki_kd": list(computed_torque_gains(
+                  s.control.period, s.control.computed_torque_bandwidth)),
+              "computed_torque_saturation_free_bandwidth": ct_saturation_free_bandwidth(
+                  case).tolist(),
+              "controllers": metrics,
+              "verdict": verdict(metrics, results, case.reference["amplitude"])}
+    with run_directory(out) as work:  # the figures, the metrics and the summary: one unit
+        if figures:
+            report["figures"] = [p.name for p in write_figures(work, results, s)]
+        write_json(work / "metrics.json", report)
+        write_text(work / "summary.md", summary_markdown(report, case.station.arm.nominal_spec))
+    report["results"] = results
+    return report

@@ -1,0 +1,115 @@
+"""Tracking and chattering metrics: the one module every experiment uses.
+
+All functions take uniformly sampled logs: t (N,) in s, q and q_d (N, n) in joint units
+(rad for revolute, m for prismatic joints), u (N, n) in N m or N. Every metric is reported
+per joint and as a total; the totals add (or take the max of) joint-unit quantities, so
+they mix rad and m (N m and N) on arms with prismatic joints and are for ranking only.
+
+Chattering is measured three ways, because each alone can be gamed:
+
+* total variation of u per second, sum |u_k+1 - u_k| / duration;
+* high-frequency power fraction of u: the share of the Welch PSD (mean removed) above
+  `cutoff_hz`. Default cutoff: 10 x the reference frequency (a reference's own harmonics
+  stay below it), and never above Nyquist / 5 (so the band above it is resolved);
+* sign changes of du per second (how often u reverses direction).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import welch
+
+METRIC_KEYS = ("rms_joint_error_rad", "max_joint_error_rad", "steady_rms_joint_error_rad",
+               "iae", "control_effort", "chattering_tv_per_s", "hf_power_fraction",
+               "du_sign_changes_per_s")
+
+
+def _check_logs(t, q, q_d, u):
+    t = np.asarray(t, dtype=float)
+    q, q_d, u = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, q_d, u))
+    if t.ndim != 1 or t.size < 8:
+        raise ValueError(f"t must be 1-D with at least 8 samples (got shape {t.shape})")
+    for name, a in (("q", q), ("q_d", q_d), ("u", u)):
+        if a.shape[0] != t.size:
+            raise ValueError(f"{name} must have one row per sample of t ({t.size}); "
+                             f"got {a.shape[0]}")
+    if q.shape != q_d.shape:
+        raise ValueError(f"q and q_d must have the same shape (got {q.shape}, {q_d.shape})")
+    dt = np.diff(t)
+    if np.any(dt <= 0) or np.ptp(dt) > 1e-6 * dt.mean() + 1e-12:
+        raise ValueError("t must be uniformly spaced and increasing")
+    return t, q, q_d, u, float(dt.mean())
+
+
+def default_cutoff_hz(reference_frequency_hz: float, sample_period: float) -> float:
+    """10 x the reference frequency, capped at Nyquist / 5."""
+    if not reference_frequency_hz > 0.0:
+        raise ValueError(f"reference_frequency_hz must be > 0 (got {reference_frequency_hz})")
+    return min(10.0 * reference_frequency_hz, 0.1 / sample_period)
+
+
+def hf_power_fraction(u, sample_period: float, cutoff_hz: float):
+    """Per-column share of Welch PSD power above cutoff_hz, and the pooled total."""
+    u = np.atleast_2d(np.asarray(u, dtype=float))
+    fs = 1.0 / sample_period
+    if not 0.0 < cutoff_hz < fs / 2:
+        raise ValueError(f"cutoff_hz must be in (0, {fs / 2:g}) Hz, below Nyquist "
+                         f"(got {cutoff_hz})")
+    nperseg = min(u.shape[0], max(256, int(round(8.0 * fs / cutoff_hz))))
+    f, p = welch(u - u.mean(axis=0), fs=fs, nperseg=nperseg, axis=0, detrend=False)
+    high = p[f > cutoff_hz].sum(axis=0)
+    total = p.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per_joint = np.where(total > 0.0, high / total, 0.0)
+    pooled = float(high.sum() / total.sum()) if total.sum() > 0.0 else 0.0
+    return per_joint, pooled
+
+
+def tracking_metrics(t, q, q_d, u, reference_frequency_hz: float,
+                     cutoff_hz: float | None = None, steady_fraction: float = 1.0 / 3.0) -> dict:
+    """Every metric of the module, per joint (`<key>_per_joint`) and in total (`<key>`)."""
+    t, q, q_d, u, h = _check_logs(t, q, q_d, u)
+    if not 0.0 < steady_fraction <= 1.0:
+        raise ValueError(f"steady_fraction must be in (0, 1] (got {steady_fraction})")
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(u))):
+        raise ValueError("logs contain NaN or inf")
+    cutoff = default_cutoff_hz(reference_frequency_hz, h) if cutoff_hz is None else cutoff_hz
+    e = q_d - q
+    duration = t[-1] - t[0] + h  # each sample stands for one period
+    tail = e[int(round((1.0 - steady_fraction) * e.shape[0])):]
+    du = np.diff(u, axis=0)
+    sign_du = np.sign(du)
+    flips = []
+    for j in range(u.shape[1]):  # ignore exact zeros (held or saturated samples)
+        nz = sign_du[:, j][sign_du[:, j] != 0.0]
+        flips.append(np.count_nonzero(nz[1:] != nz[:-1]))
+    hf_joint, hf_total = hf_power_fraction(u, h, cutoff)
+    per = {
+        "rms_joint_error_rad": np.sqrt(np.mean(e ** 2, axis=0)),
+        "max_joint_error_rad": np.max(np.abs(e), axis=0),
+        "steady_rms_joint_error_rad": np.sqrt(np.mean(tail ** 2, axis=0)),
+        "iae": np.sum(np.abs(e), axis=0) * h,
+        "control_effort": np.sum(u ** 2, axis=0) * h,
+        "chattering_tv_per_s": np.sum(np.abs(du), axis=0) / duration,
+        "hf_power_fraction": hf_joint,
+        "du_sign_changes_per_s": np.array(flips, dtype=float) / duration,
+    }
+    total = {
+        "rms_joint_error_rad": float(np.sqrt(np.mean(e ** 2))),
+        "max_joint_error_rad": float(np.max(np.abs(e))),
+        "steady_rms_joint_error_rad": float(np.sqrt(np.mean(tail ** 2))),
+        "iae": float(per["iae"].sum()),
+        "control_effort": float(per["control_effort"].sum()),
+        "chattering_tv_per_s": float(per["chattering_tv_per_s"].sum()),
+        "hf_power_fraction": hf_total,
+        "du_sign_changes_per_s": float(per["du_sign_changes_per_s"].sum()),
+    }
+    out = {}
+    for key in METRIC_KEYS:
+        out[key] = total[key]
+        out[f"{key}_per_joint"] = [float(x) for x in per[key]]
+    out["duration_s"] = float(duration)
+    out["sample_period_s"] = h
+    out["hf_cutoff_hz"] = float(cutoff)
+    out["steady_fraction"] = float(steady_fraction)
+    return out

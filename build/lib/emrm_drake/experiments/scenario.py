@@ -1,0 +1,486 @@
+"""Scenarios: typed dataclasses loaded from YAML by Drake's `yaml_load_typed` (strict:
+an unknown key is refused), in the style of the MIT manipulation course's scenario files.
+
+Every error is a `ScenarioError` whose one-line message names the field
+(`goal.position`, `obstacles.rock1.radius`, `planner.max_speed`). Drake's loader does the
+conversion; when it refuses, `_locate` reloads the pieces to name the field it refused.
+Range checks live in `Scenario.validate`; checks that need the built arm (an obstacle
+overlapping it at the start) in `case_study.check_geometry`.
+
+One scenario describes every experiment: the case study (a goal, reached through the
+potential-field planner and the OCA-IK) and the single-link benchmark (`joint_sine`: a
+joint-space sinusoid instead of the planner). This module holds no Drake systems; the
+schema's nested parameter blocks are the systems' own dataclasses.
+"""
+
+import dataclasses
+import math
+import re
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydrake.common.yaml import yaml_dump, yaml_load_typed
+
+from emrm_drake.arm.sdf import MODELS_DIR
+from emrm_drake.arm.spec import KNUCKLE_RADIUS, LINK_WIDTH, MAX_MODULES, ArmSpec
+from emrm_drake.systems.controllers import (DEFAULT_COMPUTED_TORQUE_BANDWIDTH,
+                                            DEFAULT_CONTROL_PERIOD, BelbicGains)
+from emrm_drake.systems.disturbances import PROFILES, check_profile
+from emrm_drake.systems.obstacles import Obstacle
+from emrm_drake.systems.oca_ik import DEFAULT_SENSOR_RANGE, OcaIkParams
+from emrm_drake.systems.planner import DEFAULT_GOAL_TOLERANCE, PlannerParams
+
+CONTROLLERS = ("belbic-smc", "smc", "smc-boundary", "computed-torque")
+CONTROLLER_LABELS = {"belbic-smc": "BELBIC-SMC", "smc": "sign SMC",
+                     "smc-boundary": "boundary-layer SMC", "computed-torque": "computed torque"}
+SCENARIOS_DIR = MODELS_DIR / "scenarios"
+MAX_DURATION = 600.0  # s: the longest run any scenario, flag or sweep may ask for
+MAX_SEED = 2 ** 31 - 1  # numpy's seeds, as every command takes them
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+MAX_SCENARIO_BYTES = 1 << 20  # 1 MiB: a scenario file, or a text given to load_scenario
+MAX_YAML_NODES = 100_000  # nodes with YAML aliases expanded: refuses an alias bomb cheaply
+GRAVITY = 9.81  # m/s^2
+BASE_TOP = KNUCKLE_RADIUS  # m: the base block spans z in [-15, 15] mm
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot run; the message is one line naming the field."""
+
+
+@dataclass
+class Goal:
+    position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.4])  # m
+    rpy: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # rad, Drake's RollPitchYaw
+
+
+@dataclass
+class JointSine:
+    """The single-link benchmark's reference (the seed's Fig. 15 is only a picture):
+    q_d,j(t) = c_j - A_j cos(2 pi t / period), at rest at t = 0 and reversing every half
+    period. c_j is the middle of joint j's range, A_j the smaller of a third of the range
+    and 95 % of the velocity limit / (2 pi / period), both from the spec. The arm starts
+    at rest at c (unless `start_q` says otherwise), A_j away from q_d(0) = c - A."""
+
+    period: float = 2.5  # s
+
+    def center_and_amplitude(self, spec) -> tuple[np.ndarray, np.ndarray]:
+        chain = spec.chain()
+        lo, hi, vmax = chain.lower_limits, chain.upper_limits, chain.velocity_limits
+        omega = 2.0 * math.pi / self.period
+        return 0.5 * (lo + hi), np.minimum((hi - lo) / 3.0, 0.95 * vmax / omega)
+
+    def values(self, t, center, amplitude):
+        """q_d, v_d, a_d at times t, shape t.shape + (n,)."""
+        w = 2.0 * math.pi / self.period
+        wt = w * np.asarray(t, dtype=float)[..., None]
+        return (center - amplitude * np.cos(wt), amplitude * w * np.sin(wt),
+                amplitude * w * w * np.cos(wt))
+
+
+@dataclass
+class ControlParams:
+    """The controllers' shared settings and the gain design (`control_design`): the seed
+    uses one switching gain for SMC's K_r and BELBIC-SMC's K_m."""
+
+    period: float = DEFAULT_CONTROL_PERIOD  # s
+    # K_r = K_m per joint (N or N m): one value for all, one per joint, or empty for the
+    # design rule gain_margin (D + uncertainty F) of control_design
+    switching_gain: list[float] = field(default_factory=list)
+    # phi of sat(s / phi) per joint (m/s or rad/s), smc-boundary's layer and the one
+    # BELBIC-SMC's learning starts from; empty: boundary_layer_factor h K / M0_jj
+    boundary_layer: list[float] = field(default_factory=list)
+    gain_margin: float = 1.5
+    boundary_layer_factor: float = 2.0
+    # rad/s, the triple pole (capped at 0.1 / period)
+    computed_torque_bandwidth: float = DEFAULT_COMPUTED_TORQUE_BANDWIDTH
+    computed_torque_anti_windup: bool = True
+    belbic: BelbicGains = field(default_factory=BelbicGains)
+
+
+@dataclass
+class Scenario:
+    name: str = "scenario"
+    modules: int = 2
+    end_effector: bool = True
+    # the extension actuators' effort is at least lift_margin x the moving bodies' weight
+    # (0: the spec's constant); long arms need it to lift themselves
+    lift_margin: float = 0.0
+    uncertainty: float = 0.05  # fraction of every length and mass
+    seed: int = 1
+    start_q: list[float] = field(default_factory=list)  # empty: zero (joint_sine: its centre)
+    goal: Goal = field(default_factory=Goal)
+    joint_sine: JointSine | None = None  # a joint-space reference instead of the planner
+    obstacles: list[Obstacle] = field(default_factory=list)
+    disturbance: str = "eq79"
+    # s: how long each rand(0, 1) of eq. 79 is held. The seed does not say; the default is
+    # the control period. 0.1 s, Simulink's Uniform Random Number default, changed no
+    # conclusion here.
+    disturbance_hold: float = 0.001
+    disturbance_scale: float = 1.0
+    # per joint, a declared bound on the applied disturbance for the gain design (N or
+    # N m); empty: the profile's own bound over the run (eq. 79 at rand = 1)
+    disturbance_bound: list[float] = field(default_factory=list)
+    controller: str = "belbic-smc"
+    duration: float = 2.0  # s
+    sensor_range: float = DEFAULT_SENSOR_RANGE  # m, the IR sensors
+    goal_tolerance: float = DEFAULT_GOAL_TOLERANCE  # m, the goal surface
+    time_step: float = 1e-3  # s, the simulated plant
+    sliding_slope: float = 10.0  # 1/s
+    planner: PlannerParams = field(default_factory=PlannerParams)
+    ik: OcaIkParams = field(default_factory=OcaIkParams)
+    control: ControlParams = field(default_factory=ControlParams)
+
+    def spec(self) -> ArmSpec:
+        """The nominal arm (the controllers' model; the simulated arm is its perturbation)."""
+        arm = ArmSpec(modules=self.modules,
+                      end_effector=ArmSpec().end_effector if self.end_effector else None)
+        if self.lift_margin > 0:
+            weight = GRAVITY * sum(b.mass for b in arm.chain().bodies[1:])
+            arm = dataclasses.replace(arm, extension_effort=max(
+                arm.extension_effort, self.lift_margin * weight))
+        return arm
+
+    def q0(self) -> np.ndarray:
+        if self.start_q:
+            return np.asarray(self.start_q, float)
+        if self.joint_sine is not None:
+            return self.joint_sine.center_and_amplitude(self.spec())[0]
+        return np.zeros(self.spec().num_dof)
+
+    def validate(self) -> "Scenario":
+        _check(isinstance(self.name, str) and NAME_PATTERN.fullmatch(self.name) is not None
+               and self.name not in (".", ".."), "name",
+               "1-64 characters of A-Z a-z 0-9 _ . - (it names the output directory)",
+               self.name)
+        _check(1 <= self.modules <= MAX_MODULES, "modules", f"an integer in 1..{MAX_MODULES}",
+               self.modules)
+        _check(_finite(self.lift_margin) and self.lift_margin >= 0, "lift_margin",
+               "a number >= 0", self.lift_margin)
+        _check(_finite(self.uncertainty) and 0 <= self.uncertainty <= 0.5, "uncertainty",
+               "a fraction in [0, 0.5]", self.uncertainty)
+        _check(0 <= self.seed <= MAX_SEED, "seed", f"an integer in 0..{MAX_SEED}", self.seed)
+        spec = self.spec()
+        chain = spec.chain()
+        n = chain.num_dof
+        if self.start_q:
+            _check(len(self.start_q) == n, "start_q", f"a list of {n} joint values",
+                   self.start_q)
+            for k, (v, j) in enumerate(zip(self.start_q, chain.joints)):
+                _check(_finite(v) and j.lower <= v <= j.upper, f"start_q[{k}]",
+                       f"within {j.name}'s range [{j.lower:g}, {j.upper:g}]", v)
+        for name in ("position", "rpy"):
+            value = getattr(self.goal, name)
+            _check(len(value) == 3 and all(_finite(v) for v in value), f"goal.{name}",
+                   "a list of 3 finite numbers", value)
+        if self.joint_sine is not None:
+            _check(_finite(self.joint_sine.period) and self.joint_sine.period > 0,
+                   "joint_sine.period", "a number > 0 s", self.joint_sine.period)
+        names = [o.name for o in self.obstacles]
+        for k, ob in enumerate(self.obstacles):
+            _wrap(ob.validate, "obstacles")
+            if names.count(ob.name) > 1:
+                raise ScenarioError(f"obstacles[{k}].name {ob.name!r} is used twice")
+        if self.joint_sine is None:
+            self._check_goal(spec)
+        _check(self.disturbance in PROFILES, "disturbance", f"one of {', '.join(PROFILES)}",
+               self.disturbance)
+        try:
+            check_profile(self.disturbance, n)
+        except ValueError as e:
+            raise ScenarioError(f"disturbance: {e}") from None
+        _check(self.controller in CONTROLLERS, "controller", f"one of {', '.join(CONTROLLERS)}",
+               self.controller)
+        for name in ("sensor_range", "goal_tolerance", "disturbance_hold", "time_step",
+                     "sliding_slope"):
+            value = getattr(self, name)
+            _check(_finite(value) and value > 0, name, "a number > 0", value)
+        _check(_finite(self.duration) and 0 < self.duration <= MAX_DURATION, "duration",
+               f"a number in (0, {MAX_DURATION:g}] s", self.duration)
+        _check(_finite(self.disturbance_scale) and self.disturbance_scale >= 0,
+               "disturbance_scale", "a number >= 0", self.disturbance_scale)
+        _check(self.time_step <= 0.01, "time_step", "at most 0.01 s", self.time_step)
+        _per_joint("disturbance_bound", self.disturbance_bound, n, 0.0, closed=True)
+        _wrap(self.planner.validate, "planner")
+        _wrap(self.ik.validate, "ik")
+        _check(self.ik.surface_of_influence <= self.sensor_range, "ik.surface_of_influence",
+               f"at most sensor_range = {self.sensor_range:g} m (the sensors see no farther)",
+               self.ik.surface_of_influence)
+        c = self.control
+        _check(_finite(c.period) and 0 < c.period <= 0.01, "control.period",
+               "a number in (0, 0.01] s", c.period)
+        _per_joint("control.switching_gain", c.switching_gain, n, 0.0)
+        _per_joint("control.boundary_layer", c.boundary_layer, n, 0.0)
+        for name in ("gain_margin", "boundary_layer_factor"):
+            _check(_finite(getattr(c, name)) and getattr(c, name) >= 1, f"control.{name}",
+                   "a number >= 1", getattr(c, name))
+        _check(_finite(c.computed_torque_bandwidth) and c.computed_torque_bandwidth > 0,
+               "control.computed_torque_bandwidth", "a number > 0 rad/s",
+               c.computed_torque_bandwidth)
+        _wrap(lambda: c.belbic.validate("control.belbic"), None)
+        return self
+
+
+    def _check_goal(self, spec) -> None:
+        """A goal the arm could touch: not below the base's top, not inside module 1 (which
+        only extends and turns about z), not inside an obstacle."""
+        p = np.asarray(self.goal.position, float)
+        if p[2] <= BASE_TOP:
+            raise ScenarioError(f"goal.position must lie above the base's top at z = "
+                                f"{BASE_TOP * 1e3:g} mm (got z = {p[2] * 1e3:.1f} mm)")
+        column = spec.module_specs[0].length + spec.extension_range[1]
+        radius = LINK_WIDTH / math.sqrt(2.0)  # the 30 mm square link turned about z
+        if math.hypot(p[0], p[1]) < radius and p[2] < column:
+            raise ScenarioError(f"goal.position is inside the arm's first module (within "
+                                f"{radius * 1e3:.1f} mm of the z axis below "
+                                f"{column * 1e3:.0f} mm)")
+        for ob in self.obstacles:
+            if float(ob.distance(p)[0]) <= 0.0:
+                raise ScenarioError(f"goal.position is inside obstacles.{ob.name}")
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check(ok, name, allowed, value):
+    if not ok:
+        raise ScenarioError(f"{name} must be {allowed} (got {_short(value)})")
+
+
+def _short(value, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _wrap(validate, where):
+    try:
+        validate() if where is None else validate(where)
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
+
+
+def _per_joint(name, values, n, lo, closed=False):
+    _check(len(values) in (0, 1, n), name, f"empty, one value or {n} values",
+           f"{len(values)} values")
+    for k, v in enumerate(values):
+        _check(_finite(v) and (v >= lo if closed else v > lo), f"{name}[{k}]",
+               f"a number {'>=' if closed else '>'} {lo:g}", v)
+
+
+# ------------------------------------------------------------------ loading
+
+
+def _kind(tp) -> str:
+    """What a value of schema type `tp` must be, in words."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is list:
+        return "a list of mappings" if dataclasses.is_dataclass(args[0]) else \
+            f"a list of {_kind(args[0]).split(' ', 1)[1]}s"
+    if args and type(None) in args:
+        return _kind(next(a for a in args if a is not type(None))) + " or null"
+    return {int: "an integer", float: "a number", str: "a string", bool: "true or false"}.get(
+        tp, "a mapping")
+
+
+def _load_typed(schema, data: dict):
+    return yaml_load_typed(schema=schema, data=yaml_dump(data))
+
+
+def _locate(schema, data, where: str) -> str:
+    """The one-line message naming the field of `data` that Drake's loader refuses."""
+    if not isinstance(data, dict):
+        return f"{where or 'a scenario'} must be a mapping (got {_short(data)})"
+    types = {f.name: f.type for f in dataclasses.fields(schema)}
+    for key, value in data.items():
+        label = f"{where}.{key}" if where else str(key)
+        if key not in types:
+            return f"unknown field {label!r} (allowed: {', '.join(types)})"
+        try:
+            _load_typed(schema, {key: value})
+            continue
+        except (RuntimeError, ValueError, TypeError, AttributeError):
+            pass
+        tp = types[key]
+        inner = next((a for a in typing.get_args(tp) if a is not type(None)), tp) \
+            if typing.get_origin(tp) is not list else tp
+        if dataclasses.is_dataclass(inner) and isinstance(value, dict):
+            return _locate(inner, value, label)
+        item = typing.get_args(tp)[0] if typing.get_origin(tp) is list else None
+        if item is not None and dataclasses.is_dataclass(item) and isinstance(value, list):
+            for k, v in enumerate(value):
+                name = v.get("name") if isinstance(v, dict) else None
+                sub = f"{label}.{name}" if isinstance(name, str) and name else f"{label}[{k}]"
+                try:
+                    _load_typed(item, v if isinstance(v, dict) else {"": v})
+                except (RuntimeError, ValueError, TypeError, AttributeError):
+                    return _locate(item, v, sub)
+        return f"{label} must be {_kind(tp)} (got {_short(value)})"
+    return f"{where or 'scenario'}: not loadable"
+
+
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2 floats (`5e-2`, `1e308`: YAML 1.1 reads them as
+    text) and duplicate keys refused (YAML 1.1 keeps the last one silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if isinstance(key, typing.Hashable) and key in seen:
+                raise ScenarioError(f"the key {_short(key)} appears twice in one mapping "
+                                    f"(line {key_node.start_mark.line + 1})")
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+_FLOAT_12 = re.compile(r"""^(?:[-+]?(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?
+                             |[-+]?[0-9]+[eE][-+]?[0-9]+
+                             |[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$""", re.X)
+_Loader.yaml_implicit_resolvers = {
+    first: [(tag, _FLOAT_12 if tag == "tag:yaml.org,2002:float" else regexp)
+            for tag, regexp in resolvers]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+for _first in "0123456789-+.":
+    if not any(tag == "tag:yaml.org,2002:float"
+               for tag, _ in _Loader.yaml_implicit_resolvers.get(_first, [])):
+        _Loader.yaml_implicit_resolvers.setdefault(_first, []).insert(
+            0, ("tag:yaml.org,2002:float", _FLOAT_12))
+
+
+def _expanded_size(node, limit: int) -> int:
+    """Nodes of `node` with every alias expanded (what constructing and re-dumping it
+    costs), counted without expanding anything; stops counting past `limit`."""
+    memo, stack, order = {}, [node], []
+    while stack:  # post-order without recursion: a deep document cannot overflow it
+        n = stack.pop()
+        if id(n) in memo:
+            continue
+        memo[id(n)] = None
+        order.append(n)
+        if isinstance(n, yaml.SequenceNode):
+            stack.extend(n.value)
+        elif isinstance(n, yaml.MappingNode):
+            stack.extend(x for pair in n.value for x in pair)
+    for n in reversed(order):
+        if isinstance(n, yaml.SequenceNode):
+            children = n.value
+        elif isinstance(n, yaml.MappingNode):
+            children = [x for pair in n.value for x in pair]
+        else:
+            children = []
+        memo[id(n)] = min(limit + 1, 1 + sum(memo[id(c)] or 0 for c in children))
+    return memo[id(node)]
+
+
+def parse_yaml_mapping(text: str) -> dict:
+    """The YAML mapping of `text`, parsed within the bounds of the module constants."""
+    if len(text.encode()) > MAX_SCENARIO_BYTES:
+        raise ScenarioError(f"a scenario is at most {MAX_SCENARIO_BYTES} bytes (got "
+                            f"{len(text.encode())})")
+    loader = None
+    try:
+        loader = _Loader(text)
+        node = loader.get_single_node()
+        if node is None:
+            return {}
+        size = _expanded_size(node, MAX_YAML_NODES)
+        if size > MAX_YAML_NODES:
+            raise ScenarioError(f"a scenario holds at most {MAX_YAML_NODES} YAML nodes with "
+                                f"its aliases expanded (this one more)")
+        data = loader.construct_document(node)
+    except ScenarioError:
+        raise
+    except RecursionError:
+        raise ScenarioError("not valid YAML: nested too deeply") from None
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"not valid YAML: {' '.join(str(e).split())[:200]}") from None
+    finally:
+        if loader is not None:
+            loader.dispose()
+    if not isinstance(data, dict):
+        raise ScenarioError("a scenario must be a YAML mapping of fields")
+    private = sorted(str(k) for k in data if isinstance(k, str) and k.startswith("_"))
+    if private:
+        raise ScenarioError(f"unknown field {private[0]!r} (keys starting with '_' are not "
+                            f"scenario fields)")
+    return data
+
+
+def read_scenario_text(path: str | Path) -> str:
+    """A scenario file's text: a file (not a directory) of at most MAX_SCENARIO_BYTES of
+    UTF-8."""
+    path = Path(path)
+    if path.is_dir():
+        raise ScenarioError(f"{path} is a directory, not a scenario file")
+    if not path.is_file():
+        raise ScenarioError(f"scenario file not found: {path}")
+    size = path.stat().st_size
+    if size > MAX_SCENARIO_BYTES:
+        raise ScenarioError(f"{path}: a scenario is at most {MAX_SCENARIO_BYTES} bytes "
+                            f"(got {size})")
+    try:
+        return path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {e.start})") from None
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot be read ({e.strerror})") from None
+
+
+def _set(data: dict, dotted: str, value) -> None:
+    *path, leaf = dotted.replace("__", ".").split(".")
+    node = data
+    for part in path:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ScenarioError(f"{'.'.join(path)} is not a mapping; cannot set {dotted}")
+    node[leaf] = value
+
+
+def load_scenario(path: str | Path | None = None, *, text: str | None = None,
+                  **overrides) -> Scenario:
+    """Load and validate a scenario from a YAML file (or `text`); `overrides` replace
+    fields (as the CLI's --controller, --duration, --seed do); a nested field is named
+    with dots or double underscores: `**{"control.switching_gain": [4.0]}`."""
+    if text is None:
+        text = read_scenario_text(path)
+    data = parse_yaml_mapping(text)
+    for key, value in overrides.items():
+        if value is not None:
+            _set(data, key, value)
+    try:
+        scenario = _load_typed(Scenario, data)
+    except (RuntimeError, ValueError, TypeError, AttributeError):
+        raise ScenarioError(_locate(Scenario, data, "")) from None
+    return scenario.validate()
+
+
+def scenario_path(name_or_path: str | Path) -> Path:
+    """A path as given, or the name of a committed scenario (`case_study`)."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        return p
+    return SCENARIOS_DIR / f"{p}.yaml"
+
+
+def hyper_redundant_scenario(modules: int, *, base: str = "case_study", **overrides):
+    """The case study carried over to an N-module arm (7 to 31 DOF for N = 2..10).
+
+    The seed's case study exists only for N = 2, so for any N we keep its geometry
+    *relative to the straight start pose*: the goal is the start tip (0, 0, L_N) plus the
+    case study's offset (40, 50, 50) mm, with its orientation; the rock sits at 40 % of
+    the straight path, as in case_study.yaml. Without disturbance (what the arm and its
+    control cost, alone) and with `lift_margin` 2: the extension actuators lift twice the
+    weight above them (40 N holds about 5 modules). Extra `overrides` are scenario fields.
+    """
+    spec = ArmSpec(modules=modules)
+    start = np.array([0.0, 0.0, spec.nominal_length])
+    offset = np.array([0.040, 0.050, 0.050])
+    fields = {"modules": modules, "disturbance": "none", "lift_margin": 2.0,
+              "goal.position": (start + offset).tolist(),
+              "obstacles": [{"name": "rock1", "shape": "sphere", "radius": 0.008,
+                             "position": (start + 0.4 * offset).tolist()}],
+              "name": f"hyper_redundant_{modules}", **overrides}
+    return load_scenario(scenario_path(base), **fields)

@@ -1,0 +1,89 @@
+"""Lie-group operations on SO(3) and SE(3) that the kinematics, the dynamics, the
+planner and the OCA-IK share: skew matrices, the exponential and log maps, twists and
+adjoints, in Drake's and Modern Robotics' [omega; v] ordering."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 3, 3) with skew(w) @ x = w x x."""
+    w = np.asarray(w)
+    out = np.zeros(w.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -w[..., 2], w[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = w[..., 2], -w[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -w[..., 1], w[..., 0]
+    return out
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of R (|angle| <= pi): the log map of SO(3)."""
+    c = min(max((R[0, 0] + R[1, 1] + R[2, 2] - 1.0) / 2.0, -1.0), 1.0)
+    angle = math.acos(c)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-9:
+        return 0.5 * w
+    if np.pi - angle < 1e-6:  # near pi: axis from the symmetric part
+        B = (R + np.eye(3)) / 2.0
+        axis = np.sqrt(np.clip(np.diag(B), 0.0, None))
+        k = int(np.argmax(axis))
+        axis = B[:, k] / max(axis[k], 1e-12)
+        return angle * axis / np.linalg.norm(axis)
+    return angle / (2.0 * math.sin(angle)) * w
+
+
+def so3_exp(w: np.ndarray) -> np.ndarray:
+    """exp([w]) for one rotation vector (Rodrigues); called every planner and IK period."""
+    angle = math.sqrt(float(w @ w))
+    if angle < 1e-12:
+        return np.eye(3)
+    K = skew(w / angle)
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+
+
+def exp_twist(twist: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """exp([xi] theta) for a unit twist (|omega| = 1, or omega = 0 and |v| = 1).
+
+    twist: (..., 6), theta: (...) -> (..., 4, 4). Rodrigues' formula for the rotation and
+    the closed form of Modern Robotics Prop. 3.25 for the translation.
+    """
+    twist = np.asarray(twist, dtype=float)
+    theta = np.asarray(theta, dtype=float)
+    w, v = twist[..., :3], twist[..., 3:]
+    shape = np.broadcast_shapes(w.shape[:-1], theta.shape)
+    W = skew(w)
+    W2 = W @ W
+    s, c = np.sin(theta)[..., None, None], np.cos(theta)[..., None, None]
+    t = theta[..., None, None]
+    revolute = (np.linalg.norm(w, axis=-1) > 0.5)[..., None, None]
+    eye = np.eye(3)
+    R = np.where(revolute, eye + s * W + (1 - c) * W2, eye)
+    G = np.where(revolute, eye * t + (1 - c) * W + (t - s) * W2, eye * t)
+    out = np.zeros(shape + (4, 4))
+    out[..., :3, :3] = R
+    out[..., :3, 3] = np.einsum("...ij,...j->...i", G, np.broadcast_to(v, shape + (3,)))
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def adjoint(T: np.ndarray) -> np.ndarray:
+    """Ad_T (..., 6, 6) for [omega; v] ordering: [[R, 0], [p^ R, R]]."""
+    R, p = T[..., :3, :3], T[..., :3, 3]
+    out = np.zeros(T.shape[:-2] + (6, 6))
+    out[..., :3, :3] = R
+    out[..., 3:, 3:] = R
+    out[..., 3:, :3] = skew(p) @ R
+    return out
+
+
+def inverse_pose(T: np.ndarray) -> np.ndarray:
+    R, p = T[..., :3, :3], T[..., :3, 3]
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(R, -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, p)
+    out[..., 3, 3] = 1.0
+    return out

@@ -1,0 +1,149 @@
+"""Static obstacles: their typed description, point distance (for the planner) and their
+registration as world geometry in a MultibodyPlant (for the IR-sensor distance queries).
+
+One `Obstacle` serves the scenario YAML, the potential field and the SceneGraph, so the
+planner's map and the simulated world cannot drift apart.
+"""
+
+import functools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.geometry import Box, Cylinder, Sphere
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.plant import CoulombFriction
+
+SHAPES = ("sphere", "box", "cylinder")
+OBSTACLE_RGBA = np.array([0.55, 0.35, 0.25, 1.0])
+
+
+@dataclass
+class Obstacle:
+    """A sphere (radius), box (size: x, y, z edge lengths) or cylinder (radius, length
+    along its z axis), posed by position (m) and roll-pitch-yaw (rad) in the world."""
+
+    name: str = ""
+    shape: str = "sphere"
+    radius: float = 0.0
+    size: list[float] = field(default_factory=list)
+    length: float = 0.0
+    position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    rpy: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    def validate(self, where: str = "obstacles") -> None:
+        """Raise ValueError naming the field (e.g. `obstacles[1].radius`) if invalid."""
+        label = f"{where}.{self.name}" if self.name else where
+        if not self.name:
+            raise ValueError(f"{where}.name must be a non-empty string")
+        if self.shape not in SHAPES:
+            raise ValueError(f"{label}.shape must be one of {', '.join(SHAPES)} (got {self.shape!r})")
+        _vector(f"{label}.position", self.position, 3)
+        _vector(f"{label}.rpy", self.rpy, 3)
+        if self.shape in ("sphere", "cylinder"):
+            _positive(f"{label}.radius", self.radius)
+        if self.shape == "cylinder":
+            _positive(f"{label}.length", self.length)
+        if self.shape == "box":
+            _vector(f"{label}.size", self.size, 3)
+            for k, s in enumerate(self.size):
+                _positive(f"{label}.size[{k}]", s)
+
+    @property
+    def pose(self) -> RigidTransform:
+        return RigidTransform(RollPitchYaw(np.asarray(self.rpy, float)),
+                              np.asarray(self.position, float))
+
+    def drake_shape(self):
+        if self.shape == "sphere":
+            return Sphere(self.radius)
+        if self.shape == "box":
+            return Box(*self.size)
+        return Cylinder(self.radius, self.length)
+
+    def distance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance from `points` (..., 3) to the surface (negative inside) and the
+        unit outward gradient (..., 3), in the world frame."""
+        R, c = _frame(tuple(self.rpy), tuple(self.position))
+        p = (np.asarray(points, float) - c) @ R  # in the obstacle frame
+        if self.shape == "sphere":
+            d, g = _sphere_sdf(p, self.radius)
+        elif self.shape == "box":
+            d, g = _box_sdf(p, 0.5 * np.asarray(self.size, float))
+        else:
+            d, g = _cylinder_sdf(p, self.radius, 0.5 * self.length)
+        return d, g @ R.T
+
+
+@functools.lru_cache(maxsize=1024)
+def _frame(rpy: tuple, position: tuple):
+    """(R, c) of a pose; cached because the planner asks every period."""
+    X = RigidTransform(RollPitchYaw(np.asarray(rpy, float)), np.asarray(position, float))
+    return X.rotation().matrix(), X.translation()
+
+
+def _vector(name, value, n):
+    if (not isinstance(value, (list, tuple, np.ndarray)) or len(value) != n
+            or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in value)):
+        raise ValueError(f"{name} must be a list of {n} finite numbers (got {value!r})")
+
+
+def _positive(name, value):
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a number > 0 (got {value!r})")
+
+
+def _normalize(v):
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 0, n, 1.0)
+
+
+def _sphere_sdf(p, r):
+    n = np.sqrt(np.einsum("...i,...i->...", p, p))
+    g = p / np.where(n > 0, n, 1.0)[..., None]
+    g[n == 0] = (0.0, 0.0, 1.0)  # the centre: any direction, a fixed one
+    return n - r, g
+
+
+def _box_sdf(p, h):
+    q = np.abs(p) - h
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    inside = np.minimum(q.max(axis=-1), 0.0)
+    d = outside + inside
+    sign = np.where(p >= 0, 1.0, -1.0)
+    g_out = _normalize(np.maximum(q, 0.0) * sign)
+    face = np.argmax(q, axis=-1)
+    g_in = np.zeros_like(p)
+    np.put_along_axis(g_in, face[..., None], np.take_along_axis(sign, face[..., None], -1), -1)
+    g = np.where((outside > 0)[..., None], g_out, g_in)
+    return d, g
+
+
+def _cylinder_sdf(p, r, half):
+    rho = np.linalg.norm(p[..., :2], axis=-1)
+    radial = _normalize(np.concatenate([p[..., :2], np.zeros(p.shape[:-1] + (1,))], -1))
+    radial = np.where((rho > 0)[..., None], radial, np.array([1.0, 0.0, 0.0]))
+    qr, qz = rho - r, np.abs(p[..., 2]) - half
+    axial = np.zeros_like(p)
+    axial[..., 2] = np.where(p[..., 2] >= 0, 1.0, -1.0)
+    out_r, out_z = np.maximum(qr, 0.0), np.maximum(qz, 0.0)
+    outside = np.hypot(out_r, out_z)
+    d = outside + np.minimum(np.maximum(qr, qz), 0.0)
+    g_out = _normalize(out_r[..., None] * radial + out_z[..., None] * axial)
+    g_in = np.where((qr > qz)[..., None], radial, axial)
+    g = np.where((outside > 0)[..., None], g_out, g_in)
+    return d, g
+
+
+def add_obstacles_to_plant(plant, obstacles: list[Obstacle]) -> list:
+    """Register each obstacle as world visual + collision geometry (before Finalize);
+    returns the collision GeometryIds."""
+    world = plant.world_body()
+    ids = []
+    for ob in obstacles:
+        shape = ob.drake_shape()
+        plant.RegisterVisualGeometry(world, ob.pose, shape, f"obstacle_{ob.name}_visual",
+                                     OBSTACLE_RGBA)
+        ids.append(plant.RegisterCollisionGeometry(world, ob.pose, shape, f"obstacle_{ob.name}",
+                                                   CoulombFriction(0.5, 0.5)))
+    return ids

@@ -1,0 +1,378 @@
+"""Obstacle-collision-avoidance inverse kinematics (seed ch. III, eq. 17-22 and 19).
+
+`OcaIk` (a discrete Drake system, parameters `OcaIkParams`) turns the planner's desired
+pose and velocity into desired joint states: weighted damped least squares over the 6-D
+end-effector task and one task per link that an IR sensor sees (`solve_wdls`), minimised
+exactly over the joint-rate box (`box_qp`). The law and the choices where the seed is
+silent or wrong: docs/case_study.md, "OCA inverse kinematics (ch. III, eq. 17-22)".
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.geometry import QueryObject
+from pydrake.math import RigidTransform
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from emrm_drake.arm.plant import make_plant
+from emrm_drake.arm.spec import as_chain
+from emrm_drake.mechanics.lie import so3_exp, so3_log
+
+
+@dataclass
+class OcaIkParams:
+    period: float = 0.01  # s
+    position_gain: float = 10.0  # 1/s, task-space error feedback
+    orientation_gain: float = 10.0  # 1/s
+    rotation_weight: float = 0.05 ** 2  # m^2/rad^2: 1 rad of error weighs like 50 mm
+    surface_of_influence: float = 0.008  # R_o, m (within the sensors' range)
+    obstacle_weight: float = 20.0  # w_i at d <= R_o / 2 (position task weight is 1)
+    obstacle_gain: float = 20.0  # k_z, 1/s
+    damping: float = 0.01  # sqrt of W_v, m
+    limit_margin: float = 1e-4  # m or rad, inside each joint range
+    max_acceleration: float = 8.0  # rad/s^2 or m/s^2, every joint: bounds desired_acceleration
+    offset_time: float = 0.05  # s, the calibration offset's low-pass time constant
+
+    def validate(self, where: str = "ik") -> None:
+        for name, value in vars(self).items():
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise ValueError(f"{where}.{name} must be a number >= 0 (got {value!r})")
+        for name in ("period", "surface_of_influence"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{where}.{name} must be > 0 (got {getattr(self, name)!r})")
+
+
+def smoothstep(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def obstacle_weight(d, params: OcaIkParams):
+    """w_i(d): 0 at d >= R_o, rising C1 to `obstacle_weight` at R_o / 2, then growing like
+    (R_o / 2d)^2 toward contact: a barrier, so a soft task becomes nearly hard where it
+    must (a constant weight lets a persistent end-effector error push a link into an
+    obstacle)."""
+    R = params.surface_of_influence
+    d = np.asarray(d, float)
+    barrier = np.maximum(1.0, (0.5 * R / np.maximum(d, 1e-4)) ** 2)
+    return params.obstacle_weight * smoothstep((R - d) / (0.5 * R)) * barrier
+
+
+def pose_error(X_d: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """[rotation vector of R_d R'; p_d - p] for 4x4 poses, world frame."""
+    return np.concatenate([so3_log(X_d[:3, :3] @ X[:3, :3].T), X_d[:3, 3] - X[:3, 3]])
+
+
+def box_qp(A, b, lo, hi, active=None, max_iterations: int | None = None):
+    """(x, active): argmin 1/2 x' A x - b' x subject to lo <= x <= hi (A symmetric
+    positive definite) and its active set (+1 at hi, -1 at lo, 0 free).
+
+    An active-set method: start from `active` (the last IK period's: it rarely changes)
+    or from the free optimum with every joint outside its bounds held at that bound;
+    re-solve the free joints; hold the one most outside its bounds, or, once all are
+    inside, release the held joint whose multiplier has the wrong sign (the cost falls
+    by moving it off its bound). It stops at the KKT point, the exact minimum (tested
+    against SciPy's BVLS from random starts), in one or two 7 x 7 solves in practice
+    (at most 7 in the case study). Each iteration moves one bound, so the count grows
+    with n, and without a ratio test finishing is not guaranteed in theory: after
+    `max_iterations` (default 50 + 10 n) it hands the problem to SciPy's BVLS (exact,
+    about 250 us) instead of returning an unfinished iterate."""
+    n = len(b)
+    if max_iterations is None:
+        max_iterations = 50 + 10 * n
+    if active is None or not np.any(active):
+        x = np.linalg.solve(A, b)
+        above, below = x > hi, x < lo
+        if not (above.any() or below.any()):  # most IK periods: no bound binds
+            return x, np.zeros(n)
+        at = above.astype(float) - below
+    else:
+        at = np.sign(np.asarray(active, dtype=float))
+    for _ in range(max_iterations):
+        free = at == 0
+        x = np.where(at > 0, hi, lo)
+        if free.any():
+            held = ~free
+            x[free] = np.linalg.solve(A[free][:, free], (b - A[:, held] @ x[held])[free])
+            violation = np.where(free, np.maximum(x - hi, lo - x), 0.0)
+            k = int(np.argmax(violation))
+            if violation[k] > 1e-12:
+                at[k] = 1.0 if x[k] > hi[k] else -1.0
+                continue
+        g = A @ x - b  # at hi optimal iff g <= 0; at lo iff g >= 0
+        wrong = at * g  # > 0: held against the side the cost pulls away from
+        k = int(np.argmax(wrong))
+        if wrong[k] <= 1e-12:
+            return np.minimum(np.maximum(x, lo), hi), at
+        at[k] = 0.0
+    return _bvls(A, b, lo, hi)
+
+
+def _bvls(A, b, lo, hi):
+    """`box_qp` by SciPy's bounded-variable least squares: with A = L L', the cost is
+    1/2 |L' x - L^-1 b|^2 + const."""
+    from scipy.optimize import lsq_linear
+
+    L = np.linalg.cholesky(A)
+    x = lsq_linear(L.T, np.linalg.solve(L, b), bounds=(lo, hi), method="bvls",
+                   tol=1e-12).x
+    x = np.minimum(np.maximum(x, lo), hi)
+    return x, np.where(x >= hi, 1.0, np.where(x <= lo, -1.0, 0.0))
+
+
+def wdls_problem(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
+                 v_prev=None, amax=np.inf):
+    """Eq. 19 as the QP min 1/2 qdot' A qdot - b' qdot over lo <= qdot <= hi: (A, b, lo,
+    hi). The box bounds each joint's rate so its step stays in [lower, upper], under
+    vmax and within amax dt of v_prev."""
+    n = Jx.shape[1]
+    A = Jx.T @ (Wx[:, None] * Jx) + damping ** 2 * np.eye(n)
+    b = Jx.T @ (Wx * xdot)
+    if len(wz):
+        A += Jz.T @ (wz[:, None] * Jz)
+        b += Jz.T @ (wz * zdot)
+    lo = np.maximum(-vmax, (lower - q) / dt)
+    hi = np.minimum(vmax, (upper - q) / dt)
+    if v_prev is not None and np.isfinite(amax):
+        lo = np.maximum(lo, np.minimum(v_prev - amax * dt, hi))
+        hi = np.minimum(hi, np.maximum(v_prev + amax * dt, lo))
+    return A, b, lo, hi
+
+
+def solve_wdls(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
+               v_prev=None, amax=np.inf) -> np.ndarray:
+    """Eq. 19 with joint position, velocity and acceleration limits: the weighted damped
+    least squares as a box-constrained QP (`wdls_problem`), solved exactly (`box_qp`).
+    Clamping the joints that leave their bounds and re-solving the rest, which we did
+    first, is not the minimum: it kept a saturated joint moving where the end-effector
+    task sent it even when the obstacle tasks wanted it back, and let a lagging
+    end-effector cut into a rock (reach_right)."""
+    return box_qp(*wdls_problem(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper,
+                                vmax, v_prev, amax))[0]
+
+
+DEFAULT_SENSOR_RANGE = 0.010  # m: the IR sensors see this far
+
+
+class OcaIk(LeafSystem):
+    """Discrete OCA-IK. Inputs: `desired_pose` (RigidTransform), `desired_spatial_velocity`
+    ([omega; v] of the tip), `end_effector_pose` (measured RigidTransform),
+    `estimated_state` ([q; v] measured), `geometry_query` (the simulated SceneGraph's
+    QueryObject). Outputs: `desired_state`, `desired_acceleration`, `clearance`
+    (per arm body, the sensed distance, `sensor_range` when nothing is seen) and
+    `active_tasks` (number of active obstacle tasks).
+
+    It knows the nominal arm only: `arm_geometries` maps each collision GeometryId of the
+    simulated arm to its body's name (`arm.plant.arm_collision_geometries`), which is all
+    the IR sensors need to tell which link sees an obstacle. Its discrete state is one
+    named group per quantity (`_GROUPS`); the outputs but `desired_state` are state ports.
+    """
+
+    def __init__(self, nominal_spec, arm_geometries: dict, params: OcaIkParams | None = None,
+                 sensor_range: float = DEFAULT_SENSOR_RANGE):
+        super().__init__()
+        self.params = params or OcaIkParams()
+        self.params.validate()
+        if not (math.isfinite(sensor_range) and sensor_range > 0):
+            raise ValueError(f"sensor_range must be > 0 m (got {sensor_range!r})")
+        if self.params.surface_of_influence > sensor_range:
+            raise ValueError(f"ik.surface_of_influence must be at most the sensor range "
+                             f"{sensor_range:g} m (got {self.params.surface_of_influence:g})")
+        self.sensor_range = float(sensor_range)
+        self.spec = nominal_spec
+        chain = as_chain(nominal_spec)
+        self.n = n = chain.num_dof
+        self.lower = chain.lower_limits + self.params.limit_margin
+        self.upper = chain.upper_limits - self.params.limit_margin
+        self.vmax = chain.velocity_limits
+        self.body_names = [b.name for b in chain.bodies]
+        self._nominal = make_plant(nominal_spec)
+        self._nominal_context = self._nominal.CreateDefaultContext()
+        self._tip = self._nominal.GetFrameByName("ee_tip")
+        index = {name: i for i, name in enumerate(self.body_names)}
+        unknown = sorted({b for b in arm_geometries.values() if b not in index})
+        if unknown:
+            raise ValueError(f"arm_geometries name bodies the nominal arm lacks: {unknown}")
+        self._body_of_geometry = {gid: index[b] for gid, b in arm_geometries.items()}
+        self._nb = nb = len(self.body_names)
+
+        self._desired_pose = self.DeclareAbstractInputPort("desired_pose", Value(RigidTransform()))
+        self._desired_velocity = self.DeclareVectorInputPort("desired_spatial_velocity", 6)
+        self._measured_pose = self.DeclareAbstractInputPort("end_effector_pose",
+                                                            Value(RigidTransform()))
+        self._state_in = self.DeclareVectorInputPort("estimated_state", 2 * n)
+        self._query = self.DeclareAbstractInputPort("geometry_query", Value(QueryObject()))
+        # q_d, v_d, a_d of the last update; t_k, its time; per-body sensed clearance; the
+        # number of active obstacle tasks (each an output); and the IK's own `memory`: the
+        # calibration offset [rotation vector; position] and the rate bounds' active set
+        # (box_qp's start), named slices of one group
+        sizes = {"q_d": n, "v_d": n, "a_d": n, "t_k": 1, "clearance": nb, "active_tasks": 1,
+                 "memory": 6 + n}
+        self._memory = {"offset": slice(0, 6), "bounds_active": slice(6, 6 + n)}
+        self._group = {name: self.DeclareDiscreteState(size) for name, size in sizes.items()}
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.params.period, 0.0, self._update)
+        ticket = {self.discrete_state_ticket(self._group[k]) for k in ("q_d", "v_d", "t_k")}
+        self.DeclareVectorOutputPort("desired_state", 2 * n, self._calc_desired_state,
+                                     prerequisites_of_calc=ticket | {self.time_ticket()})
+        self.DeclareStateOutputPort("desired_acceleration", self._group["a_d"])
+        self.DeclareStateOutputPort("clearance", self._group["clearance"])
+        self.DeclareStateOutputPort("active_tasks", self._group["active_tasks"])
+        for name in ("q_d", "v_d", "t_k"):  # what `add_desired_state_hold` interpolates
+            self.DeclareStateOutputPort(name, self._group[name])
+
+    def _store(self, discrete_state, offset, bounds_active, **values) -> None:
+        values["memory"] = np.concatenate([offset, bounds_active])
+        for name, value in values.items():
+            discrete_state.get_mutable_vector(self._group[name]).SetFromVector(
+                np.atleast_1d(value))
+
+    def _value(self, context, name) -> np.ndarray:
+        if name in self._memory:
+            return context.get_discrete_state(self._group["memory"]).value()[self._memory[name]]
+        return context.get_discrete_state(self._group[name]).value()
+
+    # ----------------------------------------------------------------- kinematics
+    def tip_pose_and_jacobian(self, q, jacobian: bool = True):
+        """The nominal tip pose (4x4) and its [omega; v_tip] world Jacobian at q: what
+        `kinematics.pose_and_jacobians` gives (tested equal), from the nominal plant's C++
+        kinematics because this runs every IK period. Leaves the plant's context at q."""
+        p, c = self._nominal, self._nominal_context
+        p.SetPositions(c, q)
+        X = p.CalcRelativeTransform(c, p.world_frame(), self._tip).GetAsMatrix4()
+        if not jacobian:
+            return X, None
+        return X, p.CalcJacobianSpatialVelocity(c, JacobianWrtVariable.kV, self._tip,
+                                                np.zeros(3), p.world_frame(), p.world_frame())
+
+    # ----------------------------------------------------------------- calibration
+    def model_offset(self, X_m, q_m) -> np.ndarray:
+        """Measured minus nominal tip pose at the measured q: [rotation vector; position]."""
+        X_nom = self.tip_pose_and_jacobian(q_m, jacobian=False)[0]
+        return np.concatenate([so3_log(X_m[:3, :3] @ X_nom[:3, :3].T), X_m[:3, 3] - X_nom[:3, 3]])
+
+    def _apply_offset(self, X_nom, offset):
+        X = X_nom.copy()
+        X[:3, :3] = so3_exp(offset[:3]) @ X_nom[:3, :3]
+        X[:3, 3] = X_nom[:3, 3] + offset[3:]
+        return X
+
+    def _initialize(self, context, discrete_state):
+        q_m = self._state_in.Eval(context)[:self.n]
+        q_d = np.clip(q_m, self.lower, self.upper)
+        offset = self.model_offset(self._measured_pose.Eval(context).GetAsMatrix4(), q_m)
+        self._store(discrete_state, q_d=q_d, v_d=np.zeros(self.n), a_d=np.zeros(self.n),
+                    offset=offset, t_k=context.get_time(),
+                    clearance=np.full(self._nb, self.sensor_range), active_tasks=0.0,
+                    bounds_active=np.zeros(self.n))
+
+    # ----------------------------------------------------------------- sensing
+    def sense(self, query: QueryObject):
+        """Per arm body: (distance, witness point in the body frame, unit normal from the
+        obstacle to the body) of its closest sensed pair within `sensor_range`."""
+        inspector = query.inspector()
+        best = {}
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(self.sensor_range):
+            ia = self._body_of_geometry.get(pair.id_A, -1)
+            ib = self._body_of_geometry.get(pair.id_B, -1)
+            for i, gid, p_G, sign in ((ia, pair.id_A, pair.p_ACa, 1.0),
+                                      (ib, pair.id_B, pair.p_BCb, -1.0)):
+                if i <= 0:  # world geometry, or the welded base (index 0) which cannot move
+                    continue
+                if i in best and best[i][0] <= pair.distance:
+                    continue
+                p_B = inspector.GetPoseInFrame(gid) @ p_G
+                best[i] = (pair.distance, p_B, sign * np.asarray(pair.nhat_BA_W))
+        return best
+
+    # ----------------------------------------------------------------- update
+    def _update(self, context, discrete_state):
+        x_m = self._state_in.Eval(context)
+        memory = self._value(context, "memory")
+        out = self.step(self._value(context, "q_d"), self._value(context, "v_d"),
+                        memory[self._memory["offset"]],
+                        self._desired_pose.Eval(context).GetAsMatrix4(),
+                        self._desired_velocity.Eval(context), x_m[:self.n],
+                        self._measured_pose.Eval(context).GetAsMatrix4(),
+                        self.sense(self._query.Eval(context)),
+                        memory[self._memory["bounds_active"]])
+        self._store(discrete_state, q_d=out["q_d"], v_d=out["v_d"], a_d=out["a_d"],
+                    offset=out["offset"], t_k=context.get_time(), clearance=out["clearance"],
+                    active_tasks=float(out["active"]), bounds_active=out["bounds_active"])
+
+    def step(self, q_d, v_d, offset, X_d, V_d, q_m, X_m, sensed, bounds_active=None) -> dict:
+        """One period of eq. 19: the numeric core, callable without a diagram.
+
+        X_d, X_m: desired and measured tip poses (4x4); V_d: desired [omega; v] of the tip;
+        q_m: measured joints; sensed: `sense(query)`; bounds_active: the last period's
+        active rate bounds (a warm start only: the solution does not depend on it).
+        Returns the next q_d, v_d (= qdot), a_d, the filtered calibration offset, per-body
+        clearances, the number of active obstacle tasks, the active rate bounds and, for
+        checks, the task Jacobian rows and their rates.
+        """
+        P = self.params
+        alpha = P.period / (P.offset_time + P.period) if P.offset_time > 0 else 1.0
+        offset = offset + alpha * (self.model_offset(X_m, q_m) - offset)
+        X_nom, Jx = self.tip_pose_and_jacobian(q_d)
+        e = pose_error(X_d, self._apply_offset(X_nom, offset))
+        xdot = V_d + np.concatenate([P.orientation_gain * e[:3], P.position_gain * e[3:]])
+        Wx = np.array([P.rotation_weight] * 3 + [1.0] * 3)
+
+        clearance = np.full(self._nb, self.sensor_range)
+        Jz, wz, zdot = [], [], []
+        self._nominal.SetPositions(self._nominal_context, q_m)
+        world = self._nominal.world_frame()
+        for i, (d, p_B, u) in sensed.items():
+            clearance[i] = min(d, self.sensor_range)
+            w = float(obstacle_weight(d, P))
+            if w <= 0:
+                continue
+            frame = self._nominal.GetBodyByName(self.body_names[i]).body_frame()
+            Jv = self._nominal.CalcJacobianTranslationalVelocity(
+                self._nominal_context, JacobianWrtVariable.kV, frame, p_B, world, world)
+            Jz.append(-(u @ Jv))  # dZ/dq = -dd/dq
+            wz.append(w)
+            zdot.append(-P.obstacle_gain * (P.surface_of_influence - d))
+        Jz = np.array(Jz).reshape(-1, self.n)
+        qdot, bounds_active = box_qp(*wdls_problem(
+            Jx, Wx, xdot, Jz, np.array(wz), np.array(zdot), P.damping, q_d, P.period,
+            self.lower, self.upper, self.vmax, v_d, P.max_acceleration), bounds_active)
+        return {"q_d": q_d + qdot * P.period, "v_d": qdot, "a_d": (qdot - v_d) / P.period,
+                "offset": offset, "clearance": clearance, "active": len(wz),
+                "bounds_active": bounds_active,
+                "task_jacobian": Jx, "task_rate": xdot, "obstacle_jacobian": Jz,
+                "obstacle_weight": np.array(wz)}
+
+    # ----------------------------------------------------------------- outputs
+    def _calc_desired_state(self, context, output: BasicVector):
+        # q_d is already the value at t_k + period; hold v_d (first-order hold toward it).
+        # Evaluated every plant step: kept to plain slicing.
+        q_d, v_d = self._value(context, "q_d"), self._value(context, "v_d")
+        h = self.params.period
+        tau = min(max(context.get_time() - self._value(context, "t_k")[0] - h, -h), 0.0)
+        output.SetFromVector(np.concatenate([q_d + v_d * tau, v_d]))
+
+
+def add_desired_state_hold(builder, ik: OcaIk):
+    """`ik`'s `desired_state` evaluated in C++: a SymbolicVectorSystem of the same
+    first-order hold, [q_d + v_d tau; v_d], tau = min(max(t - t_k - h, -h), 0), fed by the
+    IK's state ports. Returns its output port (identical values; no Python call at the
+    rate the controller and the loggers read it)."""
+    import pydrake.symbolic as sym
+    from pydrake.systems.primitives import Multiplexer, SymbolicVectorSystem
+
+    n, h = ik.n, ik.params.period
+    t = sym.Variable("t")
+    q, v, t_k = sym.MakeVectorVariable(n, "q_d"), sym.MakeVectorVariable(n, "v_d"), sym.Variable("t_k")
+    tau = sym.min(sym.max(t - t_k - h, -h), 0.0)
+    hold = builder.AddNamedSystem(f"{ik.get_name()}_desired_state", SymbolicVectorSystem(
+        time=t, input=np.concatenate([q, v, [t_k]]),
+        output=[q[i] + v[i] * tau for i in range(n)] + [sym.Expression(v[i]) for i in range(n)]))
+    inputs = builder.AddNamedSystem(f"{ik.get_name()}_hold_inputs", Multiplexer([n, n, 1]))
+    for k, name in enumerate(("q_d", "v_d", "t_k")):
+        builder.Connect(ik.GetOutputPort(name), inputs.get_input_port(k))
+    builder.Connect(inputs.get_output_port(), hold.get_input_port())
+    return hold.get_output_port()

@@ -1,0 +1,297 @@
+"""Potential-field planner for the end-effector (seed ch. V, eq. 40-51).
+
+`PotentialFieldPlanner` (a discrete Drake system, parameters `PlannerParams`) integrates a
+reference pose for the end-effector under attractive, repulsive and tangential fields,
+read as velocities (`field_velocity`, `PotentialField`); `plan_path` runs the field alone.
+The fields, our readings of eq. 41-51 and the lag, replan and stall rules:
+docs/case_study.md, "Potential-field planner (ch. V)".
+"""
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import LeafSystem
+
+from emrm_drake.mechanics.lie import so3_exp, so3_log
+from emrm_drake.systems.obstacles import Obstacle
+
+DEFAULT_GOAL_TOLERANCE = 0.004  # m: the seed's goal surface
+
+
+@dataclass
+class PlannerParams:
+    attractive_gain: float = 3.0  # xi, 1/s
+    repulsive_speed: float = 0.08  # m/s at half the influence distance
+    influence_distance: float = 0.015  # rho_0, m
+    clearance_margin: float = 0.015  # m: the tool's half-width (the wrist knuckle's radius)
+    tool_points: int = 5  # points on the tool segment, tip to wrist, the field acts on
+    tangential_gain: float = 1.5  # |v_tan| / |v_rep|
+    max_speed: float = 0.04  # m/s
+    orientation_gain: float = 1.5  # 1/s
+    max_angular_speed: float = 0.4  # rad/s
+    max_lag: float = 0.015  # m
+    replan_lag: float = 0.025  # m: farther than this behind, the reference restarts at the tool
+    stall_speed: float = 2e-4  # m/s
+    stall_time: float = 0.3  # s
+    period: float = 0.01  # s
+
+    def validate(self, where: str = "planner") -> None:
+        for name, value in vars(self).items():
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise ValueError(f"{where}.{name} must be a number >= 0 (got {value!r})")
+        for name in ("influence_distance", "max_speed", "period"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{where}.{name} must be > 0 (got {getattr(self, name)!r})")
+
+    @property
+    def eta(self) -> float:
+        return self.repulsive_speed * self.influence_distance ** 3 / 4.0
+
+
+def _norm(v: np.ndarray) -> float:
+    """|v| of one 3-vector, without np.linalg.norm's dispatch (a dozen per period)."""
+    return math.sqrt(float(v @ v))
+
+
+@functools.lru_cache(maxsize=16)
+def _fractions(points: int) -> np.ndarray:
+    return np.linspace(0.0, 1.0, points)
+
+
+def _saturate(v: np.ndarray, limit: float) -> np.ndarray:
+    n = _norm(v)
+    return v if n <= limit else v * (limit / n)
+
+
+def _fallback_tangent(n: np.ndarray) -> np.ndarray:
+    e = np.eye(3)[int(np.argmin(np.abs(n)))]
+    t = np.cross(n, e)
+    return t / _norm(t)
+
+
+@dataclass
+class FieldState:
+    """What the planner integrates and remembers (one entry per obstacle where noted)."""
+
+    p_ref: np.ndarray
+    R_ref: np.ndarray
+    v: np.ndarray
+    omega: np.ndarray
+    tangents: np.ndarray  # (m, 3); zero rows: no tangent chosen yet
+    passed: np.ndarray  # (m,) 0/1
+    stall_timer: float = 0.0
+    stalled: bool = False
+
+
+def tool_distance(ob: Obstacle, p: np.ndarray, tool: np.ndarray | None, points: int):
+    """Distance from `ob` to the end-effector's tool segment, from the tip p back along
+    `tool` (the vector tip -> wrist), and its unit gradient with respect to p; with
+    `tool` None, to the tip alone."""
+    if tool is None or points < 2:
+        d, n = ob.distance(p)
+        return float(d), n
+    pts = p + _fractions(points)[:, None] * tool
+    d, n = ob.distance(pts)
+    k = int(np.argmin(d))
+    return float(d[k]), n[k]  # translating the tip moves every segment point alike
+
+
+def field_velocity(p: np.ndarray, goal: np.ndarray, obstacles: list[Obstacle],
+                   params: PlannerParams, state: FieldState | None = None,
+                   tool: np.ndarray | None = None):
+    """The field's velocity at `p` (before saturation) and its parts.
+
+    With `state`, the per-obstacle tangent memory and passed flags are updated in place;
+    without it the tangential term uses the goal projection afresh (no memory). With
+    `tool` (tip -> wrist vector), distances are to the tool segment (docs/case_study.md,
+    "Potential-field planner").
+    """
+    v_att = params.attractive_gain * (goal - p)
+    v_rep = np.zeros(3)
+    v_tan = np.zeros(3)
+    rho0, eta = params.influence_distance, params.eta
+    clearances = []
+    for j, ob in enumerate(obstacles):
+        d, n = tool_distance(ob, p, tool, params.tool_points)
+        rho = max(d - params.clearance_margin, 1e-4)
+        clearances.append(rho)
+        if rho >= rho0:
+            if state is not None:
+                state.tangents[j] = 0.0
+                state.passed[j] = 0
+            continue
+        rep = eta * (1.0 / rho - 1.0 / rho0) / rho ** 2 * n
+        v_rep += rep
+        g = goal - p
+        if float(g @ n) >= 0.0:  # the goal is not behind this obstacle: passed
+            if state is not None:
+                state.passed[j] = 1
+            continue
+        if state is not None and state.passed[j]:
+            continue
+        prev = state.tangents[j] if state is not None else np.zeros(3)
+        t = prev - (prev @ n) * n if prev @ prev > 0.0 else g - (g @ n) * n
+        if _norm(t) < 1e-6 * max(_norm(g), 1e-9):
+            t = _fallback_tangent(n)
+        t = t / _norm(t)
+        if state is not None:
+            state.tangents[j] = t
+        v_tan += params.tangential_gain * _norm(rep) * t
+    return v_att + v_rep + v_tan, {"attractive": v_att, "repulsive": v_rep,
+                                   "tangential": v_tan, "clearances": clearances}
+
+
+class PotentialField:
+    """The planner's numeric core: `step` advances the reference by one period."""
+
+    def __init__(self, goal: RigidTransform, obstacles: list[Obstacle],
+                 params: PlannerParams | None = None, tool_length: float = 0.0,
+                 goal_tolerance: float = DEFAULT_GOAL_TOLERANCE):
+        self.params = params or PlannerParams()
+        self.tool_length = float(tool_length)
+        self.params.validate()
+        if not (math.isfinite(goal_tolerance) and goal_tolerance > 0):
+            raise ValueError(f"goal_tolerance must be > 0 m (got {goal_tolerance!r})")
+        self.goal_tolerance = float(goal_tolerance)
+        self.goal_p = np.asarray(goal.translation(), float).copy()
+        self.goal_R = goal.rotation().matrix().copy()
+        self.obstacles = list(obstacles)
+
+    def initial_state(self, pose: RigidTransform) -> FieldState:
+        m = len(self.obstacles)
+        return FieldState(p_ref=np.asarray(pose.translation(), float).copy(),
+                          R_ref=pose.rotation().matrix().copy(), v=np.zeros(3),
+                          omega=np.zeros(3), tangents=np.zeros((m, 3)), passed=np.zeros(m))
+
+    def step(self, state: FieldState, measured: RigidTransform | None = None) -> FieldState:
+        P = self.params
+        dt = P.period
+        if measured is not None and P.max_lag > 0:
+            p_meas = np.asarray(measured.translation(), float)
+            if _norm(p_meas - state.p_ref) > P.replan_lag:
+                # the arm is held back (e.g. a link against an obstacle): plan again from
+                # where the tool is, so the field routes it from there (seed ch. V: re-plan
+                # as the knowledge of the terrain changes)
+                state.p_ref = p_meas.copy()
+        tool = -self.tool_length * state.R_ref[:, 2] if self.tool_length > 0 else None
+        v, _ = field_velocity(state.p_ref, self.goal_p, self.obstacles, P, state, tool)
+        v = _saturate(v, P.max_speed)
+        field_speed = float(_norm(v))  # a stall is the field's, not a wait for the arm
+        if measured is not None and P.max_lag > 0:
+            lag = _norm(p_meas - state.p_ref)
+            v = v * min(max(2.0 - lag / P.max_lag, 0.0), 1.0)
+        omega = _saturate(P.orientation_gain * so3_log(self.goal_R @ state.R_ref.T),
+                          P.max_angular_speed)
+        state.p_ref = state.p_ref + v * dt
+        state.R_ref = RotationMatrix.ProjectToRotationMatrix(  # stay on SO(3)
+            so3_exp(omega * dt) @ state.R_ref).matrix()
+        state.v, state.omega = v, omega
+        far = _norm(self.goal_p - state.p_ref) > self.goal_tolerance
+        if far and field_speed < P.stall_speed:
+            state.stall_timer += dt
+        else:
+            state.stall_timer = 0.0
+        state.stalled = bool(far and state.stall_timer >= P.stall_time)
+        return state
+
+
+def plan_path(core: PotentialField, start: RigidTransform,
+              duration: float) -> tuple[np.ndarray, list[FieldState]]:
+    """Run the core alone for `duration` s (the arm assumed to follow perfectly): the
+    reference path (k, 3) and the states, for tests, notebooks and plots."""
+    s = core.initial_state(start)
+    path, states = [s.p_ref.copy()], []
+    for _ in range(int(round(duration / core.params.period))):
+        measured = RigidTransform(RotationMatrix(s.R_ref), s.p_ref)
+        s = core.step(s, measured)
+        path.append(s.p_ref.copy())
+        states.append(FieldState(**{k: np.copy(v) if isinstance(v, np.ndarray) else v
+                                    for k, v in vars(s).items()}))
+    return np.array(path), states
+
+
+class PotentialFieldPlanner(LeafSystem):
+    """Discrete planner (period `params.period`): `end_effector_pose` (RigidTransform) in;
+    `desired_pose` (RigidTransform), `desired_spatial_velocity` ([omega; v] of the tip,
+    world frame), `desired_position` (the reference point) and `status` ([stalled,
+    distance from the reference to the goal in m]) out.
+
+    Its discrete state: one group per output read by others, and the field's memory as
+    named slices of one group (`_MEMORY`); every output but `desired_pose` is a state
+    output port."""
+
+    # state groups: the outputs' (`desired_position`; `spatial_velocity`, [omega; v];
+    # `status`, [stalled, distance to goal]) and the field's `memory` (named slices of one
+    # group: what only the planner reads, one read and one write per period)
+    _MEMORY = (("rotation", 9), ("tangents", "3m"), ("passed", "m"), ("stall_timer", 1))
+
+    def __init__(self, goal: RigidTransform, obstacles: list[Obstacle],
+                 params: PlannerParams | None = None, tool_length: float = 0.0,
+                 goal_tolerance: float = DEFAULT_GOAL_TOLERANCE):
+        super().__init__()
+        self.core = PotentialField(goal, obstacles, params, tool_length, goal_tolerance)
+        m = len(self.core.obstacles)
+        sizes = {"3m": 3 * m, "m": m}
+        self._slices, start = {}, 0
+        for name, size in self._MEMORY:
+            size = sizes.get(size, size)
+            self._slices[name] = slice(start, start + size)
+            start += size
+        self._pose_in = self.DeclareAbstractInputPort("end_effector_pose",
+                                                      Value(RigidTransform()))
+        self._group = {name: self.DeclareDiscreteState(size) for name, size in (
+            ("desired_position", 3), ("spatial_velocity", 6), ("status", 2),
+            ("memory", start))}
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.core.params.period, 0.0, self._update)
+        self.DeclareAbstractOutputPort(
+            "desired_pose", lambda: Value(RigidTransform()), self._calc_pose,
+            prerequisites_of_calc={self.discrete_state_ticket(self._group["desired_position"]),
+                                   self.discrete_state_ticket(self._group["memory"])})
+        self.DeclareStateOutputPort("desired_spatial_velocity", self._group["spatial_velocity"])
+        self.DeclareStateOutputPort("desired_position", self._group["desired_position"])
+        self.DeclareStateOutputPort("status", self._group["status"])
+
+    def field_state(self, context) -> FieldState:
+        """The core's state as held in `context` (copies)."""
+        p = context.get_discrete_state(self._group["desired_position"]).value()
+        V = context.get_discrete_state(self._group["spatial_velocity"]).value()
+        status = context.get_discrete_state(self._group["status"]).value()
+        memory = context.get_discrete_state(self._group["memory"]).value()
+        sl = self._slices
+        return FieldState(p_ref=p.copy(), R_ref=memory[sl["rotation"]].reshape(3, 3).copy(),
+                          v=V[3:].copy(), omega=V[:3].copy(),
+                          tangents=memory[sl["tangents"]].reshape(-1, 3).copy(),
+                          passed=memory[sl["passed"]].copy(),
+                          stall_timer=float(memory[sl["stall_timer"]][0]),
+                          stalled=bool(status[0] > 0.5))
+
+    def _store(self, s: FieldState, discrete_state) -> None:
+        memory = np.concatenate([s.R_ref.ravel(), s.tangents.ravel(), s.passed,
+                                 [s.stall_timer]])
+        for name, value in (("desired_position", s.p_ref),
+                            ("spatial_velocity", np.concatenate([s.omega, s.v])),
+                            ("status", [float(s.stalled), _norm(self.core.goal_p - s.p_ref)]),
+                            ("memory", memory)):
+            discrete_state.get_mutable_vector(self._group[name]).SetFromVector(value)
+
+    def set_field_state(self, context, s: FieldState) -> None:
+        """Write `s` into `context` (tests and tools that start the planner mid-plan)."""
+        self._store(s, context.get_mutable_discrete_state())
+
+    def _initialize(self, context, discrete_state):
+        self._store(self.core.initial_state(self._pose_in.Eval(context)), discrete_state)
+
+    def _update(self, context, discrete_state):
+        s = self.core.step(self.field_state(context), self._pose_in.Eval(context))
+        self._store(s, discrete_state)
+
+    def _calc_pose(self, context, output):
+        p = context.get_discrete_state(self._group["desired_position"]).value()
+        memory = context.get_discrete_state(self._group["memory"]).value()
+        R = memory[self._slices["rotation"]].reshape(3, 3)
+        output.set_value(RigidTransform(RotationMatrix(R), p))

@@ -1,0 +1,73 @@
+"""The package installs anywhere: a built wheel, in a fresh virtual environment outside
+the repository, finds its models and scenarios and runs."""
+
+import os
+import subprocess
+import sys
+import sysconfig
+import tomllib
+from pathlib import Path
+
+import pytest
+
+import emrm_drake
+
+ROOT = Path(__file__).resolve().parent.parent
+PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
+
+
+def test_every_package_is_listed_for_the_wheel():
+    listed = set(PYPROJECT["tool"]["setuptools"]["packages"])
+    on_disk = {".".join(p.relative_to(ROOT).parent.parts)
+               for p in (ROOT / "emrm_drake").rglob("__init__.py")}
+    assert on_disk | {"emrm_drake.models"} == listed
+
+
+def test_license_file_matches_the_metadata():
+    assert PYPROJECT["project"]["license"]["text"] == "BSD-3-Clause"
+    assert (ROOT / "LICENSE").read_text().startswith("BSD 3-Clause License")
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory):
+    """A wheel of the working tree in a fresh venv, its dependencies borrowed from this
+    environment's site-packages (the install under test is the wheel's, not an editable
+    one: this environment's .pth files are not processed there)."""
+    tmp = tmp_path_factory.mktemp("install")
+    wheels = tmp / "wheels"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels),
+                    str(ROOT)], check=True, timeout=600, capture_output=True)
+    venv = tmp / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
+    python = venv / "bin" / "python"
+    subprocess.run([str(python), "-m", "pip", "install", "--no-deps", "-q",
+                    *map(str, wheels.glob("*.whl"))], check=True, timeout=300,
+                   capture_output=True)
+    site = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()"
+                           "['purelib'])"], check=True, capture_output=True, text=True).stdout
+    (Path(site.strip()) / "borrowed_dependencies.pth").write_text(
+        sysconfig.get_paths()["purelib"] + "\n")
+    return venv, tmp
+
+
+def _run(venv, cwd, *args):
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    return subprocess.run([str(venv / "bin" / "emrm"), *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=300, env=env)
+
+
+def test_a_built_wheel_runs_from_anywhere(installed):
+    venv, tmp = installed
+    where = subprocess.run([str(venv / "bin" / "python"), "-c",
+                            "import emrm_drake, emrm_drake.arm.sdf as s; "
+                            "print(emrm_drake.__file__); print(s.MODELS_DIR)"],
+                           cwd=tmp, capture_output=True, text=True, check=True).stdout.split()
+    assert str(ROOT) not in where[0] and str(ROOT) not in where[1]  # the wheel's own copy
+    result = _run(venv, tmp, "models")
+    assert result.returncode == 0, result.stderr
+    assert "emrm.sdf: up to date" in result.stdout
+    result = _run(venv, tmp, "simulate", "case_study", "--duration", "0.2", "--no-replay",
+                  "--out", str(tmp / "run"))
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert (tmp / "run" / "metrics.json").is_file()
+    assert Path(emrm_drake.__file__).resolve().is_relative_to(ROOT)  # this test's own import
