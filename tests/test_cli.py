@@ -49,3 +49,71 @@ def test_models_check_reports_up_to_date():
     result = run("models")
     assert result.returncode == 0, result.stderr
     assert "models/emrm.sdf: up to date" in result.stdout
+
+
+def _options():
+    import argparse
+
+    from emrm_drake.cli.main import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for name, parser in sub.choices.items():
+        formatter = parser._get_formatter()
+        for action in parser._actions:
+            if action.option_strings and not isinstance(action, argparse._HelpAction):
+                yield name, action, formatter._get_help_string(action) if action.help else ""
+
+
+def test_every_option_explains_itself():
+    """Help text, its range (numbers) and its default for every option of every command."""
+    import argparse
+
+    missing = []
+    for name, action, text in _options():
+        flag = f"{name} {action.option_strings[0]}"
+        if not text:
+            missing.append(f"{flag}: no help")
+            continue
+        describe = getattr(action.type, "describe", None)
+        if describe and describe not in text:
+            missing.append(f"{flag}: no range")
+        if not (action.required or isinstance(action, argparse._StoreTrueAction)
+                or "default" in text):
+            missing.append(f"{flag}: no default")
+    assert not missing
+
+
+def test_help_states_units_where_a_number_has_one(capsys):
+    with pytest.raises(SystemExit):
+        main(["simulate", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "simulated time, s (default: the scenario's) (in [0.001, 600] s)" in out
+
+
+def test_committed_scenarios_are_listed_and_a_wrong_name_lists_them(capsys):
+    assert main(["scenarios"]) == 0
+    out = capsys.readouterr().out
+    for name in ("case_study", "link_example", "reach_left", "reach_right", "reach_forward"):
+        line = next(x for x in out.splitlines() if x.startswith(name))
+        assert len(line.split(None, 1)[1]) > 20  # a description
+    assert main(["simulate", "casestudy"]) == 2
+    err = capsys.readouterr().err
+    assert "casestudy is neither a file nor a committed scenario" in err and "case_study" in err
+
+
+def test_progress_is_a_bar_on_a_terminal_and_lines_in_a_log(monkeypatch, capsys):
+    from emrm_drake.runtime import simulation
+
+    monkeypatch.setattr(simulation, "PROGRESS_LINE_PERIOD", 0.0)
+    p = simulation.Progress(4.0, "lines", "simulated", "s")
+    for k in range(1, 5):
+        p.update(float(k))
+    p.close()
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 4 and lines[-1].startswith("simulated: 4/4 s")
+    monkeypatch.setattr(simulation, "PROGRESS_LINE_PERIOD", 3600.0)
+    p = simulation.Progress(4.0, "lines", "simulated", "s")
+    p.update(4.0)
+    quiet = simulation.Progress(4.0, False)
+    quiet.update(4.0)
+    assert capsys.readouterr().err == ""  # at most one line per period; none when off

@@ -287,11 +287,9 @@ def reachable_workspace(spec, samples: int = 2_000_000, voxel_size: float = 0.00
     checkpoints = [c for c in checkpoints if c >= chunk] or [samples]
     convergence = []
     done, index = 0, 0
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=samples, unit="sample", unit_scale=True, file=__import__("sys").stderr,
-                   desc=f"workspace {chain.name}")
+    from emrm_drake.runtime.simulation import Progress
+
+    bar = Progress(samples, progress, f"workspace {chain.name}", "samples")
     while done < samples:
         m = min(chunk, samples - done)
         p = tip_positions_T(chain, sample_joints_T(chain, rng, m, free, SAMPLE_DTYPE))
@@ -309,10 +307,8 @@ def reachable_workspace(spec, samples: int = 2_000_000, voxel_size: float = 0.00
         while checkpoints and done >= checkpoints[0]:
             convergence.append((done, float(np.count_nonzero(occ)) * voxel_size ** 3))
             checkpoints.pop(0)
-        if bar is not None:
-            bar.update(m)
-    if bar is not None:
-        bar.close()
+        bar.update(done)
+    bar.close()
     cube = grid.cube(occ)
     volume = float(np.count_nonzero(occ)) * voxel_size ** 3
     coarse = float(np.count_nonzero(coarsen(cube))) * (2 * voxel_size) ** 3

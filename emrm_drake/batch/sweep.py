@@ -19,7 +19,6 @@ import math
 import os
 import re
 import subprocess
-import sys
 import time
 import traceback
 import typing
@@ -30,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from emrm_drake.runtime.files import save_figure, write_json, write_text
+from emrm_drake.runtime.simulation import Progress, terminal_progress
 from emrm_drake.experiments.scenario import Scenario
 
 # Aliases for the seed's symbols (chapter VI): K_m = K_r, mu, alpha, beta, lambda, phi.
@@ -592,7 +592,7 @@ def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_re
     todo = [r for r in runs if r.key() not in done]
     skipped = len(runs) - len(todo)
     if progress is None:
-        progress = sys.stderr.isatty()
+        progress = terminal_progress()
     futures = {}
     if todo and client is None:
         raise ValueError("run_sweep: runs to do need a Dask client")
@@ -601,10 +601,7 @@ def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_re
                             time_limit_s, pure=False)
         futures[fut] = r
     failed = 0
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(todo), desc="runs", unit="run", file=sys.stderr,
-               disable=not progress, dynamic_ncols=True)
+    bar = Progress(len(todo), progress, "sweep", "runs")
     try:
         for fut in (as_completed(futures) if futures else ()):
             r = futures.pop(fut)
@@ -616,8 +613,7 @@ def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_re
             write_json(out / "runs" / run_file_name(grid.fields, r.key()),
                        {"overrides": grid.overrides(r), **result})
             failed += result["status"] != "ok"
-            bar.update(1)
-            bar.set_postfix(failed=failed)
+            bar.update(bar.done + 1, f"{failed} failed")
             if on_result is not None:
                 on_result(row)
     finally:

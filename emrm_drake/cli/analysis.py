@@ -4,7 +4,6 @@ and `emrm design` (each writes JSON and PNGs into --out; see docs/analysis.md)."
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,11 +14,12 @@ from emrm_drake.cli.arm import add_model_args, spec_from_args
 from emrm_drake.analysis.manipulability import GOAL_POSITION, GOAL_RPY, SEED_CONDITION
 from emrm_drake.arm.spec import ArmSpec, as_chain
 from emrm_drake.runtime import files
+from emrm_drake.runtime.simulation import terminal_progress
 
 
 
-def _progress() -> bool:
-    return sys.stderr.isatty()
+def _progress():
+    return terminal_progress()
 
 
 # --------------------------------------------------------------------------- workspace
@@ -361,9 +361,12 @@ def register(sub) -> None:
                                               "Yoshikawa measure and their workspace maps")
     add_model_args(p)
     p.add_argument("--q", type=float, nargs="+", default=None, metavar="Q",
-                   help="a configuration to report (SI: m for extensions, rad otherwise)")
-    p.add_argument("--samples", type=int_in_range(1_000, 10_000_000), default=200_000)
-    p.add_argument("--ik-starts", type=int_in_range(1, 1000), default=12)
+                   help="a configuration to report (SI: m for extensions, rad otherwise; "
+                        "default: the seed's condition of eq. 28-30)")
+    p.add_argument("--samples", type=int_in_range(1_000, 10_000_000), default=200_000,
+                   help="joint samples of the workspace maps")
+    p.add_argument("--ik-starts", type=int_in_range(1, 1000), default=12,
+                   help="random starts of the goal-pose inverse kinematics")
     add_seed_arg(p)
     add_out_arg(p, "runs/manipulability")
     p.set_defaults(run=_manipulability)
@@ -371,9 +374,9 @@ def register(sub) -> None:
     p = sub.add_parser("singularities", help="check the seed's Table 2 and search for "
                                              "singular configurations")
     p.add_argument("--samples", type=int_in_range(1, 100_000), default=200,
-                   help="configurations per Table 2 row")
+                   help="configurations per Table 2 row (default 200)")
     p.add_argument("--starts", type=int_in_range(1, 10_000), default=40,
-                   help="random starts of the sigma_min search, per search")
+                   help="random starts of the sigma_min search, per search (default 40)")
     add_seed_arg(p)
     add_out_arg(p, "runs/singularities")
     p.set_defaults(run=_singularities)
@@ -381,12 +384,14 @@ def register(sub) -> None:
     p = sub.add_parser("design", help="module-count design optimisation (seed eq. 2-5, "
                                       "Fig. 6-8)")
     p.add_argument("--samples", type=int_in_range(10_000, 1_000_000_000), default=4_000_000,
-                   help="workspace samples per candidate")
-    p.add_argument("--max-modules", type=int_in_range(1, 10), default=6)
+                   help="workspace samples per candidate (default 4e6)")
+    p.add_argument("--max-modules", type=int_in_range(1, 10), default=6,
+                   help="the largest module count of the model's candidates")
     p.add_argument("--K1", type=float_in_range(0.0, 1.0), default=0.65,
-                   help="weight of the workspace utility (K2 = 1 - K1)")
+                   help="weight of the workspace utility (K2 = 1 - K1; default 0.65, the "
+                        "seed's)")
     p.add_argument("--shape", type=float_in_range(0.0, 50.0), default=1.0,
-                   help="utility concavity a (0 = linear)")
+                   help="utility concavity a (0 = linear; default 1)")
     add_seed_arg(p)
     add_out_arg(p, "runs/design")
     p.set_defaults(run=_design)

@@ -122,7 +122,7 @@ def register(sub) -> None:
 
     p = sub.add_parser("sweep", help="a Monte-Carlo sweep of a scenario on Dask")
     p.add_argument("scenario", help="a scenario YAML file, or a committed name: case_study")
-    p.add_argument("--vary", action="append", metavar="FIELD=V1,V2,...",
+    p.add_argument("--vary", action="append", metavar="FIELD=V1,V2,...", default=None,
                    help="a scenario field (dotted: control.switching_gain; aliases K_m, mu, "
                         "alpha, beta, phi, slope) and its values; repeat for a product")
     p.add_argument("--seeds", default="1", metavar="A-B", help="seeds, e.g. 1-30 (default 1)")
@@ -135,7 +135,8 @@ def register(sub) -> None:
                         f"(default {DEFAULT_RUN_TIME_LIMIT:g})")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--include", type=Path, default=None, metavar="GAINS.yaml",
-                   help="scenario fields applied to every run (e.g. emrm tune's best_gains.yaml)")
+                   help="scenario fields applied to every run (e.g. emrm tune's "
+                        "best_gains.yaml; default: none)")
     p.add_argument("--retry-failed", action="store_true",
                    help="rerun the runs recorded as failed instead of skipping them")
     _add_cluster_args(p)
@@ -144,8 +145,10 @@ def register(sub) -> None:
     p = sub.add_parser("sweep-plot", help="box plots and a table of medians of a sweep's "
                                           "results.csv (DIR/medians.md)")
     p.add_argument("dir", type=Path, help="the sweep's --out directory")
-    p.add_argument("--x", default="controller", help="varied field on the x axis")
-    p.add_argument("--hue", default=None, help="varied field for side-by-side boxes")
+    p.add_argument("--x", default="controller",
+                   help="varied field on the x axis (default controller)")
+    p.add_argument("--hue", default=None,
+                   help="varied field for side-by-side boxes (default: none)")
     p.add_argument("--png", type=Path, default=None, help="default DIR/box_plots.png")
     p.set_defaults(run=_sweep_plot)
 
@@ -153,7 +156,7 @@ def register(sub) -> None:
                                     "on Dask)")
     p.add_argument("scenario", help="a scenario YAML file, or a committed name: case_study")
     p.add_argument("--controller", choices=[c for c in CONTROLLERS if c != "computed-torque"],
-                   required=True)
+                   required=True, help="the controller whose gains are searched")
     p.add_argument("--seeds", default="1-3", metavar="A-B",
                    help="seeds every candidate is scored on (default 1-3)")
     p.add_argument("--param", action="append", metavar="FIELD=LO:HI",
@@ -161,12 +164,16 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float_in_range(1e-3, MAX_DURATION, "s"), default=None,
                    help=f"simulated time per run, s, at most {MAX_DURATION:g} (default: the "
                         "scenario's)")
-    p.add_argument("--chattering-weight", type=float, default=0.5, metavar="W",
-                   help="weight of the chattering term of the objective (default 0.5)")
-    p.add_argument("--generations", type=int_in_range(0, 1000), default=4)
+    p.add_argument("--chattering-weight", type=float_in_range(0.0, 1e6), default=0.5,
+                   metavar="W", help="weight of the chattering term of the objective "
+                                     "(default 0.5)")
+    p.add_argument("--generations", type=int_in_range(0, 1000), default=4,
+                   help="generations of differential evolution")
     p.add_argument("--popsize", type=int_in_range(1, 100), default=2, metavar="P",
-                   help="candidates per generation = P x the number of gains (min 5)")
-    p.add_argument("--search-seed", type=SEED_ARG, default=0)
+                   help="candidates per generation = P x the number of gains, at least 5 "
+                        "(default 2)")
+    p.add_argument("--search-seed", type=SEED_ARG, default=0,
+                   help="seed of the search's own random choices")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     _add_cluster_args(p)
     p.set_defaults(run=_tune)

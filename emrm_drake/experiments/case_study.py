@@ -277,8 +277,11 @@ def evaluate(case: CaseStudy, context, wall_time: float):
     _, dist = _log(case, context, "disturbance")
     q, q_d = x[:, :n], xd[:, :n]
     X_ee = forward_kinematics(case.station.arm.true_spec, q)  # the true arm's measured tip
+    joints = case.station.arm.nominal_spec.chain().joints
     metrics = {"scenario": s.name, "controller": s.controller, "seed": s.seed,
-               "uncertainty": s.uncertainty, "disturbance": s.disturbance}
+               "uncertainty": s.uncertainty, "disturbance": s.disturbance,
+               "joints": [j.name for j in joints],
+               "prismatic_joints": [j.kind == "prismatic" for j in joints]}
     arrays = {"t": t, "q": q, "v": x[:, n:], "q_d": q_d, "v_d": xd[:, n:], "tau": tau,
               "disturbance": dist, "ee_pose": X_ee, "ee_position": X_ee[:, :3, 3]}
     if s.joint_sine is None:
