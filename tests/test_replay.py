@@ -1,5 +1,7 @@
 import json
+import os
 import shutil
+import time
 
 import numpy as np
 import pytest
@@ -89,19 +91,62 @@ def test_atomic_write_keeps_old_file_on_error(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.json"]
 
 
-@pytest.mark.skipif(shutil.which("chromium") is None,
-                    reason="headless Chromium not installed (apt-get install chromium)")
+needs_chromium = pytest.mark.skipif(
+    shutil.which("chromium") is None,
+    reason="headless Chromium not installed (apt-get install chromium)")
+
+
+@needs_chromium
 def test_replay_renders_the_arm_in_chromium(tmp_path):
     from matplotlib.image import imread
 
     from emrm_drake.runtime.replay import screenshot
 
-    replay = run_joint_sweep_demo(2, tmp_path)
+    replay = run_joint_sweep_demo(2, tmp_path / "sweep")
     png = screenshot(replay, tmp_path / "shot.png")
     rgb = imread(png)[..., :3]
     # The knuckles are orange (0.9, 0.5, 0.1) and the tubes light grey: both must show.
     orange = (rgb[..., 0] > 0.7) & (rgb[..., 1] > 0.3) & (rgb[..., 1] < 0.65) & (rgb[..., 2] < 0.3)
     assert orange.sum() > 30, "no knuckle pixels: the arm is not in view"
+
+
+@needs_chromium
+def test_the_case_study_replay_frames_the_paths_and_the_goal(tmp_path):
+    """At load, the planned (green) and end-effector (red) paths and the goal span a good
+    part of the 1280 x 800 frame; the page is titled; the world axes are hidden."""
+    from matplotlib.image import imread
+
+    from emrm_drake import load_scenario, run_scenario, scenario_path
+    from emrm_drake.runtime.replay import screenshot
+
+    out = tmp_path / "run"
+    run_scenario(load_scenario(scenario_path("case_study"), duration=3.0), out, plots=False)
+    html = (out / "replay.html").read_text()
+    assert "<title>case_study: belbic-smc, seed 1</title>" in html
+    rgb = imread(screenshot(out / "replay.html", tmp_path / "shot.png"))[..., :3]
+    height, width = rgb.shape[:2]
+    red = (rgb[..., 0] > 0.7) & (rgb[..., 1] < 0.25) & (rgb[..., 2] < 0.25)
+    green = (rgb[..., 1] > 0.45) & (rgb[..., 0] < 0.3) & (rgb[..., 2] < 0.3)
+    assert red.sum() > 300 and green.sum() > 200, (red.sum(), green.sum())
+    ys, xs = np.nonzero(red | green)
+    assert xs.max() - xs.min() > 0.2 * width and ys.max() - ys.min() > 0.2 * height
+    blob = b"".join(embedded_commands(html))
+    assert b"/goal/surface" in blob and b"/goal/marker" in blob and b"/Axes" in blob
+
+
+def test_a_hung_browser_is_stopped_within_the_budget(tmp_path, monkeypatch):
+    """The screenshot helper never hangs: a browser that does not finish is killed."""
+    from emrm_drake.runtime import replay
+
+    fake = tmp_path / "chromium"
+    fake.write_text("#!/bin/sh\nsleep 30\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{tmp_path}:{os.environ['PATH']}")
+    monkeypatch.setattr(replay, "SCREENSHOT_TIME_LIMIT", 1.0)
+    start = time.monotonic()
+    with pytest.raises(TimeoutError, match="more than 1 s"):
+        replay.screenshot(tmp_path / "x.html", tmp_path / "x.png")
+    assert time.monotonic() - start < 10
 
 
 def test_a_recording_meshcat_logs_nothing_a_live_one_says_where(caplog):
