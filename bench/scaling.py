@@ -194,7 +194,7 @@ def main(argv=None) -> int:
                                           "controller": args.controller,
                                           "repeats": args.repeats})
     png = plot(rows, fits, out.with_suffix(".png"))
-    if args.png is not None:
+    if args.png is not None and args.png.resolve() != Path(png).resolve():
         args.png.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(png, args.png)
     print("| N | DOF | " + " | ".join(label for _, label in COLUMNS) + " | final error [mm] |")

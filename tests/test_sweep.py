@@ -101,6 +101,59 @@ def test_a_table_from_an_older_metric_list_keeps_its_columns(tmp_path):
     assert lines[0] == "controller,seed,status,error,iae" and lines[2] == "smc,2,ok,,0.25"
 
 
+def test_per_joint_metrics_split_into_one_unit_columns(tmp_path):
+    """Extensions (m, N) and revolutes (rad, N m) never share a column: RMS over the joints
+    of one kind, totals of the control TV per kind, from the run's per-joint metrics."""
+    path = tmp_path / "results.csv"
+    table = sweep.ResultsTable(path, ["controller"])
+    table.append(("smc", "1"), {"status": "ok", "error": "", "metrics": {
+        "rms_joint_error_rad": 9.9, "rms_joint_error_rad_per_joint": [0.003, 0.3, 0.4],
+        "chattering_tv_per_s_per_joint": [5.0, 1.0, 2.0],
+        "prismatic_joints": [True, False, False]}})
+    row = rows_of(path)[0]
+    assert float(row["rms_error_extensions_m"]) == pytest.approx(0.003)
+    assert float(row["rms_error_revolutes_rad"]) == pytest.approx(math.sqrt((0.09 + 0.16) / 2))
+    assert float(row["control_tv_extensions_n_per_s"]) == pytest.approx(5.0)
+    assert float(row["control_tv_revolutes_nm_per_s"]) == pytest.approx(3.0)
+    assert row["steady_rms_error_extensions_m"] == ""  # absent per-joint metric: empty
+    md = sweep.medians_markdown(path, x="controller")
+    assert "RMS error, revolutes [deg]" in md and "rad, m" not in md
+    assert f"{math.degrees(math.sqrt(0.125)):.3g} [" in md
+
+
+def _fake_sweep(d, controller, values):
+    """A results.csv of one arm: seed -> final error (m)."""
+    d.mkdir()
+    table = sweep.ResultsTable(d / "results.csv", ["controller", "uncertainty"])
+    for seed, v in values.items():
+        table.append((controller, "0.05", str(seed)), {"status": "ok", "error": "",
+                                                       "metrics": {"final_position_error_m": v}})
+
+
+def test_a_paired_comparison_counts_ratios_and_tests_seed_by_seed(tmp_path, capsys):
+    """Half of b on every seed: a lower on n/n, ratio 0.5, and the exact two-sided
+    Wilcoxon p of n same-sign pairs, 2 / 2^n; the held-out filter keeps only its seeds."""
+    c = sweep.paired_comparison([1.0, 2.0, 3.0], [2.0, 4.0, 6.0])
+    assert (c["a_lower"], c["a_higher"], c["median_ratio"]) == (3, 0, 0.5)
+    assert c["p"] == pytest.approx(2 / 2 ** 3)
+    assert math.isnan(sweep.paired_comparison([1.0, 2.0], [1.0, 2.0])["p"])
+    b = {s: 0.002 * s for s in range(1, 11)}
+    _fake_sweep(tmp_path / "base", "smc", b)
+    _fake_sweep(tmp_path / "new", "smc", {s: 0.5 * v for s, v in b.items()})
+    md = sweep.paired_markdown([tmp_path / "new", tmp_path / "base"])
+    row = next(line for line in md.splitlines() if line.startswith("| new:smc | base:smc"))
+    assert f"| 10 | 10/10, 0.5, {2 / 2 ** 10:.2g} |" in row
+    assert main(["sweep-paired", str(tmp_path / "new"), str(tmp_path / "base"),
+                 "--reference", "base:smc", "--seeds", "4-10"]) == 0
+    assert "| 7 | 7/7, 0.5," in capsys.readouterr().out
+    assert main(["sweep-paired", str(tmp_path / "new"), str(tmp_path / "base"),
+                 "--arm", "new:smc"]) == 0  # one arm: no pair
+    assert "| new:smc |" not in capsys.readouterr().out
+    assert main(["sweep-paired", str(tmp_path / "new"), "--reference", "nope:smc"]) == 2
+    assert "not an arm" in capsys.readouterr().err
+    assert main(["sweep-paired", str(tmp_path / "missing")]) == 2
+
+
 # ------------------------------------------------------------------ on the cluster
 
 

@@ -90,6 +90,28 @@ def _sweep_plot(args) -> int:
     return 0
 
 
+def _sweep_paired(args) -> int:
+    from emrm_drake.batch.sweep import SweepError, paired_markdown, parse_seeds
+    from emrm_drake.runtime.files import write_text
+
+    try:
+        seeds = parse_seeds(args.seeds) if args.seeds else None
+    except SweepError as e:
+        raise UsageError(str(e)) from None
+    for d in args.dirs:
+        if not (d / "results.csv").is_file():
+            raise UsageError(f"{d / 'results.csv'}: not found (run emrm sweep --out {d} first)")
+    try:
+        table = paired_markdown(args.dirs, x=args.x, by=args.by or None,
+                                reference=args.reference, seeds=seeds, only_arms=args.arm)
+    except SweepError as e:
+        raise UsageError(str(e)) from None
+    print(table)
+    if args.md is not None:
+        print(f"table: {write_text(args.md, table + chr(10))}")
+    return 0
+
+
 def _tune(args) -> int:
     from emrm_drake.batch.sweep import SweepError, dask_client
     from emrm_drake.batch.tuning import make_problem, tune
@@ -151,6 +173,26 @@ def register(sub) -> None:
                    help="varied field for side-by-side boxes (default: none)")
     p.add_argument("--png", type=Path, default=None, help="default DIR/box_plots.png")
     p.set_defaults(run=_sweep_plot)
+
+    p = sub.add_parser("sweep-paired", help="seed-paired comparisons of the arms of one or "
+                                            "more sweeps (counts, median ratios, Wilcoxon p)")
+    p.add_argument("dirs", type=Path, nargs="+", help="sweep --out directories")
+    p.add_argument("--x", default="controller",
+                   help="varied field whose values are the arms (default controller)")
+    p.add_argument("--by", default="uncertainty",
+                   help="varied field compared within each value (default uncertainty; "
+                        "'' for none)")
+    p.add_argument("--reference", action="append", metavar="DIRNAME:VALUE",
+                   help="compare every arm against this one only (repeatable; default: "
+                        "every pair)")
+    p.add_argument("--arm", action="append", metavar="DIRNAME:VALUE",
+                   help="consider only this arm (repeatable; default: every arm)")
+    p.add_argument("--seeds", default=None, metavar="A-B",
+                   help="compare on these seeds only, e.g. held-out ones (default: every "
+                        "seed both arms ran)")
+    p.add_argument("--md", type=Path, default=None, help="also write the table to this file "
+                                                         "(default: print only)")
+    p.set_defaults(run=_sweep_paired)
 
     p = sub.add_parser("tune", help="search a controller's gains (differential evolution "
                                     "on Dask)")

@@ -5,10 +5,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import numpy as np
 
 from emrm_drake.runtime.simulation import terminal_progress
 from emrm_drake.cli.args import SEED_ARG, UsageError, check_out_dir, float_in_range
+from emrm_drake.experiments.metrics import by_joint_kind
 from emrm_drake.experiments.scenario import (CONTROLLERS, MAX_DURATION, ScenarioError,
                                              load_scenario, scenario_path)
 
@@ -66,14 +66,6 @@ def _simulate(args) -> int:
     return 0
 
 
-def _split(row: dict, key: str, how: str, prismatic: bool):
-    values = [v for v, p in zip(row.get(f"{key}_per_joint", []),
-                                row.get("prismatic_joints", [])) if p == prismatic]
-    if not values:
-        return None
-    return float(np.sqrt(np.mean(np.square(values)))) if how == "rms" else float(np.sum(values))
-
-
 def summary_table(rows: list[dict]) -> str:
     """Markdown: a column per run, one unit per row (extensions and revolutes apart)."""
     head = "| metric | " + " | ".join(r["controller"] for r in rows) + " |"
@@ -92,7 +84,7 @@ def summary_table(rows: list[dict]) -> str:
     for key, how, label, units, fmt in SPLIT_KEYS:
         for prismatic, kind in ((True, "extensions"), (False, "revolutes")):
             unit, scale = units[prismatic]
-            values = [_split(r, key, how, prismatic) for r in rows]
+            values = [by_joint_kind(r, key, how, prismatic) for r in rows]
             if all(v is None for v in values):
                 continue
             cells = ["-" if v is None else fmt.format(v * scale) for v in values]

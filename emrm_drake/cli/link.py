@@ -6,6 +6,7 @@ from pathlib import Path
 
 from emrm_drake.runtime.simulation import terminal_progress
 from emrm_drake.cli.args import SEED_ARG, UsageError, check_out_dir, float_in_range
+from emrm_drake.experiments.metrics import by_joint_kind, steady_error_text
 
 
 def _run(args) -> int:
@@ -54,8 +55,9 @@ def _run(args) -> int:
         raise UsageError(f"{args.scenario}: {e}") from None
     report = run_link_example(args.out, scenario, controllers, progress=terminal_progress())
     for name, m in report["controllers"].items():
-        print(f"{name:16s} steady RMS joint error {m['steady_rms_joint_error_rad']:.4g} "
-              f"[rad, m]  control TV {m['chattering_tv_per_s']:.4g} [N or N m per s]  "
+        tv = [by_joint_kind(m, "chattering_tv_per_s", "sum", p) for p in (True, False)]
+        tv = ", ".join(f"{v:.4g} {u}" for v, u in zip(tv, ("N/s", "N m/s")) if v is not None)
+        print(f"{name:16s} {steady_error_text(m)}; control TV {tv}; "
               f"wall {m['wall_time_s']:.2f} s")
     print(f"wrote {args.out / 'metrics.json'}, {args.out / 'summary.md'} and figures")
     return 0
