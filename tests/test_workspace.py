@@ -180,3 +180,34 @@ def test_cli_compare_needs_the_emrm(tmp_path, capsys):
     assert main(["workspace", "--model", "jpl", "--compare", "--out", str(out)]) == 2
     assert "--compare compares an EMRM" in capsys.readouterr().err
     assert not out.exists() or not any(out.iterdir())  # nothing half-done left behind
+
+
+def test_samples_to_converge_extrapolates_a_geometric_record():
+    """Per-doubling changes that shrink by a constant ratio: the estimate is the first
+    doubling whose change falls under 1 %, exactly; growing changes give no estimate."""
+    rho, n0 = 0.6, 1000
+    V = [1.0 - 0.5 * rho ** k for k in range(12)]
+    record = [(n0 << k, v) for k, v in enumerate(V)]
+    changes = [abs(V[k] / V[k - 1] - 1) for k in range(1, 12)]
+    first = next(k for k, c in enumerate(changes, start=1) if c < 0.01)
+    # from the first four entries (changes still above 1 %), the ratio of the changes is
+    # not exactly rho (relative changes), so allow the estimate one doubling either way
+    est = ws.samples_to_converge(record[:4])
+    assert est is not None and abs(math.log2(est / n0) - first) <= 1
+    assert ws.samples_to_converge(record[:first + 1]) == record[first][0]  # converged: now
+    assert ws.samples_to_converge([(1000, 1.0), (2000, 1.1), (4000, 1.3)]) is None
+
+
+def test_an_unconverged_run_says_so(tmp_path, capsys):
+    """Too few samples for the EMRM: the command and comparison.md mark the verdicts; a
+    converged run (the box) carries no note."""
+    out = tmp_path / "ws"
+    assert main(["workspace", "--samples", "20000", "--voxel", "5", "--compare",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "NOT CONVERGED" in printed and "lower bound" in printed
+    data = json.loads((out / "workspace.json").read_text())
+    assert not data["converged"] and data["last_doubling_change"] >= 0.01
+    md = (out / "comparison.md").read_text()
+    assert "**Not converged**" in md and md.count("*(not converged)*") == 1 + 3  # note, verdicts
+    assert ws.reachable_workspace(_box(), 200_000, 0.005, chunk=50_000).convergence_note() == ""

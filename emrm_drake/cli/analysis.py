@@ -68,6 +68,8 @@ def _workspace(args) -> int:
           f"({main.volume_coarse_m3 * 1e3:.3f} L at {2 * args.voxel:g} mm), converged: "
           f"{main.converged}; symmetry rot {main.rotational_symmetry:.3f}, "
           f"xz {main.mirror_symmetry_xz:.3f}, yz {main.mirror_symmetry_yz:.3f}")
+    if main.convergence_note():
+        print(f"{name}: {main.convergence_note()}")
     if args.compare:
         _compare(spec, main, args, out)
     if args.link_study:
@@ -122,6 +124,17 @@ def comparison_markdown(data: dict) -> str:
                      f"{d['volume_m3'] * 1e3:.2f} | {d['volume_coarse_m3'] * 1e3:.2f} | "
                      f"{'yes' if d['converged'] else 'no'} | {d['rotational_symmetry']:.3f} | "
                      f"{d['mirror_symmetry_xz']:.3f} | {d['mirror_symmetry_yz']:.3f} |")
+    unconverged = [(k, d) for k, d in data.items() if not d["converged"]]
+    if unconverged:
+        lines += ["", "**Not converged** (the criterion: the last doubling of the samples changed "
+                  "the volume by less than 1 %): " + "; ".join(
+                      f"{k} changed by {d['last_doubling_change']:.1%}"
+                      + (f", about {d['samples_to_converge_estimate']:,} samples would converge"
+                         if d.get("samples_to_converge_estimate") else "")
+                      for k, d in unconverged)
+                  + ". Its volumes are lower bounds, and every verdict below marked "
+                  "*(not converged)* rests on them."]
+    mark = " *(not converged)*" if unconverged else ""
     smaller = all(emrm[v] < d[v] for d in (same_link, same_len)
                   for v in ("volume_m3", "volume_coarse_m3"))
     # The EMRM is exactly invariant about z (docs/analysis.md, section 1), so its
@@ -135,7 +148,7 @@ def comparison_markdown(data: dict) -> str:
     ratio1 = same_link["volume_m3"] / emrm["volume_m3"]
     ratio2 = same_len["volume_m3"] / emrm["volume_m3"]
     lines += ["", "## Verdict", "",
-              f"- *EMRM smaller than JPL*: {'holds' if smaller else 'does not hold'}. The JPL arm's "
+              f"- *EMRM smaller than JPL*: {'holds' if smaller else 'does not hold'}{mark}. The JPL arm's "
               f"volume is {ratio1:.0f}x the EMRM's at the same link length (the seed's setting) "
               f"and still {ratio2:.0f}x at the same maximum length (a fair setting the seed does "
               "not show), at both voxel sizes and every sample count of the convergence "
@@ -144,11 +157,11 @@ def comparison_markdown(data: dict) -> str:
               "first link cannot leave the z axis, so two modules turn the tip by at most 90 "
               "deg and the workspace is a thick cap; three JPL universal joints turn it by up "
               "to 135 deg about two axes each.",
-              f"- *EMRM symmetric about z*: {'holds' if emrm_sym else 'does not hold'} "
+              f"- *EMRM symmetric about z*: {'holds' if emrm_sym else 'does not hold'}{mark} "
               f"(rotational index {emrm['rotational_symmetry']:.3f}): the axial joint of module "
               "1 turns the whole arm about z through +-180 deg, so the set is exactly "
               "invariant; the index differs from 1 only by sampling noise.",
-              f"- *JPL not symmetric*: {'holds' if jpl_asym else 'does not hold'} for rotation "
+              f"- *JPL not symmetric*: {'holds' if jpl_asym else 'does not hold'}{mark} for rotation "
               f"about z, though mildly (index {same_link['rotational_symmetry']:.3f} / "
               f"{same_len['rotational_symmetry']:.3f}, against {emrm['rotational_symmetry']:.3f} "
               "for the exactly symmetric EMRM at the same sample count): its x-y projection is a rounded square, because pitch "
@@ -334,6 +347,12 @@ def _design(args) -> int:
           f"{data['seed_closed_forms']['decision']['argmax_modules']}, model 1..4 "
           f"{data['model']['decision_1_to_4']['argmax_modules']}, model 1..{len(rows)} "
           f"{data['model'][f'decision_1_to_{len(rows)}']['argmax_modules']}")
+    loose = [r for r in rows if not r["W_converged"]]
+    if loose:
+        print("NOT CONVERGED: the workspace volumes of " + ", ".join(
+            f"{r['modules']} module(s) ({r['W_last_doubling_change']:.1%} on the last doubling)"
+            for r in loose) + f" are lower bounds (criterion < 1 %); the model's decision "
+            f"rests on them: raise --samples (now {args.samples:,})")
     print(f"wrote {args.out}")
     return 0
 
