@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 OUT    ?= runs/demo
 
-.PHONY: demo test models bench clean
+.PHONY: demo test models bench notebooks lab clean
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -16,6 +16,10 @@ $(VENV)/.installed: pyproject.toml | $(PY)
 $(VENV)/.installed-test: pyproject.toml | $(PY)
 	$(PY) -m pip install --quiet -e '.[test,sweep]'
 	touch $@ $(VENV)/.installed
+
+$(VENV)/.installed-notebooks: pyproject.toml | $(PY)
+	$(PY) -m pip install --quiet -e '.[notebooks,test,sweep]'
+	touch $@ $(VENV)/.installed $(VENV)/.installed-test
 
 demo: $(VENV)/.installed
 	$(VENV)/bin/emrm demo --out $(OUT)
@@ -30,6 +34,15 @@ models: $(VENV)/.installed
 # baseline measured in the same run and writes runs/bench/*.json.
 bench: $(VENV)/.installed-test
 	for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+# Execute every notebook with its full parameters and store the outputs in place
+# (about 2 minutes on 2 cores); NB=06 runs only the ones whose names start so.
+notebooks: $(VENV)/.installed-notebooks
+	$(PY) notebooks/execute.py $(NB)
+
+# JupyterLab on this machine only (127.0.0.1), the notebooks folder open.
+lab: $(VENV)/.installed-notebooks
+	$(VENV)/bin/jupyter lab --ip=127.0.0.1 --no-browser --notebook-dir=notebooks
 
 clean:
 	rm -rf runs .pytest_cache

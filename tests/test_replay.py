@@ -157,3 +157,31 @@ def test_a_recording_meshcat_logs_nothing_a_live_one_says_where(caplog):
         assert not [r for r in caplog.records if "Meshcat listening" in r.getMessage()]
         live = make_meshcat(quiet=False)
         assert any(live.web_url() in r.getMessage() for r in caplog.records)
+
+
+def test_the_slider_readout_is_the_arm_s_kinematics_and_clearance():
+    """Drive by hand: the readout at a configuration is the POE tip pose and the scaled
+    Jacobian's measures, and the nearest-obstacle distance falls as the arm bends to it."""
+    from emrm_drake import forward_kinematics, load_scenario, scenario_path
+    from emrm_drake.analysis.manipulability import measures
+    from emrm_drake.experiments.teleop import build_slider_diagram, readout_text
+
+    s = load_scenario(scenario_path("case_study"))
+    seen = []
+    diagram, sliders, readout = build_slider_diagram(s, make_meshcat(), seen.append)
+    context = diagram.CreateDefaultContext()
+    plant = diagram.GetSubsystemByName("station").GetSubsystemByName("plant")
+    distances = []
+    for bend in (0.0, 0.04, 0.08):
+        q = np.array([0.0, 0.9, bend, 0.0, 0.0, 0.0, 0.0])  # bend module 1 toward the rock
+        plant.SetPositions(plant.GetMyMutableContextFromRoot(context), q)
+        diagram.ForcedPublish(context)
+        r = seen[-1]
+        np.testing.assert_allclose(r["ee_position_m"], forward_kinematics(s.spec(), q)[:3, 3],
+                                   atol=1e-12)
+        assert r["yoshikawa"] == pytest.approx(float(measures(s.spec(), q)["yoshikawa"]))
+        distances.append(r["nearest_obstacle_m"])
+    assert seen[0]["yoshikawa"] == pytest.approx(0.0, abs=1e-12)  # straight: singular
+    assert distances[0] > distances[1] > distances[2]
+    assert "nearest obstacle" in readout_text(seen[-1])
+    assert sliders.Run(diagram, timeout=0.1).shape == (7,)

@@ -281,16 +281,21 @@ def simulate(case: CaseStudy, *, progress: bool = False) -> tuple[dict, dict]:
 
 
 def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *, replay: bool = True,
-                 progress: bool = False, plots: bool = True) -> dict:
+                 progress=False, plots: bool = True, meshcat=None) -> dict:
     """Simulate `scenario`; with `out_dir`, write metrics.json, log.npz, the PNGs and
     (with `replay`) replay.html as one unit (`runtime.files.run_directory`: the directory
     is the previous run or this one, never a mix). Returns the metrics. Nothing is written
-    when the scenario or the directory is refused, which happens before the simulation."""
+    when the scenario or the directory is refused, which happens before the simulation.
+    A `meshcat` (e.g. a live one a person watches) is used for the recording; by default
+    a private one is made."""
     from emrm_drake.runtime.replay import make_meshcat, write_replay
 
     if out_dir is not None:
         check_run_directory(out_dir)
-    meshcat = make_meshcat() if (replay and out_dir is not None) else None
+    if not (replay and out_dir is not None):
+        meshcat = None
+    elif meshcat is None:
+        meshcat = make_meshcat()
     case = build_case_study(scenario, meshcat)
     metrics, arrays = simulate(case, progress=progress)
     if out_dir is None:

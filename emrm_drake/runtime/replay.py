@@ -203,3 +203,39 @@ def screenshot(html_path: str | Path, png_path: str | Path, *, browser: str = "c
     if not png_path.is_file():
         raise RuntimeError(f"{browser} wrote no screenshot of {html_path}")
     return png_path
+
+
+def show_replay(path: str | Path, height: int = 520, still: bool = True, page: bool = True):
+    """In a notebook, the replay at `path` inline: the page itself in an iframe (Jupyter
+    shows it, interactive, once the notebook is trusted; about 2.5 MB of the notebook,
+    Meshcat's viewer included) and, where Chromium is installed, a still of its first
+    frames (what a code host's notebook viewer shows)."""
+    import html as html_lib
+    import shutil
+    import warnings
+
+    from IPython.display import HTML, Image, display
+
+    path = Path(path)
+    if page:
+        with warnings.catch_warnings():  # IPython suggests IFrame, which cannot take srcdoc
+            warnings.simplefilter("ignore", UserWarning)
+            display(HTML(f'<iframe srcdoc="{html_lib.escape(path.read_text(), quote=True)}" '
+                         f'width="100%" height="{int(height)}" '
+                         'style="border:1px solid #ccc"></iframe>'))
+    if still and shutil.which("chromium"):
+        try:
+            display(Image(filename=str(screenshot(path, path.with_suffix(".png"),
+                                                  size=(960, 600)))))
+        except (TimeoutError, RuntimeError, OSError) as e:
+            print(f"no still of the replay: {e}")
+
+
+def live_meshcat(interactive: bool):
+    """A Meshcat server for a notebook run by a person (its URL printed), or None when the
+    notebook is executed unattended (make notebooks, the tests): nobody would look."""
+    if not interactive:
+        return None
+    meshcat = make_meshcat(quiet=False)
+    print(f"Meshcat: {meshcat.web_url()} (open it to watch the arm)")
+    return meshcat

@@ -173,7 +173,7 @@ def model_objectives(counts=range(1, 7), samples: int = 2_000_000, voxel_fractio
                      seed: int = 0, progress: bool = False) -> list[dict]:
     """W(i) by Monte Carlo (voxel edge = voxel_fraction x the arm's fully extended length,
     so every candidate is resolved alike) and T(i) by `max_joint3_torque`."""
-    from emrm_drake.analysis.workspace import reachable_workspace
+    from emrm_drake.analysis.workspace import reachable_workspace, samples_to_converge
 
     rows = []
     for i in counts:
@@ -183,7 +183,9 @@ def model_objectives(counts=range(1, 7), samples: int = 2_000_000, voxel_fractio
         T, q = max_joint3_torque(spec, seed=seed)
         rows.append({"modules": int(i), "dof": spec.num_dof, "W_m3": ws.volume_m3,
                      "W_coarse_m3": ws.volume_coarse_m3, "W_extrapolated_m3": ws.volume_extrapolated_m3,
-                     "W_converged": ws.converged, "voxel_size_m": h, "samples": ws.samples,
+                     "W_converged": ws.converged, "W_last_doubling_change": ws.last_doubling_change,
+                     "W_samples_to_converge_estimate": samples_to_converge(ws.convergence),
+                     "voxel_size_m": h, "samples": ws.samples,
                      "W_convergence": [{"samples": s, "volume_m3": v} for s, v in ws.convergence],
                      "T_Nm": T, "T_argmax_q": q.tolist()})
     return rows

@@ -208,14 +208,12 @@ def search(spec=None, starts: int = 60, seed: int = 0, limits: bool = True,
     def f(q):
         return math.log(max(float(singular_ratio(chain, q)), 1e-300))
 
-    runs = range(starts)
-    if progress:
-        import sys
+    from emrm_drake.runtime.simulation import Progress
 
-        from tqdm import tqdm
-        runs = tqdm(runs, file=sys.stderr, unit="start",
-                    desc=f"sigma_min search ({'inside limits' if limits else 'full turn'})")
-    for _ in runs:
+    bar = Progress(starts, progress,
+                   f"sigma_min search ({'inside limits' if limits else 'full turn'})", "starts")
+    for k in range(starts):
+        bar.update(k)
         q0 = rng.uniform(lo, hi)
         res = minimize(f, q0, method="L-BFGS-B", bounds=list(zip(lo, hi)),
                        options={"maxiter": 400, "ftol": 1e-15, "gtol": 1e-12})
@@ -226,6 +224,7 @@ def search(spec=None, starts: int = 60, seed: int = 0, limits: bool = True,
         if len(q) == 7 and tuple(j.name for j in chain.joints) == SEED_JOINT_ORDER:
             entry["table2_rows"] = table2_matches(spec, q)
         found.append(entry)
+    bar.close()
     return found
 
 

@@ -202,6 +202,26 @@ def _aitken(values) -> float:
     return float(c + d2 * d2 / (d1 - d2))
 
 
+def samples_to_converge(convergence, tol: float = CONVERGED_REL_CHANGE) -> int | None:
+    """Samples at which a doubling would change the volume by less than `tol`, if the
+    last two per-doubling changes keep shrinking by their ratio (the record's current
+    size when it already has converged); None when they do not shrink."""
+    v = [x for _, x in convergence]
+    if len(v) < 2 or v[-2] <= 0:
+        return None
+    r1 = abs(v[-1] / v[-2] - 1)
+    n = int(convergence[-1][0])
+    if r1 < tol:
+        return n
+    if len(v) < 3 or v[-3] <= 0:
+        return None
+    r0 = abs(v[-2] / v[-3] - 1)
+    if r0 <= 0 or r1 >= r0:
+        return None
+    doublings = math.ceil(math.log(tol / r1) / math.log(r1 / r0))
+    return n << max(doublings, 1)
+
+
 def iou(a: np.ndarray, b: np.ndarray) -> float:
     union = np.count_nonzero(a | b)
     return float(np.count_nonzero(a & b) / union) if union else 1.0
@@ -232,6 +252,23 @@ class WorkspaceResult:
     grid: VoxelGrid = field(repr=False)
     occupancy: np.ndarray = field(repr=False)  # (n, n, n) bool
 
+    @property
+    def last_doubling_change(self) -> float:
+        """|V(n) / V(n/2) - 1| of the record's last doubling (nan without one)."""
+        c = self.convergence
+        return abs(c[-1][1] / c[-2][1] - 1) if len(c) >= 2 and c[-2][1] > 0 else float("nan")
+
+    def convergence_note(self) -> str:
+        """'' when converged; otherwise what a reader must know before trusting a verdict."""
+        if self.converged:
+            return ""
+        need = samples_to_converge(self.convergence)
+        more = (f"about {need:,} samples would converge (extrapolated)" if need
+                else "the record does not say how many samples would")
+        return (f"NOT CONVERGED: the last doubling of {self.samples:,} samples changed the "
+                f"volume by {self.last_doubling_change:.1%} (criterion < "
+                f"{CONVERGED_REL_CHANGE:.0%}); the volume is a lower bound; {more}")
+
     def to_json(self) -> dict:
         return {
             "model": self.name,
@@ -246,6 +283,8 @@ class WorkspaceResult:
             "converged": self.converged,
             "converged_criterion": f"last doubling of samples changed the volume by "
                                    f"< {CONVERGED_REL_CHANGE:.0%}",
+            "last_doubling_change": self.last_doubling_change,
+            "samples_to_converge_estimate": samples_to_converge(self.convergence),
             "bbox_min_m": self.bbox_min_m.tolist(),
             "bbox_max_m": self.bbox_max_m.tolist(),
             "rotational_symmetry": self.rotational_symmetry,
@@ -287,11 +326,9 @@ def reachable_workspace(spec, samples: int = 2_000_000, voxel_size: float = 0.00
     checkpoints = [c for c in checkpoints if c >= chunk] or [samples]
     convergence = []
     done, index = 0, 0
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=samples, unit="sample", unit_scale=True, file=__import__("sys").stderr,
-                   desc=f"workspace {chain.name}")
+    from emrm_drake.runtime.simulation import Progress
+
+    bar = Progress(samples, progress, f"workspace {chain.name}", "samples")
     while done < samples:
         m = min(chunk, samples - done)
         p = tip_positions_T(chain, sample_joints_T(chain, rng, m, free, SAMPLE_DTYPE))
@@ -309,10 +346,8 @@ def reachable_workspace(spec, samples: int = 2_000_000, voxel_size: float = 0.00
         while checkpoints and done >= checkpoints[0]:
             convergence.append((done, float(np.count_nonzero(occ)) * voxel_size ** 3))
             checkpoints.pop(0)
-        if bar is not None:
-            bar.update(m)
-    if bar is not None:
-        bar.close()
+        bar.update(done)
+    bar.close()
     cube = grid.cube(occ)
     volume = float(np.count_nonzero(occ)) * voxel_size ** 3
     coarse = float(np.count_nonzero(coarsen(cube))) * (2 * voxel_size) ** 3

@@ -19,7 +19,6 @@ import math
 import os
 import re
 import subprocess
-import sys
 import time
 import traceback
 import typing
@@ -30,7 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from emrm_drake.runtime.files import save_figure, write_json, write_text
+from emrm_drake.runtime.simulation import Progress, terminal_progress
 from emrm_drake.experiments.scenario import Scenario
+from emrm_drake.experiments.metrics import by_joint_kind
 
 # Aliases for the seed's symbols (chapter VI): K_m = K_r, mu, alpha, beta, lambda, phi.
 ALIASES = {
@@ -58,15 +59,30 @@ METRICS = (
     "hf_power_fraction", "du_sign_changes_per_s", "sim_time_s", "wall_time_s",
     "real_time_factor", "true_arm_max_length_m",
 )
+# Per-joint metrics over one kind of joint, so that each column has one unit:
+# (column, metric, how the joints combine, prismatic)
+KIND_METRICS = (
+    ("rms_error_extensions_m", "rms_joint_error_rad", "rms", True),
+    ("rms_error_revolutes_rad", "rms_joint_error_rad", "rms", False),
+    ("steady_rms_error_extensions_m", "steady_rms_joint_error_rad", "rms", True),
+    ("steady_rms_error_revolutes_rad", "steady_rms_joint_error_rad", "rms", False),
+    ("control_tv_extensions_n_per_s", "chattering_tv_per_s", "sum", True),
+    ("control_tv_revolutes_nm_per_s", "chattering_tv_per_s", "sum", False),
+)
+METRICS = METRICS + tuple(k[0] for k in KIND_METRICS)
+DEG = 180.0 / math.pi
 # (metric, label in summary.md, scale for the label's unit)
 SUMMARY_METRICS = (
     ("reached_goal", "reached goal [fraction]", 1.0),
     ("ends_in_goal", "ends in goal [fraction]", 1.0),
     ("final_position_error_m", "final error [mm]", 1e3),
     ("final_orientation_error_rad", "final angle error [deg]", 180.0 / math.pi),
-    ("rms_joint_error_rad", "RMS joint error [rad, m]", 1.0),
-    ("steady_rms_joint_error_rad", "steady RMS joint error [rad, m]", 1.0),
-    ("chattering_tv_per_s", "control TV [N m/s]", 1.0),
+    ("rms_error_extensions_m", "RMS error, extensions [mm]", 1e3),
+    ("rms_error_revolutes_rad", "RMS error, revolutes [deg]", DEG),
+    ("steady_rms_error_extensions_m", "steady RMS error, extensions [mm]", 1e3),
+    ("steady_rms_error_revolutes_rad", "steady RMS error, revolutes [deg]", DEG),
+    ("control_tv_extensions_n_per_s", "control TV, extensions [N/s]", 1.0),
+    ("control_tv_revolutes_nm_per_s", "control TV, revolutes [N m/s]", 1.0),
     ("hf_power_fraction", "HF power fraction", 1.0),
     ("collision_steps", "collision steps", 1.0),
     ("wall_time_s", "wall time [s]", 1.0),
@@ -405,6 +421,10 @@ class ResultsTable:
         row["status"] = result["status"]
         row["error"] = result["error"]
         metrics = result.get("metrics") or {}
+        for name, metric, how, prismatic in KIND_METRICS:
+            if f"{metric}_per_joint" in metrics and name not in metrics:
+                metrics = dict(metrics)
+                metrics[name] = by_joint_kind(metrics, metric, how, prismatic)
         for name in METRICS:
             row[name] = _cell(metrics.get(name))
         buf = io.StringIO()
@@ -592,7 +612,7 @@ def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_re
     todo = [r for r in runs if r.key() not in done]
     skipped = len(runs) - len(todo)
     if progress is None:
-        progress = sys.stderr.isatty()
+        progress = terminal_progress()
     futures = {}
     if todo and client is None:
         raise ValueError("run_sweep: runs to do need a Dask client")
@@ -601,10 +621,7 @@ def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_re
                             time_limit_s, pure=False)
         futures[fut] = r
     failed = 0
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(todo), desc="runs", unit="run", file=sys.stderr,
-               disable=not progress, dynamic_ncols=True)
+    bar = Progress(len(todo), progress, "sweep", "runs")
     try:
         for fut in (as_completed(futures) if futures else ()):
             r = futures.pop(fut)
@@ -616,8 +633,7 @@ def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_re
             write_json(out / "runs" / run_file_name(grid.fields, r.key()),
                        {"overrides": grid.overrides(r), **result})
             failed += result["status"] != "ok"
-            bar.update(1)
-            bar.set_postfix(failed=failed)
+            bar.update(bar.done + 1, f"{failed} failed")
             if on_result is not None:
                 on_result(row)
     finally:
@@ -707,9 +723,11 @@ def read_results(path: str | Path) -> tuple[list[str], list[dict]]:
 
 def box_plots(results_csv: str | Path, png: str | Path, *, x: str, hue: str | None = None,
               metrics=(("final_position_error_m", "final position error [mm]", 1e3),
-                       ("rms_joint_error_rad", "RMS joint error [rad, m]", 1.0),
-                       ("chattering_tv_per_s", "control total variation [N m/s]", 1.0)),
-              log_metrics=("chattering_tv_per_s", "rms_joint_error_rad")) -> Path:
+                       ("rms_error_extensions_m", "RMS error, extensions [mm]", 1e3),
+                       ("rms_error_revolutes_rad", "RMS error, revolutes [deg]", DEG),
+                       ("control_tv_revolutes_nm_per_s", "control TV, revolutes [N m/s]", 1.0)),
+              log_metrics=("rms_error_extensions_m", "rms_error_revolutes_rad",
+                           "control_tv_revolutes_nm_per_s")) -> Path:
     """One panel per metric: a box per value of `x`, side by side per value of `hue`."""
     fields, rows = read_results(results_csv)
     ok = [r for r in rows if r["status"] == "ok"]
@@ -765,8 +783,10 @@ def medians_markdown(results_csv: str | Path, *, x: str, hue: str | None = None)
                   key=lambda k: (_sort_key(k[0]), _sort_key(k[1])))
     head = [x] + ([hue] if hue else []) + [
         "runs ok", "reached goal", "ends in goal", "final error [mm] median [min, max]",
-        "RMS joint error [rad, m] median [min, max]", "control TV [N m/s] median [min, max]",
-        "runs with contact"]
+        "RMS error, extensions [mm] median [min, max]",
+        "RMS error, revolutes [deg] median [min, max]",
+        "control TV, extensions [N/s] median [min, max]",
+        "control TV, revolutes [N m/s] median [min, max]", "runs with contact"]
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
 
     def spread(vals, scale, fmt):
@@ -788,8 +808,95 @@ def medians_markdown(results_csv: str | Path, *, x: str, hue: str | None = None)
         cells = [kx] + ([kh] if hue else []) + [
             f"{len(ok)}/{len(group)}", count("reached_goal"), count("ends_in_goal"),
             spread(col("final_position_error_m"), 1e3, "{:.1f}"),
-            spread(col("rms_joint_error_rad"), 1.0, "{:.3g}"),
-            spread(col("chattering_tv_per_s"), 1.0, "{:.0f}"),
+            spread(col("rms_error_extensions_m"), 1e3, "{:.3g}"),
+            spread(col("rms_error_revolutes_rad"), DEG, "{:.3g}"),
+            spread(col("control_tv_extensions_n_per_s"), 1.0, "{:.0f}"),
+            spread(col("control_tv_revolutes_nm_per_s"), 1.0, "{:.0f}"),
             count("collision_steps")]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+# Metrics of a paired comparison: (column, label, scale to the label's unit)
+PAIRED_METRICS = (
+    ("final_position_error_m", "final error [mm]", 1e3),
+    ("rms_error_extensions_m", "RMS error, extensions [mm]", 1e3),
+    ("rms_error_revolutes_rad", "RMS error, revolutes [deg]", DEG),
+    ("control_tv_extensions_n_per_s", "control TV, extensions [N/s]", 1.0),
+    ("control_tv_revolutes_nm_per_s", "control TV, revolutes [N m/s]", 1.0),
+)
+
+
+def paired_comparison(a: list[float], b: list[float]) -> dict:
+    """Seed-paired a against b: how often a is lower, the medians of the per-seed ratios
+    a / b and differences a - b, and the two-sided Wilcoxon signed-rank p (scipy's
+    defaults; nan when every difference is zero)."""
+    from scipy.stats import wilcoxon
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    d = a - b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(b != 0, a / b, np.nan)
+    p = float(wilcoxon(a, b).pvalue) if np.any(d != 0) else float("nan")
+    return {"pairs": int(a.size), "a_lower": int(np.sum(d < 0)), "a_higher": int(np.sum(d > 0)),
+            "median_ratio": float(np.nanmedian(ratio)) if np.any(np.isfinite(ratio)) else float("nan"),
+            "median_difference": float(np.median(d)), "p": p}
+
+
+def paired_markdown(dirs, *, x: str = "controller", by: str | None = "uncertainty",
+                    reference: list[str] | None = None, seeds=None, only_arms=None,
+                    metrics=PAIRED_METRICS) -> str:
+    """Arms = (sweep directory, value of `x`); every pair of arms (or every arm against
+    the `reference` labels) compared seed by seed within each value of `by`, on the seeds
+    both ran successfully (and, given `seeds`, only those; given `only_arms`, only those
+    arms). Labels are "DIRNAME:VALUE"."""
+    only = None if seeds is None else {str(int(v)) for v in seeds}
+    arms: dict[str, dict[tuple[str, str], dict]] = {}
+    for d in dirs:
+        d = Path(d)
+        fields, rows = read_results(d / "results.csv")
+        for name in (x, by):
+            if name is not None and name not in fields:
+                raise SweepError(f"{d}: {name!r} is not a varied field ({', '.join(fields)})")
+        for r in rows:
+            if r["status"] == "ok" and (only is None or r["seed"] in only):
+                arms.setdefault(f"{d.name}:{r[x]}", {})[(r[by] if by else "", r["seed"])] = r
+    for keep in only_arms or []:
+        if keep not in arms:
+            raise SweepError(f"--arm {keep}: not an arm (arms: {', '.join(arms)})")
+    if only_arms:
+        arms = {k: v for k, v in arms.items() if k in only_arms}
+    labels = list(arms)
+    for ref in reference or []:
+        if ref not in arms:
+            raise SweepError(f"--reference {ref}: not an arm (arms: {', '.join(labels)})")
+    pairs = [(a, b) for i, a in enumerate(labels) for b in labels[i + 1:]
+             if not reference or (b in reference and a not in reference)
+             or (a in reference and b not in reference)]
+    pairs = [(b, a) if reference and a in reference else (a, b) for a, b in pairs]
+    levels = sorted({k[0] for arm in arms.values() for k in arm}, key=_sort_key)
+    head = ["a", "b"] + ([by] if by else []) + ["seeds"] + [
+        f"{label}: a lower, ratio a/b, p" for _, label, _ in metrics]
+    lines = ["Seed-paired: 'a lower' counts the seeds on which a's value is below b's; "
+             "ratio = median of the per-seed a/b; p = two-sided Wilcoxon signed-rank "
+             "(scipy.stats.wilcoxon, default settings).", "",
+             "| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
+    for a, b in pairs:
+        for level in levels:
+            common = sorted({s for (lv, s) in arms[a] if lv == level}
+                            & {s for (lv, s) in arms[b] if lv == level}, key=_sort_key)
+            if not common:
+                continue
+            cells = [a, b] + ([level] if by else []) + [str(len(common))]
+            for name, _, _ in metrics:
+                va = [_number(arms[a][level, s].get(name) or "") for s in common]
+                vb = [_number(arms[b][level, s].get(name) or "") for s in common]
+                keep = [(u, v) for u, v in zip(va, vb) if u is not None and v is not None]
+                if not keep:
+                    cells.append("-")
+                    continue
+                c = paired_comparison(*zip(*keep))
+                cells.append(f"{c['a_lower']}/{c['pairs']}, {c['median_ratio']:.3g}, "
+                             f"{c['p']:.2g}")
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)

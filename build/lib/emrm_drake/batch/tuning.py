@@ -13,7 +13,6 @@ import csv
 import io
 import json
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -301,17 +300,12 @@ def tune(problem: Problem, out, client=None, *, generations: int = 4, popsize: i
         generation[0] += 1
         return values
 
-    progress = sys.stderr.isatty()
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    from emrm_drake.runtime.simulation import Progress, terminal_progress
 
-        bar = tqdm(total=generations + 1, desc="generations", file=sys.stderr)
+    bar = Progress(generations + 1, terminal_progress(), "tune", "generations")
 
     def callback(intermediate_result):
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(best=f"{intermediate_result.fun:.3f}")
+        bar.update(bar.done + 1, f"best objective {intermediate_result.fun:.3f}")
 
     try:
         result = differential_evolution(
@@ -320,8 +314,7 @@ def tune(problem: Problem, out, client=None, *, generations: int = 4, popsize: i
             updating="deferred", workers=batch, x0=x_base if inside else None,
             init="latinhypercube", callback=callback)
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
     scored = [r for r in problem.history if r["objective"] < FAILED_SCORE]
     best = min(scored, key=lambda r: r["objective"])
     best_variables = {n: best[n] for n in problem.params}

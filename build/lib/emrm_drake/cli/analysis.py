@@ -4,7 +4,6 @@ and `emrm design` (each writes JSON and PNGs into --out; see docs/analysis.md)."
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,11 +14,12 @@ from emrm_drake.cli.arm import add_model_args, spec_from_args
 from emrm_drake.analysis.manipulability import GOAL_POSITION, GOAL_RPY, SEED_CONDITION
 from emrm_drake.arm.spec import ArmSpec, as_chain
 from emrm_drake.runtime import files
+from emrm_drake.runtime.simulation import terminal_progress
 
 
 
-def _progress() -> bool:
-    return sys.stderr.isatty()
+def _progress():
+    return terminal_progress()
 
 
 # --------------------------------------------------------------------------- workspace
@@ -68,6 +68,8 @@ def _workspace(args) -> int:
           f"({main.volume_coarse_m3 * 1e3:.3f} L at {2 * args.voxel:g} mm), converged: "
           f"{main.converged}; symmetry rot {main.rotational_symmetry:.3f}, "
           f"xz {main.mirror_symmetry_xz:.3f}, yz {main.mirror_symmetry_yz:.3f}")
+    if main.convergence_note():
+        print(f"{name}: {main.convergence_note()}")
     if args.compare:
         _compare(spec, main, args, out)
     if args.link_study:
@@ -122,6 +124,17 @@ def comparison_markdown(data: dict) -> str:
                      f"{d['volume_m3'] * 1e3:.2f} | {d['volume_coarse_m3'] * 1e3:.2f} | "
                      f"{'yes' if d['converged'] else 'no'} | {d['rotational_symmetry']:.3f} | "
                      f"{d['mirror_symmetry_xz']:.3f} | {d['mirror_symmetry_yz']:.3f} |")
+    unconverged = [(k, d) for k, d in data.items() if not d["converged"]]
+    if unconverged:
+        lines += ["", "**Not converged** (the criterion: the last doubling of the samples changed "
+                  "the volume by less than 1 %): " + "; ".join(
+                      f"{k} changed by {d['last_doubling_change']:.1%}"
+                      + (f", about {d['samples_to_converge_estimate']:,} samples would converge"
+                         if d.get("samples_to_converge_estimate") else "")
+                      for k, d in unconverged)
+                  + ". Its volumes are lower bounds, and every verdict below marked "
+                  "*(not converged)* rests on them."]
+    mark = " *(not converged)*" if unconverged else ""
     smaller = all(emrm[v] < d[v] for d in (same_link, same_len)
                   for v in ("volume_m3", "volume_coarse_m3"))
     # The EMRM is exactly invariant about z (docs/analysis.md, section 1), so its
@@ -135,7 +148,7 @@ def comparison_markdown(data: dict) -> str:
     ratio1 = same_link["volume_m3"] / emrm["volume_m3"]
     ratio2 = same_len["volume_m3"] / emrm["volume_m3"]
     lines += ["", "## Verdict", "",
-              f"- *EMRM smaller than JPL*: {'holds' if smaller else 'does not hold'}. The JPL arm's "
+              f"- *EMRM smaller than JPL*: {'holds' if smaller else 'does not hold'}{mark}. The JPL arm's "
               f"volume is {ratio1:.0f}x the EMRM's at the same link length (the seed's setting) "
               f"and still {ratio2:.0f}x at the same maximum length (a fair setting the seed does "
               "not show), at both voxel sizes and every sample count of the convergence "
@@ -144,11 +157,11 @@ def comparison_markdown(data: dict) -> str:
               "first link cannot leave the z axis, so two modules turn the tip by at most 90 "
               "deg and the workspace is a thick cap; three JPL universal joints turn it by up "
               "to 135 deg about two axes each.",
-              f"- *EMRM symmetric about z*: {'holds' if emrm_sym else 'does not hold'} "
+              f"- *EMRM symmetric about z*: {'holds' if emrm_sym else 'does not hold'}{mark} "
               f"(rotational index {emrm['rotational_symmetry']:.3f}): the axial joint of module "
               "1 turns the whole arm about z through +-180 deg, so the set is exactly "
               "invariant; the index differs from 1 only by sampling noise.",
-              f"- *JPL not symmetric*: {'holds' if jpl_asym else 'does not hold'} for rotation "
+              f"- *JPL not symmetric*: {'holds' if jpl_asym else 'does not hold'}{mark} for rotation "
               f"about z, though mildly (index {same_link['rotational_symmetry']:.3f} / "
               f"{same_len['rotational_symmetry']:.3f}, against {emrm['rotational_symmetry']:.3f} "
               "for the exactly symmetric EMRM at the same sample count): its x-y projection is a rounded square, because pitch "
@@ -334,6 +347,12 @@ def _design(args) -> int:
           f"{data['seed_closed_forms']['decision']['argmax_modules']}, model 1..4 "
           f"{data['model']['decision_1_to_4']['argmax_modules']}, model 1..{len(rows)} "
           f"{data['model'][f'decision_1_to_{len(rows)}']['argmax_modules']}")
+    loose = [r for r in rows if not r["W_converged"]]
+    if loose:
+        print("NOT CONVERGED: the workspace volumes of " + ", ".join(
+            f"{r['modules']} module(s) ({r['W_last_doubling_change']:.1%} on the last doubling)"
+            for r in loose) + f" are lower bounds (criterion < 1 %); the model's decision "
+            f"rests on them: raise --samples (now {args.samples:,})")
     print(f"wrote {args.out}")
     return 0
 
@@ -361,9 +380,12 @@ def register(sub) -> None:
                                               "Yoshikawa measure and their workspace maps")
     add_model_args(p)
     p.add_argument("--q", type=float, nargs="+", default=None, metavar="Q",
-                   help="a configuration to report (SI: m for extensions, rad otherwise)")
-    p.add_argument("--samples", type=int_in_range(1_000, 10_000_000), default=200_000)
-    p.add_argument("--ik-starts", type=int_in_range(1, 1000), default=12)
+                   help="a configuration to report (SI: m for extensions, rad otherwise; "
+                        "default: the seed's condition of eq. 28-30)")
+    p.add_argument("--samples", type=int_in_range(1_000, 10_000_000), default=200_000,
+                   help="joint samples of the workspace maps")
+    p.add_argument("--ik-starts", type=int_in_range(1, 1000), default=12,
+                   help="random starts of the goal-pose inverse kinematics")
     add_seed_arg(p)
     add_out_arg(p, "runs/manipulability")
     p.set_defaults(run=_manipulability)
@@ -371,9 +393,9 @@ def register(sub) -> None:
     p = sub.add_parser("singularities", help="check the seed's Table 2 and search for "
                                              "singular configurations")
     p.add_argument("--samples", type=int_in_range(1, 100_000), default=200,
-                   help="configurations per Table 2 row")
+                   help="configurations per Table 2 row (default 200)")
     p.add_argument("--starts", type=int_in_range(1, 10_000), default=40,
-                   help="random starts of the sigma_min search, per search")
+                   help="random starts of the sigma_min search, per search (default 40)")
     add_seed_arg(p)
     add_out_arg(p, "runs/singularities")
     p.set_defaults(run=_singularities)
@@ -381,12 +403,14 @@ def register(sub) -> None:
     p = sub.add_parser("design", help="module-count design optimisation (seed eq. 2-5, "
                                       "Fig. 6-8)")
     p.add_argument("--samples", type=int_in_range(10_000, 1_000_000_000), default=4_000_000,
-                   help="workspace samples per candidate")
-    p.add_argument("--max-modules", type=int_in_range(1, 10), default=6)
+                   help="workspace samples per candidate (default 4e6)")
+    p.add_argument("--max-modules", type=int_in_range(1, 10), default=6,
+                   help="the largest module count of the model's candidates")
     p.add_argument("--K1", type=float_in_range(0.0, 1.0), default=0.65,
-                   help="weight of the workspace utility (K2 = 1 - K1)")
+                   help="weight of the workspace utility (K2 = 1 - K1; default 0.65, the "
+                        "seed's)")
     p.add_argument("--shape", type=float_in_range(0.0, 50.0), default=1.0,
-                   help="utility concavity a (0 = linear)")
+                   help="utility concavity a (0 = linear; default 1)")
     add_seed_arg(p)
     add_out_arg(p, "runs/design")
     p.set_defaults(run=_design)

@@ -28,6 +28,7 @@ def int_in_range(lo: int, hi: int):
         if not lo <= value <= hi:
             raise argparse.ArgumentTypeError(f"must be an integer in {lo}..{hi} (got {value})")
         return value
+    parse.describe = f"{lo}..{hi}"
     return parse
 
 
@@ -43,7 +44,27 @@ def float_in_range(lo: float, hi: float = math.inf, unit: str = ""):
         if not (math.isfinite(value) and lo <= value <= hi):
             raise argparse.ArgumentTypeError(f"must be {allowed} (got {text})")
         return value
+    parse.describe = f"[{lo:g}, {hi_text}]{(' ' + unit) if unit else ''}"
     return parse
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its range (from its type) and its default."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.help is argparse.SUPPRESS or not action.option_strings:
+            return text
+        extra = []
+        describe = getattr(action.type, "describe", None)
+        if describe and describe not in text:
+            extra.append(f"in {describe}")
+        if "default" not in text and not action.required and not isinstance(
+                action, (argparse._StoreTrueAction, argparse._StoreFalseAction,
+                         argparse._HelpAction)):
+            extra.append("default: none" if action.default is None
+                         else "default: %(default)s")
+        return f"{text} ({'; '.join(extra)})" if extra else text
 
 
 MODULES_ARG = int_in_range(1, MAX_MODULES)

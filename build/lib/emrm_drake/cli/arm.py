@@ -6,7 +6,8 @@ import math
 import sys
 from pathlib import Path
 
-from emrm_drake.cli.args import MODULES_ARG, check_out_dir
+from emrm_drake.runtime.simulation import terminal_progress
+from emrm_drake.cli.args import MODULES_ARG, add_out_arg, check_out_dir
 from emrm_drake.arm.spec import ArmSpec, SerpentineSpec, as_chain
 
 
@@ -78,7 +79,7 @@ def _joint_sweep(args) -> int:
     from emrm_drake.experiments.joint_sweep import run_joint_sweep_demo
 
     check_out_dir(args.out)
-    replay = run_joint_sweep_demo(args.modules or 2, args.out, progress=sys.stderr.isatty())
+    replay = run_joint_sweep_demo(args.modules, args.out, progress=terminal_progress())
     print(f"replay: {replay}")
     return 0
 
@@ -94,7 +95,7 @@ def _demo(args) -> int:
 
     check_out_dir(args.out)
     scenario = load_scenario(scenario_path("case_study"), controller=DEMO_CONTROLLER)
-    m = run_scenario(scenario, args.out, replay=True, progress=sys.stderr.isatty())
+    m = run_scenario(scenario, args.out, replay=True, progress=terminal_progress())
     verdict = (f"entered the {scenario.goal_tolerance * 1e3:g} mm goal surface at "
                f"{m['time_to_goal_s']:.2f} s" if m["reached_goal"] else "did NOT reach the goal")
     print(f"case study, {DEMO_CONTROLLER}, seed {scenario.seed}: {verdict}; final error "
@@ -116,11 +117,12 @@ def register(sub) -> None:
 
     p = sub.add_parser("joint-sweep", help="every joint through its range, recorded to a "
                                            "Meshcat replay")
-    p.add_argument("--modules", type=MODULES_ARG, default=None, metavar="N")
-    p.add_argument("--out", type=Path, default=Path("runs/joint_sweep"), help="output directory")
+    p.add_argument("--modules", type=MODULES_ARG, default=2, metavar="N",
+                   help="modules of the arm")
+    add_out_arg(p, "runs/joint_sweep")
     p.set_defaults(run=_joint_sweep)
 
     p = sub.add_parser("demo", help="the main job: the seed's case study, recorded to a "
                                     "Meshcat replay")
-    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output directory")
+    add_out_arg(p, "runs/demo")
     p.set_defaults(run=_demo)

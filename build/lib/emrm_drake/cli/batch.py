@@ -90,6 +90,28 @@ def _sweep_plot(args) -> int:
     return 0
 
 
+def _sweep_paired(args) -> int:
+    from emrm_drake.batch.sweep import SweepError, paired_markdown, parse_seeds
+    from emrm_drake.runtime.files import write_text
+
+    try:
+        seeds = parse_seeds(args.seeds) if args.seeds else None
+    except SweepError as e:
+        raise UsageError(str(e)) from None
+    for d in args.dirs:
+        if not (d / "results.csv").is_file():
+            raise UsageError(f"{d / 'results.csv'}: not found (run emrm sweep --out {d} first)")
+    try:
+        table = paired_markdown(args.dirs, x=args.x, by=args.by or None,
+                                reference=args.reference, seeds=seeds, only_arms=args.arm)
+    except SweepError as e:
+        raise UsageError(str(e)) from None
+    print(table)
+    if args.md is not None:
+        print(f"table: {write_text(args.md, table + chr(10))}")
+    return 0
+
+
 def _tune(args) -> int:
     from emrm_drake.batch.sweep import SweepError, dask_client
     from emrm_drake.batch.tuning import make_problem, tune
@@ -122,7 +144,7 @@ def register(sub) -> None:
 
     p = sub.add_parser("sweep", help="a Monte-Carlo sweep of a scenario on Dask")
     p.add_argument("scenario", help="a scenario YAML file, or a committed name: case_study")
-    p.add_argument("--vary", action="append", metavar="FIELD=V1,V2,...",
+    p.add_argument("--vary", action="append", metavar="FIELD=V1,V2,...", default=None,
                    help="a scenario field (dotted: control.switching_gain; aliases K_m, mu, "
                         "alpha, beta, phi, slope) and its values; repeat for a product")
     p.add_argument("--seeds", default="1", metavar="A-B", help="seeds, e.g. 1-30 (default 1)")
@@ -135,7 +157,8 @@ def register(sub) -> None:
                         f"(default {DEFAULT_RUN_TIME_LIMIT:g})")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--include", type=Path, default=None, metavar="GAINS.yaml",
-                   help="scenario fields applied to every run (e.g. emrm tune's best_gains.yaml)")
+                   help="scenario fields applied to every run (e.g. emrm tune's "
+                        "best_gains.yaml; default: none)")
     p.add_argument("--retry-failed", action="store_true",
                    help="rerun the runs recorded as failed instead of skipping them")
     _add_cluster_args(p)
@@ -144,16 +167,38 @@ def register(sub) -> None:
     p = sub.add_parser("sweep-plot", help="box plots and a table of medians of a sweep's "
                                           "results.csv (DIR/medians.md)")
     p.add_argument("dir", type=Path, help="the sweep's --out directory")
-    p.add_argument("--x", default="controller", help="varied field on the x axis")
-    p.add_argument("--hue", default=None, help="varied field for side-by-side boxes")
+    p.add_argument("--x", default="controller",
+                   help="varied field on the x axis (default controller)")
+    p.add_argument("--hue", default=None,
+                   help="varied field for side-by-side boxes (default: none)")
     p.add_argument("--png", type=Path, default=None, help="default DIR/box_plots.png")
     p.set_defaults(run=_sweep_plot)
+
+    p = sub.add_parser("sweep-paired", help="seed-paired comparisons of the arms of one or "
+                                            "more sweeps (counts, median ratios, Wilcoxon p)")
+    p.add_argument("dirs", type=Path, nargs="+", help="sweep --out directories")
+    p.add_argument("--x", default="controller",
+                   help="varied field whose values are the arms (default controller)")
+    p.add_argument("--by", default="uncertainty",
+                   help="varied field compared within each value (default uncertainty; "
+                        "'' for none)")
+    p.add_argument("--reference", action="append", metavar="DIRNAME:VALUE",
+                   help="compare every arm against this one only (repeatable; default: "
+                        "every pair)")
+    p.add_argument("--arm", action="append", metavar="DIRNAME:VALUE",
+                   help="consider only this arm (repeatable; default: every arm)")
+    p.add_argument("--seeds", default=None, metavar="A-B",
+                   help="compare on these seeds only, e.g. held-out ones (default: every "
+                        "seed both arms ran)")
+    p.add_argument("--md", type=Path, default=None, help="also write the table to this file "
+                                                         "(default: print only)")
+    p.set_defaults(run=_sweep_paired)
 
     p = sub.add_parser("tune", help="search a controller's gains (differential evolution "
                                     "on Dask)")
     p.add_argument("scenario", help="a scenario YAML file, or a committed name: case_study")
     p.add_argument("--controller", choices=[c for c in CONTROLLERS if c != "computed-torque"],
-                   required=True)
+                   required=True, help="the controller whose gains are searched")
     p.add_argument("--seeds", default="1-3", metavar="A-B",
                    help="seeds every candidate is scored on (default 1-3)")
     p.add_argument("--param", action="append", metavar="FIELD=LO:HI",
@@ -161,12 +206,16 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float_in_range(1e-3, MAX_DURATION, "s"), default=None,
                    help=f"simulated time per run, s, at most {MAX_DURATION:g} (default: the "
                         "scenario's)")
-    p.add_argument("--chattering-weight", type=float, default=0.5, metavar="W",
-                   help="weight of the chattering term of the objective (default 0.5)")
-    p.add_argument("--generations", type=int_in_range(0, 1000), default=4)
+    p.add_argument("--chattering-weight", type=float_in_range(0.0, 1e6), default=0.5,
+                   metavar="W", help="weight of the chattering term of the objective "
+                                     "(default 0.5)")
+    p.add_argument("--generations", type=int_in_range(0, 1000), default=4,
+                   help="generations of differential evolution")
     p.add_argument("--popsize", type=int_in_range(1, 100), default=2, metavar="P",
-                   help="candidates per generation = P x the number of gains (min 5)")
-    p.add_argument("--search-seed", type=SEED_ARG, default=0)
+                   help="candidates per generation = P x the number of gains, at least 5 "
+                        "(default 2)")
+    p.add_argument("--search-seed", type=SEED_ARG, default=0,
+                   help="seed of the search's own random choices")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     _add_cluster_args(p)
     p.set_defaults(run=_tune)

@@ -5,10 +5,14 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from emrm_drake.cli.args import SEED_ARG, UsageError, check_out_dir, float_in_range
-from emrm_drake.experiments.scenario import CONTROLLERS, ScenarioError, load_scenario, scenario_path
 
-SUMMARY_KEYS = (
+from emrm_drake.runtime.simulation import terminal_progress
+from emrm_drake.cli.args import SEED_ARG, UsageError, check_out_dir, float_in_range
+from emrm_drake.experiments.metrics import by_joint_kind
+from emrm_drake.experiments.scenario import (CONTROLLERS, MAX_DURATION, ScenarioError,
+                                             load_scenario, scenario_path)
+
+SUMMARY_KEYS = (  # (metric, label, format, scale to the label's unit)
     ("reached_goal", "reached the goal surface", "{}"),
     ("time_to_goal_s", "time to goal [s]", "{:.2f}"),
     ("in_goal_fraction_after_reaching", "time in goal after reaching [%]", "{:.0f}", 100.0),
@@ -16,12 +20,17 @@ SUMMARY_KEYS = (
     ("final_orientation_error_rad", "final orientation error [deg]", "{:.2f}", 57.29577951308232),
     ("min_obstacle_distance_m", "min obstacle distance [mm]", "{:.2f}", 1e3),
     ("collision_steps", "collision steps", "{}"),
-    ("rms_joint_error_rad", "RMS joint error [rad, m]", "{:.4f}"),
-    ("steady_rms_joint_error_rad", "steady RMS joint error [rad, m]", "{:.4f}"),
-    ("chattering_tv_per_s", "control TV [N m/s]", "{:.0f}"),
-    ("hf_power_fraction", "HF power fraction", "{:.3f}"),
-    ("control_effort", "control effort [N^2 m^2 s]", "{:.2f}"),
-    ("real_time_factor", "real-time factor", "{:.2f}"),
+    ("hf_power_fraction", "HF power fraction of u", "{:.3f}"),
+    ("real_time_factor", "real-time factor (simulated / wall time)", "{:.2f}"),
+)
+# Per-joint metrics reported separately for the extensions (m, N) and the revolutes (rad,
+# N m): (metric, how the joints combine, label, its unit per kind and scale, format)
+SPLIT_KEYS = (
+    ("rms_joint_error_rad", "rms", "RMS joint error", {True: ("mm", 1e3), False: ("deg", 57.29577951308232)}, "{:.2f}"),
+    ("steady_rms_joint_error_rad", "rms", "steady RMS joint error (last third)",
+     {True: ("mm", 1e3), False: ("deg", 57.29577951308232)}, "{:.2f}"),
+    ("chattering_tv_per_s", "sum", "control TV", {True: ("N/s", 1.0), False: ("N m/s", 1.0)}, "{:.0f}"),
+    ("control_effort", "sum", "control effort", {True: ("N^2 s", 1.0), False: ("N^2 m^2 s", 1.0)}, "{:.2f}"),
 )
 
 
@@ -44,7 +53,7 @@ def _simulate(args) -> int:
     scenario = _load(args, controller=args.controller, duration=args.duration, seed=args.seed)
     out = _out_dir(args, scenario)
     try:
-        metrics = run_scenario(scenario, out, replay=not args.no_replay, progress=sys.stderr.isatty())
+        metrics = run_scenario(scenario, out, replay=not args.no_replay, progress=terminal_progress())
     except ScenarioError as e:
         raise UsageError(f"{args.scenario}: {e}") from None
     print(f"{scenario.name} with {scenario.controller}, seed {scenario.seed}: "
@@ -58,6 +67,7 @@ def _simulate(args) -> int:
 
 
 def summary_table(rows: list[dict]) -> str:
+    """Markdown: a column per run, one unit per row (extensions and revolutes apart)."""
     head = "| metric | " + " | ".join(r["controller"] for r in rows) + " |"
     lines = [head, "|---" * (len(rows) + 1) + "|"]
     for key, label, fmt, *scale in SUMMARY_KEYS:
@@ -71,6 +81,14 @@ def summary_table(rows: list[dict]) -> str:
             else:
                 cells.append(fmt.format(v * scale[0]))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    for key, how, label, units, fmt in SPLIT_KEYS:
+        for prismatic, kind in ((True, "extensions"), (False, "revolutes")):
+            unit, scale = units[prismatic]
+            values = [by_joint_kind(r, key, how, prismatic) for r in rows]
+            if all(v is None for v in values):
+                continue
+            cells = ["-" if v is None else fmt.format(v * scale) for v in values]
+            lines.append(f"| {label}, {kind} [{unit}] | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -88,7 +106,7 @@ def _compare(args) -> int:
             print(f"running {controller} ...", file=sys.stderr)
             try:
                 m = run_scenario(scenario, work / controller, replay=not args.no_replay,
-                                 progress=sys.stderr.isatty())
+                                 progress=terminal_progress())
             except ScenarioError as e:
                 raise UsageError(f"{args.scenario}: {e}") from None
             rows.append(m)
@@ -106,17 +124,37 @@ def _compare(args) -> int:
     return 0
 
 
+def _scenarios(args) -> int:
+    from emrm_drake.experiments.scenario import committed_scenarios
+
+    for name, path in committed_scenarios().items():
+        s = load_scenario(path)
+        print(f"{name:<16}{s.description}")
+    print("run one: emrm simulate NAME [--controller C] [--out DIR]; a YAML file works too")
+    return 0
+
+
 def register(sub) -> None:
+    p = sub.add_parser("scenarios", help="list the committed scenarios")
+    p.set_defaults(run=_scenarios)
+
     for name, fn, help_text in (
             ("simulate", _simulate, "run a scenario (YAML, or a name in models/scenarios)"),
             ("compare", _compare, "run every controller on the same scenario and seed")):
         p = sub.add_parser(name, help=help_text)
-        p.add_argument("scenario", help="a scenario YAML file, or a committed name: case_study")
+        p.add_argument("scenario", help="a scenario YAML file, or the name of a committed one "
+                                        "(`emrm scenarios` lists them)")
         if name == "simulate":
-            p.add_argument("--controller", choices=CONTROLLERS, default=None)
-        p.add_argument("--duration", type=float_in_range(1e-3, 600.0, "s"), default=None)
-        p.add_argument("--seed", type=SEED_ARG, default=None)
-        p.add_argument("--out", type=Path, default=None, help="output directory "
-                                                              "(default runs/<scenario name>)")
-        p.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
+            p.add_argument("--controller", choices=CONTROLLERS, default=None,
+                           help="the controller (default: the scenario's)")
+        p.add_argument("--duration", type=float_in_range(1e-3, MAX_DURATION, "s"),
+                       default=None, help="simulated time, s (default: the scenario's)")
+        p.add_argument("--seed", type=SEED_ARG, default=None,
+                       help="seed of the model uncertainty and the disturbance draws "
+                            "(default: the scenario's)")
+        p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                       help="output directory, replaced whole by the run's files "
+                            "(default runs/<scenario name>)")
+        p.add_argument("--no-replay", action="store_true",
+                       help="skip the Meshcat replay (replay.html)")
         p.set_defaults(run=fn)

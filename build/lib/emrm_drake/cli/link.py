@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
+from emrm_drake.runtime.simulation import terminal_progress
 from emrm_drake.cli.args import SEED_ARG, UsageError, check_out_dir, float_in_range
+from emrm_drake.experiments.metrics import by_joint_kind, steady_error_text
 
 
 def _run(args) -> int:
@@ -52,10 +53,11 @@ def _run(args) -> int:
                                 "reference (see models/scenarios/link_example.yaml)")
     except ScenarioError as e:
         raise UsageError(f"{args.scenario}: {e}") from None
-    report = run_link_example(args.out, scenario, controllers, progress=sys.stderr.isatty())
+    report = run_link_example(args.out, scenario, controllers, progress=terminal_progress())
     for name, m in report["controllers"].items():
-        print(f"{name:16s} steady RMS joint error {m['steady_rms_joint_error_rad']:.4g} "
-              f"[rad, m]  control TV {m['chattering_tv_per_s']:.4g} [N or N m per s]  "
+        tv = [by_joint_kind(m, "chattering_tv_per_s", "sum", p) for p in (True, False)]
+        tv = ", ".join(f"{v:.4g} {u}" for v, u in zip(tv, ("N/s", "N m/s")) if v is not None)
+        print(f"{name:16s} {steady_error_text(m)}; control TV {tv}; "
               f"wall {m['wall_time_s']:.2f} s")
     print(f"wrote {args.out / 'metrics.json'}, {args.out / 'summary.md'} and figures")
     return 0
@@ -92,7 +94,7 @@ def register(sub) -> None:
                    help="BELBIC orbitofrontal learning rate beta, per 1 ms tick (default 0.1)")
     p.add_argument("--belbic-integrand", choices=("si_mo", "mo", "none"), default=None,
                    help="eq. 68 integrand: si_mo (as printed), mo, or none (u_p = K_m clip(MO), "
-                        "the corrected reading's)")
+                        "the corrected reading's; default: the reading's)")
     p.add_argument("--belbic-initial-previous-s", choices=("first", "zero"), default=None,
                    help="s_-1 in the first SI: first (= s_0, default) or zero")
     p.add_argument("--ct-bandwidth", type=float_in_range(0.01, 1e4, "rad/s"), default=None,

@@ -8,11 +8,12 @@ which turns a `UsageError` into one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import sys
 
 from emrm_drake.cli import analysis, arm, batch, case, link
-from emrm_drake.cli.args import UsageError
+from emrm_drake.cli.args import HelpFormatter, UsageError
 from emrm_drake.experiments.scenario import ScenarioError
 from emrm_drake.runtime.files import OutputError
 
@@ -32,8 +33,11 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="emrm", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    parser = _Parser(prog="emrm", description=__doc__.splitlines()[0],
+                     formatter_class=HelpFormatter)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND",
+                                parser_class=functools.partial(_Parser,
+                                                               formatter_class=HelpFormatter))
     sub.required = True
     for module in SUBCOMMAND_MODULES:
         module.register(sub)

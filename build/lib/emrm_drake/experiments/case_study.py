@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pydrake.geometry import Rgba, Sphere
+from pydrake.geometry import Cylinder, Rgba, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, Multiplexer, Sine,
@@ -154,22 +154,66 @@ def build_case_study(scenario: Scenario, meshcat=None, *, reference: bool = Fals
             logs[name] = (sink, slice(start, start + port.size()))
             start += port.size()
 
-    if meshcat is not None and scenario.joint_sine is None:
-        _draw_goal(meshcat, scenario)
     diagram = builder.Build()
     diagram.set_name(f"case_study_{scenario.name}")
     return CaseStudy(scenario, diagram, station, controller, design, logs, planner, ik,
                      meshcat, sine)
 
 
-def _draw_goal(meshcat, scenario: Scenario) -> None:
+def _draw_goal(meshcat, scenario: Scenario, view_radius: float) -> None:
+    """The goal, seen at any zoom: a triad of the goal orientation and a marker sized for
+    the view, and the goal surface (the tolerance) as a translucent sphere around them."""
     X = goal_pose(scenario)
-    meshcat.SetObject("/goal/surface", Sphere(scenario.goal_tolerance), Rgba(0.1, 0.8, 0.2, 0.35))
     meshcat.SetTransform("/goal", X)
-    for k, rgba in enumerate((Rgba(1, 0, 0, 1), Rgba(0, 1, 0, 1), Rgba(0, 0, 1, 1))):
-        axis = np.zeros((3, 2))
-        axis[k, 1] = 0.02
-        meshcat.SetLine(f"/goal/axis{k}", axis, 2.0, rgba)
+    meshcat.SetObject("/goal/surface", Sphere(scenario.goal_tolerance), Rgba(0.1, 0.8, 0.2, 0.3))
+    meshcat.SetObject("/goal/marker", Sphere(max(0.0006, 0.012 * view_radius)),
+                      Rgba(0.05, 0.5, 0.1, 1.0))
+    length, radius = 0.22 * view_radius, max(0.0003, 0.006 * view_radius)
+    for k, rgba in enumerate((Rgba(0.9, 0.1, 0.1, 1), Rgba(0.1, 0.7, 0.1, 1),
+                              Rgba(0.1, 0.2, 0.9, 1))):
+        axis = np.zeros(3)
+        axis[k] = 1.0
+        # a cylinder lies along its z: turn z onto the axis, its centre half a length out
+        rpy = [(0.0, np.pi / 2, 0.0), (-np.pi / 2, 0.0, 0.0), (0.0, 0.0, 0.0)][k]
+        meshcat.SetObject(f"/goal/axis{k}", Cylinder(radius, length), rgba)
+        meshcat.SetTransform(f"/goal/axis{k}", RigidTransform(RollPitchYaw(*rpy),
+                                                               0.5 * length * axis))
+
+
+def _replay_scene(meshcat, scenario: Scenario, arrays: dict) -> tuple[str, str]:
+    """Paths, goal and camera of a finished run's replay; returns (title, caption)."""
+    from emrm_drake.runtime.replay import draw_path, frame_camera
+
+    title = f"{scenario.name}: {scenario.controller}, seed {scenario.seed}"
+    points = [arrays["ee_position"]]
+    if "reference_position" in arrays:
+        points.append(arrays["reference_position"])
+    if scenario.joint_sine is None:
+        g = np.asarray(scenario.goal.position, float)
+        points.append(g + scenario.goal_tolerance * np.vstack([np.eye(3), -np.eye(3)]))
+    for ob in scenario.obstacles:
+        half = (ob.radius if ob.shape != "box" else 0.5 * max(ob.size)) + (
+            0.5 * ob.length if ob.shape == "cylinder" else 0.0)
+        points.append(np.asarray(ob.position, float) + half * np.vstack([np.eye(3),
+                                                                         -np.eye(3)]))
+    points = np.vstack(points)
+    view_radius = max(0.5 * float(np.linalg.norm(points.max(0) - points.min(0))), 0.02)
+    tube = max(0.0004, 0.008 * view_radius)
+    if "reference_position" in arrays:
+        draw_path(meshcat, "reference", arrays["reference_position"],
+                  Rgba(0.1, 0.65, 0.1, 1.0), radius=tube)
+    draw_path(meshcat, "end_effector", arrays["ee_position"], Rgba(0.85, 0.1, 0.1, 1.0),
+              radius=tube)
+    caption = [title, "red: the end-effector's path (the true, perturbed arm)"]
+    if scenario.joint_sine is None:
+        _draw_goal(meshcat, scenario, view_radius)
+        caption += ["green: the planned path (potential field)",
+                    f"translucent green sphere: the {scenario.goal_tolerance * 1e3:g} mm goal "
+                    "surface; triad: the goal orientation (x red, y green, z blue)"]
+    if scenario.obstacles:
+        caption.append("brown: obstacles")
+    frame_camera(meshcat, points)
+    return title, "\n".join(caption)
 
 
 def goal_reach_shortfall(spec, goal: RigidTransform) -> float | None:
@@ -237,26 +281,29 @@ def simulate(case: CaseStudy, *, progress: bool = False) -> tuple[dict, dict]:
 
 
 def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *, replay: bool = True,
-                 progress: bool = False, plots: bool = True) -> dict:
+                 progress=False, plots: bool = True, meshcat=None) -> dict:
     """Simulate `scenario`; with `out_dir`, write metrics.json, log.npz, the PNGs and
     (with `replay`) replay.html as one unit (`runtime.files.run_directory`: the directory
     is the previous run or this one, never a mix). Returns the metrics. Nothing is written
-    when the scenario or the directory is refused, which happens before the simulation."""
-    from emrm_drake.runtime.replay import draw_path, make_meshcat, write_replay
+    when the scenario or the directory is refused, which happens before the simulation.
+    A `meshcat` (e.g. a live one a person watches) is used for the recording; by default
+    a private one is made."""
+    from emrm_drake.runtime.replay import make_meshcat, write_replay
 
     if out_dir is not None:
         check_run_directory(out_dir)
-    meshcat = make_meshcat() if (replay and out_dir is not None) else None
+    if not (replay and out_dir is not None):
+        meshcat = None
+    elif meshcat is None:
+        meshcat = make_meshcat()
     case = build_case_study(scenario, meshcat)
     metrics, arrays = simulate(case, progress=progress)
     if out_dir is None:
         return metrics
     with run_directory(out_dir) as tmp:
         if meshcat is not None:  # the paths are known only now
-            if "reference_position" in arrays:
-                draw_path(meshcat, "reference", arrays["reference_position"])
-            draw_path(meshcat, "end_effector", arrays["ee_position"], Rgba(0.9, 0.2, 0.1, 1.0))
-            write_replay(meshcat, tmp / "replay.html")
+            title, caption = _replay_scene(meshcat, scenario, arrays)
+            write_replay(meshcat, tmp / "replay.html", title, caption)
         save_npz(tmp / "log.npz", **arrays)
         if plots:
             from emrm_drake.experiments.case_study_plots import write_plots
@@ -277,8 +324,11 @@ def evaluate(case: CaseStudy, context, wall_time: float):
     _, dist = _log(case, context, "disturbance")
     q, q_d = x[:, :n], xd[:, :n]
     X_ee = forward_kinematics(case.station.arm.true_spec, q)  # the true arm's measured tip
+    joints = case.station.arm.nominal_spec.chain().joints
     metrics = {"scenario": s.name, "controller": s.controller, "seed": s.seed,
-               "uncertainty": s.uncertainty, "disturbance": s.disturbance}
+               "uncertainty": s.uncertainty, "disturbance": s.disturbance,
+               "joints": [j.name for j in joints],
+               "prismatic_joints": [j.kind == "prismatic" for j in joints]}
     arrays = {"t": t, "q": q, "v": x[:, n:], "q_d": q_d, "v_d": xd[:, n:], "tau": tau,
               "disturbance": dist, "ee_pose": X_ee, "ee_position": X_ee[:, :3, 3]}
     if s.joint_sine is None:

@@ -12,68 +12,144 @@ from matplotlib.patches import Circle
 from emrm_drake.runtime.files import save_figure
 
 
-def _obstacle_outline(ax, ob, k):
-    c = np.asarray(ob.position) * 1e3
+def obstacle_surface(ob, resolution: int = 16) -> np.ndarray:
+    """Points (k, 3) in mm on the obstacle's surface, in the world frame: a sphere's or a
+    cylinder's mesh, a box's faces; for drawing it as its shape."""
+    u = np.linspace(0.0, 2 * np.pi, 2 * resolution)
     if ob.shape == "sphere":
-        u, v = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]
-        r = ob.radius * 1e3
-        ax.plot_wireframe(c[0] + r * np.cos(u) * np.sin(v), c[1] + r * np.sin(u) * np.sin(v),
-                          c[2] + r * np.cos(v), color="sienna", linewidth=0.4,
-                          label="obstacle" if k == 0 else None)
+        v = np.linspace(0.0, np.pi, resolution)
+        U, V = np.meshgrid(u, v)
+        local = ob.radius * np.stack([np.cos(U) * np.sin(V), np.sin(U) * np.sin(V), np.cos(V)],
+                                     axis=-1)
+    elif ob.shape == "cylinder":
+        h = np.linspace(-0.5 * ob.length, 0.5 * ob.length, resolution)
+        U, H = np.meshgrid(u, h)
+        local = np.stack([ob.radius * np.cos(U), ob.radius * np.sin(U), H], axis=-1)
     else:
-        ax.scatter(*c, color="sienna", marker="s", s=40, label="obstacle" if k == 0 else None)
+        half = 0.5 * np.asarray(ob.size, float)
+        g = np.linspace(-1.0, 1.0, resolution)
+        A, B = np.meshgrid(g, g)
+        faces = []
+        for axis in range(3):
+            for sign in (-1.0, 1.0):
+                f = np.zeros(A.shape + (3,))
+                others = [k for k in range(3) if k != axis]
+                f[..., axis] = sign * half[axis]
+                f[..., others[0]] = A * half[others[0]]
+                f[..., others[1]] = B * half[others[1]]
+                faces.append(f)
+        local = np.concatenate(faces, axis=0)
+    R = ob.pose.rotation().matrix()
+    world = local.reshape(-1, 3) @ R.T + np.asarray(ob.position, float)
+    return 1e3 * world.reshape(local.shape)
+
+
+def _draw_obstacles_3d(ax, obstacles):
+    for k, ob in enumerate(obstacles):
+        P = obstacle_surface(ob)
+        ax.plot_wireframe(P[..., 0], P[..., 1], P[..., 2], color="sienna", linewidth=0.35,
+                          label="obstacle" if k == 0 else None)
+
+
+def _equal_axes_3d(ax, points):
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre, half = 0.5 * (lo + hi), 0.5 * float(np.max(hi - lo)) * 1.05
+    for setter, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
+        setter(c - half, c + half)
+    ax.set_box_aspect((1, 1, 1))
+
+
+def _projected(ax, obstacles, axes, label):
+    """Each obstacle's outline in the plane of `axes` (its surface points' convex hull)."""
+    from matplotlib.patches import Polygon
+    from scipy.spatial import ConvexHull
+
+    for k, ob in enumerate(obstacles):
+        pts = obstacle_surface(ob).reshape(-1, 3)[:, axes]
+        hull = ConvexHull(pts)
+        ax.add_patch(Polygon(pts[hull.vertices], closed=True, color="sienna", alpha=0.35,
+                             label=label if k == 0 else None))
+
+
+def _path_figure(scenario, ee, ref, goal):
+    """Fig. 22 in three views: 3-D (equal axes), top (colour: height) and side."""
+    from matplotlib.collections import LineCollection
+
+    fig = Figure(figsize=(15, 5))
+    ax = fig.add_subplot(1, 3, 1, projection="3d")
+    ax.plot(*ref.T, color="tab:green", label="planned (potential field)")
+    ax.plot(*ee.T, color="tab:red", label="end-effector (true arm)")
+    ax.scatter(*ee[0], color="k", s=30, label="start")
+    ax.scatter(*goal, color="tab:green", marker="*", s=140, label="goal")
+    _draw_obstacles_3d(ax, scenario.obstacles)
+    everything = np.vstack([ee, ref, goal[None]] + [obstacle_surface(o).reshape(-1, 3)
+                                                    for o in scenario.obstacles])
+    _equal_axes_3d(ax, everything)
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_zlabel("z [mm]")
+    ax.legend(loc="upper left", fontsize=7)
+    ax.set_title("Generated path (cf. seed Fig. 22), equal axes")
+
+    top = fig.add_subplot(1, 3, 2)
+    _projected(top, scenario.obstacles, [0, 1], "obstacle (x-y outline)")
+    z_lo, z_hi = everything[:, 2].min(), everything[:, 2].max()
+    for path, style, name in ((ref, "-", "planned"), (ee, "-", "end-effector")):
+        segments = np.stack([path[:-1, :2], path[1:, :2]], axis=1)
+        lines = LineCollection(segments, cmap="viridis", linewidths=2.4 if name == "planned"
+                               else 1.2, linestyles=style, label=name)
+        lines.set_array(0.5 * (path[:-1, 2] + path[1:, 2]))
+        lines.set_clim(z_lo, z_hi)
+        top.add_collection(lines)
+    fig.colorbar(lines, ax=top, shrink=0.85, label="height z [mm]")
+    top.scatter(*ee[0, :2], color="k", s=30, zorder=3)
+    top.scatter(*goal[:2], color="tab:green", marker="*", s=140, zorder=3)
+    top.set_aspect("equal")
+    top.autoscale_view()
+    top.set_xlabel("x [mm]")
+    top.set_ylabel("y [mm]")
+    top.set_title("Top view: colour is height (thick: planned, thin: end-effector)")
+
+    side = fig.add_subplot(1, 3, 3)
+    _projected(side, scenario.obstacles, [0, 2], "obstacle (x-z outline)")
+    side.plot(ref[:, 0], ref[:, 2], color="tab:green", label="planned")
+    side.plot(ee[:, 0], ee[:, 2], color="tab:red", label="end-effector")
+    side.scatter(ee[0, 0], ee[0, 2], color="k", s=30, zorder=3, label="start")
+    side.scatter(goal[0], goal[2], color="tab:green", marker="*", s=140, zorder=3,
+                 label="goal")
+    side.set_aspect("equal")
+    side.autoscale_view()
+    side.set_xlabel("x [mm]")
+    side.set_ylabel("z [mm]")
+    side.set_title("Side view (looking along +y)")
+    side.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
 
 
 def write_plots(out_dir: str | Path, scenario, arrays: dict) -> list[Path]:
     out_dir = Path(out_dir)
     t = arrays["t"]
     ee = arrays["ee_position"] * 1e3
-    ref = arrays["reference_position"] * 1e3
-    goal = np.asarray(scenario.goal.position) * 1e3
     written = []
-
-    fig = Figure(figsize=(11, 5))
-    ax = fig.add_subplot(1, 2, 1, projection="3d")
-    ax.plot(*ref.T, color="tab:green", label="planned (potential field)")
-    ax.plot(*ee.T, color="tab:red", label="end-effector (true arm)")
-    ax.scatter(*ee[0], color="k", label="start")
-    ax.scatter(*goal, color="tab:green", marker="*", s=120, label="goal")
-    for k, ob in enumerate(scenario.obstacles):
-        _obstacle_outline(ax, ob, k)
-    ax.set_xlabel("x [mm]")
-    ax.set_ylabel("y [mm]")
-    ax.set_zlabel("z [mm]")
-    ax.legend(loc="upper left", fontsize=8)
-    ax.set_title("Generated path (cf. seed Fig. 22)")
-    ax2 = fig.add_subplot(1, 2, 2)
-    ax2.plot(ref[:, 0], ref[:, 1], color="tab:green", label="planned")
-    ax2.plot(ee[:, 0], ee[:, 1], color="tab:red", label="end-effector")
-    for ob in scenario.obstacles:
-        c = np.asarray(ob.position) * 1e3
-        r = (ob.radius if ob.shape != "box" else 0.5 * max(ob.size[:2])) * 1e3
-        ax2.add_patch(Circle(c[:2], r, color="sienna", alpha=0.4))
-    ax2.scatter(*goal[:2], color="tab:green", marker="*", s=120)
-    ax2.set_xlabel("x [mm]")
-    ax2.set_ylabel("y [mm]")
-    ax2.set_aspect("equal")
-    ax2.set_title("Top view (obstacles as their x-y extent)")
-    ax2.legend(fontsize=8)
-    written.append(save_figure(fig, out_dir / "path.png"))
-
-    fig = Figure(figsize=(8, 6))
-    (a, b) = fig.subplots(2, 1, sharex=True)
-    a.plot(t, arrays["position_error"] * 1e3, label="end-effector to goal")
-    a.plot(t, np.linalg.norm(arrays["ee_position"] - arrays["reference_position"], axis=1) * 1e3,
-           label="end-effector to planned reference")
-    a.axhline(scenario.goal_tolerance * 1e3, color="k", linestyle="--", linewidth=0.8,
-              label=f"goal surface ({scenario.goal_tolerance * 1e3:g} mm)")
-    a.set_ylabel("position error [mm]")
-    a.legend(fontsize=8)
-    a.set_title("Trajectory errors (cf. seed Fig. 23)")
-    b.plot(t, np.degrees(arrays["angle_error"]))
-    b.set_ylabel("orientation error to goal [deg]")
-    b.set_xlabel("time [s]")
-    written.append(save_figure(fig, out_dir / "errors.png"))
+    if "reference_position" in arrays:
+        ref = arrays["reference_position"] * 1e3
+        goal = np.asarray(scenario.goal.position) * 1e3
+        written.append(save_figure(_path_figure(scenario, ee, ref, goal), out_dir / "path.png"))
+        fig = Figure(figsize=(8, 6))
+        (a, b) = fig.subplots(2, 1, sharex=True)
+        a.plot(t, arrays["position_error"] * 1e3, label="end-effector to goal")
+        a.plot(t, np.linalg.norm(arrays["ee_position"] - arrays["reference_position"],
+                                 axis=1) * 1e3, label="end-effector to planned reference")
+        a.axhline(scenario.goal_tolerance * 1e3, color="k", linestyle="--", linewidth=0.8,
+                  label=f"goal surface ({scenario.goal_tolerance * 1e3:g} mm)")
+        a.set_ylabel("position error [mm]")
+        a.legend(fontsize=8)
+        a.set_title("Trajectory errors (cf. seed Fig. 23)")
+        b.plot(t, np.degrees(arrays["angle_error"]))
+        b.set_ylabel("orientation error to goal [deg]")
+        b.set_xlabel("time [s]")
+        written.append(save_figure(fig, out_dir / "errors.png"))
 
     from emrm_drake.arm.spec import as_chain
 

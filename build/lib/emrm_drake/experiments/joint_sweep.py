@@ -104,7 +104,9 @@ def run_joint_sweep_demo(modules: int, out_dir: str | Path, progress: bool = Fal
     q = state_log.FindLog(context).data()[:n]
     q_d = desired_log.FindLog(context).data()[:n]
     with run_directory(out_dir) as work:
-        write_replay(meshcat, work / "replay.html")
+        write_replay(meshcat, work / "replay.html", f"joint sweep: {modules}-module arm",
+                     f"joint sweep of the {modules}-module arm: every joint through 98 % of its "
+                     "range, tracked by computed torque\ngreen: the tip's planned path")
         write_json(work / "demo.json", _sweep_report(spec, q, q_d, trajectory.end_time(), wall))
     return out_dir / "replay.html"
 

@@ -24,6 +24,28 @@ METRIC_KEYS = ("rms_joint_error_rad", "max_joint_error_rad", "steady_rms_joint_e
                "du_sign_changes_per_s")
 
 
+def by_joint_kind(row: dict, key: str, how: str, prismatic: bool) -> float | None:
+    """A run's `key` over its extensions (prismatic) or its revolutes alone, so that one
+    number has one unit: the RMS ("rms") or the sum ("sum") of `key_per_joint`; None when
+    the arm has no joint of that kind. `row` is a metrics dict with "prismatic_joints"."""
+    values = [v for v, p in zip(row.get(f"{key}_per_joint", []),
+                                row.get("prismatic_joints", [])) if p == prismatic]
+    if not values:
+        return None
+    return float(np.sqrt(np.mean(np.square(values)))) if how == "rms" else float(np.sum(values))
+
+
+def steady_error_text(row: dict) -> str:
+    """'steady RMS joint error 1.23 mm (extensions), 0.45 deg (revolutes)'."""
+    parts = []
+    for prismatic, unit, scale, kind in ((True, "mm", 1e3, "extensions"),
+                                         (False, "deg", np.degrees(1.0), "revolutes")):
+        v = by_joint_kind(row, "steady_rms_joint_error_rad", "rms", prismatic)
+        if v is not None:
+            parts.append(f"{v * scale:.3g} {unit} ({kind})")
+    return "steady RMS joint error " + ", ".join(parts)
+
+
 def _check_logs(t, q, q_d, u):
     t = np.asarray(t, dtype=float)
     q, q_d, u = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, q_d, u))

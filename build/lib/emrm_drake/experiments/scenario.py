@@ -103,6 +103,7 @@ class ControlParams:
 @dataclass
 class Scenario:
     name: str = "scenario"
+    description: str = ""  # one line for `emrm scenarios` and the replay's page
     modules: int = 2
     end_effector: bool = True
     # the extension actuators' effort is at least lift_margin x the moving bodies' weight
@@ -457,12 +458,22 @@ def load_scenario(path: str | Path | None = None, *, text: str | None = None,
     return scenario.validate()
 
 
+def committed_scenarios() -> dict[str, Path]:
+    """{name: path} of the scenarios shipped in models/scenarios."""
+    return {p.stem: p for p in sorted(SCENARIOS_DIR.glob("*.yaml"))}
+
+
 def scenario_path(name_or_path: str | Path) -> Path:
-    """A path as given, or the name of a committed scenario (`case_study`)."""
+    """A path as given, or the name of a committed scenario (`case_study`); a name that is
+    neither is a ScenarioError listing the committed ones."""
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml") or p.exists():
         return p
-    return SCENARIOS_DIR / f"{p}.yaml"
+    committed = committed_scenarios()
+    if str(name_or_path) not in committed:
+        raise ScenarioError(f"{name_or_path!s:.80} is neither a file nor a committed scenario "
+                            f"({', '.join(committed)})")
+    return committed[str(name_or_path)]
 
 
 def hyper_redundant_scenario(modules: int, *, base: str = "case_study", **overrides):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextvars
+import sys
 import time
 from contextlib import contextmanager
 
@@ -43,21 +44,61 @@ def make_simulator(diagram, time_step: float):
     return simulator
 
 
-def advance(simulator, duration: float, *, progress: bool = False, chunk: float = 0.05,
+PROGRESS_LINE_PERIOD = 5.0  # s of wall time between progress lines off a terminal
+
+
+def terminal_progress():
+    """What a command shows while it works: a tqdm bar on a terminal, else (a log, CI,
+    make) a plain line at most every PROGRESS_LINE_PERIOD s of wall time."""
+    return True if sys.stderr.isatty() else "lines"
+
+
+class Progress:
+    """Progress of `total` units of work: a tqdm bar (`mode` True), lines on stderr at
+    most every PROGRESS_LINE_PERIOD s (`mode` "lines"), or nothing (False)."""
+
+    def __init__(self, total: float, mode=False, description: str = "", unit: str = "",
+                 bar_format: str | None = None):
+        self.total, self.mode, self.description, self.unit = total, mode, description, unit
+        self.done = 0.0
+        self._bar = None
+        self._start = self._last = time.monotonic()
+        if mode is True:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, desc=description or None, unit=unit, leave=False,
+                             file=sys.stderr, bar_format=bar_format, dynamic_ncols=True)
+
+    def update(self, done: float, note: str = "") -> None:
+        step, self.done = done - self.done, done
+        if self._bar is not None:
+            self._bar.update(step)
+            if note:
+                self._bar.set_postfix_str(note)
+        elif self.mode == "lines":
+            now = time.monotonic()
+            if now - self._last >= PROGRESS_LINE_PERIOD:
+                self._last = now
+                print(f"{self.description or 'progress'}: {self.done:.4g}/{self.total:.4g} "
+                      f"{self.unit}{', ' + note if note else ''} ({now - self._start:.0f} s)",
+                      file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+def advance(simulator, duration: float, *, progress=False, chunk: float = 0.05,
             on_chunk=None, description: str = "") -> None:
-    """AdvanceTo(now + duration) in steps of `chunk` s of simulated time; `progress=True`
-    shows a tqdm bar (stderr); `on_chunk(t)` is called after each step."""
+    """AdvanceTo(now + duration) in steps of `chunk` s of simulated time; `progress`: True
+    for a tqdm bar on stderr, "lines" for a line every few seconds (`Progress`);
+    `on_chunk(t)` is called after each step."""
     context = simulator.get_context()
     t0 = context.get_time()
     t_end = t0 + duration
     steps = max(1, int(np.ceil(duration / chunk)))
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=round(duration, 3), desc=description or None, unit="sim s",
-                   leave=False,
-                   bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} sim s [{elapsed}<{remaining}]")
+    bar = Progress(round(duration, 3), progress, description or "simulated", "s",
+                   "{l_bar}{bar}| {n:.2f}/{total:.2f} sim s [{elapsed}<{remaining}]")
     try:
         for k in range(1, steps + 1):
             t = min(t_end, t0 + k * duration / steps)
@@ -66,10 +107,8 @@ def advance(simulator, duration: float, *, progress: bool = False, chunk: float 
             if deadline is not None and time.monotonic() > deadline[0]:
                 raise RunTimeout(f"the run exceeded its wall-time limit of {deadline[1]:g} s "
                                  f"at t = {t:.2f} s of {t_end:g} s simulated")
-            if bar is not None:
-                bar.update(t - t0 - bar.n)
+            bar.update(t - t0)
             if on_chunk is not None:
                 on_chunk(t)
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()

@@ -4,6 +4,7 @@
 # on the straight path at 40 % of the way, where the seed's path deviates
 # ((5-15, 5-20, 410-420) mm).
 name: case_study
+description: "The seed's case study: a 2-module arm reaches a goal pose past a rock, 5 % uncertainty, eq. 79"
 modules: 2
 uncertainty: 0.05
 seed: 1

@@ -4,6 +4,7 @@
 # cos(2 pi t / 2.5 s), at rest at t = 0; the arm starts at rest at the range centre c).
 # `emrm link-example` runs every controller on it; docs/controllers.md.
 name: link_example
+description: "The seed's single-link benchmark: one module tracks a joint-space sine, 10 % uncertainty, eq. 78"
 modules: 1
 end_effector: false
 uncertainty: 0.10

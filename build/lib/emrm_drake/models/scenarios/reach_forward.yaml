@@ -2,6 +2,7 @@
 # 0.35, -0.25), rounded), past a rock just below the straight path at 40 % of the way,
 # with a box beside module 1 that the IR sensors see from the start (9 mm off its face).
 name: reach_forward
+description: "A low reach forward past a rock, beside a box; its goal lies inside the rock's influence"
 modules: 2
 uncertainty: 0.05
 seed: 1

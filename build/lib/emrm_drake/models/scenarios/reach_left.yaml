@@ -3,6 +3,7 @@
 # just beside the straight path at 40 % of the way, with a post behind module 2 that the
 # IR sensors see at the start.
 name: reach_left
+description: "A sideways reach to the left past a rock, with a post behind module 2"
 modules: 2
 uncertainty: 0.05
 seed: 1

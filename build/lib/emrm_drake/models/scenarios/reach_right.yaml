@@ -2,6 +2,7 @@
 # thirds of each extension used, rounded) under a rock on the straight path, with a box
 # ledge beside the goal that the end-effector must approach without touching.
 name: reach_right
+description: "A reach forward-right under a rock to a goal beside a box ledge"
 modules: 2
 uncertainty: 0.05
 seed: 1
