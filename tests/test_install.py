@@ -2,6 +2,7 @@
 the repository, finds its models and scenarios and runs."""
 
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -34,9 +35,16 @@ def installed(tmp_path_factory):
     environment's site-packages (the install under test is the wheel's, not an editable
     one: this environment's .pth files are not processed there)."""
     tmp = tmp_path_factory.mktemp("install")
+    src = tmp / "src"  # a copy: building writes build/ and *.egg-info beside the sources
+    src.mkdir()
+    for name in ("pyproject.toml", "README.md", "LICENSE"):
+        shutil.copy(ROOT / name, src / name)
+    for name in ("emrm_drake", "models"):
+        shutil.copytree(ROOT / name, src / name,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     wheels = tmp / "wheels"
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels),
-                    str(ROOT)], check=True, timeout=600, capture_output=True)
+                    str(src)], check=True, timeout=600, capture_output=True)
     venv = tmp / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
     python = venv / "bin" / "python"

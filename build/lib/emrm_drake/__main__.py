@@ -1,5 +1,0 @@
-import sys
-
-from emrm_drake.cli import main
-
-sys.exit(main())

@@ -1,1 +1,0 @@
-"""Many runs at once on Dask: Monte-Carlo sweeps (`sweep`) and gain search (`tuning`)."""
