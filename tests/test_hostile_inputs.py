@@ -71,6 +71,13 @@ CASES = {
     "tune_duration": (None, ["tune", "case_study", "--controller", "smc", "--duration", "1e4"],
                       "--duration"),
     "flag_duration": (None, ["simulate", "case_study", "--duration", "601"], "--duration"),
+    # the other commands that read a scenario file read it through the same bounded reader
+    "sweep_too_big": ("name: x\n" + "# pad\n" * 200_000, ["sweep", "{s}", "--vary", "seed=1"],
+                      "at most 1048576 bytes"),
+    "tune_too_big": ("name: x\n" + "# pad\n" * 200_000, ["tune", "{s}", "--controller", "smc"],
+                     "at most 1048576 bytes"),
+    "tune_not_utf8": (b"name: caf\xe9\n", ["tune", "{s}", "--controller", "smc"], "not UTF-8"),
+    "compare_alias_bomb": (alias_bomb(), ["compare", "{s}"], "YAML nodes"),
 }
 
 
@@ -81,7 +88,7 @@ def test_hostile_input_is_one_line_exit_2_and_writes_nothing(tmp_path, case):
     if text is not None:
         path = tmp_path / "s.yaml"
         path.write_bytes(text if isinstance(text, bytes) else text.encode())
-        argv = ["simulate", "{s}"]
+        argv = argv or ["simulate", "{s}"]
     argv = [a.replace("{tmp}", str(tmp_path)).replace("{s}", str(tmp_path / "s.yaml"))
             for a in argv]
     if "--out" not in argv:

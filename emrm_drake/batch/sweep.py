@@ -294,7 +294,7 @@ def make_grid(scenario_path, vary: list[str], seeds: str, include=None,
     try:
         text = read_scenario_text(resolve(scenario_path))
     except ScenarioError as e:
-        raise SweepError(str(e)) from None
+        raise SweepError(f"{scenario_path}: {e}") from None
     base = {}
     if include is not None:
         try:

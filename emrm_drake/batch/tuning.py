@@ -157,7 +157,8 @@ def make_problem(scenario, controller: str, seeds: str, *, params: list[str] = (
                  duration: float | None = None, chattering_weight: float = 0.5,
                  run_fn=case_study_metrics) -> Problem:
     """The validated search problem (SweepError on any bad argument, before any run)."""
-    from emrm_drake.experiments.scenario import ScenarioError, load_scenario, scenario_path
+    from emrm_drake.experiments.scenario import (ScenarioError, load_scenario,
+                                                 read_scenario_text, scenario_path)
 
     if controller not in DEFAULT_PARAMS:
         raise SweepError(f"--controller must be one of {', '.join(DEFAULT_PARAMS)} "
@@ -165,9 +166,10 @@ def make_problem(scenario, controller: str, seeds: str, *, params: list[str] = (
     if not (math.isfinite(chattering_weight) and chattering_weight >= 0):
         raise SweepError(f"--chattering-weight must be a number >= 0 (got {chattering_weight})")
     path = scenario_path(scenario)
-    if not path.is_file():
-        raise SweepError(f"scenario file not found: {path}")
-    text = path.read_text()
+    try:
+        text = read_scenario_text(path)  # bounded in size, UTF-8, a file
+    except ScenarioError as e:
+        raise SweepError(f"{scenario}: {e}") from None
     space = parse_params(list(params), controller)
     base = {"controller": controller}
     if duration is not None:

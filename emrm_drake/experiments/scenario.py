@@ -412,22 +412,21 @@ def parse_yaml_mapping(text: str) -> dict:
 
 def read_scenario_text(path: str | Path) -> str:
     """A scenario file's text: a file (not a directory) of at most MAX_SCENARIO_BYTES of
-    UTF-8."""
+    UTF-8. The errors do not repeat the path: callers name it once."""
     path = Path(path)
     if path.is_dir():
-        raise ScenarioError(f"{path} is a directory, not a scenario file")
+        raise ScenarioError("is a directory, not a scenario file")
     if not path.is_file():
-        raise ScenarioError(f"scenario file not found: {path}")
+        raise ScenarioError("scenario file not found")
     size = path.stat().st_size
     if size > MAX_SCENARIO_BYTES:
-        raise ScenarioError(f"{path}: a scenario is at most {MAX_SCENARIO_BYTES} bytes "
-                            f"(got {size})")
+        raise ScenarioError(f"a scenario is at most {MAX_SCENARIO_BYTES} bytes (got {size})")
     try:
         return path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as e:
-        raise ScenarioError(f"{path}: not UTF-8 text (byte {e.start})") from None
+        raise ScenarioError(f"not UTF-8 text (byte {e.start})") from None
     except OSError as e:
-        raise ScenarioError(f"{path}: cannot be read ({e.strerror})") from None
+        raise ScenarioError(f"cannot be read ({e.strerror})") from None
 
 
 def _set(data: dict, dotted: str, value) -> None:
