@@ -88,6 +88,26 @@ def test_box_qp_matches_scipy_bounded_least_squares():
                                    atol=1e-9)
 
 
+def test_box_qp_takes_a_joint_whose_box_is_a_point():
+    """A joint at a position limit under the acceleration bound can have lo = hi (its rate
+    is fixed); BVLS refuses such a box, so the hand-over fixes the joint and solves the
+    rest: the same minimum as the active-set method and as BVLS on the free joints."""
+    from scipy.optimize import lsq_linear
+
+    rng = np.random.default_rng(5)
+    M, r = rng.normal(size=(14, 7)), rng.normal(size=14)
+    lo, hi = -rng.uniform(0.01, 1.0, 7), rng.uniform(0.01, 1.0, 7)
+    lo[2] = hi[2] = 0.3
+    x_as = box_qp(M.T @ M, M.T @ r, lo, hi)[0]
+    x_bvls = box_qp(M.T @ M, M.T @ r, lo, hi, np.zeros(7), 0)[0]  # straight to BVLS
+    keep = np.arange(7) != 2
+    ref = lsq_linear(M[:, keep], r - M[:, 2] * 0.3, bounds=(lo[keep], hi[keep]),
+                     method="bvls", tol=1e-12).x
+    np.testing.assert_allclose(x_bvls[keep], ref, atol=1e-9)
+    np.testing.assert_allclose(x_as, x_bvls, atol=1e-9)
+    assert x_bvls[2] == 0.3
+
+
 def test_obstacle_weight_ramps_in_smoothly_then_becomes_a_barrier():
     P = OcaIkParams()
     R = P.surface_of_influence

@@ -22,6 +22,9 @@ from emrm_drake.arm.spec import as_chain
 from emrm_drake.mechanics.lie import so3_exp, so3_log
 
 
+CALIBRATIONS = ("desired", "measured")
+
+
 @dataclass
 class OcaIkParams:
     period: float = 0.01  # s
@@ -35,9 +38,19 @@ class OcaIkParams:
     limit_margin: float = 1e-4  # m or rad, inside each joint range
     max_acceleration: float = 8.0  # rad/s^2 or m/s^2, every joint: bounds desired_acceleration
     offset_time: float = 0.05  # s, the calibration offset's low-pass time constant
+    # The calibration offset is the measured tip pose minus the nominal tip pose at the
+    # "desired" joints (the IK's own command: it absorbs the model error and the joint
+    # controller's tracking error, a task-space integral action) or at the "measured"
+    # joints (the model error alone: the tip then ends J e away, e the tracking error).
+    calibration: str = "desired"
 
     def validate(self, where: str = "ik") -> None:
+        if self.calibration not in CALIBRATIONS:
+            raise ValueError(f"{where}.calibration must be one of {', '.join(CALIBRATIONS)} "
+                             f"(got {self.calibration!r})")
         for name, value in vars(self).items():
+            if name == "calibration":
+                continue
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise ValueError(f"{where}.{name} must be a number >= 0 (got {value!r})")
         for name in ("period", "surface_of_influence"):
@@ -116,9 +129,14 @@ def _bvls(A, b, lo, hi):
     1/2 |L' x - L^-1 b|^2 + const."""
     from scipy.optimize import lsq_linear
 
-    L = np.linalg.cholesky(A)
-    x = lsq_linear(L.T, np.linalg.solve(L, b), bounds=(lo, hi), method="bvls",
-                   tol=1e-12).x
+    x = np.array(lo, dtype=float)
+    free = hi - lo > 1e-15  # a joint whose box is a point (lo = hi) is fixed: BVLS needs lo < hi
+    if free.any():
+        Af = A[np.ix_(free, free)]
+        bf = b[free] - A[np.ix_(free, ~free)] @ x[~free]
+        L = np.linalg.cholesky(Af)
+        x[free] = lsq_linear(L.T, np.linalg.solve(L, bf), bounds=(lo[free], hi[free]),
+                             method="bvls", tol=1e-12).x
     x = np.minimum(np.maximum(x, lo), hi)
     return x, np.where(x >= hi, 1.0, np.where(x <= lo, -1.0, 0.0))
 
@@ -315,7 +333,8 @@ class OcaIk(LeafSystem):
         """
         P = self.params
         alpha = P.period / (P.offset_time + P.period) if P.offset_time > 0 else 1.0
-        offset = offset + alpha * (self.model_offset(X_m, q_m) - offset)
+        q_cal = q_d if P.calibration == "desired" else q_m
+        offset = offset + alpha * (self.model_offset(X_m, q_cal) - offset)
         X_nom, Jx = self.tip_pose_and_jacobian(q_d)
         e = pose_error(X_d, self._apply_offset(X_nom, offset))
         xdot = V_d + np.concatenate([P.orientation_gain * e[:3], P.position_gain * e[3:]])
@@ -359,7 +378,8 @@ class OcaIk(LeafSystem):
 def add_desired_state_hold(builder, ik: OcaIk):
     """`ik`'s `desired_state` evaluated in C++: a SymbolicVectorSystem of the same
     first-order hold, [q_d + v_d tau; v_d], tau = min(max(t - t_k - h, -h), 0), fed by the
-    IK's state ports. Returns its output port (identical values; no Python call at the
+    IK's state ports (any system with state ports q_d, v_d, t_k, `n` and `params.period`:
+    the OCA-IK, `drake_planning.DrakeMotion`). Returns its output port (identical values; no Python call at the
     rate the controller and the loggers read it)."""
     import pydrake.symbolic as sym
     from pydrake.systems.primitives import Multiplexer, SymbolicVectorSystem
