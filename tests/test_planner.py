@@ -44,7 +44,7 @@ def test_attractive_field_is_the_negative_gradient():
 
 
 def test_repulsive_field_is_khatibs_gradient():
-    params = PlannerParams()
+    params = PlannerParams(repulsion="khatib")
     ob = Obstacle(name="s", shape="sphere", radius=0.01, position=[0.0, 0.0, 0.42])
     p = np.array([0.004, 0.003, 0.42 + 0.01 + params.clearance_margin + 0.006])
     eta, rho0 = params.eta, params.influence_distance
@@ -58,6 +58,60 @@ def test_repulsive_field_is_khatibs_gradient():
     _, parts = field_velocity(p, p + np.array([0.0, 0.0, 0.1]), [ob], params)  # goal away
     np.testing.assert_allclose(parts["repulsive"], -grad, rtol=1e-5)
     assert np.all(parts["tangential"] == 0)  # goal not behind the obstacle: passed
+
+
+def test_goal_aware_repulsion_is_the_gradient_of_sigma_times_khatib():
+    """-grad(sigma U), sigma = rho_g^2 / (rho_g^2 + s^2), by central differences; far
+    from the goal it tends to Khatib's."""
+    import dataclasses
+
+    params = dataclasses.replace(PlannerParams(), repulsion="goal-aware")
+    ob = Obstacle(name="s", shape="sphere", radius=0.01, position=[0.0, 0.0, 0.42])
+    p = np.array([0.004, 0.003, 0.42 + 0.01 + params.clearance_margin + 0.006])
+    goal = p + np.array([0.002, -0.004, 0.012])  # near: sigma well below 1
+    eta, rho0, s2 = params.eta, params.influence_distance, params.goal_distance ** 2
+
+    def U(x):
+        rho = ob.distance(x)[0] - params.clearance_margin
+        rg2 = float((x - goal) @ (x - goal))
+        return 0.5 * eta * (1 / rho - 1 / rho0) ** 2 * rg2 / (rg2 + s2) if rho < rho0 else 0.0
+
+    h = 1e-7
+    grad = np.array([(U(p + h * e) - U(p - h * e)) / (2 * h) for e in np.eye(3)])
+    _, parts = field_velocity(p, goal, [ob], params)
+    np.testing.assert_allclose(parts["repulsive"], -grad, rtol=1e-5)
+    far = p + np.array([0.0, 0.0, 10.0])
+    khatib = field_velocity(p, far, [ob], PlannerParams(repulsion="khatib"))[1]["repulsive"]
+    np.testing.assert_allclose(field_velocity(p, far, [ob], params)[1]["repulsive"], khatib,
+                               rtol=1e-5)
+
+
+def test_a_goal_inside_an_influence_zone_khatib_stops_short_goal_aware_arrives():
+    """Goal 5 mm beyond the clearance margin in front of a sphere (rho_0 = 15 mm), approached
+    along the normal. Khatib's field stops where xi (p_g - p) balances the repulsion: on the
+    line, at the root of xi (d_g - x) = eta (1/x - 1/rho_0) / x^2 (x = rho); the goal-aware
+    field's only equilibrium is the goal (with or without the tangential term, which
+    scales with the repulsion and so vanishes there too)."""
+    import dataclasses
+
+    from scipy.optimize import brentq
+
+    base = PlannerParams(tangential_gain=0.0, repulsion="khatib")  # the plain field: on the line
+    ob = Obstacle(name="s", shape="sphere", radius=0.01, position=[0.0, 0.0, 0.5])
+    top = 0.5 + 0.01 + base.clearance_margin  # rho = 0 here
+    goal = RigidTransform([0.0, 0.0, top + 0.005])
+    start = RigidTransform([0.0, 0.0, top + 0.060])
+    eta, rho0, xi = base.eta, base.influence_distance, base.attractive_gain
+    x_eq = brentq(lambda x: xi * (x - 0.005) - eta * (1 / x - 1 / rho0) / x ** 2, 0.005, rho0)
+    path, _ = plan_path(PotentialField(goal, [ob], base), start, 12.0)
+    assert path[-1][2] - top == pytest.approx(x_eq, abs=2e-5)
+    assert np.linalg.norm(path[-1] - goal.translation()) > 1e-3  # short of the goal
+    for tangential in (0.0, PlannerParams().tangential_gain):
+        aware = dataclasses.replace(base, repulsion="goal-aware", tangential_gain=tangential)
+        v, _ = field_velocity(goal.translation(), goal.translation(), [ob], aware)
+        assert np.linalg.norm(v) == 0.0
+        path, _ = plan_path(PotentialField(goal, [ob], aware), start, 12.0)
+        assert np.linalg.norm(path[-1] - goal.translation()) < 1e-5
 
 
 def test_sphere_on_the_line_is_cleared():

@@ -22,6 +22,9 @@ from emrm_drake.systems.obstacles import Obstacle
 DEFAULT_GOAL_TOLERANCE = 0.004  # m: the seed's goal surface
 
 
+REPULSIONS = ("khatib", "goal-aware")
+
+
 @dataclass
 class PlannerParams:
     attractive_gain: float = 3.0  # xi, 1/s
@@ -38,9 +41,21 @@ class PlannerParams:
     stall_speed: float = 2e-4  # m/s
     stall_time: float = 0.3  # s
     period: float = 0.01  # s
+    # "goal-aware" (the default: the scenario suite reaches and holds more often with it,
+    # docs/planning.md): Khatib's potential times sigma = rho_g^2 / (rho_g^2 +
+    # goal_distance^2), rho_g the distance to the goal, which vanishes at the goal with
+    # its gradient (after Ge and Cui 2000); "khatib": the seed's U = eta/2 (1/rho -
+    # 1/rho_0)^2, whose equilibrium lies off a goal inside an obstacle's influence zone
+    repulsion: str = "goal-aware"
+    goal_distance: float = 0.015  # m: sigma's length scale (sigma = 1/2 there)
 
     def validate(self, where: str = "planner") -> None:
+        if self.repulsion not in REPULSIONS:
+            raise ValueError(f"{where}.repulsion must be one of {', '.join(REPULSIONS)} "
+                             f"(got {self.repulsion!r})")
         for name, value in vars(self).items():
+            if name == "repulsion":
+                continue
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise ValueError(f"{where}.{name} must be a number >= 0 (got {value!r})")
         for name in ("influence_distance", "max_speed", "period"):
@@ -125,7 +140,17 @@ def field_velocity(p: np.ndarray, goal: np.ndarray, obstacles: list[Obstacle],
                 state.passed[j] = 0
             continue
         rep = eta * (1.0 / rho - 1.0 / rho0) / rho ** 2 * n
-        v_rep += rep
+        if params.repulsion == "goal-aware":
+            # -grad(sigma U) = sigma (-grad U) - U grad(sigma): the first term still points
+            # away from the obstacle (and scales the tangent below), the second toward the goal
+            to_goal = goal - p
+            rg2, s2 = float(to_goal @ to_goal), params.goal_distance ** 2
+            sigma = rg2 / (rg2 + s2)
+            U = 0.5 * eta * (1.0 / rho - 1.0 / rho0) ** 2
+            rep = sigma * rep
+            v_rep += rep + U * 2.0 * s2 / (rg2 + s2) ** 2 * to_goal
+        else:
+            v_rep += rep
         g = goal - p
         if float(g @ n) >= 0.0:  # the goal is not behind this obstacle: passed
             if state is not None:
