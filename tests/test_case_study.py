@@ -226,3 +226,52 @@ def test_the_cpp_closed_loop_pins_the_python_one(name, controller):
     np.testing.assert_array_equal(cpp["disturbance"], py["disturbance"])
     for key in ("rms_joint_error_rad", "chattering_tv_per_s"):
         assert m_cpp[key] == pytest.approx(m_py[key], rel=1e-9)
+
+
+@pytest.mark.parametrize("modules", [2, 4, 6])
+def test_static_loads_are_drakes_gravity_forces_at_the_worst_pose(modules):
+    """The loads `lift_margin` scales: the moving weight is what Drake's gravity puts on
+    module 1's extension when straight up, and the bend torque is Drake's gravity torque
+    on module 1's bend with the arm beyond it horizontal, fully extended."""
+    from emrm_drake.arm.plant import make_plant
+    from emrm_drake.arm.spec import ArmSpec
+    from emrm_drake.experiments.scenario import static_loads
+
+    arm = ArmSpec(modules=modules)
+    weight, torque = static_loads(arm)
+    plant = make_plant(arm)
+    ctx = plant.CreateDefaultContext()
+    q = np.zeros(plant.num_positions())
+    names = [j.name for j in arm.chain().joints]
+    for k, name in enumerate(names):
+        if name.endswith("_extension"):
+            q[k] = arm.extension_range[1]
+    plant.SetPositions(ctx, q)
+    assert abs(plant.CalcGravityGeneralizedForces(ctx)[names.index("module1_extension")]) \
+        == pytest.approx(weight, rel=1e-9)
+    q[names.index("module1_bend")] = np.pi / 2
+    plant.SetPositions(ctx, q)
+    assert abs(plant.CalcGravityGeneralizedForces(ctx)[names.index("module1_bend")]) \
+        == pytest.approx(torque, rel=1e-9)
+    s = load_scenario(scenario_path("case_study"), modules=modules, lift_margin=2.0,
+                      disturbance="none").spec()
+    assert s.bend_effort == max(ArmSpec().bend_effort, 2.0 * torque)
+    assert s.extension_effort == max(ArmSpec().extension_effort, 2.0 * weight)
+
+
+def test_outcome_classes_a_run_by_the_first_failure_that_applies():
+    from emrm_drake.experiments.case_study import outcome
+
+    ok = {"reached_goal": True, "ends_in_goal": True, "collision_steps": 0,
+          "in_goal_fraction_after_reaching": 0.96, "goal_reach_shortfall_m": -0.01,
+          "planner_stalled": False}
+    assert outcome(ok) == "reach-and-hold"
+    assert outcome({**ok, "in_goal_fraction_after_reaching": 0.94}) == "drift"
+    assert outcome({**ok, "ends_in_goal": False}) == "drift"
+    assert outcome({**ok, "collision_steps": 3}) == "collision"
+    assert outcome({**ok, "collision_steps": 3, "goal_reach_shortfall_m": 0.002}) == "collision"
+    never = {**ok, "reached_goal": False, "ends_in_goal": False,
+             "in_goal_fraction_after_reaching": 0.0}
+    assert outcome({**never, "goal_reach_shortfall_m": 0.002}) == "unreachable"
+    assert outcome({**never, "planner_stalled": True}) == "stall"
+    assert outcome(never) == "out-of-time"

@@ -62,6 +62,7 @@ class CaseStudy:
     ik: OcaIk | None = None
     meshcat: object = None
     reference: dict = field(default_factory=dict)  # joint_sine: center, amplitude
+    planning: dict = field(default_factory=dict)  # Drake's planners: time, success
 
 
 def _add_joint_sine(builder, scenario: Scenario, n: int):
@@ -103,6 +104,18 @@ def build_case_study(scenario: Scenario, meshcat=None, *, reference: bool = Fals
     sine = {}
     if scenario.joint_sine is not None:
         desired_state, desired_acceleration, sine = _add_joint_sine(builder, scenario, n)
+    elif scenario.planning != "potential-field":
+        from emrm_drake.systems.drake_planning import make_drake_motion
+
+        motion, planning_info = make_drake_motion(
+            scenario.planning, arm.nominal_spec, scenario.obstacles, goal_pose(scenario),
+            scenario.q0(), arm.nominal_spec.chain().velocity_limits)
+        ik = builder.AddNamedSystem("drake_motion", motion)
+        builder.Connect(pose, ik.GetInputPort("end_effector_pose"))
+        builder.Connect(state, ik.GetInputPort("estimated_state"))
+        desired_state = (ik.GetOutputPort("desired_state") if reference
+                         else add_desired_state_hold(builder, ik))
+        desired_acceleration = ik.GetOutputPort("desired_acceleration")
     else:
         tool_length = float(np.linalg.norm(arm.nominal_spec.chain().tip_offset))
         planner = builder.AddNamedSystem("planner", PotentialFieldPlanner(
@@ -137,6 +150,10 @@ def build_case_study(scenario: Scenario, meshcat=None, *, reference: bool = Fals
                   ("planner_status", planner.GetOutputPort("status"), DIAGNOSTIC_LOG_PERIOD),
                   ("sensed_clearance", ik.GetOutputPort("clearance"), DIAGNOSTIC_LOG_PERIOD),
                   ("active_tasks", ik.GetOutputPort("active_tasks"), DIAGNOSTIC_LOG_PERIOD)]
+    elif ik is not None:  # Drake's motion: its reference and clearance, no planner status
+        ports += [(name, ik.GetOutputPort(port), DIAGNOSTIC_LOG_PERIOD) for name, port in (
+            ("reference_position", "desired_position"), ("sensed_clearance", "clearance"),
+            ("active_tasks", "active_tasks"))]
     else:  # the benchmark's verdict reads the robust term and the emotional learning
         ports += [(name, controller.GetOutputPort(name), h)
                   for name in ("robust_force", "belbic_state") if controller.HasOutputPort(name)]
@@ -156,8 +173,11 @@ def build_case_study(scenario: Scenario, meshcat=None, *, reference: bool = Fals
 
     diagram = builder.Build()
     diagram.set_name(f"case_study_{scenario.name}")
-    return CaseStudy(scenario, diagram, station, controller, design, logs, planner, ik,
+    case = CaseStudy(scenario, diagram, station, controller, design, logs, planner, ik,
                      meshcat, sine)
+    if scenario.joint_sine is None and scenario.planning != "potential-field":
+        case.planning = planning_info
+    return case
 
 
 def _draw_goal(meshcat, scenario: Scenario, view_radius: float) -> None:
@@ -358,7 +378,10 @@ def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None
     ref = np.column_stack([np.interp(t, t_diag, ref_diag[:, k]) for k in range(3)])
     clearance = clearance_trace(case.diagram, case.station.plant, case.station.scene_graph, q,
                                 case.station.obstacle_ids, CLEARANCE_RANGE)
-    _, status = _log(case, context, "planner_status")
+    if "planner_status" in case.logs:
+        _, status = _log(case, context, "planner_status")
+    else:  # Drake's motion has no planner to stall
+        status = np.zeros((len(t_diag), 2))
     _, sensed = _log(case, context, "sensed_clearance")
     _, active = _log(case, context, "active_tasks")
     inside = np.flatnonzero(pos_err <= s.goal_tolerance)
@@ -379,9 +402,43 @@ def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None
         "max_reference_tracking_error_m": float(np.linalg.norm(X_ee[:, :3, 3] - ref, axis=1).max()),
         "goal_reach_shortfall_m": goal_reach_shortfall(case.station.arm.true_spec, goal),
     })
+    straight = float(np.linalg.norm(pg - X_ee[0, :3, 3]))
+    path = float(np.sum(np.linalg.norm(np.diff(X_ee[:, :3, 3], axis=0), axis=1)))
+    metrics["path_length_ratio"] = path / straight if straight > 0 else None
+    metrics["planning_time_s"] = case.planning.get("planning_time_s", 0.0)
+    metrics["planning_success"] = case.planning.get("planning_success", True)
+    metrics["planning"] = s.planning
+    metrics["repulsion"] = s.planner.repulsion
+    metrics["modules"] = s.modules
+    metrics["outcome"] = outcome(metrics)
+    metrics["reach_and_hold"] = metrics["outcome"] == "reach-and-hold"
     arrays.update({"reference_position": ref, "position_error": pos_err, "angle_error": ang_err,
                    "clearance": clearance, "t_diagnostic": t_diag, "sensed_clearance": sensed,
                    "active_tasks": active[:, 0], "planner_status": status})
+
+
+HOLD_FRACTION = 0.95  # of the time after entering the goal surface, spent inside it
+OUTCOMES = ("reach-and-hold", "collision", "unreachable", "drift", "stall", "out-of-time")
+
+
+def outcome(m: dict) -> str:
+    """A run's class (docs/planning.md): "reach-and-hold" (entered the goal surface, ends
+    in it, inside for >= 95 % of the time after entering, no collision step); else the
+    first that applies of "collision" (a step at zero or negative clearance),
+    "unreachable" (the true, perturbed arm cannot reach the goal position at the goal
+    orientation: `goal_reach_shortfall_m` > 0), "drift" (entered, then left), "stall"
+    (never entered; the planner reported a stall) and "out-of-time" (never entered, still
+    on its way)."""
+    if (m["reached_goal"] and m["ends_in_goal"] and m["collision_steps"] == 0
+            and m["in_goal_fraction_after_reaching"] >= HOLD_FRACTION):
+        return "reach-and-hold"
+    if m["collision_steps"] > 0:
+        return "collision"
+    if (m.get("goal_reach_shortfall_m") or 0.0) > 0.0:
+        return "unreachable"
+    if m["reached_goal"]:
+        return "drift"
+    return "stall" if m["planner_stalled"] else "out-of-time"
 
 
 def _benchmark_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None:

@@ -29,6 +29,7 @@ from emrm_drake.arm.spec import KNUCKLE_RADIUS, LINK_WIDTH, MAX_MODULES, ArmSpec
 from emrm_drake.systems.controllers import (DEFAULT_COMPUTED_TORQUE_BANDWIDTH,
                                             DEFAULT_CONTROL_PERIOD, BelbicGains)
 from emrm_drake.systems.disturbances import PROFILES, check_profile
+from emrm_drake.systems.drake_planning import PLANNINGS
 from emrm_drake.systems.obstacles import Obstacle
 from emrm_drake.systems.oca_ik import DEFAULT_SENSOR_RANGE, OcaIkParams
 from emrm_drake.systems.planner import DEFAULT_GOAL_TOLERANCE, PlannerParams
@@ -106,8 +107,10 @@ class Scenario:
     description: str = ""  # one line for `emrm scenarios` and the replay's page
     modules: int = 2
     end_effector: bool = True
-    # the extension actuators' effort is at least lift_margin x the moving bodies' weight
-    # (0: the spec's constant); long arms need it to lift themselves
+    # every actuator's effort is at least lift_margin x the largest static load of its kind
+    # (extensions: the moving bodies' weight; bends and axial joints: the gravity torque of
+    # the arm beyond module 1's bend held horizontal, fully extended); 0: the spec's
+    # constants. Long arms need it to lift and hold themselves.
     lift_margin: float = 0.0
     uncertainty: float = 0.05  # fraction of every length and mass
     seed: int = 1
@@ -125,6 +128,9 @@ class Scenario:
     # N m); empty: the profile's own bound over the run (eq. 79 at rand = 1)
     disturbance_bound: list[float] = field(default_factory=list)
     controller: str = "belbic-smc"
+    # how the joint reference is made: the seed's potential-field planner + OCA-IK, or
+    # Drake's tools as the yardstick (systems/drake_planning.py, docs/planning.md)
+    planning: str = "potential-field"
     duration: float = 2.0  # s
     sensor_range: float = DEFAULT_SENSOR_RANGE  # m, the IR sensors
     goal_tolerance: float = DEFAULT_GOAL_TOLERANCE  # m, the goal surface
@@ -139,9 +145,12 @@ class Scenario:
         arm = ArmSpec(modules=self.modules,
                       end_effector=ArmSpec().end_effector if self.end_effector else None)
         if self.lift_margin > 0:
-            weight = GRAVITY * sum(b.mass for b in arm.chain().bodies[1:])
-            arm = dataclasses.replace(arm, extension_effort=max(
-                arm.extension_effort, self.lift_margin * weight))
+            weight, torque = static_loads(arm)
+            m = self.lift_margin
+            arm = dataclasses.replace(
+                arm, extension_effort=max(arm.extension_effort, m * weight),
+                bend_effort=max(arm.bend_effort, m * torque),
+                rotation_effort=max(arm.rotation_effort, m * torque))
         return arm
 
     def q0(self) -> np.ndarray:
@@ -194,6 +203,8 @@ class Scenario:
             raise ScenarioError(f"disturbance: {e}") from None
         _check(self.controller in CONTROLLERS, "controller", f"one of {', '.join(CONTROLLERS)}",
                self.controller)
+        _check(self.planning in PLANNINGS, "planning", f"one of {', '.join(PLANNINGS)}",
+               self.planning)
         for name in ("sensor_range", "goal_tolerance", "disturbance_hold", "time_step",
                      "sliding_slope"):
             value = getattr(self, name)
@@ -240,6 +251,23 @@ class Scenario:
         for ob in self.obstacles:
             if float(ob.distance(p)[0]) <= 0.0:
                 raise ScenarioError(f"goal.position is inside obstacles.{ob.name}")
+
+
+def static_loads(arm: ArmSpec) -> tuple[float, float]:
+    """(weight of the moving bodies in N, g sum m_i d_i in N m over the bodies beyond module
+    1's bend with d_i their centre of mass's distance from its axis, every extension out):
+    the largest load an extension, and any bend or axial joint, can hold statically (the
+    arm beyond module 1's bend horizontal, which is the worst lever)."""
+    chain = arm.chain()
+    bodies = chain.bodies[1:]  # body i + 1 is the child of joint i
+    weight = GRAVITY * sum(b.mass for b in bodies)
+    stroke = arm.extension_range[1]
+    extended = np.cumsum([j.kind == "prismatic" for j in chain.joints]) * stroke
+    z = chain.joint_origins_world[:, 2] + extended  # child frames, straight, extended
+    bend = next(k for k, j in enumerate(chain.joints) if j.name.endswith("_bend"))
+    torque = GRAVITY * sum(b.mass * max(0.0, z[i] + b.com[2] - z[bend])
+                           for i, b in enumerate(bodies) if i >= bend)
+    return weight, torque
 
 
 def _finite(v) -> bool:
