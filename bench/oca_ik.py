@@ -1,6 +1,8 @@
 """OCA-IK against Drake's DoDifferentialInverseKinematics on the committed scenarios.
 
-    .venv/bin/python bench/oca_ik.py [--duration 4] [--out runs/bench/oca_ik]
+    .venv/bin/python bench/oca_ik.py [--duration T] [--out runs/bench/oca_ik]
+
+Each scenario runs for its own duration unless --duration is given.
 
 Kinematic runs (the IK's q is the arm's q: no dynamics, no uncertainty, no disturbance),
 each IK driven by the same potential-field planner at the same 100 Hz, with the same
@@ -113,7 +115,8 @@ def run_ik(scenario, which: str, planner_knows: bool = True):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=4.0)
+    ap.add_argument("--duration", type=float, default=None,
+                    help="simulated time per run, s (default: each scenario's)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench/oca_ik"))
     args = ap.parse_args(argv)
     rows = []
@@ -124,7 +127,7 @@ def main(argv=None):
             continue  # no goal, no planner: nothing for an IK to do
         for knows in (True, False):
             for which in IKS:
-                scenario = load_scenario(path, duration=args.duration)
+                scenario = load_scenario(path, duration=args.duration)  # None: its own
                 r = run_ik(scenario, which, knows)
                 label = "map" if knows else "blind"
                 rows.append({"scenario": scenario.name, "planner": label, "ik": which, **r})

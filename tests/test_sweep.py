@@ -216,7 +216,7 @@ def test_a_raising_run_is_recorded_and_the_sweep_goes_on(client, tmp_path):
     assert rows["0.0", "1"]["reached_goal"] == "true"
     # medians over the successful seeds (1 and 3; 2 failed), in mm, with min and max
     table = sweep.medians_markdown(tmp_path / "results.csv", x="uncertainty")
-    assert "| 0.1 | 2/3 | 2 | - | 3000.0 [2000.0, 4000.0] | - | - | - |" in table  # 1 + seed
+    assert "| 0.1 | 2/3 | - | 2 | - | 3000.0 [2000.0, 4000.0] | - | - | - | - | - |" in table  # 1 + seed
     # a rerun skips everything, failed runs included; --retry-failed reruns only those
     again = run_sweep(grid, tmp_path, client, run_fn=failing_on_seed_2, progress=False)
     assert (again.ran, again.skipped) == (0, 6)

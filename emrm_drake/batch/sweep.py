@@ -51,13 +51,14 @@ NOT_VARIED = {"seed": "use --seeds", "name": "it only labels the scenario",
 
 # The table's metric columns (scalars of case_study.run; absent ones stay empty).
 METRICS = (
-    "reached_goal", "time_to_goal_s", "in_goal_fraction_after_reaching", "ends_in_goal",
+    "reach_and_hold", "outcome", "reached_goal", "time_to_goal_s", "in_goal_fraction_after_reaching", "ends_in_goal",
     "final_position_error_m", "final_orientation_error_rad", "goal_reach_shortfall_m",
     "min_obstacle_distance_m", "collision_steps", "max_active_obstacle_tasks", "planner_stalled",
     "max_reference_tracking_error_m", "rms_joint_error_rad", "max_joint_error_rad",
     "steady_rms_joint_error_rad", "iae", "control_effort", "chattering_tv_per_s",
     "hf_power_fraction", "du_sign_changes_per_s", "sim_time_s", "wall_time_s",
-    "real_time_factor", "true_arm_max_length_m",
+    "real_time_factor", "true_arm_max_length_m", "path_length_ratio", "planning_time_s",
+    "planning_success", "planning", "repulsion", "modules",
 )
 # Per-joint metrics over one kind of joint, so that each column has one unit:
 # (column, metric, how the joints combine, prismatic)
@@ -73,6 +74,7 @@ METRICS = METRICS + tuple(k[0] for k in KIND_METRICS)
 DEG = 180.0 / math.pi
 # (metric, label in summary.md, scale for the label's unit)
 SUMMARY_METRICS = (
+    ("reach_and_hold", "reach and hold [fraction]", 1.0),
     ("reached_goal", "reached goal [fraction]", 1.0),
     ("ends_in_goal", "ends in goal [fraction]", 1.0),
     ("final_position_error_m", "final error [mm]", 1e3),
@@ -254,20 +256,29 @@ class Run:
         return tuple(canonical(v) for v in self.values) + (str(self.seed),)
 
 
+SUITE_FIELD = "scenario"  # the leading field of a sweep over a directory of scenarios
+MAX_SUITE_FILES = 5000
+
+
 @dataclass
 class Grid:
-    scenario_text: str
+    scenario_text: str  # the scenario (of a suite: every file's text, for the manifest)
     fields: list[str]
     values: list[list]
     seeds: list[int]
     base_overrides: dict = field(default_factory=dict)  # e.g. from --include
+    suite: dict = field(default_factory=dict)  # file stem -> text: fields[0] is "scenario"
 
     def runs(self) -> list[Run]:
         return [Run(tuple(combo), seed)
                 for combo in itertools.product(*self.values) for seed in self.seeds]
 
+    def text(self, run: Run) -> str:
+        return self.suite[run.values[0]] if self.suite else self.scenario_text
+
     def overrides(self, run: Run) -> dict:
-        return {**self.base_overrides, **dict(zip(self.fields, run.values)), "seed": run.seed}
+        pairs = {f: v for f, v in zip(self.fields, run.values) if f != SUITE_FIELD}
+        return {**self.base_overrides, **pairs, "seed": run.seed}
 
     def validate(self) -> None:
         """Load every combination (with the first seed): a ScenarioError becomes a
@@ -277,7 +288,7 @@ class Grid:
         for combo in itertools.product(*self.values):
             run = Run(tuple(combo), self.seeds[0])
             try:
-                load_scenario(text=self.scenario_text, **self.overrides(run))
+                load_scenario(text=self.text(run), **self.overrides(run))
             except ScenarioError as e:
                 label = ", ".join(f"{f}={canonical(v)}" for f, v in zip(self.fields, combo))
                 raise SweepError(f"{label or 'the scenario'}: {e}") from None
@@ -291,20 +302,39 @@ def make_grid(scenario_path, vary: list[str], seeds: str, include=None,
                                                  parse_yaml_mapping, read_scenario_text)
     from emrm_drake.experiments.scenario import scenario_path as resolve
 
+    suite = {}
+    path = resolve(scenario_path)
     try:
-        text = read_scenario_text(resolve(scenario_path))
+        if path.is_dir():  # a suite: every *.yaml in it, one more grid axis
+            files = sorted(path.glob("*.yaml"))
+            if not files:
+                raise SweepError(f"{scenario_path}: a directory without scenario files (*.yaml)")
+            if len(files) > MAX_SUITE_FILES:
+                raise SweepError(f"{scenario_path}: at most {MAX_SUITE_FILES} scenario files "
+                                 f"(got {len(files)})")
+            for f in files:
+                try:
+                    suite[f.stem] = read_scenario_text(f)
+                except ScenarioError as e:
+                    raise SweepError(f"{f}: {e}") from None
+            text = "".join(f"# {k}\n{v}" for k, v in suite.items())
+        else:
+            text = read_scenario_text(path)
     except ScenarioError as e:
         raise SweepError(f"{scenario_path}: {e}") from None
     base = {}
     if include is not None:
         try:
             base = flatten_overrides(parse_yaml_mapping(read_scenario_text(include)))
-            load_scenario(text=text, **base)
+            load_scenario(text=next(iter(suite.values()), text), **base)
         except ScenarioError as e:
             raise SweepError(f"--include {include}: {e}") from None
     base.update({k: v for k, v in (overrides or {}).items() if v is not None})
     grid_map = parse_vary(vary)
-    grid = Grid(text, list(grid_map), list(grid_map.values()), parse_seeds(seeds), base)
+    fields, values = list(grid_map), list(grid_map.values())
+    if suite:
+        fields, values = [SUITE_FIELD] + fields, [list(suite)] + values
+    grid = Grid(text, fields, values, parse_seeds(seeds), base, suite)
     grid.validate()
     return grid
 
@@ -365,7 +395,7 @@ class ResultsTable:
 
     def __init__(self, path: Path, fields: list[str]):
         self.path = Path(path)
-        self.header = list(fields) + list(KEY_STATUS) + list(METRICS)
+        self.header = list(fields) + list(KEY_STATUS) + [m for m in METRICS if m not in fields]
         self.fields = list(fields)
         self.rows: list[dict] = []
         if self.path.exists():
@@ -426,7 +456,8 @@ class ResultsTable:
                 metrics = dict(metrics)
                 metrics[name] = by_joint_kind(metrics, metric, how, prismatic)
         for name in METRICS:
-            row[name] = _cell(metrics.get(name))
+            if name not in self.fields:  # a varied field (e.g. modules) keeps its value
+                row[name] = _cell(metrics.get(name))
         buf = io.StringIO()
         w = csv.DictWriter(buf, self.header, extrasaction="ignore", lineterminator="\n")
         new = not self.path.exists() or self.path.stat().st_size == 0
@@ -617,7 +648,7 @@ def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_re
     if todo and client is None:
         raise ValueError("run_sweep: runs to do need a Dask client")
     for r in todo:
-        fut = client.submit(execute, run_fn, grid.scenario_text, grid.overrides(r),
+        fut = client.submit(execute, run_fn, grid.text(r), grid.overrides(r),
                             time_limit_s, pure=False)
         futures[fut] = r
     failed = 0
@@ -782,7 +813,8 @@ def medians_markdown(results_csv: str | Path, *, x: str, hue: str | None = None)
     keys = sorted({(r[x], r[hue] if hue else "") for r in rows},
                   key=lambda k: (_sort_key(k[0]), _sort_key(k[1])))
     head = [x] + ([hue] if hue else []) + [
-        "runs ok", "reached goal", "ends in goal", "final error [mm] median [min, max]",
+        "runs ok", "reach and hold", "reached goal", "ends in goal",
+        "final error [mm] median [min, max]",
         "RMS error, extensions [mm] median [min, max]",
         "RMS error, revolutes [deg] median [min, max]",
         "control TV, extensions [N/s] median [min, max]",
@@ -806,7 +838,8 @@ def medians_markdown(results_csv: str | Path, *, x: str, hue: str | None = None)
             return str(sum(1 for v in vals if v > 0)) if vals else "-"
 
         cells = [kx] + ([kh] if hue else []) + [
-            f"{len(ok)}/{len(group)}", count("reached_goal"), count("ends_in_goal"),
+            f"{len(ok)}/{len(group)}", count("reach_and_hold"), count("reached_goal"),
+            count("ends_in_goal"),
             spread(col("final_position_error_m"), 1e3, "{:.1f}"),
             spread(col("rms_error_extensions_m"), 1e3, "{:.3g}"),
             spread(col("rms_error_revolutes_rad"), DEG, "{:.3g}"),

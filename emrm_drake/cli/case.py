@@ -47,10 +47,26 @@ def _out_dir(args, scenario) -> Path:
     return out
 
 
+def _settings(args) -> dict:
+    """--set FIELD=VALUE pairs as scenario overrides (the fields and spelling of
+    `emrm sweep --vary`, one value each)."""
+    from emrm_drake.batch.sweep import SweepError, parse_vary
+
+    try:
+        grid = parse_vary(args.set or [])
+    except SweepError as e:
+        raise UsageError(str(e).replace("--vary", "--set").replace("--seeds", "--seed")) from None
+    for name, values in grid.items():
+        if len(values) != 1:
+            raise UsageError(f"--set {name}: one value (got {len(values)}; emrm sweep varies)")
+    return {name: values[0] for name, values in grid.items()}
+
+
 def _simulate(args) -> int:
     from emrm_drake.experiments.case_study import run_scenario
 
-    scenario = _load(args, controller=args.controller, duration=args.duration, seed=args.seed)
+    scenario = _load(args, controller=args.controller, duration=args.duration, seed=args.seed,
+                     **_settings(args))
     out = _out_dir(args, scenario)
     try:
         metrics = run_scenario(scenario, out, replay=not args.no_replay, progress=terminal_progress())
@@ -157,4 +173,8 @@ def register(sub) -> None:
                             "(default runs/<scenario name>)")
         p.add_argument("--no-replay", action="store_true",
                        help="skip the Meshcat replay (replay.html)")
+        if name == "simulate":
+            p.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                           help="set a scenario field, e.g. planner.repulsion=goal-aware or "
+                                "planning=drake-diffik (repeatable; the fields of sweep --vary)")
         p.set_defaults(run=fn)

@@ -12,7 +12,7 @@ import functools
 import logging
 import sys
 
-from emrm_drake.cli import analysis, arm, batch, case, link
+from emrm_drake.cli import analysis, arm, batch, case, link, planning
 from emrm_drake.cli.args import HelpFormatter, UsageError
 from emrm_drake.experiments.scenario import ScenarioError
 from emrm_drake.runtime.files import OutputError
@@ -24,7 +24,7 @@ def _one_line(e: Exception) -> str:
     text = " ".join(str(e).split())
     return text if len(text) <= MAX_ERROR_CHARACTERS else text[:MAX_ERROR_CHARACTERS - 3] + "..."
 
-SUBCOMMAND_MODULES = (arm, case, analysis, link, batch)
+SUBCOMMAND_MODULES = (arm, case, analysis, link, batch, planning)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -1,0 +1,106 @@
+"""What a sweep over a scenario suite says, per way of planning and per module count:
+the reach-and-hold rate, collisions, time to goal, clearance, path length and planning
+time, and every failure with its class and the command that reproduces it
+(docs/planning.md)."""
+
+from __future__ import annotations
+
+import re
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from emrm_drake.batch.sweep import SUITE_FIELD, _number, read_results
+from emrm_drake.systems.planner import PlannerParams
+
+OUTCOMES = ("reach-and-hold", "collision", "unreachable", "drift", "stall", "out-of-time")
+
+
+def _modules(row: dict) -> int | None:
+    if row.get("modules"):
+        return int(float(row["modules"]))
+    m = re.search(r"_m(\d+)_", row.get(SUITE_FIELD, ""))
+    return int(m.group(1)) if m else None
+
+
+def method(row: dict) -> str:
+    """The row's way of making the joint reference, as the tables name it."""
+    planning = row.get("planning") or "potential-field"
+    if planning != "potential-field":
+        return planning
+    repulsion = (row.get("planner.repulsion") or row.get("repulsion")
+                 or PlannerParams().repulsion)
+    return f"potential-field + OCA-IK ({repulsion})"
+
+
+def load_rows(dirs) -> list[dict]:
+    rows = []
+    for d in dirs:
+        fields, table = read_results(Path(d) / "results.csv")
+        if SUITE_FIELD not in fields:
+            raise ValueError(f"{d}: not a sweep over a suite directory (no {SUITE_FIELD!r} column)")
+        for r in table:
+            rows.append({**r, "_dir": str(d), "_fields": fields})
+    return rows
+
+
+def _median(values, scale=1.0, fmt="{:.1f}"):
+    v = [x for x in values if x is not None]
+    return fmt.format(float(np.median(v)) * scale) if v else "-"
+
+
+def planning_table(rows: list[dict]) -> str:
+    """One row per (method, module count): counts over the runs that finished."""
+    groups = defaultdict(list)
+    for r in rows:
+        groups[(method(r), _modules(r))].append(r)
+    head = ["method", "modules", "runs", "reach and hold", "collision-free",
+            "time to goal [s] median", "min clearance [mm] median",
+            "path / straight median", "planning [s] median", "failures by class"]
+    lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
+    for (name, modules), group in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0)):
+        ok = [r for r in group if r["status"] == "ok"]
+        classes = Counter(r.get("outcome") or "?" for r in ok)
+        held = classes.get("reach-and-hold", 0)
+        free = sum(1 for r in ok if _number(r.get("collision_steps") or "") == 0)
+        failures = ", ".join(f"{c} {classes[c]}" for c in OUTCOMES[1:] if classes.get(c))
+        errors = len(group) - len(ok)
+        if errors:
+            failures = (failures + ", " if failures else "") + f"error {errors}"
+        n = len(group)
+        lines.append("| " + " | ".join([
+            name, str(modules), str(n), f"{held}/{n} ({100 * held / n:.0f} %)",
+            f"{free}/{n}",
+            _median([_number(r.get("time_to_goal_s") or "") for r in ok], fmt="{:.2f}"),
+            _median([_number(r.get("min_obstacle_distance_m") or "") for r in ok], 1e3),
+            _median([_number(r.get("path_length_ratio") or "") for r in ok], fmt="{:.2f}"),
+            _median([_number(r.get("planning_time_s") or "") for r in ok], fmt="{:.2f}"),
+            failures or "-"]) + " |")
+    return "\n".join(lines)
+
+
+def reproduce_command(row: dict, suite_dir: str) -> str:
+    sets = [f"--set {f}={row[f]}" for f in row["_fields"] if f not in (SUITE_FIELD,)]
+    return (f"emrm simulate {suite_dir}/{row[SUITE_FIELD]}.yaml --seed {row['seed']} "
+            + " ".join(sets)).strip()
+
+
+def failures_markdown(rows: list[dict], suite_dir: str) -> str:
+    """Every run that did not reach and hold: its class, numbers and the command."""
+    lines = ["| method | scenario | seed | class | final error [mm] | in goal after entering "
+             "| min clearance [mm] | command |", "|---|---|---|---|---|---|---|---|"]
+    for r in sorted(rows, key=lambda r: (method(r), r[SUITE_FIELD], r["seed"])):
+        if r["status"] == "ok" and r.get("outcome") == "reach-and-hold":
+            continue
+        final = _number(r.get("final_position_error_m") or "")
+        frac = _number(r.get("in_goal_fraction_after_reaching") or "")
+        clr = _number(r.get("min_obstacle_distance_m") or "")
+        cls = r.get("outcome") if r["status"] == "ok" else f"error: {r['error'][:60]}"
+        lines.append("| " + " | ".join([
+            method(r), r[SUITE_FIELD], r["seed"], cls or "?",
+            "-" if final is None else f"{final * 1e3:.1f}",
+            "-" if frac is None else f"{100 * frac:.0f} %",
+            "-" if clr is None else f"{clr * 1e3:.1f}",
+            f"`{reproduce_command(r, suite_dir)}`"]) + " |")
+    return "\n".join(lines)

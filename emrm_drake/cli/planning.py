@@ -1,0 +1,78 @@
+"""`emrm suite` (a generated scenario suite) and `emrm suite-report` (what sweeps over it
+say, per way of planning and module count): docs/planning.md."""
+
+from __future__ import annotations
+
+from emrm_drake.arm.spec import MAX_MODULES
+from emrm_drake.cli.args import (UsageError, add_out_arg, add_seed_arg, int_in_range,
+                                 writes_run_directory)
+from emrm_drake.runtime.simulation import terminal_progress
+
+
+def _module_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise UsageError(f"--modules must be integers in 1..{MAX_MODULES} separated by "
+                         f"commas (got {text!r})") from None
+    if not values or any(not 1 <= v <= MAX_MODULES for v in values) or len(set(values)) != len(values):
+        raise UsageError(f"--modules must be distinct integers in 1..{MAX_MODULES} "
+                         f"(got {text!r})")
+    return values
+
+
+@writes_run_directory
+def _suite(args) -> int:
+    from emrm_drake.experiments.suite import suite_files, write_suite_files
+
+    modules = _module_list(args.modules)
+    files = suite_files(modules, args.count, args.seed, progress=terminal_progress())
+    write_suite_files(args.work, files, modules, args.count, args.seed)
+    print(f"{len(files)} scenarios ({', '.join(map(str, modules))} modules x {args.count}) "
+          f"in {args.out}; run them with: emrm sweep {args.out} --seeds 1-3 --out DIR")
+    return 0
+
+
+def _suite_report(args) -> int:
+    from pathlib import Path
+
+    from emrm_drake.batch.suite_report import failures_markdown, load_rows, planning_table
+    from emrm_drake.runtime.files import write_text
+
+    for d in args.dirs:
+        if not (Path(d) / "results.csv").is_file():
+            raise UsageError(f"{d}/results.csv: not found (run emrm sweep SUITE --out {d} first)")
+    try:
+        rows = load_rows(args.dirs)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    table = planning_table(rows)
+    print(table)
+    if args.md is not None:
+        text = (f"# Scenario suite: reach and hold per way of planning and module count\n\n"
+                f"From `emrm suite-report {' '.join(map(str, args.dirs))} --suite {args.suite}`"
+                f" (docs/planning.md).\n\n{table}\n\n## Every failure, its class and the "
+                f"command that reproduces it\n\n{failures_markdown(rows, args.suite)}\n")
+        print(f"table and failures: {write_text(args.md, text)}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("suite", help="write a generated suite of seeded scenario files "
+                                     "(goals from the forward kinematics, 1-4 obstacles)")
+    p.add_argument("--modules", default="2,3,4,6", metavar="N,N,...",
+                   help=f"module counts, each in 1..{MAX_MODULES} (default 2,3,4,6)")
+    p.add_argument("--count", type=int_in_range(1, 1000), default=30, metavar="N",
+                   help="scenarios per module count (default 30)")
+    add_seed_arg(p, 0, "the suite's draws")
+    add_out_arg(p, "runs/suite")
+    p.set_defaults(run=_suite)
+
+    p = sub.add_parser("suite-report", help="reach-and-hold rates and failure classes of "
+                                            "sweeps over a suite, per planning and module count")
+    p.add_argument("dirs", nargs="+", help="sweep --out directories (over one suite)")
+    p.add_argument("--suite", default="runs/suite", metavar="DIR",
+                   help="the suite directory, for the failures' commands (default runs/suite)")
+    p.add_argument("--md", default=None, metavar="FILE",
+                   help="also write the table and every failure with its command here")
+    p.set_defaults(run=_suite_report)

@@ -1,0 +1,373 @@
+"""Drake's own motion tools as the yardstick of the seed's planner + OCA-IK
+(docs/planning.md): the same goal, arm model, obstacles and joint controllers, another
+way to make the joint reference.
+
+* `drake-diffik`: Drake's `DifferentialInverseKinematicsSystem` (a least-squares cost on
+  the tip's spatial velocity, joint centring in the null space, Drake's joint-velocity
+  limit and its `CollisionConstraint` against the obstacles) servoing the tip toward the
+  goal pose, its velocity clamped to the seed planner's speeds;
+* `drake-trajopt`: a collision-free joint path planned before the run, Drake's
+  `InverseKinematics` for the goal configuration and `KinematicTrajectoryOptimization`
+  (minimum time and path length, `MinimumDistanceLowerBoundConstraint` at samples along
+  the path), followed by the controller, then the same Drake servo to finish and hold.
+
+Both servo with the calibration the OCA-IK uses (`OcaIkParams.calibration`): the goal is
+corrected by the filtered offset between the measured and the nominal tip pose, so the
+comparison is of the motion layers, not of who knows the true arm.
+
+`DrakeMotion` is the `LeafSystem`; `CollisionModel`, `solve_goal_configuration`,
+`plan_trajectory` and `DiffIkServo` are its numeric parts, callable without a diagram.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.inverse_kinematics import (DifferentialInverseKinematicsSystem,
+                                                  InverseKinematics,
+                                                  MinimumDistanceLowerBoundConstraint)
+from pydrake.multibody.math import SpatialVelocity
+from pydrake.planning import (DofMask, JointLimits, KinematicTrajectoryOptimization,
+                              RobotDiagramBuilder, SceneGraphCollisionChecker)
+from pydrake.solvers import Solve
+from pydrake.systems.framework import BusValue, LeafSystem
+from pydrake.trajectories import BsplineTrajectory
+
+from emrm_drake.arm.plant import add_arm
+from emrm_drake.mechanics.lie import so3_exp, so3_log
+from emrm_drake.systems.obstacles import add_obstacles_to_plant
+
+PLANNINGS = ("potential-field", "drake-diffik", "drake-trajopt")
+
+
+@dataclass(frozen=True)
+class DrakeMotionParams:
+    period: float = 0.01  # s, the servo's rate (the OCA-IK's)
+    max_speed: float = 0.04  # m/s, the tip (the seed planner's)
+    max_angular_speed: float = 0.4  # rad/s
+    gain: float = 0.1  # K_VX: the fraction of the pose error asked for in one period
+    safety_distance: float = 0.006  # m, CollisionConstraint (a margin for the model error)
+    influence_distance: float = 0.012  # m
+    posture_gain: float = 1.0  # 1/s, JointCenteringCost toward the start posture
+    offset_time: float = 0.05  # s, the calibration filter (the OCA-IK's)
+    max_acceleration: float = 8.0  # per joint, as the OCA-IK's
+    trajectory_clearance: float = 0.008  # m, along the planned path (nominal arm)
+    trajectory_samples: int = 25
+    speed_fraction: float = 0.5  # of each joint's velocity limit, along the planned path
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Drake's QP solver prints a line per solve to the C stdout; keep it off ours."""
+    try:
+        fd = os.dup(1)
+    except OSError:  # no stdout to protect
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(fd, 1)
+        os.close(fd)
+        os.close(devnull)
+
+
+@contextlib.contextmanager
+def _drake_log_level(level: int):
+    """Drake's logger (pydrake keeps its C++ level in step with Python's "drake" logger)."""
+    logger = logging.getLogger("drake")
+    previous = logger.level
+    logger.setLevel(level)
+    try:
+        yield
+    finally:
+        logger.setLevel(previous)
+
+
+class CollisionModel:
+    """The nominal arm and the obstacles in a `RobotDiagram`, with Drake's
+    `SceneGraphCollisionChecker`: what Drake's planners know of the world."""
+
+    def __init__(self, spec, obstacles):
+        builder = RobotDiagramBuilder(time_step=0.0)
+        self.plant = builder.plant()
+        self.instance = add_arm(self.plant, spec)
+        add_obstacles_to_plant(self.plant, obstacles)
+        self.plant.Finalize()
+        self.diagram = builder.Build()
+        self.context = self.diagram.CreateDefaultContext()
+        self.plant_context = self.plant.GetMyMutableContextFromRoot(self.context)
+        self.tip = self.plant.GetFrameByName("ee_tip")
+        with _drake_log_level(logging.WARNING):  # not its INFO line on threads
+            self.checker = SceneGraphCollisionChecker(
+                model=self.diagram, robot_model_instances=[self.instance],
+                edge_step_size=0.005, env_collision_padding=0.0, self_collision_padding=0.0)
+        self.n = self.plant.num_positions()
+
+    def tip_pose(self, q) -> np.ndarray:
+        self.plant.SetPositions(self.plant_context, q)
+        return self.plant.CalcRelativeTransform(self.plant_context, self.plant.world_frame(),
+                                                self.tip).GetAsMatrix4()
+
+    def clearance(self, q, influence: float = 0.05) -> float:
+        """Smallest signed distance from the arm to an obstacle (or itself) at q."""
+        d = self.checker.CalcRobotClearance(np.asarray(q, float), influence).distances()
+        return float(d.min()) if len(d) else influence
+
+
+def solve_goal_configuration(model: CollisionModel, goal: RigidTransform, q_seed,
+                             clearance: float, position_tolerance: float = 5e-4,
+                             angle_tolerance: float = 0.02, starts: int = 12, seed: int = 0):
+    """(q, success): Drake's InverseKinematics for the goal pose within the tolerances,
+    `clearance` from every obstacle, closest to `q_seed`. SNOPT from `q_seed` first, then
+    from up to `starts` random configurations (a straight, singular start is a poor one);
+    the first success, or the last attempt."""
+    rng = np.random.default_rng(seed)
+    lo, hi = model.plant.GetPositionLowerLimits(), model.plant.GetPositionUpperLimits()
+    q, ok = _goal_ik(model, goal, q_seed, np.asarray(q_seed, float) + 0.01, clearance,
+                     position_tolerance, angle_tolerance)
+    for _ in range(starts if not ok else 0):
+        guess = lo + (hi - lo) * rng.uniform(0.25, 0.75, model.n)
+        q, ok = _goal_ik(model, goal, q_seed, guess, clearance, position_tolerance,
+                         angle_tolerance)
+        if ok:
+            break
+    return q, ok
+
+
+def _goal_ik(model, goal, q_seed, guess, clearance, position_tolerance, angle_tolerance):
+    ik = InverseKinematics(model.plant, model.plant_context)
+    p = goal.translation()
+    ik.AddPositionConstraint(model.tip, np.zeros(3), model.plant.world_frame(),
+                             p - position_tolerance, p + position_tolerance)
+    ik.AddOrientationConstraint(model.plant.world_frame(), goal.rotation(), model.tip,
+                                RotationMatrix(), angle_tolerance)
+    ik.AddMinimumDistanceLowerBoundConstraint(clearance, 5 * clearance)
+    prog = ik.get_mutable_prog()
+    q = ik.q()
+    prog.AddQuadraticErrorCost(np.eye(model.n), np.asarray(q_seed, float), q)
+    prog.SetInitialGuess(q, guess)
+    result = Solve(prog)
+    return result.GetSolution(q), bool(result.is_success())
+
+
+def plan_trajectory(model: CollisionModel, q0, q_goal, params: DrakeMotionParams,
+                    velocity_limits, control_points: int = 10):
+    """(trajectory, success): KinematicTrajectoryOptimization from q0 to q_goal at rest,
+    minimum duration and path length, within the joint limits, `speed_fraction` of the
+    velocity limits and the acceleration bound, and `trajectory_clearance` from every
+    obstacle at `trajectory_samples` points along the path (solved once without the
+    distance constraints, then again from that path with them, as Drake's examples do)."""
+    n = model.n
+    q0, q_goal = np.asarray(q0, float), np.asarray(q_goal, float)
+    trajopt = KinematicTrajectoryOptimization(n, control_points)
+    prog = trajopt.get_mutable_prog()
+    trajopt.AddDurationCost(1.0)
+    trajopt.AddPathLengthCost(1.0)
+    trajopt.AddPositionBounds(model.plant.GetPositionLowerLimits(),
+                              model.plant.GetPositionUpperLimits())
+    v = params.speed_fraction * np.asarray(velocity_limits, float)
+    trajopt.AddVelocityBounds(-v, v)
+    a = np.full(n, params.max_acceleration)
+    trajopt.AddAccelerationBounds(-a, a)
+    trajopt.AddDurationConstraint(0.1, 30.0)
+    trajopt.AddPathPositionConstraint(q0, q0, 0.0)
+    trajopt.AddPathPositionConstraint(q_goal, q_goal, 1.0)
+    zero = np.zeros(n)
+    trajopt.AddPathVelocityConstraint(zero, zero, 0.0)
+    trajopt.AddPathVelocityConstraint(zero, zero, 1.0)
+    guess = np.linspace(q0, q_goal, control_points).T
+    trajopt.SetInitialGuess(BsplineTrajectory(trajopt.basis(),
+                                              [guess[:, i:i + 1] for i in range(control_points)]))
+    first = Solve(prog)
+    if first.is_success():
+        trajopt.SetInitialGuess(trajopt.ReconstructTrajectory(first))
+    distance = MinimumDistanceLowerBoundConstraint(model.plant, params.trajectory_clearance,
+                                                   model.plant_context, None,
+                                                   5 * params.trajectory_clearance)
+    for s in np.linspace(0.0, 1.0, params.trajectory_samples):
+        trajopt.AddPathPositionConstraint(distance, s)
+    result = Solve(prog)
+    return trajopt.ReconstructTrajectory(result), bool(result.is_success())
+
+
+class DiffIkServo:
+    """Drake's DifferentialInverseKinematicsSystem as a function: the joint velocity that
+    moves the tip toward a pose (its own context, evaluated on demand)."""
+
+    def __init__(self, model: CollisionModel, params: DrakeMotionParams):
+        D = DifferentialInverseKinematicsSystem
+        recipe = D.Recipe()
+        least_squares = D.LeastSquaresCost.Config()
+        least_squares.cartesian_qp_weight = 100.0  # the null-space posture term is secondary
+        recipe.AddIngredient(D.LeastSquaresCost(least_squares))
+        centering = D.JointCenteringCost.Config()
+        centering.posture_gain = params.posture_gain
+        recipe.AddIngredient(D.JointCenteringCost(centering))
+        collision = D.CollisionConstraint.Config()
+        collision.safety_distance = params.safety_distance
+        collision.influence_distance = params.influence_distance
+        recipe.AddIngredient(D.CollisionConstraint(collision))
+        recipe.AddIngredient(D.JointVelocityLimitConstraint(
+            D.JointVelocityLimitConstraint.Config(), JointLimits(model.plant)))
+        limit = SpatialVelocity(np.full(3, params.max_angular_speed),
+                                np.full(3, params.max_speed))
+        self.system = D(recipe, "world", model.checker, DofMask(model.n, True), params.period,
+                        params.gain, limit)
+        self.context = self.system.CreateDefaultContext()
+        self._frame = str(model.tip.scoped_name())
+        self._ports = {name: self.system.GetInputPort(name)
+                       for name in ("position", "nominal_posture", "desired_cartesian_poses")}
+        self._out = self.system.GetOutputPort("commanded_velocity")
+
+    def velocity(self, q, X_target: RigidTransform, posture) -> np.ndarray:
+        self._ports["position"].FixValue(self.context, np.asarray(q, float))
+        self._ports["nominal_posture"].FixValue(self.context, np.asarray(posture, float))
+        bus = BusValue()
+        bus.Set(self._frame, Value(X_target))
+        self._ports["desired_cartesian_poses"].FixValue(self.context, bus)
+        with _quiet_stdout(), _drake_log_level(logging.ERROR):
+            # a QP that fails returns zero velocity and logs why, every period it fails
+            return np.array(self._out.Eval(self.context))
+
+
+def _offset_pose(X: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """The pose X moved by the calibration offset [rotation vector; translation]."""
+    out = X.copy()
+    out[:3, :3] = so3_exp(offset[:3]) @ X[:3, :3]
+    out[:3, 3] = X[:3, 3] + offset[3:]
+    return out
+
+
+class DrakeMotion(LeafSystem):
+    """The joint reference from Drake's tools (module doc). Inputs `end_effector_pose`
+    (measured RigidTransform) and `estimated_state`; outputs like the OCA-IK's:
+    `desired_state`, `desired_acceleration`, the state ports `q_d`, `v_d`, `t_k` (for the
+    C++ first-order hold), `desired_position` (where the reference puts the tip, after
+    calibration), `clearance` (the nominal arm's smallest distance at q_d, one number) and
+    `active_tasks` (1 while Drake's collision constraint sees an obstacle, else 0).
+
+    With `trajectory` the reference follows it (shifted by its start time) until it
+    ends, then the servo finishes and holds; without it, the servo runs from the start."""
+
+    def __init__(self, model: CollisionModel, goal: RigidTransform, q0, velocity_limits,
+                 params: DrakeMotionParams | None = None, trajectory=None,
+                 planning_time: float = 0.0):
+        super().__init__()
+        self.params = p = params or DrakeMotionParams()
+        self.model = model
+        self.n = n = model.n
+        self.goal = goal.GetAsMatrix4()
+        self.posture = np.asarray(q0, float).copy()
+        self.servo = DiffIkServo(model, p)
+        self.trajectory = trajectory
+        self.planning_time = float(planning_time)
+        self.lower = model.plant.GetPositionLowerLimits()
+        self.upper = model.plant.GetPositionUpperLimits()
+        self._pose = self.DeclareAbstractInputPort("end_effector_pose", Value(RigidTransform()))
+        self._state = self.DeclareVectorInputPort("estimated_state", 2 * n)
+        sizes = {"q_d": n, "v_d": n, "a_d": n, "t_k": 1, "offset": 6, "desired_position": 3,
+                 "clearance": 1, "active_tasks": 1}
+        self._group = {k: self.DeclareDiscreteState(v) for k, v in sizes.items()}
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(p.period, 0.0, self._update)
+        ticket = {self.discrete_state_ticket(self._group[k]) for k in ("q_d", "v_d", "t_k")}
+        self.DeclareVectorOutputPort("desired_state", 2 * n, self._calc_desired_state,
+                                     prerequisites_of_calc=ticket | {self.time_ticket()})
+        self.DeclareStateOutputPort("desired_acceleration", self._group["a_d"])
+        for name in ("q_d", "v_d", "t_k", "desired_position", "clearance", "active_tasks"):
+            self.DeclareStateOutputPort(name, self._group[name])
+
+    # the OCA-IK's interface for `add_desired_state_hold`
+    @property
+    def period(self) -> float:
+        return self.params.period
+
+    def _v(self, context, name):
+        return context.get_discrete_state(self._group[name]).value()
+
+    def _set(self, discrete_state, **values):
+        for name, value in values.items():
+            discrete_state.get_mutable_vector(self._group[name]).SetFromVector(
+                np.atleast_1d(np.asarray(value, float)))
+
+    def _measured_offset(self, X_m, q_d) -> np.ndarray:
+        X_nom = self.model.tip_pose(q_d)
+        return np.concatenate([so3_log(X_m[:3, :3] @ X_nom[:3, :3].T), X_m[:3, 3] - X_nom[:3, 3]])
+
+    def _initialize(self, context, discrete_state):
+        q = np.clip(self._state.Eval(context)[:self.n], self.lower, self.upper)
+        X_m = self._pose.Eval(context).GetAsMatrix4()
+        self._set(discrete_state, q_d=q, v_d=np.zeros(self.n), a_d=np.zeros(self.n),
+                  t_k=context.get_time(), offset=self._measured_offset(X_m, q),
+                  desired_position=X_m[:3, 3], clearance=self.model.clearance(q),
+                  active_tasks=0.0)
+
+    def _update(self, context, discrete_state):
+        p, h = self.params, self.params.period
+        t = context.get_time()
+        q_d, v_prev = self._v(context, "q_d").copy(), self._v(context, "v_d").copy()
+        X_m = self._pose.Eval(context).GetAsMatrix4()
+        alpha = h / (p.offset_time + h) if p.offset_time > 0 else 1.0
+        offset = self._v(context, "offset") + alpha * (self._measured_offset(X_m, q_d)
+                                                       - self._v(context, "offset"))
+        traj = self.trajectory
+        if traj is not None and t + h <= traj.end_time():
+            q_next = traj.value(t + h).ravel()
+            v = (q_next - q_d) / h
+        else:
+            # the pose the nominal arm must reach for the true tip to be at the goal
+            X_target = self.goal.copy()
+            X_target[:3, :3] = so3_exp(-offset[:3]) @ self.goal[:3, :3]
+            X_target[:3, 3] = self.goal[:3, 3] - offset[3:]
+            v = self.servo.velocity(q_d, RigidTransform(X_target), self.posture)
+            dv = np.clip(v - v_prev, -p.max_acceleration * h, p.max_acceleration * h)
+            v = v_prev + dv
+            q_next = np.clip(q_d + v * h, self.lower, self.upper)
+            v = (q_next - q_d) / h
+        X_ref = _offset_pose(self.model.tip_pose(q_next), offset)
+        clearance = self.model.clearance(q_next)
+        self._set(discrete_state, q_d=q_next, v_d=v, a_d=(v - v_prev) / h, t_k=t,
+                  offset=offset, desired_position=X_ref[:3, 3], clearance=clearance,
+                  active_tasks=float(clearance < p.influence_distance))
+
+    def _calc_desired_state(self, context, output):
+        q_d, v_d = self._v(context, "q_d"), self._v(context, "v_d")
+        h = self.params.period
+        tau = min(max(context.get_time() - self._v(context, "t_k")[0] - h, -h), 0.0)
+        output.SetFromVector(np.concatenate([q_d + v_d * tau, v_d]))
+
+
+def make_drake_motion(planning: str, spec, obstacles, goal: RigidTransform, q0,
+                      velocity_limits, params: DrakeMotionParams | None = None):
+    """The `DrakeMotion` system of `planning` ("drake-diffik" or "drake-trajopt"), and
+    what planning it cost: {"planning_time_s", "planning_success"}."""
+    if planning not in PLANNINGS[1:]:
+        raise ValueError(f"planning must be one of {', '.join(PLANNINGS[1:])} (got {planning!r})")
+    p = params or DrakeMotionParams()
+    start = time.perf_counter()
+    model = CollisionModel(spec, obstacles)
+    trajectory, success = None, True
+    if planning == "drake-trajopt":
+        q_goal, ok_ik = solve_goal_configuration(model, goal, q0, p.trajectory_clearance)
+        trajectory, ok_traj = plan_trajectory(model, q0, q_goal, p, velocity_limits)
+        success = ok_ik and ok_traj
+    elapsed = time.perf_counter() - start
+    system = DrakeMotion(model, goal, q0, velocity_limits, p, trajectory, elapsed)
+    return system, {"planning_time_s": elapsed, "planning_success": bool(success),
+                    "planned_duration_s": (float(trajectory.end_time()) if trajectory is not None
+                                           else None)}
+
+
+def path_length(points: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(np.asarray(points, float), axis=0), axis=1)))
+

@@ -1,0 +1,204 @@
+"""Beyond the seed's planner: the generated suite, the reach-and-hold outcome, and Drake's
+planners as the yardstick (docs/planning.md)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+
+from emrm_drake.arm.spec import ArmSpec
+from emrm_drake.experiments.scenario import load_scenario, scenario_path
+from emrm_drake.mechanics.kinematics import forward_kinematics
+from emrm_drake.systems.obstacles import SHAPES, Obstacle
+
+
+@pytest.fixture(scope="module")
+def suite():
+    from emrm_drake.experiments.suite import suite_files
+
+    return suite_files(modules=(2, 3), count=6, seed=7)
+
+
+def test_the_same_seed_writes_the_same_suite_and_another_seed_another(suite):
+    from emrm_drake.experiments.suite import suite_scenario
+
+    assert sorted(suite) == [f"suite_m{m}_{k:03d}.yaml" for m in (2, 3) for k in range(6)]
+    again = suite_scenario(3, 4, 7)
+    assert load_scenario(text=suite["suite_m3_004.yaml"]).goal == load_scenario(
+        text=f"name: x\ngoal: {again['goal']}\n").goal
+    other = suite_scenario(3, 4, 8)
+    assert other["goal"] != again["goal"]
+
+
+def test_suite_scenarios_are_valid_reachable_and_clear(suite):
+    """Each file loads and starts clear (the generator checks with Drake); its goal is
+    reachable by an arm 5 % short at the goal orientation, 40 to 160 mm from the start
+    tip, and clear of every obstacle by the tolerance ball and the tool's half-width."""
+    from emrm_drake.experiments.case_study import goal_pose, goal_reach_shortfall
+    from emrm_drake.experiments.suite import SuiteParams, _short_arm
+    from emrm_drake.systems.planner import PlannerParams
+
+    p, shapes = SuiteParams(), set()
+    for text in suite.values():
+        s = load_scenario(text=text)
+        start = forward_kinematics(s.spec(), s.q0())[:3, 3]
+        goal = np.asarray(s.goal.position)
+        assert p.min_distance - 1e-6 <= np.linalg.norm(goal - start) <= p.max_distance + 1e-6
+        assert goal_reach_shortfall(_short_arm(s.spec(), 0.05), goal_pose(s)) <= -p.reach_margin
+        assert 1 <= len(s.obstacles) <= 4
+        for ob in s.obstacles:
+            shapes.add(ob.shape)
+            assert float(ob.distance(goal)[0]) >= (s.goal_tolerance
+                                                   + PlannerParams().clearance_margin)
+        assert s.disturbance == "eq79" and s.uncertainty == 0.05
+    assert shapes == set(SHAPES)
+
+
+def test_a_suite_directory_sweeps_like_one_scenario(tmp_path, suite):
+    from emrm_drake.batch.sweep import make_grid
+
+    for name, text in list(suite.items())[:3]:
+        (tmp_path / name).write_text(text)
+    grid = make_grid(tmp_path, ["controller=smc,belbic-smc"], "1-2", overrides={"duration": 0.2})
+    assert grid.fields == ["scenario", "controller"]
+    runs = grid.runs()
+    assert len(runs) == 3 * 2 * 2
+    r = runs[0]
+    assert load_scenario(text=grid.text(r), **grid.overrides(r)).name == r.values[0]
+    assert "scenario" not in grid.overrides(r) and grid.overrides(r)["duration"] == 0.2
+
+
+def test_the_suite_command_writes_files_that_load(tmp_path, capsys):
+    from emrm_drake.cli import main
+
+    out = tmp_path / "suite"
+    assert main(["suite", "--modules", "2", "--count", "2", "--seed", "3", "--out", str(out)]) == 0
+    files = sorted(p.name for p in out.glob("*.yaml"))
+    assert files == ["suite_m2_000.yaml", "suite_m2_001.yaml"]
+    for f in files:
+        load_scenario(out / f)
+    assert main(["suite", "--modules", "2,11", "--out", str(tmp_path / "x")]) == 2
+    assert "1..10" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+# ------------------------------------------------------------------ Drake's planners
+
+
+@pytest.fixture(scope="module")
+def model():
+    from emrm_drake.systems.drake_planning import CollisionModel
+
+    rock = Obstacle(name="rock", shape="sphere", radius=0.01, position=[0.05, 0.0, 0.30])
+    return CollisionModel(ArmSpec(), [rock])
+
+
+def test_collision_model_clearance_is_the_distance_to_the_rock(model):
+    """Straight arm, 30 mm square links centred on z: a sphere of 10 mm radius at 50 mm
+    from the axis, level with module 2's lower link, is 50 - 15 - 10 = 25 mm away."""
+    assert model.clearance(np.zeros(model.n)) == pytest.approx(0.025, abs=1e-6)
+
+
+def test_goal_configuration_and_trajectory_are_collision_free_and_exact(model):
+    from emrm_drake.systems.drake_planning import (DrakeMotionParams, plan_trajectory,
+                                                   solve_goal_configuration)
+
+    spec = ArmSpec()
+    q_true = np.array([0.01, 2.5, 0.3, 0.01, 0.3, 0.3, 0.1])  # zeros is a poor seed here
+    goal = RigidTransform(forward_kinematics(spec, q_true))
+    q_goal, ok = solve_goal_configuration(model, goal, np.zeros(7), 0.004)
+    assert ok
+    X = forward_kinematics(spec, q_goal)
+    assert np.abs(X[:3, 3] - goal.translation()).max() <= 5e-4 + 1e-9  # the box constraint
+    assert model.clearance(q_goal) >= 0.004 - 1e-6
+    p = DrakeMotionParams()
+    traj, ok = plan_trajectory(model, np.zeros(7), q_goal, p, spec.chain().velocity_limits)
+    assert ok
+    np.testing.assert_allclose(traj.value(traj.start_time()).ravel(), 0.0, atol=1e-6)
+    np.testing.assert_allclose(traj.value(traj.end_time()).ravel(), q_goal, atol=1e-6)
+    samples = np.linspace(traj.start_time(), traj.end_time(), p.trajectory_samples)
+    assert min(model.clearance(traj.value(t).ravel()) for t in samples) >= \
+        p.trajectory_clearance - 1e-5
+
+
+def test_drakes_servo_moves_toward_the_pose_and_keeps_its_safety_distance(model):
+    """Rolled out on the nominal model: the tip closes on a reachable pose behind the rock
+    and the arm's clearance never drops below the collision constraint's safety distance."""
+    from emrm_drake.systems.drake_planning import DiffIkServo, DrakeMotionParams
+
+    p = DrakeMotionParams()
+    servo = DiffIkServo(model, p)
+    q = np.zeros(model.n)
+    target = RigidTransform(forward_kinematics(ArmSpec(), np.array(
+        [0.0, 0.0, 0.4, 0.0, 0.0, 0.3, 0.0])))  # bent toward the rock (+x)
+    start = np.linalg.norm(model.tip_pose(q)[:3, 3] - target.translation())
+    clearances = []
+    for _ in range(300):
+        q = q + servo.velocity(q, target, np.zeros(model.n)) * p.period
+        clearances.append(model.clearance(q))
+    assert np.linalg.norm(model.tip_pose(q)[:3, 3] - target.translation()) < 0.5 * start
+    assert min(clearances) >= p.safety_distance - 5e-4
+
+
+@pytest.mark.parametrize("planning", ["drake-diffik", "drake-trajopt"])
+def test_a_closed_loop_runs_on_drakes_motion(planning):
+    from emrm_drake.experiments.case_study import run_scenario
+
+    s = load_scenario(scenario_path("reach_left"), planning=planning, duration=0.3)
+    m = run_scenario(s, None, replay=False, plots=False)
+    assert m["planning"] == planning and m["planning_time_s"] > 0
+    assert m["min_obstacle_distance_m"] > 0 and m["outcome"] in (
+        "out-of-time", "reach-and-hold", "drift", "stall")
+    assert 0 < m["path_length_ratio"] < 10
+
+
+def test_confined_duct_is_out_of_a_two_module_arms_reach():
+    from emrm_drake.experiments.case_study import build_case_study, check_geometry
+    from emrm_drake.experiments.scenario import ScenarioError
+
+    s = load_scenario(scenario_path("confined_duct"))
+    assert s.modules == 6 and len(s.obstacles) == 5
+    check_geometry(build_case_study(s))  # starts clear of the duct
+    short = dataclasses.replace(s, modules=2, lift_margin=0.0)
+    with pytest.raises(ScenarioError, match="outside the arm's reach"):
+        check_geometry(build_case_study(short))
+
+
+def test_suite_report_counts_classes_and_gives_each_failure_its_command(tmp_path):
+    from emrm_drake.batch import sweep
+    from emrm_drake.batch.suite_report import failures_markdown, load_rows, planning_table
+
+    table = sweep.ResultsTable(tmp_path / "results.csv", ["scenario", "planning"])
+    runs = [("suite_m2_000", "drake-diffik", "reach-and-hold", 0),
+            ("suite_m2_001", "drake-diffik", "collision", 4),
+            ("suite_m3_000", "drake-diffik", "drift", 0)]
+    for name, planning, outcome, collisions in runs:
+        table.append((name, planning, "1"), {"status": "ok", "error": "", "metrics": {
+            "outcome": outcome, "collision_steps": collisions, "time_to_goal_s": 2.0,
+            "final_position_error_m": 0.001, "min_obstacle_distance_m": 0.006}})
+    rows = load_rows([tmp_path])
+    md = planning_table(rows)
+    assert "| drake-diffik | 2 | 2 | 1/2 (50 %) | 1/2 |" in md and "collision 1" in md
+    assert "| drake-diffik | 3 | 1 | 0/1 (0 %) | 1/1 |" in md and "drift 1" in md
+    fails = failures_markdown(rows, "runs/suite")
+    assert "suite_m2_000" not in fails
+    assert ("`emrm simulate runs/suite/suite_m2_001.yaml --seed 1 --set planning=drake-diffik`"
+            in fails)
+
+
+def test_simulate_sets_fields_and_refuses_a_bad_one(tmp_path, capsys):
+    from emrm_drake.cli import main
+
+    out = tmp_path / "run"
+    assert main(["simulate", "case_study", "--duration", "0.05", "--no-replay",
+                 "--set", "planner.repulsion=khatib", "--set", "ik.calibration=measured",
+                 "--out", str(out)]) == 0
+    import json
+
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["repulsion"] == "khatib"
+    assert main(["simulate", "case_study", "--set", "planner.repulsion=nope",
+                 "--out", str(tmp_path / "x")]) == 2
+    assert "planner.repulsion must be one of" in capsys.readouterr().err
+    assert main(["simulate", "case_study", "--set", "seed=2", "--out", str(tmp_path / "x")]) == 2
+    assert "--seed" in capsys.readouterr().err and not (tmp_path / "x").exists()
