@@ -157,10 +157,6 @@ def _ad_inv_relative(m, q) -> np.ndarray:
     return out
 
 
-def _matvec(A, x):
-    return (A @ x[..., None])[..., 0]
-
-
 # --------------------------------------------------------------------------- recursive
 
 
