@@ -3,10 +3,11 @@
     .venv/bin/python bench/workspace.py [--samples 4000000] [--drake-samples 5000]
                                         [--repeats 5] [--out runs/bench/workspace]
 
-For the EMRM (2 and 6 modules) and the JPL arm, one "sample" is: draw joint values
-uniformly in the limits and compute the `ee_tip` position. Columns, all in this run:
-  * `position_path`: emrm_drake.analysis.workspace (sample_joints_T + tip_positions_T in
-    float32, as the sampler runs),
+For the EMRM (2 and 6 modules) and the JPL arm, one "sample" is: draw joint values in
+the limits (uniform, a quarter of them at the bounds, as the workspace sampler draws) and
+compute the `ee_tip` position. Columns, all in this run:
+  * `position_path`: emrm_drake.analysis.workspace (sample_with_bounds + tip_positions_T
+    in float32, as the sampler runs),
     chunks of 2^16 samples: the path `emrm workspace` uses;
   * `full_workspace`: reachable_workspace() itself, with voxel marking and the 13
     symmetry transforms (what a user waits for);
@@ -33,8 +34,8 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from emrm_drake import ArmSpec, SerpentineSpec  # noqa: E402
-from emrm_drake.analysis.workspace import (SAMPLE_DTYPE, reachable_workspace,  # noqa: E402
-                                           sample_joints_T, tip_positions_T)
+from emrm_drake.analysis.workspace import (reachable_workspace, sample_joints_T,  # noqa: E402
+                                           sample_with_bounds, tip_positions_T)
 from emrm_drake.runtime.files import write_json  # noqa: E402
 from emrm_drake.mechanics.kinematics import forward_kinematics  # noqa: E402
 from emrm_drake.arm.plant import make_plant, tip_frame  # noqa: E402
@@ -53,7 +54,7 @@ def position_path(chain, samples, rng):
         done = 0
         while done < samples:
             m = min(CHUNK, samples - done)
-            tip_positions_T(chain, sample_joints_T(chain, rng, m, dtype=SAMPLE_DTYPE))
+            tip_positions_T(chain, sample_with_bounds(chain, rng, m))
             done += m
     return run
 

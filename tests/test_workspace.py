@@ -60,7 +60,8 @@ def test_tip_positions_match_drake(spec, rng):
 
 def test_box_volume_is_exact_and_converged():
     # A Cartesian 0.1 m cube whose faces lie on voxel boundaries: 20^3 voxels of 5 mm.
-    r = ws.reachable_workspace(_box(), 200_000, 0.005, chunk=50_000)
+    # uniform sampling: samples on the bound faces would mark the voxels beyond them
+    r = ws.reachable_workspace(_box(), 200_000, 0.005, chunk=50_000, bounds_fraction=0.0)
     assert r.volume_m3 == pytest.approx(1e-3, rel=1e-12)
     assert r.converged
     assert r.samples == 200_000
@@ -111,7 +112,7 @@ def test_emrm_is_rotationally_symmetric_and_jpl_less(rng):
 
 
 def test_projection_depth_matches_the_occupancy():
-    r = ws.reachable_workspace(_box(), 100_000, 0.005)
+    r = ws.reachable_workspace(_box(), 100_000, 0.005, bounds_fraction=0.0)
     img, ext = ws.projection(r, "xy")
     assert img.max() == pytest.approx(0.1)  # a 0.1 m column of occupied voxels
     assert np.count_nonzero(img) == 400
@@ -199,15 +200,19 @@ def test_samples_to_converge_extrapolates_a_geometric_record():
 
 
 def test_an_unconverged_run_says_so(tmp_path, capsys):
-    """Too few samples for the EMRM: the command and comparison.md mark the verdicts; a
-    converged run (the box) carries no note."""
+    """Too few samples for the JPL arms: their volumes are printed and tabled as lower
+    bounds, the ratios as 'at least', and no symmetry verdict is drawn; the EMRM's volume
+    comes from its solid of revolution and is not a lower bound."""
     out = tmp_path / "ws"
     assert main(["workspace", "--samples", "20000", "--voxel", "5", "--compare",
                  "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "NOT CONVERGED" in printed and "lower bound" in printed
+    assert printed.count("a lower bound, not converged") == 2
     data = json.loads((out / "workspace.json").read_text())
-    assert not data["converged"] and data["last_doubling_change"] >= 0.01
+    assert not data["converged"] and data["last_doubling_change"] >= 0.01  # the Monte Carlo
+    assert not data["volume"]["lower_bound"] and data["solid_of_revolution"]["converged"]
     md = (out / "comparison.md").read_text()
-    assert "**Not converged**" in md and md.count("*(not converged)*") == 1 + 3  # note, verdicts
-    assert ws.reachable_workspace(_box(), 200_000, 0.005, chunk=50_000).convergence_note() == ""
+    assert "**Lower bounds:**" in md and md.count("(not converged) |") == 2
+    assert "at least" in md and "*JPL not symmetric*: not resolved" in md
+    assert ws.reachable_workspace(_box(), 200_000, 0.005, chunk=50_000,
+                                  bounds_fraction=0.0).convergence_note() == ""

@@ -23,6 +23,7 @@ CONVERGED_REL_CHANGE = 0.01
 DEFAULT_CHUNK = 1 << 16  # 256 KB float32 rows stay in cache: ~1.5x faster than 2^18
 SYMMETRY_MAX_N = 252  # symmetry grids (13 of them) at most 252^3 voxels: 16 MB each
 SAMPLE_DTYPE = np.float32  # sin/cos 10x faster than float64; 1e-7 m is far below a voxel
+BOUNDS_FRACTION = 0.25  # the share of each joint's samples at one of its two bounds
 
 
 # --------------------------------------------------------------------------- kinematics
@@ -133,6 +134,26 @@ def sample_joints_T(chain, rng: np.random.Generator, count: int, free=None,
     return qT
 
 
+def sample_with_bounds(chain, rng: np.random.Generator, count: int, free=None,
+                       bounds_fraction: float = BOUNDS_FRACTION, dtype=SAMPLE_DTYPE) -> np.ndarray:
+    """Uniform joint values (n, count) of which each joint independently takes its lower or
+    its upper bound with probability bounds_fraction / 2 each."""
+    if not 0.0 <= bounds_fraction < 1.0:
+        raise ValueError(f"bounds_fraction must be in [0, 1) (got {bounds_fraction!r})")
+    qT = sample_joints_T(chain, rng, count, free, dtype)
+    if bounds_fraction > 0:
+        u = rng.random(qT.shape, dtype=np.float32)
+        lo, hi = chain.lower_limits.astype(dtype), chain.upper_limits.astype(dtype)
+        at_lo = u < bounds_fraction / 2
+        at_hi = (u >= bounds_fraction / 2) & (u < bounds_fraction)
+        qT = np.where(at_lo, lo[:, None], np.where(at_hi, hi[:, None], qT))
+        if free is not None:
+            fixed = ~np.asarray(free, dtype=bool)
+            qT[fixed] = np.clip(0.0, lo[fixed], hi[fixed])[:, None]
+    return qT
+
+
+
 # --------------------------------------------------------------------------- voxels
 
 
@@ -148,7 +169,8 @@ class VoxelGrid:
     def around(cls, radius: float, voxel_size: float) -> "VoxelGrid":
         if not (math.isfinite(voxel_size) and voxel_size > 0):
             raise ValueError(f"voxel_size must be a positive length in m (got {voxel_size!r})")
-        n = 2 * int(math.ceil(radius / voxel_size)) + 2
+        # a multiple of 8: 0 stays a voxel boundary after two coarsenings
+        n = 8 * int(math.ceil((2 * math.ceil(radius / voxel_size) + 2) / 8))
         if n ** 3 > 400_000_000:
             raise ValueError(f"voxel_size {voxel_size:g} m gives {n}^3 voxels for a reach of "
                              f"{radius:.3f} m; use a voxel_size >= {2.2 * radius / 736:.4f} m")
@@ -173,9 +195,6 @@ class VoxelGrid:
 
     def cube(self, occ: np.ndarray) -> np.ndarray:
         return occ.reshape(self.n, self.n, self.n)
-
-    def centers(self) -> np.ndarray:
-        return (np.arange(self.n) + 0.5) * self.voxel_size - self.half
 
 
 def coarsen(cube: np.ndarray) -> np.ndarray:
@@ -239,8 +258,11 @@ class WorkspaceResult:
     volume_coarse_m3: float
     boundary_layer_m3: float
     volume_extrapolated_m3: float
+    volume_extrapolated_error_m3: float
     convergence: list  # [(samples, volume_m3)] after every doubling
     converged: bool
+    criterion: float  # converged: the last doubling changed the volume by less
+    bounds_fraction: float
     bbox_min_m: np.ndarray
     bbox_max_m: np.ndarray
     rotational_symmetry: float
@@ -249,6 +271,7 @@ class WorkspaceResult:
     mirror_symmetry_yz: float
     symmetry_noise_floor_iou: float
     symmetry_voxel_size_m: float
+    symmetry_by_resolution: list  # `_symmetry_indices` at the symmetry voxel, 2x and 4x it
     grid: VoxelGrid = field(repr=False)
     occupancy: np.ndarray = field(repr=False)  # (n, n, n) bool
 
@@ -262,12 +285,12 @@ class WorkspaceResult:
         """'' when converged; otherwise what a reader must know before trusting a verdict."""
         if self.converged:
             return ""
-        need = samples_to_converge(self.convergence)
+        need = samples_to_converge(self.convergence, self.criterion)
         more = (f"about {need:,} samples would converge (extrapolated)" if need
                 else "the record does not say how many samples would")
         return (f"NOT CONVERGED: the last doubling of {self.samples:,} samples changed the "
                 f"volume by {self.last_doubling_change:.1%} (criterion < "
-                f"{CONVERGED_REL_CHANGE:.0%}); the volume is a lower bound; {more}")
+                f"{self.criterion:.1%}); the volume is a lower bound; {more}")
 
     def to_json(self) -> dict:
         return {
@@ -279,12 +302,15 @@ class WorkspaceResult:
             "coarse_voxel_size_m": 2 * self.voxel_size_m,
             "boundary_layer_m3": self.boundary_layer_m3,
             "volume_extrapolated_m3": self.volume_extrapolated_m3,
+            "volume_extrapolated_error_m3": self.volume_extrapolated_error_m3,
+            "bounds_fraction": self.bounds_fraction,
             "convergence": [{"samples": s, "volume_m3": v} for s, v in self.convergence],
             "converged": self.converged,
             "converged_criterion": f"last doubling of samples changed the volume by "
-                                   f"< {CONVERGED_REL_CHANGE:.0%}",
+                                   f"< {self.criterion:.1%}",
             "last_doubling_change": self.last_doubling_change,
-            "samples_to_converge_estimate": samples_to_converge(self.convergence),
+            "samples_to_converge_estimate": samples_to_converge(self.convergence,
+                                                                self.criterion),
             "bbox_min_m": self.bbox_min_m.tolist(),
             "bbox_max_m": self.bbox_max_m.tolist(),
             "rotational_symmetry": self.rotational_symmetry,
@@ -293,7 +319,52 @@ class WorkspaceResult:
             "mirror_symmetry_yz": self.mirror_symmetry_yz,
             "symmetry_noise_floor_iou": self.symmetry_noise_floor_iou,
             "symmetry_voxel_size_m": self.symmetry_voxel_size_m,
+            "symmetry_by_resolution": self.symmetry_by_resolution,
+            "symmetry_verdicts": {k: symmetry_verdict(self.symmetry_by_resolution, k)
+                                  for k in ("rotational", "mirror_xz", "mirror_yz")},
         }
+
+
+SYMMETRY_LEVELS = 3  # the symmetry voxel, twice and four times its edge
+RESOLVED_IOU = 0.98  # two half-samplings agree on this share of their union: resolved
+ASYMMETRY_MIN = 0.01  # an index below 1 - this, at every resolved level, is an asymmetry
+
+
+def _symmetry_indices(A, B, rotated: dict, voxel_size: float) -> dict:
+    """s_T = IoU(A, T B) / IoU(A, B) (clipped to 1) for the rotations and both mirrors,
+    A and B the two half-samplings' occupancies at this voxel edge."""
+    floor = iou(A, B)
+
+    def index_of(BT):
+        return float(min(1.0, iou(A, BT) / floor)) if floor > 0 else float("nan")
+
+    by_angle = {a: index_of(R) for a, R in rotated.items()}
+    return {"voxel_size_m": voxel_size, "noise_floor_iou": floor,
+            "rotational": float(np.mean(list(by_angle.values()))) if by_angle else float("nan"),
+            "rotational_by_angle_deg": by_angle,
+            "mirror_xz": index_of(B[:, ::-1, :]), "mirror_yz": index_of(B[::-1, :, :])}
+
+
+def symmetry_verdict(by_resolution: list, key: str) -> dict:
+    """'symmetric', 'asymmetric' or 'not resolved' for one index, from the levels at which
+    the sampling is resolved (the halves' IoU >= RESOLVED_IOU): asymmetric when the index
+    is below 1 by more than ASYMMETRY_MIN and by more than the noise gap 1 - IoU(A, B) at
+    every resolved level, symmetric when within the gap at every one."""
+    resolved = [s for s in by_resolution if s["noise_floor_iou"] >= RESOLVED_IOU]
+    if not resolved:
+        return {"verdict": "not resolved", "resolved_voxel_sizes_m": [],
+                "reason": f"no voxel edge at which two half-samplings agree on "
+                          f">= {RESOLVED_IOU:.0%} of their voxels"}
+    gaps = [(1 - s[key], 1 - s["noise_floor_iou"]) for s in resolved]
+    sizes = [s["voxel_size_m"] for s in resolved]
+    if all(d > max(ASYMMETRY_MIN, g) for d, g in gaps):
+        verdict = "asymmetric"
+    elif all(d <= max(ASYMMETRY_MIN, g) for d, g in gaps):
+        verdict = "symmetric"
+    else:
+        verdict = "not resolved"
+    return {"verdict": verdict, "resolved_voxel_sizes_m": sizes,
+            "departure": [d for d, _ in gaps], "noise_gap": [g for _, g in gaps]}
 
 
 def _rotation_z(deg: float) -> np.ndarray:
@@ -304,11 +375,21 @@ def _rotation_z(deg: float) -> np.ndarray:
 
 def reachable_workspace(spec, samples: int = 2_000_000, voxel_size: float = 0.005,
                         seed: int = 0, chunk: int = DEFAULT_CHUNK, free=None,
-                        symmetry: bool = True, progress: bool = False) -> WorkspaceResult:
-    """Monte-Carlo reachable workspace of `spec`'s `ee_tip` (docs/analysis.md, section 1)."""
+                        symmetry: bool = True, progress: bool = False,
+                        bounds_fraction: float = BOUNDS_FRACTION,
+                        tol: float | None = None) -> WorkspaceResult:
+    """Monte-Carlo reachable workspace of `spec`'s `ee_tip` (docs/analysis.md, section 1).
+
+    Joint values are uniform with a share `bounds_fraction` at the bounds
+    (`sample_with_bounds`). With `tol`, `samples` is a cap and sampling stops at the first
+    doubling that changes the volume by less than `tol` (the stopping rule; `converged`
+    is that test, or the 1 % test on the last doubling without `tol`)."""
     chain = as_chain(spec)
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1000:
         raise ValueError(f"samples must be an integer >= 1000 (got {samples!r})")
+    if tol is not None and not (math.isfinite(tol) and 0 < tol < 1):
+        raise ValueError(f"tol must be in (0, 1) (got {tol!r})")
+    criterion = CONVERGED_REL_CHANGE if tol is None else tol
     chunk = int(min(chunk, max(samples // 8, 125)))  # >= 8 chunks: two halves, a record
     radius = reach_bound(chain) * 1.001
     grid = VoxelGrid.around(radius, voxel_size)
@@ -322,8 +403,11 @@ def reachable_workspace(spec, samples: int = 2_000_000, voxel_size: float = 0.00
     rotated = {a: sgrid.empty() for a in angles} if symmetry else {}
     rotations = {a: _rotation_z(a) for a in angles}
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-    checkpoints = sorted({max(1, samples >> k) for k in range(0, 12)})
-    checkpoints = [c for c in checkpoints if c >= chunk] or [samples]
+    if tol is None:
+        checkpoints = sorted({max(1, samples >> k) for k in range(0, 12)})
+        checkpoints = [c for c in checkpoints if c >= chunk] or [samples]
+    else:  # doublings from 2 chunks up to the cap
+        checkpoints = [2 * chunk << k for k in range(40) if 2 * chunk << k < samples] + [samples]
     convergence = []
     done, index = 0, 0
     from emrm_drake.runtime.simulation import Progress
@@ -331,7 +415,7 @@ def reachable_workspace(spec, samples: int = 2_000_000, voxel_size: float = 0.00
     bar = Progress(samples, progress, f"workspace {chain.name}", "samples")
     while done < samples:
         m = min(chunk, samples - done)
-        p = tip_positions_T(chain, sample_joints_T(chain, rng, m, free, SAMPLE_DTYPE))
+        p = tip_positions_T(chain, sample_with_bounds(chain, rng, m, free, bounds_fraction))
         lo = np.minimum(lo, p.min(axis=1))
         hi = np.maximum(hi, p.max(axis=1))
         idx = grid.flat_index(p)
@@ -347,30 +431,38 @@ def reachable_workspace(spec, samples: int = 2_000_000, voxel_size: float = 0.00
             convergence.append((done, float(np.count_nonzero(occ)) * voxel_size ** 3))
             checkpoints.pop(0)
         bar.update(done)
+        if tol is not None and len(convergence) >= 2 and convergence[-1][0] == done \
+                and abs(convergence[-1][1] / convergence[-2][1] - 1) < tol:
+            break
     bar.close()
     cube = grid.cube(occ)
     volume = float(np.count_nonzero(occ)) * voxel_size ** 3
     coarse = float(np.count_nonzero(coarsen(cube))) * (2 * voxel_size) ** 3
     boundary = 0.5 * voxel_size ** 3 * _exposed_faces(cube)
-    extrapolated = _aitken([v for _, v in convergence])
+    record = [v for _, v in convergence]
+    extrapolated = _aitken(record)
+    # the extrapolation's error: its own correction (the limit is taken to lie within
+    # one extrapolated increment of the estimate)
+    extrapolated_error = abs(extrapolated - volume) if len(record) >= 3 else float("nan")
     converged = (len(convergence) >= 2 and convergence[-2][1] > 0
-                 and abs(convergence[-1][1] / convergence[-2][1] - 1) < CONVERGED_REL_CHANGE)
+                 and abs(convergence[-1][1] / convergence[-2][1] - 1) < criterion)
     rot_by_angle, rot, mxz, myz, floor = {}, float("nan"), float("nan"), float("nan"), float("nan")
+    by_resolution = []
     if symmetry and index >= 2:
         A, B = sgrid.cube(halves[0]), sgrid.cube(halves[1])
-        floor = iou(A, B)
-
-        def index_of(BT):
-            return float(min(1.0, iou(A, BT) / floor)) if floor > 0 else float("nan")
-
-        rot_by_angle = {a: index_of(sgrid.cube(rotated[a])) for a in angles}
-        rot = float(np.mean(list(rot_by_angle.values())))
-        mxz = index_of(B[:, ::-1, :])
-        myz = index_of(B[::-1, :, :])
+        R = {a: sgrid.cube(rotated[a]) for a in angles}
+        for level in range(SYMMETRY_LEVELS):
+            by_resolution.append(_symmetry_indices(A, B, R, sgrid.voxel_size * 2 ** level))
+            if level + 1 < SYMMETRY_LEVELS:
+                A, B, R = coarsen(A), coarsen(B), {a: coarsen(c) for a, c in R.items()}
+        s = by_resolution[0]
+        floor, rot_by_angle = s["noise_floor_iou"], s["rotational_by_angle_deg"]
+        rot, mxz, myz = s["rotational"], s["mirror_xz"], s["mirror_yz"]
     return WorkspaceResult(chain.name, volume, voxel_size, int(done), coarse, boundary,
-                           extrapolated, convergence,
-                           bool(converged), lo, hi, rot, rot_by_angle, mxz, myz, floor,
-                           sgrid.voxel_size, grid, cube)
+                           extrapolated, extrapolated_error, convergence,
+                           bool(converged), criterion, bounds_fraction, lo, hi, rot,
+                           rot_by_angle, mxz, myz, floor, sgrid.voxel_size, by_resolution,
+                           grid, cube)
 
 
 def projection(result: WorkspaceResult, plane: str) -> tuple[np.ndarray, tuple]:

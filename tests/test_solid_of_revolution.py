@@ -1,0 +1,107 @@
+import math
+
+import numpy as np
+import pytest
+
+from emrm_drake import ArmSpec, SerpentineSpec
+from emrm_drake.analysis import solid_of_revolution as sr
+from emrm_drake.analysis import workspace as ws
+from test_workspace import _box, _chain
+
+PI = math.pi
+
+
+def _shell(a=0.05, b=0.10):
+    """Turn about z, polar angle 0..pi about y, radial stroke a..b: a spherical shell."""
+    return _chain([("revolute", (0, 0, 0), (0, 0, 1), -PI, PI),
+                   ("revolute", (0, 0, 0), (0, 1, 0), 0.0, PI),
+                   ("prismatic", (0, 0, 0), (0, 0, 1), a, b)])
+
+
+def _torus(R=0.12, rho=0.03):
+    """Turn about z, an arm of length R, a full turn about y and a stroke 0..rho: a solid
+    torus (the two revolutes alone sweep its surface)."""
+    return _chain([("revolute", (0, 0, 0), (0, 0, 1), -PI, PI),
+                   ("revolute", (R, 0, 0), (0, 1, 0), -PI, PI),
+                   ("prismatic", (0, 0, 0), (0, 0, 1), 0.0, rho)])
+
+
+@pytest.mark.parametrize("chain, exact", [
+    (_shell(), 4 / 3 * PI * (0.10 ** 3 - 0.05 ** 3)),
+    (_torus(), 2 * PI ** 2 * 0.12 * 0.03 ** 2)])
+def test_analytic_solids_to_half_a_percent(chain, exact):
+    r = sr.revolved_workspace(chain)
+    assert r.converged
+    assert r.volume_m3 == pytest.approx(exact, rel=0.005)
+    assert abs(r.volume_m3 - exact) < r.volume_uncertainty_m3 + 0.002 * exact
+    assert r.volume_cells_m3 > exact  # whole boundary cells only add
+
+
+def test_exact_voxel_volume_of_a_shell():
+    """A voxel meets the shell a <= |p| <= b iff its nearest point is within b and its
+    farthest beyond a: counted directly on the same grid."""
+    a, b, h = 0.05, 0.10, 0.01
+    r = sr.revolved_workspace(_shell(a, b))
+    edges = np.arange(-12, 12) * h
+    x, y, z = np.meshgrid(edges, edges, edges, indexing="ij")
+    near = np.sqrt(sum(np.clip(0.0, c, c + h) ** 2 for c in (x, y, z)))
+    far = np.sqrt(sum(np.maximum(np.abs(c), np.abs(c + h)) ** 2 for c in (x, y, z)))
+    direct = np.count_nonzero((near <= b) & (far >= a)) * h ** 3
+    assert r.voxel_volume(h) == pytest.approx(direct, rel=0.01)
+
+
+def test_revolution_joint_is_found_only_where_the_arm_spins_about_z():
+    arm = ArmSpec()
+    assert arm.chain().joints[sr.revolution_joint(arm)].name == "module1_rotation"
+    assert sr.revolution_joint(SerpentineSpec()) is None
+    assert sr.revolution_joint(_box()) is None
+    with pytest.raises(ValueError, match="not a solid of revolution"):
+        sr.revolved_workspace(SerpentineSpec())
+
+
+def test_emrm_monte_carlo_voxels_approach_the_exact_count_from_below():
+    arm = ArmSpec()
+    rev = sr.revolved_workspace(arm, tol=0.002)
+    exact = rev.voxel_volume(0.01)
+    mc = ws.reachable_workspace(arm, 2_000_000, 0.01, symmetry=False)
+    assert 0.9 * exact < mc.volume_m3 <= exact * 1.001
+    assert rev.volume_m3 < exact  # voxels add their boundary layer
+
+
+def test_bound_sampling_puts_the_asked_share_on_the_bounds(rng):
+    chain = ArmSpec().chain()
+    q = ws.sample_with_bounds(chain, rng, 100_000, bounds_fraction=0.5, dtype=np.float64)
+    lo, hi = chain.lower_limits[:, None], chain.upper_limits[:, None]
+    assert np.all((q >= lo) & (q <= hi))
+    share = np.mean((q == lo) | (q == hi), axis=1)
+    np.testing.assert_allclose(share, 0.5, atol=0.01)
+    with pytest.raises(ValueError, match="bounds_fraction"):
+        ws.sample_with_bounds(chain, rng, 10, bounds_fraction=1.0)
+
+
+def test_stopping_rule_stops_a_converged_record_early():
+    r = ws.reachable_workspace(_box(), 4_000_000, 0.005, chunk=25_000, tol=0.01, symmetry=False,
+                               bounds_fraction=0.0)
+    assert r.converged and r.samples < 4_000_000
+    assert r.volume_m3 == pytest.approx(1e-3, rel=1e-12)
+
+
+def test_symmetry_verdicts_need_a_resolved_sampling():
+    few = ws.reachable_workspace(ArmSpec(), 20_000, 0.005)
+    assert ws.symmetry_verdict(few.symmetry_by_resolution, "rotational")["verdict"] == "not resolved"
+    centred = ws.reachable_workspace(_box((-0.05, 0.05), (-0.05, 0.05)), 300_000, 0.005)
+    offset = ws.reachable_workspace(_box((0.02, 0.08), (-0.05, 0.05)), 300_000, 0.005)
+    assert ws.symmetry_verdict(centred.symmetry_by_resolution, "mirror_yz")["verdict"] == "symmetric"
+    assert ws.symmetry_verdict(offset.symmetry_by_resolution, "mirror_yz")["verdict"] == "asymmetric"
+    assert ws.symmetry_verdict(offset.symmetry_by_resolution, "mirror_xz")["verdict"] == "symmetric"
+
+
+def test_cross_section_grid_is_bounded():
+    with pytest.raises(ValueError, match="use a cell_size >="):
+        sr.revolved_workspace(ArmSpec(modules=10), cell_size=1e-4)
+    assert sr.cell_for(ArmSpec(), 0.005) == sr.CELL_SIZE
+    assert sr.cell_for(ArmSpec(), 0.0015) == pytest.approx(1.5e-4)
+    long_arm = ArmSpec(modules=10)  # 2.3 m of reach: the grid's bound sets the cell
+    c = sr.cell_for(long_arm, 0.005)
+    assert c > sr.CELL_SIZE
+    assert int(math.ceil(ws.reach_bound(long_arm) * 1.001 / c)) + 2 <= sr.MAX_RADIAL_CELLS
