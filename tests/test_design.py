@@ -92,3 +92,20 @@ def test_cli_design(tmp_path):
     assert [r["W_m3"] for r in rows] == sorted(r["W_m3"] for r in rows)
     assert data["seed_closed_forms"]["decision"]["argmax_modules"] in (1, 2, 3, 4)
     assert (out / "design.png").stat().st_size > 0
+    assert data["two_modules_if"]["seed_closed_forms"]["torque_cap_Nm"] is not None
+
+
+def test_two_modules_win_only_under_a_requirement_or_a_cap():
+    """The seed's closed forms: 3 modules win eq. 5 as printed; a workspace requirement
+    between W(1) and a value past W(2), or a torque cap in [T(2), T(3)), makes 2 win, and
+    just outside either range it does not."""
+    f = ds.seed_closed_forms()
+    W, T, n = list(f["W_m3"].values()), list(f["T_Nm"].values()), list(f["W_m3"])
+    assert ds.decide(W, T, n)["argmax_modules"] == 3
+    c = ds.conditions_for(W, T, n, target=2)
+    lo, hi = c["workspace_requirement_m3"]
+    assert W[0] < lo and W[1] <= hi < W[2]
+    assert ds._argmax_counts(W, T, n, 0.65, 1.0, W_req=(lo + hi) / 2) == 2
+    assert ds._argmax_counts(W, T, n, 0.65, 1.0, W_req=hi * 1.05) != 2
+    assert c["torque_cap_Nm"] == [pytest.approx(T[1]), pytest.approx(T[2])]
+    assert ds.conditions_for(W, T, n, target=1)["torque_cap_Nm"][0] == pytest.approx(T[0])

@@ -169,23 +169,29 @@ def switch_points(K1s, choice) -> list[dict]:
     return out
 
 
-def model_objectives(counts=range(1, 7), samples: int = 2_000_000, voxel_fraction: float = 1 / 60,
-                     seed: int = 0, progress: bool = False) -> list[dict]:
-    """W(i) by Monte Carlo (voxel edge = voxel_fraction x the arm's fully extended length,
-    so every candidate is resolved alike) and T(i) by `max_joint3_torque`."""
-    from emrm_drake.analysis.workspace import reachable_workspace, samples_to_converge
+DESIGN_CELL_FRACTION = 1 / 500  # cross-section cell = this x the arm's fully extended length
+DESIGN_TOLERANCE = 0.002
+
+
+def model_objectives(counts=range(1, 7), samples: int = 64_000_000, seed: int = 0,
+                     progress: bool = False) -> list[dict]:
+    """W(i), the continuous volume of the tip set as a solid of revolution (cells of a
+    fixed fraction of each arm's fully extended length, so every candidate is resolved
+    alike; `solid_of_revolution`), and T(i) by `max_joint3_torque`. `samples` caps the
+    doubling record; W_converged is its stopping rule."""
+    from emrm_drake.analysis.solid_of_revolution import revolved_workspace
 
     rows = []
     for i in counts:
         spec = ArmSpec(modules=int(i))
-        h = voxel_fraction * spec.max_length
-        ws = reachable_workspace(spec, samples, h, seed=seed, symmetry=False, progress=progress)
+        c = DESIGN_CELL_FRACTION * spec.max_length
+        ws = revolved_workspace(spec, cell_size=c, tol=DESIGN_TOLERANCE, max_samples=samples,
+                                seed=seed, progress=progress)
         T, q = max_joint3_torque(spec, seed=seed)
         rows.append({"modules": int(i), "dof": spec.num_dof, "W_m3": ws.volume_m3,
-                     "W_coarse_m3": ws.volume_coarse_m3, "W_extrapolated_m3": ws.volume_extrapolated_m3,
+                     "W_uncertainty_m3": ws.volume_uncertainty_m3,
                      "W_converged": ws.converged, "W_last_doubling_change": ws.last_doubling_change,
-                     "W_samples_to_converge_estimate": samples_to_converge(ws.convergence),
-                     "voxel_size_m": h, "samples": ws.samples,
+                     "W_criterion": DESIGN_TOLERANCE, "cell_size_m": c, "samples": ws.samples,
                      "W_convergence": [{"samples": s, "volume_m3": v} for s, v in ws.convergence],
                      "T_Nm": T, "T_argmax_q": q.tolist()})
     return rows
@@ -201,6 +207,37 @@ def decide(W, T, counts, K1: float = K1_SEED, shape: float = DEFAULT_SHAPE) -> d
             "utility_shape_a": shape,
             "non_dominated_modules": [counts[i] for i in non_dominated(W, T)],
             "argmax_vs_K1": switch_points(K1s, choice)}
+
+
+def _argmax_counts(W, T, counts, K1, shape, W_req=None) -> int:
+    W = np.asarray(W, float)
+    if W_req is not None:  # a requirement: no utility for workspace beyond it
+        W = np.minimum(W, W_req)
+    return int(np.asarray(counts)[int(np.argmax(aggregate(W, T, K1, shape)))])
+
+
+def conditions_for(W, T, counts, target: int = 2, K1: float = K1_SEED,
+                   shape: float = DEFAULT_SHAPE) -> dict:
+    """What the seed would have to add for `target` modules to win eq. 5 (it prints no
+    U1, U2 and no constraint g_j of eq. 3): the range of a workspace requirement W_req
+    (U1 of min(W, W_req), so volume beyond the requirement is worth nothing) and of a
+    torque cap T_max (candidates with T > T_max infeasible, as a g_j of eq. 3) under which
+    `target` is the argmax; None where none exists."""
+    W, T, counts = np.asarray(W, float), np.asarray(T, float), list(counts)
+    grid = np.unique(np.concatenate([np.geomspace(W.min() * (1 + 1e-9), W.max(), 4001), W]))
+    wins = grid[[_argmax_counts(W, T, counts, K1, shape, w) == target for w in grid]]
+    caps = []
+    for cap in np.unique(T):
+        feasible = T <= cap
+        c = [n for n, f in zip(counts, feasible) if f]
+        if target in c and _argmax_counts(W[feasible], T[feasible], c, K1, shape) == target:
+            above = T[T > cap]
+            caps.append((float(cap), float(above.min()) if above.size else math.inf))
+    return {"target_modules": target, "K1": K1, "utility_shape_a": shape,
+            "workspace_requirement_m3": ([float(wins.min()), float(wins.max())]
+                                         if wins.size else None),
+            "torque_cap_Nm": ([min(a for a, _ in caps), max(b for _, b in caps)]
+                              if caps else None)}
 
 
 def argmax_map(W, T, counts, shapes=(0.0, 0.5, 1.0, 2.0, 4.0), K1s=None) -> dict:
