@@ -45,34 +45,71 @@ def _convergence_figure(results, labels):
     return fig
 
 
+def _volume_line(name: str, v: dict) -> str:
+    h = v["voxel_size_m"] * 1e3
+    line = f"{name}: voxel volume {v['voxel_volume_m3'] * 1e3:.3f} L at {h:g} mm voxels "
+    if v["lower_bound"]:
+        need = v.get("samples_to_converge_estimate")
+        return line + (f"(a lower bound, not converged; extrapolated "
+                       f"{v['extrapolated_voxel_volume_m3'] * 1e3:.1f} +- "
+                       f"{v['extrapolated_error_m3'] * 1e3:.1f} L; "
+                       + (f"about {need:,} samples would converge)" if need else
+                          "the record does not say how many samples would converge)"))
+    if "continuous_volume_m3" in v:
+        return line + (f"({v['coarse_voxel_volume_m3'] * 1e3:.3f} L at {2 * h:g} mm), continuous "
+                       f"{v['continuous_volume_m3'] * 1e3:.3f} +- "
+                       f"{v['continuous_volume_uncertainty_m3'] * 1e3:.3f} L")
+    return line + f"({v['coarse_voxel_volume_m3'] * 1e3:.3f} L at {2 * h:g} mm), converged"
+
+
+def _measure(spec, args) -> dict:
+    from emrm_drake.analysis import solid_of_revolution as sr
+
+    try:
+        return sr.measure_workspace(spec, args.voxel * 1e-3, args.samples, seed=args.seed,
+                                    tol=args.tol, progress=_progress())
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
+def _workspace_json(m: dict) -> dict:
+    data = m["monte_carlo"].to_json()
+    data["volume"] = m["volume"]
+    if m["revolved"] is not None:
+        data["solid_of_revolution"] = m["revolved"].to_json()
+    return data
+
+
 @writes_run_directory
 def _workspace(args) -> int:
+    from emrm_drake.analysis import solid_of_revolution as sr
     from emrm_drake.analysis import workspace as ws
 
     out = args.work
     spec = spec_from_args(args.model, args.modules)
     if args.compare and not isinstance(spec, ArmSpec):
         raise UsageError("--compare compares an EMRM with the JPL arms: use --model emrm")
-    h = args.voxel * 1e-3
-    try:
-        main = ws.reachable_workspace(spec, args.samples, h, seed=args.seed, progress=_progress())
-    except ValueError as e:
-        raise UsageError(str(e)) from None
-    data = main.to_json()
-    files.write_json(out / "workspace.json", data)
+    m = _measure(spec, args)
+    main = m["monte_carlo"]
+    files.write_json(out / "workspace.json", _workspace_json(m))
     name = as_chain(spec).name
     files.save_figure(ws.plot_projections([main], [name], f"{name}: reachable workspace "
                                        f"({main.samples:,} samples)"), out / "workspace_projections.png")
     files.save_figure(_convergence_figure([main], [name]), out / "workspace_convergence.png")
-    print(f"{name}: volume {main.volume_m3 * 1e3:.3f} L at {args.voxel:g} mm voxels "
-          f"({main.volume_coarse_m3 * 1e3:.3f} L at {2 * args.voxel:g} mm), converged: "
-          f"{main.converged}; symmetry rot {main.rotational_symmetry:.3f}, "
-          f"xz {main.mirror_symmetry_xz:.3f}, yz {main.mirror_symmetry_yz:.3f}")
-    if main.convergence_note():
+    if m["revolved"] is not None:
+        files.save_figure(sr.plot_cross_section(m["revolved"]), out / "workspace_cross_section.png")
+    print(_volume_line(name, m["volume"]))
+    sym = main.to_json()["symmetry_verdicts"]
+    print(f"{name}: symmetry at {main.symmetry_voxel_size_m * 1e3:g} mm: rotational "
+          f"{main.rotational_symmetry:.3f} ({sym['rotational']['verdict']}), mirror x-z "
+          f"{main.mirror_symmetry_xz:.3f}, y-z {main.mirror_symmetry_yz:.3f}; halves agree "
+          f"on {main.symmetry_noise_floor_iou:.1%} of their voxels")
+    if main.convergence_note() and m["revolved"] is None:
         print(f"{name}: {main.convergence_note()}")
     if args.compare:
-        _compare(spec, main, args, out)
+        _compare(spec, m, args, out)
     if args.link_study:
+        h = args.voxel * 1e-3
         study = ws.link_study(samples=min(args.samples, 2_000_000), voxel_size=h, seed=args.seed)
         files.save_figure(ws.plot_link_study(study), out / "link_study.png")
         files.write_json(out / "link_study.json", {
@@ -84,23 +121,23 @@ def _workspace(args) -> int:
     return 0
 
 
-def _compare(spec, main, args, out):
+def _compare(spec, m, args, out):
     from emrm_drake.analysis import workspace as ws
 
-    h = args.voxel * 1e-3
     jpls = {"JPL, same link length": ws.jpl_same_link_length(),
             "JPL, same maximum length": ws.jpl_same_total_length(spec)}
-    results = {f"EMRM ({spec.modules} modules)": main}
+    measured = {f"EMRM ({spec.modules} modules)": m}
     for label, jspec in jpls.items():
-        results[label] = ws.reachable_workspace(jspec, args.samples, h, seed=args.seed,
-                                                progress=_progress())
+        measured[label] = _measure(jspec, args)
+        print(_volume_line(label, measured[label]["volume"]))
     lengths = {f"EMRM ({spec.modules} modules)": (spec.nominal_length, spec.max_length)}
     lengths.update({k: (j.nominal_length, j.nominal_length) for k, j in jpls.items()})
-    data = {label: dict(r.to_json(), nominal_length_m=lengths[label][0],
+    data = {label: dict(_workspace_json(r), nominal_length_m=lengths[label][0],
                         max_length_m=lengths[label][1],
                         link_length_m=getattr(jpls.get(label), "link_length", None))
-            for label, r in results.items()}
+            for label, r in measured.items()}
     files.write_json(out / "comparison.json", data)
+    results = {k: r["monte_carlo"] for k, r in measured.items()}
     files.save_figure(ws.plot_projections(results.values(), list(results),
                                        "EMRM and JPL serpentine workspaces (seed Fig. 20)"),
                    out / "comparison_projections.png")
@@ -109,67 +146,84 @@ def _compare(spec, main, args, out):
     files.write_text(out / "comparison.md", comparison_markdown(data))
 
 
+def _fmt_volume(v: dict) -> str:
+    if v["lower_bound"]:
+        return f">= {v['voxel_volume_m3'] * 1e3:.1f} (not converged)"
+    return f"{v['voxel_volume_m3'] * 1e3:.2f}"
+
+
+def _resolution_text(d: dict, key: str) -> str:
+    v = d["symmetry_verdicts"][key]
+    rows = {s["voxel_size_m"]: s for s in d["symmetry_by_resolution"]}
+    sizes = v["resolved_voxel_sizes_m"]
+    if not sizes:
+        return "not resolved at any voxel edge"
+    return ", ".join(f"{rows[h][key]:.3f} at {h * 1e3:g} mm (halves agree on "
+                     f"{rows[h]['noise_floor_iou']:.1%})" for h in sizes)
+
+
 def comparison_markdown(data: dict) -> str:
     """The written verdict on the seed's Fig. 19-20 claims, from the measured numbers."""
     labels = list(data)
     emrm, same_link, same_len = (data[k] for k in labels)
+    h = emrm["volume"]["voxel_size_m"] * 1e3
     lines = ["# EMRM against the JPL serpentine arm (seed Fig. 19-20)", "",
-             f"Samples {emrm['samples']:,} per arm, voxel {emrm['voxel_size_m'] * 1e3:g} mm. "
-             "Symmetry indices: 1 = invariant (definitions in "
+             f"Voxel {h:g} mm. Volumes: the EMRM's from its solid of revolution (exact at the "
+             "voxel edge), the JPL arms' by Monte Carlo, a lower bound unless converged "
+             "(the last doubling of the samples changed it by less than the stopping rule). "
+             "Symmetry indices: 1 = invariant, at each voxel edge where two half-samplings "
+             "agree on >= 98 % of their voxels (definitions in "
              "`emrm_drake/analysis/workspace.py`).", "",
-             "| arm | straight / max length (mm) | volume (L) | at 2x voxel (L) | converged | "
+             "| arm | straight / max length (mm) | samples | voxel volume (L) | at 2x voxel (L) | "
              "rotational | mirror x-z | mirror y-z |", "|---|---|---|---|---|---|---|---|"]
     for k, d in data.items():
+        v = d["volume"]
+        coarse = f"{v['coarse_voxel_volume_m3'] * 1e3:.2f}"
         lines.append(f"| {k} | {d['nominal_length_m'] * 1e3:.0f} / {d['max_length_m'] * 1e3:.0f} | "
-                     f"{d['volume_m3'] * 1e3:.2f} | {d['volume_coarse_m3'] * 1e3:.2f} | "
-                     f"{'yes' if d['converged'] else 'no'} | {d['rotational_symmetry']:.3f} | "
+                     f"{d['samples']:,} | {_fmt_volume(v)} | {coarse} | "
+                     f"{d['rotational_symmetry']:.3f} | "
                      f"{d['mirror_symmetry_xz']:.3f} | {d['mirror_symmetry_yz']:.3f} |")
-    unconverged = [(k, d) for k, d in data.items() if not d["converged"]]
-    if unconverged:
-        lines += ["", "**Not converged** (the criterion: the last doubling of the samples changed "
-                  "the volume by less than 1 %): " + "; ".join(
-                      f"{k} changed by {d['last_doubling_change']:.1%}"
-                      + (f", about {d['samples_to_converge_estimate']:,} samples would converge"
-                         if d.get("samples_to_converge_estimate") else "")
-                      for k, d in unconverged)
-                  + ". Its volumes are lower bounds, and every verdict below marked "
-                  "*(not converged)* rests on them."]
-    mark = " *(not converged)*" if unconverged else ""
-    smaller = all(emrm[v] < d[v] for d in (same_link, same_len)
-                  for v in ("volume_m3", "volume_coarse_m3"))
-    # The EMRM is exactly invariant about z (docs/analysis.md, section 1), so its
-    # departure from 1 measures the sampling noise of the index at this sample count.
-    noise = max(1 - emrm["rotational_symmetry"], 1e-4)
-    emrm_sym = 1 - emrm["rotational_symmetry"] < 0.01
-    jpl_dep = min(1 - same_link["rotational_symmetry"], 1 - same_len["rotational_symmetry"])
-    jpl_asym = jpl_dep > max(0.01, 5 * noise)
-    jpl_mirror = min(same_link["mirror_symmetry_xz"], same_link["mirror_symmetry_yz"],
-                     same_len["mirror_symmetry_xz"], same_len["mirror_symmetry_yz"]) > 1 - 5 * noise
-    ratio1 = same_link["volume_m3"] / emrm["volume_m3"]
-    ratio2 = same_len["volume_m3"] / emrm["volume_m3"]
+    ev = emrm["volume"]
+    if "continuous_volume_m3" in ev:
+        lines += ["", f"EMRM continuous volume {ev['continuous_volume_m3'] * 1e3:.3f} +- "
+                  f"{ev['continuous_volume_uncertainty_m3'] * 1e3:.3f} L; its Monte-Carlo voxel "
+                  f"count reaches {ev['monte_carlo_share_of_exact']:.1%} of the exact voxel "
+                  "volume (the Monte-Carlo value is a lower bound of it)."]
+    loose = [(k, d) for k, d in data.items() if d["volume"]["lower_bound"]]
+    if loose:
+        lines += ["", "**Lower bounds:** " + "; ".join(
+            f"{k}: the last doubling added {d['last_doubling_change']:.1%}; extrapolated "
+            f"{d['volume']['extrapolated_voxel_volume_m3'] * 1e3:.1f} +- "
+            f"{d['volume']['extrapolated_error_m3'] * 1e3:.1f} L"
+            for k, d in loose) + "."]
+    from emrm_drake.analysis.solid_of_revolution import comparison_verdicts
+
+    v = comparison_verdicts(data)
+    ratio1 = same_link["volume"]["voxel_volume_m3"] / ev["voxel_volume_m3"]
+    ratio2 = same_len["volume"]["voxel_volume_m3"] / ev["voxel_volume_m3"]
+    at_least = "at least " if loose else ""
     lines += ["", "## Verdict", "",
-              f"- *EMRM smaller than JPL*: {'holds' if smaller else 'does not hold'}{mark}. The JPL arm's "
-              f"volume is {ratio1:.0f}x the EMRM's at the same link length (the seed's setting) "
-              f"and still {ratio2:.0f}x at the same maximum length (a fair setting the seed does "
-              "not show), at both voxel sizes and every sample count of the convergence "
-              "record, so the ordering does not rest on the resolution. The reason is the "
-              "bending range, not the length: each EMRM module bends once (+-45 deg) and its "
-              "first link cannot leave the z axis, so two modules turn the tip by at most 90 "
-              "deg and the workspace is a thick cap; three JPL universal joints turn it by up "
-              "to 135 deg about two axes each.",
-              f"- *EMRM symmetric about z*: {'holds' if emrm_sym else 'does not hold'}{mark} "
-              f"(rotational index {emrm['rotational_symmetry']:.3f}): the axial joint of module "
-              "1 turns the whole arm about z through +-180 deg, so the set is exactly "
-              "invariant; the index differs from 1 only by sampling noise.",
-              f"- *JPL not symmetric*: {'holds' if jpl_asym else 'does not hold'}{mark} for rotation "
-              f"about z, though mildly (index {same_link['rotational_symmetry']:.3f} / "
-              f"{same_len['rotational_symmetry']:.3f}, against {emrm['rotational_symmetry']:.3f} "
-              "for the exactly symmetric EMRM at the same sample count): its x-y projection is a rounded square, because pitch "
-              "and yaw are each limited to +-45 deg, and its x-z and y-z projections differ "
-              "(pitch comes before yaw); a turn by 180 deg maps it onto itself. It "
-              f"{'is' if jpl_mirror else 'is not'} mirror-symmetric across both the x-z and y-z "
-              "planes (symmetric joint ranges about y and x), so the seed's word "
-              "'asymmetric' is true only of rotation about z.", ""]
+              f"- *EMRM smaller than JPL*: {v['emrm_smaller']}. The JPL arm's volume is "
+              f"{at_least}{ratio1:.0f}x the EMRM's at the same link length (the seed's setting) "
+              f"and {at_least}{ratio2:.0f}x at the same maximum length (a fair setting the seed "
+              "does not show). The reason is the bending range, not the length: each EMRM "
+              "module bends once (+-45 deg) and its first link cannot leave the z axis, so two "
+              "modules turn the tip by at most 90 deg and the workspace is a thick cap; three "
+              "JPL universal joints turn it by up to 135 deg about two axes each.",
+              f"- *EMRM symmetric about z*: {v['emrm_symmetric']} (rotational index "
+              f"{_resolution_text(emrm, 'rotational')}): the axial joint of module 1 turns the "
+              "whole arm about z through +-180 deg, so the set is exactly invariant.",
+              f"- *JPL not symmetric*: {v['jpl_asymmetric']} for rotation about z (index "
+              f"{_resolution_text(same_link, 'rotational')} at the same link length; "
+              f"{_resolution_text(same_len, 'rotational')} at the same maximum length): its x-y "
+              "projection is a rounded square, because pitch and yaw are each limited to "
+              "+-45 deg, and its x-z and y-z projections differ (pitch comes before yaw); a "
+              "turn by 180 deg maps it onto itself. It "
+              + ("is mirror-symmetric across both the x-z and y-z planes (symmetric joint "
+                 "ranges about y and x), so the seed's word 'asymmetric' is true only of "
+                 "rotation about z." if v["jpl_mirror_symmetric"] else
+                 "is not shown to be mirror-symmetric at these sample counts (its joint ranges "
+                 "are symmetric about y and x), so the mirror symmetry is not resolved."), ""]
     return "\n".join(lines)
 
 
@@ -336,6 +390,10 @@ def _design(args) -> int:
                       Wm, Tm, range(1, len(rows) + 1), shapes)},
         "sweep_deg": list(ds.SWEEP_DEG), "K1": args.K1, "utility_shape_a": args.shape,
     }
+    data["two_modules_if"] = {
+        "seed_closed_forms": ds.conditions_for(Ws, Ts, counts_seed, 2, args.K1, args.shape),
+        "model_1_to_4": ds.conditions_for(Wm[:n4], Tm[:n4], range(1, n4 + 1), 2, args.K1,
+                                          args.shape)}
     files.write_json(out / "design.json", data)
     seed_rows = {"modules": counts_seed, "W_m3": Ws, "T_Nm": Ts,
                  "decision": data["seed_closed_forms"]["decision"]}
@@ -347,12 +405,19 @@ def _design(args) -> int:
           f"{data['seed_closed_forms']['decision']['argmax_modules']}, model 1..4 "
           f"{data['model']['decision_1_to_4']['argmax_modules']}, model 1..{len(rows)} "
           f"{data['model'][f'decision_1_to_{len(rows)}']['argmax_modules']}")
-    loose = [r for r in rows if not r["W_converged"]]
-    if loose:
-        print("NOT CONVERGED: the workspace volumes of " + ", ".join(
-            f"{r['modules']} module(s) ({r['W_last_doubling_change']:.1%} on the last doubling)"
-            for r in loose) + f" are lower bounds (criterion < 1 %); the model's decision "
-            f"rests on them: raise --samples (now {args.samples:,})")
+    for key, c in data["two_modules_if"].items():
+        w, t = c["workspace_requirement_m3"], c["torque_cap_Nm"]
+        print(f"two modules win ({key}) only if " + " or ".join(
+            ([f"a workspace requirement saturates U1 at {w[0] * 1e3:.3g}-{w[1] * 1e3:.3g} L"]
+             if w else []) + ([f"a torque cap in eq. 3 lies in [{t[0]:.3g}, {t[1]:.3g}) N m"]
+                              if t else [])) if (w or t) else f"two modules never win ({key})")
+    for r in rows:
+        print(f"{r['modules']} module(s): W = {r['W_m3'] * 1e3:.4g} +- "
+              f"{r['W_uncertainty_m3'] * 1e3:.2g} L"
+              + ("" if r["W_converged"] else
+                 f" (not converged: the last doubling changed it by "
+                 f"{r['W_last_doubling_change']:.2%}, criterion < {r['W_criterion']:.1%})")
+              + f", T = {r['T_Nm']:.3g} N m")
     print(f"wrote {args.out}")
     return 0
 
@@ -361,11 +426,16 @@ def _design(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("workspace", help="Monte-Carlo reachable workspace: volume, symmetry, "
-                                         "projections (seed Fig. 18-20)")
+    p = sub.add_parser("workspace", help="reachable workspace: volume (exact from the "
+                                         "cross-section when the arm spins about z, else Monte "
+                                         "Carlo with a stopping rule), symmetry, projections "
+                                         "(seed Fig. 18-20)")
     add_model_args(p)
     p.add_argument("--samples", type=int_in_range(10_000, 2_000_000_000), default=16_000_000,
-                   metavar="S", help="joint samples (default 16e6)")
+                   metavar="S", help="the Monte-Carlo cap: joint samples at most (default 16e6)")
+    p.add_argument("--tol", type=float_in_range(1e-4, 0.5), default=0.01, metavar="F",
+                   help="stopping rule: stop at the first doubling of the samples that changes "
+                        "the volume by less (default 0.01)")
     p.add_argument("--voxel", type=float_in_range(0.5, 100.0, "mm"), default=5.0, metavar="MM",
                    help="voxel edge in mm (default 5)")
     add_seed_arg(p)
@@ -402,8 +472,8 @@ def register(sub) -> None:
 
     p = sub.add_parser("design", help="module-count design optimisation (seed eq. 2-5, "
                                       "Fig. 6-8)")
-    p.add_argument("--samples", type=int_in_range(10_000, 1_000_000_000), default=4_000_000,
-                   help="workspace samples per candidate (default 4e6)")
+    p.add_argument("--samples", type=int_in_range(10_000, 1_000_000_000), default=64_000_000,
+                   help="the cap of each candidate's workspace samples (default 64e6)")
     p.add_argument("--max-modules", type=int_in_range(1, 10), default=6,
                    help="the largest module count of the model's candidates")
     p.add_argument("--K1", type=float_in_range(0.0, 1.0), default=0.65,
