@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 OUT    ?= runs/demo
 
-.PHONY: demo test models bench notebooks lab clean
+.PHONY: demo test models bench notebooks lab report clean
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -34,6 +34,12 @@ models: $(VENV)/.installed
 # baseline measured in the same run and writes runs/bench/*.json.
 bench: $(VENV)/.installed-test
 	for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+# Every experiment behind a seed verdict at its documented size (about 8 minutes on 2
+# cores): runs/report/report.html, and docs/findings.json, which the README's findings
+# table must match (tests/test_report.py).
+report: $(VENV)/.installed-test
+	$(VENV)/bin/emrm report --out runs/report --findings docs/findings.json
 
 # Execute every notebook with its full parameters and store the outputs in place
 # (about 2 minutes on 2 cores); NB=06 runs only the ones whose names start so.

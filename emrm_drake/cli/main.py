@@ -12,7 +12,7 @@ import functools
 import logging
 import sys
 
-from emrm_drake.cli import analysis, arm, batch, case, link, planning
+from emrm_drake.cli import analysis, arm, batch, case, link, planning, report
 from emrm_drake.cli.args import HelpFormatter, UsageError
 from emrm_drake.experiments.scenario import ScenarioError
 from emrm_drake.runtime.files import OutputError
@@ -24,7 +24,7 @@ def _one_line(e: Exception) -> str:
     text = " ".join(str(e).split())
     return text if len(text) <= MAX_ERROR_CHARACTERS else text[:MAX_ERROR_CHARACTERS - 3] + "..."
 
-SUBCOMMAND_MODULES = (arm, case, analysis, link, batch, planning)
+SUBCOMMAND_MODULES = (arm, case, analysis, link, batch, planning, report)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -50,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         # Drake's INFO lines (e.g. "Meshcat listening...") are noise in a headless run.
         logging.getLogger("drake").setLevel(logging.WARNING)
         args = parser.parse_args(argv)
+        args.emrm = main  # a command that runs others (emrm report) calls them so
         return int(args.run(args) or 0)
     except (UsageError, ScenarioError, OutputError) as e:
         print(f"emrm: error: {_one_line(e)}", file=sys.stderr)

@@ -1,0 +1,428 @@
+"""`emrm report`: every experiment behind a seed verdict, rerun, and one HTML page of them.
+
+Each experiment is one of the other commands, run in-process into DIR/<key> at the sizes
+below (`--quick`: a smoke run in about a minute, whose verdicts may read "not resolved"),
+then its JSON is read back for the verdicts: DIR/report.html (the seed's statement, our
+figure or table beside it, the verdict and the command, figures embedded so the page
+stands alone) and DIR/findings.json. The README's findings table is `findings_table` of
+the committed docs/findings.json, the findings of a full run (a test keeps the two equal).
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import json
+import shlex
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from emrm_drake.cli.args import UsageError, add_out_arg, writes_run_directory
+from emrm_drake.runtime import files
+
+VERDICTS = ("holds", "refuted", "does not follow from what is printed",
+            "holds within these conditions", "not resolved")
+
+
+@dataclass(frozen=True)
+class Finding:
+    key: str
+    claim: str  # what the seed says, in a line
+    verdict: str  # one of VERDICTS
+    evidence: str  # the numbers behind the verdict
+
+    def __post_init__(self):
+        if self.verdict not in VERDICTS:
+            raise ValueError(f"verdict {self.verdict!r} is not one of {VERDICTS}")
+
+
+@dataclass(frozen=True)
+class Experiment:
+    key: str
+    title: str  # the seed's figure or table
+    seed_says: str
+    full: tuple[str, ...]  # the command's arguments, without --out
+    quick: tuple[str, ...]
+    figures: tuple[str, ...]  # files of its out dir, embedded when present
+    table: str | None  # a markdown file of its out dir, embedded
+    findings: Callable[[Path], list[Finding]]
+
+
+def _json(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+# --------------------------------------------------------------------------- verdicts
+
+
+def _workspace_findings(d: Path) -> list[Finding]:
+    from emrm_drake.analysis.solid_of_revolution import comparison_verdicts
+
+    data = _json(d / "comparison.json")
+    v = comparison_verdicts(data)
+    emrm, link, same = (data[k] for k in list(data)[:3])
+    ev = emrm["volume"]
+    bound = lambda x: (">= " if x["volume"]["lower_bound"] else "") + \
+        f"{x['volume']['voxel_volume_m3'] * 1e3:.0f} L"
+    h = ev["voxel_size_m"] * 1e3
+    size = (f"EMRM {ev['voxel_volume_m3'] * 1e3:.2f} L at {h:g} mm voxels, exact (continuous "
+            f"{ev.get('continuous_volume_m3', float('nan')) * 1e3:.2f} L); JPL {bound(link)} at "
+            f"the same link length, {bound(same)} at the same maximum length"
+            + (" (Monte-Carlo lower bounds)" if link["volume"]["lower_bound"] else ""))
+
+    def sym(x, key="rotational"):
+        s = x["symmetry_verdicts"][key]
+        rows = {r["voxel_size_m"]: r for r in x["symmetry_by_resolution"]}
+        if not s["resolved_voxel_sizes_m"]:
+            return "not resolved at these sample counts"
+        return ", ".join(f"{rows[r][key]:.3f} at {r * 1e3:g} mm"
+                         for r in s["resolved_voxel_sizes_m"])
+
+    return [Finding("workspace_smaller", "the EMRM's workspace is smaller than the JPL "
+                    "serpentine arm's (Fig. 19-20)", v["emrm_smaller"], size),
+            Finding("emrm_symmetric", "the EMRM's workspace is symmetric about z (Fig. 20)",
+                    v["emrm_symmetric"], f"rotational index {sym(emrm)}"),
+            Finding("jpl_asymmetric", "the JPL arm's workspace is not (Fig. 20)",
+                    v["jpl_asymmetric"],
+                    f"rotational index {sym(link)} (same link length); mirror-symmetric "
+                    f"across both vertical planes: {'yes' if v['jpl_mirror_symmetric'] else 'not resolved'}")]
+
+
+def _table2_findings(d: Path) -> list[Finding]:
+    rows = _json(d / "singularities.json")["table2"]
+    singular = [r for r in rows if r["verdict"] == "singular"]
+    through_zero = [r["row"] for r in singular if "t3=2n pi" in r["condition"]]
+    through_pi = [r["row"] for r in singular if "t3=(2n-1)pi" in r["condition"]
+                  or "t3=(2n+1)pi," in r["condition"]]
+    other = [r["row"] for r in singular if r["row"] not in through_zero + through_pi]
+    none_real = [r["row"] for r in rows if r["verdict"] == "no real configuration"]
+    not_singular = [r["row"] for r in rows if r["verdict"] == "not singular"]
+    verdict = "holds within these conditions" if singular else "refuted"
+    text = (f"rows {_list(through_zero)} singular through bend 1 = 0 (the only singular set "
+            f"inside the joint limits); rows {_list(through_pi)} through theta_3 = +-pi "
+            f"(module 2 folded back, outside the limits)"
+            + (f"; rows {_list(other)} otherwise" if other else "")
+            + (f"; row {_list(none_real)} has no real configuration" if none_real else "")
+            + (f"; rows {_list(not_singular)} are not singular" if not_singular else ""))
+    return [Finding("table2", "Table 2 lists the arm's singular configurations", verdict, text)]
+
+
+def _list(xs) -> str:
+    xs = list(xs)
+    return ", ".join(map(str, xs)) if xs else "none"
+
+
+def _manipulability_findings(d: Path) -> list[Finding]:
+    data = _json(d / "manipulability.json")
+    s = data["seed_condition"]
+    kappa = s["condition_number"]
+    seed = data["seed_printed"]["eq30"]
+    return [Finding("eq30", f"eq. 30: the condition number at the seed's configuration is "
+                    f"{seed:g}", "refuted" if seed < 1 <= kappa else "not resolved",
+                    f"a condition number is >= 1; ours is {kappa:.1f} (1/kappa = "
+                    f"{1 / kappa:.3g}); the seed's ratio of its eq. 28-29 coefficients is "
+                    f"{data['seed_printed']['eq28_29_min_over_max_coefficient']:.3g}, so 1.5e-5 "
+                    f"reads as 1/kappa^2 at a slower extension rate than printed")]
+
+
+def _design_findings(d: Path) -> list[Finding]:
+    data = _json(d / "design.json")
+    seed = data["seed_closed_forms"]
+    model = data["model"]
+    c = data["two_modules_if"]["seed_closed_forms"]
+    w, t = c["workspace_requirement_m3"], c["torque_cap_Nm"]
+    cm = data["two_modules_if"]["model_1_to_4"]
+    wm, tm = cm["workspace_requirement_m3"], cm["torque_cap_Nm"]
+    wins = seed["decision"]["argmax_modules"]
+    verdict = ("holds" if wins == 2 else "does not follow from what is printed")
+    cond = lambda w, t: " or ".join(
+        ([f"a workspace requirement saturates U1 at {w[0] * 1e3:.3g}-{w[1] * 1e3:.3g} L"]
+         if w else []) + ([f"a torque cap in eq. 3 lies in [{t[0]:.3g}, {t[1]:.3g}) N m"]
+                          if t else [])) or "never"
+    return [Finding("two_modules", "two modules are the best module count (eq. 2-5, Fig. 8)",
+                    verdict,
+                    f"the seed prints no U1, U2 and no constraint of eq. 3; at K1 = "
+                    f"{data['K1']:g} its closed forms pick {wins} modules and the model "
+                    f"{model['decision_1_to_4']['argmax_modules']} (of 1-4) under monotone "
+                    f"utilities without a threshold; two modules win if {cond(w, t)} (closed "
+                    f"forms), if {cond(wm, tm)} (model)")]
+
+
+def _link_findings(d: Path) -> list[Finding]:
+    v = _json(d / "metrics.json")["verdict"]
+    conv = v["convergence"]
+    joints = len(conv["belbic-smc"]["converges_per_joint"])
+    b = sum(conv["belbic-smc"]["converges_per_joint"])
+    s = sum(conv["smc"]["converges_per_joint"])
+    return [Finding("belbic_converges", "BELBIC-SMC's errors converge while SMC's do not "
+                    "(Fig. 22-24; our corrected reading)", "holds" if v["belbic_converges_and_smc_does_not"] else "refuted",
+                    f"corrected BELBIC-SMC converges on {b} of {joints} joints, sign SMC on "
+                    f"{s}; steady-error ranking {', '.join(v['ranking_by_steady_rms'])}"),
+            Finding("belbic_chatters_less", "BELBIC-SMC chatters less than SMC (Fig. 22-24; "
+                    "our corrected reading)",
+                    "holds" if v["belbic_chatters_less_than_smc"] else "refuted",
+                    f"control total variation ranking {', '.join(v['ranking_by_chattering_tv'])}"
+                    " (the boundary layer chatters as little)")]
+
+
+def _printed_findings(d: Path) -> list[Finding]:
+    m = _json(d / "metrics.json")
+    c = m["controllers"]["belbic-smc"]
+    conv = m["verdict"]["convergence"]["belbic-smc"]["converges_per_joint"]
+    rms = c["steady_rms_joint_error_rad_per_joint"]
+    return [Finding("belbic_as_printed", "BELBIC-SMC as printed (eq. 66-69) tracks the "
+                    "reference", "holds" if all(conv) else "refuted",
+                    f"steady RMS error {rms[0] * 1e3:.1f} mm (extension), "
+                    f"{np.degrees(rms[1]):.0f} and {np.degrees(rms[2]):.0f} deg (rotation, "
+                    f"bend); converges on {sum(conv)} of {len(conv)} joints: eq. 68's "
+                    "integrand never carries the sign of s")]
+
+
+def _case_findings(d: Path) -> list[Finding]:
+    m = _json(d / "belbic-smc" / "metrics.json")
+    verdict = ("holds" if m["outcome"] == "reach-and-hold" else
+               "not resolved" if m["outcome"] == "out-of-time" else "refuted")
+    return [Finding("case_study", "with BELBIC-SMC the arm reaches the goal past the obstacle "
+                    "without collision (ch. V, VII)", verdict,
+                    f"outcome {m['outcome']}; final error {m['final_position_error_m'] * 1e3:.1f} mm"
+                    + (f", entered the 4 mm surface at {m['time_to_goal_s']:.1f} s"
+                       if m.get("time_to_goal_s") is not None else "")
+                    + f"; {m['collision_steps']} collision steps")]
+
+
+def _robustness_findings(d: Path) -> list[Finding]:
+    with open(d / "results.csv", newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["status"] == "ok"]
+    by = {}
+    for r in rows:
+        by.setdefault(r["controller"], []).append(r)
+    med = lambda c, k: float(np.median([float(r[k]) for r in by[c]]))
+    held = lambda c: sum(r["reach_and_hold"] == "true" for r in by[c])
+    ext = med("belbic-smc", "rms_error_extensions_m") / med("smc", "rms_error_extensions_m")
+    rev = med("belbic-smc", "rms_error_revolutes_rad") / med("smc", "rms_error_revolutes_rad")
+    n = len(by["belbic-smc"])
+    better = [ext < 1, rev < 1, held("belbic-smc") >= held("smc")]
+    verdict = ("holds" if all(better) else "refuted" if not any(better[:2])
+               else "holds within these conditions")
+    return [Finding("robustness", "BELBIC-SMC tracks better than SMC under model uncertainty "
+                    "(ch. VII)", verdict,
+                    f"over {n} seeds at 5 % uncertainty (our corrected reading): reach and hold "
+                    f"{held('belbic-smc')} (BELBIC-SMC) vs {held('smc')} (sign SMC); median RMS "
+                    f"error {ext:.2f}x sign SMC's on the extensions ({'better' if ext < 1 else 'worse'}), "
+                    f"{rev:.2f}x on the revolutes ({'better' if rev < 1 else 'worse'})")]
+
+
+EXPERIMENTS = (
+    Experiment("workspace", "Fig. 18-20: reachable workspace, EMRM against the JPL arm",
+               "the EMRM's workspace is smaller than the JPL serpentine arm's and symmetric "
+               "about z, the JPL arm's is not",
+               ("workspace", "--compare", "--link-study", "--samples", "256000000"),
+               ("workspace", "--compare", "--samples", "200000", "--voxel", "10"),
+               ("comparison_projections.png", "workspace_cross_section.png",
+                "comparison_convergence.png", "link_study.png"), "comparison.md",
+               _workspace_findings),
+    Experiment("singularities", "Table 2: singular configurations",
+               "the twelve rows of Table 2 are singular configurations of the arm",
+               ("singularities",), ("singularities", "--samples", "10", "--starts", "3"),
+               (), "table2.md", _table2_findings),
+    Experiment("manipulability", "Eq. 28-30: manipulability at the seed's configuration",
+               "velocity ellipsoids of eq. 28-29 and a condition number of 1.5e-5 (eq. 30)",
+               ("manipulability",), ("manipulability", "--samples", "2000", "--ik-starts", "2"),
+               ("manipulability_map.png",), None, _manipulability_findings),
+    Experiment("design", "Eq. 2-5, Fig. 6-8: module-count design",
+               "two modules maximise the aggregate utility AU = K1 U1 + K2 U2 at K1 = 0.65",
+               ("design",), ("design", "--samples", "20000", "--max-modules", "3"),
+               ("design.png",), None, _design_findings),
+    Experiment("link_example", "Fig. 15-17, 22-24: the single-link benchmark",
+               "BELBIC-SMC's errors converge while SMC's do not, and it chatters less",
+               ("link-example",), ("link-example", "--duration", "1"),
+               ("fig16_tracking_errors.png", "fig17_control_inputs.png"), "summary.md",
+               _link_findings),
+    Experiment("link_example_printed", "Eq. 66-69 as printed, on the single link",
+               "BELBIC-SMC as printed tracks the reference",
+               ("link-example", "--belbic-reading", "printed", "--controllers", "belbic-smc"),
+               ("link-example", "--belbic-reading", "printed", "--controllers", "belbic-smc",
+                "--duration", "1"),
+               ("fig16_tracking_errors.png",), None, _printed_findings),
+    Experiment("case_study", "Ch. V, VII: the case study",
+               "the planner, the OCA-IK and BELBIC-SMC bring the tool to the goal past the "
+               "obstacle", ("compare", "case_study", "--no-replay"),
+               ("compare", "case_study", "--no-replay", "--duration", "3"),
+               ("belbic-smc/path.png", "belbic-smc/errors.png"), "summary.md", _case_findings),
+    Experiment("robustness", "Ch. VII: robustness under model uncertainty",
+               "BELBIC-SMC outperforms SMC on the uncertain arm",
+               ("sweep", "case_study", "--vary", "controller=belbic-smc,smc,smc-boundary",
+                "--seeds", "1-10", "--workers", "2"),
+               ("sweep", "case_study", "--vary", "controller=belbic-smc,smc", "--seeds", "1-2",
+                "--duration", "1", "--workers", "1"),
+               (), "summary.md", _robustness_findings),
+)
+
+
+# --------------------------------------------------------------------------- page
+
+
+def _md_to_html(text: str) -> str:
+    """The markdown the commands write: headings, tables, bullets, paragraphs."""
+    out, table, para = [], [], []
+
+    def inline(s):
+        s = html.escape(s)
+        for mark, tag in (("**", "b"), ("`", "code")):
+            parts = s.split(mark)
+            s = "".join(p if i % 2 == 0 else f"<{tag}>{p}</{tag}>" for i, p in enumerate(parts))
+        return s
+
+    def flush():
+        if table:
+            rows = [r for r in table if not set(r.replace("|", "").strip()) <= set("-: ")]
+            cells = [[c.strip() for c in r.strip().strip("|").split("|")] for r in rows]
+            out.append("<table><tr>" + "".join(f"<th>{inline(c)}</th>" for c in cells[0])
+                       + "</tr>" + "".join("<tr>" + "".join(f"<td>{inline(c)}</td>" for c in r)
+                                           + "</tr>" for r in cells[1:]) + "</table>")
+            table.clear()
+        if para:
+            out.append(f"<p>{inline(' '.join(para))}</p>")
+            para.clear()
+
+    for line in text.splitlines():
+        s = line.strip()
+        if s.startswith("|"):
+            if para:
+                flush()
+            table.append(s)
+            continue
+        if table:
+            flush()
+        if not s:
+            flush()
+        elif s.startswith("#"):
+            flush()
+            level = min(len(s) - len(s.lstrip("#")) + 2, 6)
+            out.append(f"<h{level}>{inline(s.lstrip('#').strip())}</h{level}>")
+        elif s.startswith("- "):
+            flush()
+            out.append(f"<ul><li>{inline(s[2:])}</li></ul>")
+        else:
+            para.append(s)
+    flush()
+    return "\n".join(out)
+
+
+CSS = """body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;
+color:#222}table{border-collapse:collapse;margin:.6em 0;font-size:.85em}td,th{border:1px solid
+#ccc;padding:2px 6px;text-align:left}th{background:#f2f2f2}img{max-width:100%;border:1px solid
+#ddd;margin:.3em 0}.verdict{font-weight:bold}.holds{color:#176b2c}.refuted{color:#a31515}
+.other{color:#8a5a00}code,pre{background:#f6f6f6;padding:1px 4px}section{border-top:2px solid
+#444;margin-top:2em}details{margin:.5em 0}"""
+
+
+def _verdict_class(v: str) -> str:
+    return "holds" if v == "holds" else "refuted" if v == "refuted" else "other"
+
+
+def render_html(results: list[dict], quick: bool, seconds: float) -> str:
+    """One page: the verdict table, then per experiment the seed's statement, our figures
+    and table, the verdicts and the command."""
+    e = html.escape
+    note = ("Quick smoke run: small sizes, so some verdicts read &quot;not resolved&quot;. "
+            if quick else "")
+    head = (f"<!doctype html><html><head><meta charset='utf-8'><title>emrm report"
+            f"{' (quick)' if quick else ''}</title><style>{CSS}</style></head><body>"
+            f"<h1>The dissertation's results, regenerated</h1><p>{note}"
+            f"{len(results)} experiments in {seconds:.0f} s. Regenerate: <code>"
+            f"{e(results[0]['report_command'])}</code></p>")
+    rows = "".join(
+        f"<tr><td>{e(f['claim'])}</td><td class='verdict {_verdict_class(f['verdict'])}'>"
+        f"{e(f['verdict'])}</td><td>{e(f['evidence'])}</td><td><a href='#{r['key']}'>"
+        f"{e(r['key'])}</a></td></tr>" for r in results for f in r["findings"])
+    parts = [head, "<h2>Verdicts</h2><table><tr><th>the seed says</th><th>verdict</th>"
+             "<th>evidence</th><th>experiment</th></tr>" + rows + "</table>"]
+    for r in results:
+        figs = "".join(f"<figure><img alt='{e(name)}' src='data:image/png;base64,{data}'>"
+                       f"<figcaption>{e(name)}</figcaption></figure>"
+                       for name, data in r["figures"])
+        table = (f"<details open><summary>{e(r['table_name'])}</summary>"
+                 f"{_md_to_html(r['table'])}</details>" if r["table"] else "")
+        verdicts = "".join(f"<li><span class='verdict {_verdict_class(f['verdict'])}'>"
+                           f"{e(f['verdict'])}</span>: {e(f['claim'])}. {e(f['evidence'])}</li>"
+                           for f in r["findings"])
+        parts.append(f"<section id='{r['key']}'><h2>{e(r['title'])}</h2>"
+                     f"<p><b>The seed:</b> {e(r['seed_says'])}.</p><ul>{verdicts}</ul>"
+                     f"<p><b>Command:</b> <code>{e(r['command'])}</code> ({r['seconds']:.0f} s)</p>"
+                     f"{figs}{table}</section>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def findings_table(findings: list[dict]) -> str:
+    """The README's findings table, from findings.json."""
+    lines = ["| the seed says | verdict | evidence |", "|---|---|---|"]
+    for f in findings:
+        lines.append(f"| {f['claim']} | **{f['verdict']}** | {f['evidence']} |")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- command
+
+
+@writes_run_directory
+def _report(args) -> int:
+    out = args.work
+    if args.findings is not None and args.findings.suffix != ".json":
+        raise UsageError(f"--findings must name a .json file (got {args.findings})")
+    start = time.monotonic()
+    mode = "quick" if args.quick else "full"
+    report_command = (f"emrm report --out {args.out}" + (" --quick" if args.quick else "")
+                      + (f" --findings {args.findings}" if args.findings is not None else ""))
+    results, findings = [], []
+    for i, ex in enumerate(EXPERIMENTS, start=1):
+        argv = list(ex.quick if args.quick else ex.full)
+        target = out / ex.key
+        shown = f"emrm {shlex.join(argv)} --out {args.out / ex.key}"
+        print(f"[{i}/{len(EXPERIMENTS)}] {ex.key}: {shown}", flush=True)
+        t0 = time.monotonic()
+        code = args.emrm(argv + ["--out", str(target)])
+        if code != 0:
+            raise UsageError(f"{ex.key}: `{shown}` exited with {code}; no report written")
+        found = [f.__dict__ for f in ex.findings(target)]
+        seconds = time.monotonic() - t0
+        print(f"[{i}/{len(EXPERIMENTS)}] {ex.key}: {seconds:.0f} s; "
+              + "; ".join(f"{f['key']} {f['verdict']}" for f in found), flush=True)
+        figures = [(name, base64.b64encode((target / name).read_bytes()).decode())
+                   for name in ex.figures if (target / name).exists()]
+        table = (target / ex.table).read_text() if ex.table and (target / ex.table).exists() else ""
+        results.append({"key": ex.key, "title": ex.title, "seed_says": ex.seed_says,
+                        "command": shown, "seconds": seconds, "findings": found,
+                        "figures": figures, "table": table, "table_name": ex.table,
+                        "report_command": report_command})
+        findings += [dict(f, experiment=ex.key, command=shown) for f in found]
+    total = time.monotonic() - start
+    files.write_json(out / "findings.json", {"mode": mode, "seconds": total,
+                                             "command": report_command, "findings": findings})
+    files.write_text(out / "report.html", render_html(results, args.quick, total))
+    files.write_text(out / "findings.md", findings_table(findings) + "\n")
+    if args.findings is not None:
+        files.write_json(args.findings, {"mode": mode, "command": report_command,
+                                         "findings": findings})
+    print(f"report: {len(findings)} verdicts from {len(EXPERIMENTS)} experiments in "
+          f"{total:.0f} s; wrote {args.out / 'report.html'}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("report", help="rerun every experiment behind a seed verdict and write "
+                                      "DIR/report.html and DIR/findings.json")
+    p.add_argument("--quick", action="store_true",
+                   help="small sizes: a smoke run of about a minute (verdicts may be 'not "
+                        "resolved')")
+    p.add_argument("--findings", type=Path, default=None, metavar="FILE",
+                   help="also write the findings (without timings) to FILE: docs/findings.json, "
+                        "which the README's findings table must match")
+    add_out_arg(p, "runs/report")
+    p.set_defaults(run=_report)

@@ -1,0 +1,78 @@
+"""`emrm report`: the quick smoke run writes a self-contained page and the findings; the
+README's findings table is the committed full run's."""
+
+import html
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from emrm_drake.cli import main, report
+
+ROOT = Path(__file__).resolve().parents[1]
+FINDINGS = ROOT / "docs" / "findings.json"
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("report") / "r"
+    assert main(["report", "--quick", "--out", str(out)]) == 0
+    return out
+
+
+def test_quick_report_is_one_self_contained_page(quick):
+    page = (quick / "report.html").read_text()
+    for ex in report.EXPERIMENTS:
+        assert f"id='{ex.key}'" in page
+        assert html.escape(ex.seed_says) in page
+    assert page.count("data:image/png;base64,") >= 6  # figures embedded, no links out
+    assert not re.search(r"(src|href)=['\"](?!data:|#)", page)
+    data = json.loads((quick / "findings.json").read_text())
+    assert data["mode"] == "quick" and data["seconds"] > 0
+    assert all(f["verdict"] in report.VERDICTS for f in data["findings"])
+    assert all(f["command"].startswith("emrm ") for f in data["findings"])
+
+
+def test_quick_report_has_the_full_runs_findings(quick):
+    """Every finding the README states is one the report computes."""
+    quick_keys = [f["key"] for f in json.loads((quick / "findings.json").read_text())["findings"]]
+    full_keys = [f["key"] for f in json.loads(FINDINGS.read_text())["findings"]]
+    assert quick_keys == full_keys
+
+
+def test_verdicts_that_do_not_need_size_agree_with_the_full_run(quick):
+    quick_v = {f["key"]: f["verdict"] for f in
+               json.loads((quick / "findings.json").read_text())["findings"]}
+    full_v = {f["key"]: f["verdict"] for f in json.loads(FINDINGS.read_text())["findings"]}
+    for key in ("workspace_smaller", "table2", "eq30", "two_modules", "belbic_converges",
+                "belbic_chatters_less", "belbic_as_printed"):
+        assert quick_v[key] == full_v[key], key
+
+
+def test_readme_findings_table_is_the_committed_full_run():
+    data = json.loads(FINDINGS.read_text())
+    assert data["mode"] == "full"
+    readme = (ROOT / "README.md").read_text()
+    block = re.search(r"<!-- findings:begin -->\n(.*?)\n<!-- findings:end -->", readme, re.S)
+    assert block, "README.md lacks the findings block"
+    assert block.group(1).strip() == report.findings_table(data["findings"]).strip(), (
+        "README's findings table differs from docs/findings.json: paste "
+        "runs/report/findings.md after `make report`")
+
+
+def test_a_failing_experiment_writes_no_report(tmp_path, monkeypatch, capsys):
+    bad = report.Experiment("bad", "t", "s", ("workspace", "--voxel", "0"),
+                            ("workspace", "--voxel", "0"), (), None, lambda d: [])
+    monkeypatch.setattr(report, "EXPERIMENTS", (bad,))
+    out = tmp_path / "r"
+    assert main(["report", "--quick", "--out", str(out)]) == 2
+    assert not out.exists()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("emrm: error: bad:") and "no report written" in err[-1]
+
+
+def test_markdown_tables_become_html_tables():
+    page = report._md_to_html("# T\n\n| a | b |\n|---|---|\n| 1 | `x` |\n\ntext **bold**")
+    assert "<table><tr><th>a</th><th>b</th></tr><tr><td>1</td><td><code>x</code></td></tr></table>" in page
+    assert "<p>text <b>bold</b></p>" in page and "<h3>T</h3>" in page
