@@ -73,7 +73,8 @@ def test_bound_sampling_puts_the_asked_share_on_the_bounds(rng):
     q = ws.sample_with_bounds(chain, rng, 100_000, bounds_fraction=0.5, dtype=np.float64)
     lo, hi = chain.lower_limits[:, None], chain.upper_limits[:, None]
     assert np.all((q >= lo) & (q <= hi))
-    share = np.mean((q == lo) | (q == hi), axis=1)
+    at = lambda b: np.isclose(q, b, rtol=0.0, atol=1e-12)
+    share = np.mean(at(lo) | at(hi), axis=1)
     np.testing.assert_allclose(share, 0.5, atol=0.01)
     with pytest.raises(ValueError, match="bounds_fraction"):
         ws.sample_with_bounds(chain, rng, 10, bounds_fraction=1.0)

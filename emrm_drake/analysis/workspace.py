@@ -136,22 +136,25 @@ def sample_joints_T(chain, rng: np.random.Generator, count: int, free=None,
 
 def sample_with_bounds(chain, rng: np.random.Generator, count: int, free=None,
                        bounds_fraction: float = BOUNDS_FRACTION, dtype=SAMPLE_DTYPE) -> np.ndarray:
-    """Uniform joint values (n, count) of which each joint independently takes its lower or
-    its upper bound with probability bounds_fraction / 2 each."""
+    """Joint values (n, count): each joint independently at its lower or its upper bound
+    (the upper one to within a unit in the last place) with probability bounds_fraction / 2
+    each, uniform in between otherwise. One uniform draw u per value, t = clip((u - f/2) / (1 - f), 0, 1):
+    the two tails of u land on the bounds, the rest is uniform, at the cost of a clip."""
     if not 0.0 <= bounds_fraction < 1.0:
         raise ValueError(f"bounds_fraction must be in [0, 1) (got {bounds_fraction!r})")
-    qT = sample_joints_T(chain, rng, count, free, dtype)
+    lo, hi = chain.lower_limits.astype(dtype), chain.upper_limits.astype(dtype)
+    qT = rng.random((chain.num_dof, count), dtype=dtype)
     if bounds_fraction > 0:
-        u = rng.random(qT.shape, dtype=np.float32)
-        lo, hi = chain.lower_limits.astype(dtype), chain.upper_limits.astype(dtype)
-        at_lo = u < bounds_fraction / 2
-        at_hi = (u >= bounds_fraction / 2) & (u < bounds_fraction)
-        qT = np.where(at_lo, lo[:, None], np.where(at_hi, hi[:, None], qT))
-        if free is not None:
-            fixed = ~np.asarray(free, dtype=bool)
-            qT[fixed] = np.clip(0.0, lo[fixed], hi[fixed])[:, None]
+        qT -= dtype(bounds_fraction / 2)
+        qT *= dtype(1.0 / (1.0 - bounds_fraction))
+        np.clip(qT, 0.0, 1.0, out=qT)
+    qT *= (hi - lo)[:, None]
+    qT += lo[:, None]
+    np.minimum(qT, hi[:, None], out=qT)
+    if free is not None:
+        fixed = ~np.asarray(free, dtype=bool)
+        qT[fixed] = np.clip(0.0, lo[fixed], hi[fixed])[:, None]
     return qT
-
 
 
 # --------------------------------------------------------------------------- voxels
