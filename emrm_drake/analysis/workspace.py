@@ -20,6 +20,7 @@ from emrm_drake.arm.spec import ArmSpec, EndEffectorSpec, ModuleSpec, Serpentine
 
 ROTATION_STEP_DEG = 30
 CONVERGED_REL_CHANGE = 0.01
+MAX_EXTRAPOLATED_DOUBLINGS = 12  # beyond 4096x the record, an estimate is not one
 DEFAULT_CHUNK = 1 << 16  # 256 KB float32 rows stay in cache: ~1.5x faster than 2^18
 SYMMETRY_MAX_N = 252  # symmetry grids (13 of them) at most 252^3 voxels: 16 MB each
 SAMPLE_DTYPE = np.float32  # sin/cos 10x faster than float64; 1e-7 m is far below a voxel
@@ -213,21 +214,25 @@ def _exposed_faces(cube: np.ndarray) -> int:
 
 
 def _aitken(values) -> float:
-    """Limit of a sequence whose differences shrink geometrically (last three terms); the
-    last value when the differences do not shrink."""
+    """Limit of a sequence whose differences shrink geometrically (last three terms); nan
+    when they do not shrink (the record supports no extrapolation) or are all zero (the
+    last value: nothing left to add)."""
     if len(values) < 3:
-        return float(values[-1]) if values else float("nan")
+        return float("nan")
     a, b, c = values[-3:]
     d1, d2 = b - a, c - b
-    if d1 <= 0 or d2 <= 0 or d2 >= d1:
+    if d1 == 0 and d2 == 0:
         return float(c)
+    if d1 <= 0 or d2 <= 0 or d2 >= d1:
+        return float("nan")
     return float(c + d2 * d2 / (d1 - d2))
 
 
 def samples_to_converge(convergence, tol: float = CONVERGED_REL_CHANGE) -> int | None:
     """Samples at which a doubling would change the volume by less than `tol`, if the
     last two per-doubling changes keep shrinking by their ratio (the record's current
-    size when it already has converged); None when they do not shrink."""
+    size when it already has converged); None when they do not shrink, or shrink so
+    slowly that more than MAX_EXTRAPOLATED_DOUBLINGS would be needed."""
     v = [x for _, x in convergence]
     if len(v) < 2 or v[-2] <= 0:
         return None
@@ -241,6 +246,8 @@ def samples_to_converge(convergence, tol: float = CONVERGED_REL_CHANGE) -> int |
     if r0 <= 0 or r1 >= r0:
         return None
     doublings = math.ceil(math.log(tol / r1) / math.log(r1 / r0))
+    if doublings > MAX_EXTRAPOLATED_DOUBLINGS:  # changes that barely shrink say nothing
+        return None
     return n << max(doublings, 1)
 
 
@@ -446,7 +453,7 @@ def reachable_workspace(spec, samples: int = 2_000_000, voxel_size: float = 0.00
     extrapolated = _aitken(record)
     # the extrapolation's error: its own correction (the limit is taken to lie within
     # one extrapolated increment of the estimate)
-    extrapolated_error = abs(extrapolated - volume) if len(record) >= 3 else float("nan")
+    extrapolated_error = abs(extrapolated - volume)  # nan without an extrapolation
     converged = (len(convergence) >= 2 and convergence[-2][1] > 0
                  and abs(convergence[-1][1] / convergence[-2][1] - 1) < criterion)
     rot_by_angle, rot, mxz, myz, floor = {}, float("nan"), float("nan"), float("nan"), float("nan")

@@ -50,9 +50,7 @@ def _volume_line(name: str, v: dict) -> str:
     line = f"{name}: voxel volume {v['voxel_volume_m3'] * 1e3:.3f} L at {h:g} mm voxels "
     if v["lower_bound"]:
         need = v.get("samples_to_converge_estimate")
-        return line + (f"(a lower bound, not converged; extrapolated "
-                       f"{v['extrapolated_voxel_volume_m3'] * 1e3:.1f} +- "
-                       f"{v['extrapolated_error_m3'] * 1e3:.1f} L; "
+        return line + ("(a lower bound, not converged; " + _extrapolation_text(v) + "; "
                        + (f"about {need:,} samples would converge)" if need else
                           "the record does not say how many samples would converge)"))
     if "continuous_volume_m3" in v:
@@ -60,6 +58,13 @@ def _volume_line(name: str, v: dict) -> str:
                        f"{v['continuous_volume_m3'] * 1e3:.3f} +- "
                        f"{v['continuous_volume_uncertainty_m3'] * 1e3:.3f} L")
     return line + f"({v['coarse_voxel_volume_m3'] * 1e3:.3f} L at {2 * h:g} mm), converged"
+
+
+def _extrapolation_text(v: dict) -> str:
+    x, e = v["extrapolated_voxel_volume_m3"], v["extrapolated_error_m3"]
+    if x is None or not math.isfinite(x):
+        return "no extrapolation: the record's changes do not shrink"
+    return f"extrapolated {x * 1e3:.1f} +- {e * 1e3:.1f} L"
 
 
 def _measure(spec, args) -> dict:
@@ -192,9 +197,8 @@ def comparison_markdown(data: dict) -> str:
     loose = [(k, d) for k, d in data.items() if d["volume"]["lower_bound"]]
     if loose:
         lines += ["", "**Lower bounds:** " + "; ".join(
-            f"{k}: the last doubling added {d['last_doubling_change']:.1%}; extrapolated "
-            f"{d['volume']['extrapolated_voxel_volume_m3'] * 1e3:.1f} +- "
-            f"{d['volume']['extrapolated_error_m3'] * 1e3:.1f} L"
+            f"{k}: the last doubling added {d['last_doubling_change']:.1%}; "
+            + _extrapolation_text(d["volume"])
             for k, d in loose) + "."]
     from emrm_drake.analysis.solid_of_revolution import comparison_verdicts
 
