@@ -203,6 +203,14 @@ def test_samples_to_converge_extrapolates_a_geometric_record():
     assert ws._aitken([1.0, 1.5, 1.75]) == pytest.approx(2.0)  # a geometric series
 
 
+def test_a_short_last_step_is_not_a_converged_doubling():
+    """0.99 % over a 1.9x step is 1.07 % per doubling: not converged at a 1 % rule."""
+    record = [(1000, 1.0), (134_217_728, 1.0), (256_000_000, 1.0099)]
+    assert ws.doubling_change(record) == pytest.approx(0.0099 / math.log2(256_000_000 / 134_217_728))
+    assert ws.doubling_change(record) > 0.01
+    assert ws.samples_to_converge(record) is None or ws.samples_to_converge(record) > 256_000_000
+
+
 def test_an_unconverged_run_says_so(tmp_path, capsys):
     """Too few samples for the JPL arms: their volumes are printed and tabled as lower
     bounds, the ratios as 'at least', and no symmetry verdict is drawn; the EMRM's volume

@@ -27,7 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from emrm_drake.arm.spec import as_chain
-from emrm_drake.analysis.workspace import reach_bound, sample_with_bounds, tip_positions_T
+from emrm_drake.analysis.workspace import (doubling_change, reach_bound, sample_with_bounds,
+                                           tip_positions_T)
 
 BOUNDS_FRACTION = 0.5  # per joint; more than the 3-D sampler's: long arms fill C's rim faster
 CELL_SIZE = 0.0005  # m: cross-section cells, a tenth of the 5 mm voxel
@@ -77,8 +78,7 @@ class RevolvedWorkspace:
 
     @property
     def last_doubling_change(self) -> float:
-        c = self.convergence
-        return abs(c[-1][1] / c[-2][1] - 1) if len(c) >= 2 and c[-2][1] > 0 else float("nan")
+        return doubling_change(self.convergence)
 
     def voxel_volume(self, voxel_size: float) -> float:
         """Volume (m^3) of the voxels of edge `voxel_size` (a grid with 0 on a boundary of

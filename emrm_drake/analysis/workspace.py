@@ -228,22 +228,30 @@ def _aitken(values) -> float:
     return float(c + d2 * d2 / (d1 - d2))
 
 
+def doubling_change(convergence) -> float:
+    """|V(n) / V(m) - 1| / log2(n / m) for the record's last two entries: the relative
+    change per doubling, so that a last step shorter than a doubling (a cap that is not a
+    power of two times the first checkpoint) is not mistaken for a converged one; nan
+    without two entries."""
+    if len(convergence) < 2 or convergence[-2][1] <= 0:
+        return float("nan")
+    (m, a), (n, b) = convergence[-2], convergence[-1]
+    return abs(b / a - 1) / math.log2(n / m)
+
+
 def samples_to_converge(convergence, tol: float = CONVERGED_REL_CHANGE) -> int | None:
     """Samples at which a doubling would change the volume by less than `tol`, if the
     last two per-doubling changes keep shrinking by their ratio (the record's current
     size when it already has converged); None when they do not shrink, or shrink so
     slowly that more than MAX_EXTRAPOLATED_DOUBLINGS would be needed."""
-    v = [x for _, x in convergence]
-    if len(v) < 2 or v[-2] <= 0:
+    r1 = doubling_change(convergence)
+    if not math.isfinite(r1):
         return None
-    r1 = abs(v[-1] / v[-2] - 1)
     n = int(convergence[-1][0])
     if r1 < tol:
         return n
-    if len(v) < 3 or v[-3] <= 0:
-        return None
-    r0 = abs(v[-2] / v[-3] - 1)
-    if r0 <= 0 or r1 >= r0:
+    r0 = doubling_change(convergence[:-1])
+    if not math.isfinite(r0) or r0 <= 0 or r1 >= r0:
         return None
     doublings = math.ceil(math.log(tol / r1) / math.log(r1 / r0))
     if doublings > MAX_EXTRAPOLATED_DOUBLINGS:  # changes that barely shrink say nothing
@@ -287,9 +295,8 @@ class WorkspaceResult:
 
     @property
     def last_doubling_change(self) -> float:
-        """|V(n) / V(n/2) - 1| of the record's last doubling (nan without one)."""
-        c = self.convergence
-        return abs(c[-1][1] / c[-2][1] - 1) if len(c) >= 2 and c[-2][1] > 0 else float("nan")
+        """The record's last relative change, per doubling (`doubling_change`)."""
+        return doubling_change(self.convergence)
 
     def convergence_note(self) -> str:
         """'' when converged; otherwise what a reader must know before trusting a verdict."""
@@ -442,7 +449,7 @@ def reachable_workspace(spec, samples: int = 2_000_000, voxel_size: float = 0.00
             checkpoints.pop(0)
         bar.update(done)
         if tol is not None and len(convergence) >= 2 and convergence[-1][0] == done \
-                and abs(convergence[-1][1] / convergence[-2][1] - 1) < tol:
+                and doubling_change(convergence) < tol:
             break
     bar.close()
     cube = grid.cube(occ)
@@ -454,8 +461,7 @@ def reachable_workspace(spec, samples: int = 2_000_000, voxel_size: float = 0.00
     # the extrapolation's error: its own correction (the limit is taken to lie within
     # one extrapolated increment of the estimate)
     extrapolated_error = abs(extrapolated - volume)  # nan without an extrapolation
-    converged = (len(convergence) >= 2 and convergence[-2][1] > 0
-                 and abs(convergence[-1][1] / convergence[-2][1] - 1) < criterion)
+    converged = bool(doubling_change(convergence) < criterion)  # False for nan
     rot_by_angle, rot, mxz, myz, floor = {}, float("nan"), float("nan"), float("nan"), float("nan")
     by_resolution = []
     if symmetry and index >= 2:
