@@ -76,3 +76,14 @@ def test_markdown_tables_become_html_tables():
     page = report._md_to_html("# T\n\n| a | b |\n|---|---|\n| 1 | `x` |\n\ntext **bold**")
     assert "<table><tr><th>a</th><th>b</th></tr><tr><td>1</td><td><code>x</code></td></tr></table>" in page
     assert "<p>text <b>bold</b></p>" in page and "<h3>T</h3>" in page
+
+
+@pytest.mark.parametrize("findings, needle", [("x.txt", "must name a .json file"),
+                                              ("missing/x.json", "existing directory")])
+def test_a_bad_findings_path_is_refused_before_any_work(tmp_path, capsys, findings, needle):
+    out = tmp_path / "r"
+    assert main(["report", "--quick", "--out", str(out), "--findings",
+                 str(tmp_path / findings)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
+    assert not out.exists()

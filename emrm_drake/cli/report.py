@@ -371,11 +371,23 @@ def findings_table(findings: list[dict]) -> str:
 # --------------------------------------------------------------------------- command
 
 
+def _check_findings_path(path: Path) -> None:
+    """Before any experiment: a .json file in an existing, writable directory."""
+    import os
+
+    if path.suffix != ".json":
+        raise UsageError(f"--findings must name a .json file (got {str(path)[:120]})")
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir() or not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"--findings: {str(path)[:120]} is not a file this user can write "
+                         "in an existing directory")
+
+
 @writes_run_directory
 def _report(args) -> int:
     out = args.work
-    if args.findings is not None and args.findings.suffix != ".json":
-        raise UsageError(f"--findings must name a .json file (got {args.findings})")
+    if args.findings is not None:
+        _check_findings_path(args.findings)
     start = time.monotonic()
     mode = "quick" if args.quick else "full"
     report_command = (f"emrm report --out {args.out}" + (" --quick" if args.quick else "")
