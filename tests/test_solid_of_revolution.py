@@ -37,6 +37,54 @@ def test_analytic_solids_to_half_a_percent(chain, exact):
     assert r.volume_cells_m3 > exact  # whole boundary cells only add
 
 
+def test_voxel_volume_equals_a_voxel_by_voxel_count_on_the_cells():
+    """The summed-area table against a loop over voxels, each checking C's cells directly,
+    on a torus at 10 and 20 mm: equal to the voxel, so an index slip fails."""
+    r = sr.revolved_workspace(_torus(), max_samples=1_000_000)
+    c, z0, C = r.cell_size_m, r.grid_z0, r.cells
+    for h in (0.01, 0.02):
+        k = int(math.ceil((r.r_max_m + c) / h))
+        zs = np.arange(math.floor((r.z_range_m[0] - c) / h), math.ceil((r.z_range_m[1] + c) / h)) * h
+        count = 0
+        for i in range(k):
+            for j in range(k):
+                x0, y0 = i * h, j * h
+                lo = int(np.floor(math.hypot(x0, y0) / c))
+                hi = int(np.ceil(math.hypot(x0 + h, y0 + h) / c))
+                for z in zs:
+                    a = int(np.floor((z - z0) / c))
+                    b = int(np.ceil((z + h - z0) / c))
+                    count += bool(C[max(lo, 0):max(hi, 0), max(a, 0):max(b, 0)].any())
+        assert r.voxel_volume(h) == pytest.approx(4 * count * h ** 3, rel=1e-12)
+
+
+def test_an_unconverged_cross_section_is_a_lower_bound():
+    m = sr.measure_workspace(ArmSpec(modules=4), voxel_size=0.01, samples=20_000)
+    rev = m["revolved"]
+    assert not rev.converged and m["volume"]["lower_bound"]
+    assert rev.volume_uncertainty_m3 > 2 * abs(rev.convergence[-1][1] - rev.convergence[-2][1])
+
+
+def test_comparison_verdicts_settle_only_on_what_the_volumes_allow():
+    def arm(volume, lower, rot="symmetric"):
+        v = {"voxel_volume_m3": volume, "lower_bound": lower}
+        return {"volume": v, "symmetry_verdicts": {k: {"verdict": rot} for k in
+                                                   ("rotational", "mirror_xz", "mirror_yz")}}
+    base = lambda e, j1, j2: {"emrm": e, "jpl1": j1, "jpl2": j2}
+    v = sr.comparison_verdicts(base(arm(1.0, False), arm(5.0, True, "asymmetric"),
+                                    arm(3.0, True, "asymmetric")))
+    assert v["emrm_smaller"] == "holds" and v["jpl_asymmetric"] == "holds"
+    assert sr.comparison_verdicts(base(arm(1.0, True), arm(5.0, True), arm(3.0, True)))[
+        "emrm_smaller"] == "not resolved"  # an unconverged EMRM settles nothing
+    assert sr.comparison_verdicts(base(arm(4.0, False), arm(3.0, False), arm(2.0, False)))[
+        "emrm_smaller"] == "refuted"
+    assert sr.comparison_verdicts(base(arm(4.0, False), arm(3.0, True), arm(2.0, True)))[
+        "emrm_smaller"] == "not resolved"  # JPL lower bounds below the EMRM: no verdict
+    mixed = sr.comparison_verdicts(base(arm(1.0, False, "not resolved"),
+                                        arm(5.0, True, "asymmetric"), arm(3.0, True, "symmetric")))
+    assert mixed["emrm_symmetric"] == "not resolved" and mixed["jpl_asymmetric"] == "not resolved"
+
+
 def test_exact_voxel_volume_of_a_shell():
     """A voxel meets the shell a <= |p| <= b iff its nearest point is within b and its
     farthest beyond a: counted directly on the same grid."""
@@ -74,8 +122,12 @@ def test_bound_sampling_puts_the_asked_share_on_the_bounds(rng):
     lo, hi = chain.lower_limits[:, None], chain.upper_limits[:, None]
     assert np.all((q >= lo) & (q <= hi))
     at = lambda b: np.isclose(q, b, rtol=0.0, atol=1e-12)
-    share = np.mean(at(lo) | at(hi), axis=1)
-    np.testing.assert_allclose(share, 0.5, atol=0.01)
+    np.testing.assert_allclose(np.mean(at(lo), axis=1), 0.25, atol=0.01)  # f/2 at each bound
+    np.testing.assert_allclose(np.mean(at(hi), axis=1), 0.25, atol=0.01)
+    from scipy.stats import kstest
+    for row, a, b in zip(q, lo[:, 0], hi[:, 0]):  # uniform in between
+        inner = row[(row > a + 1e-12) & (row < b - 1e-12)]
+        assert kstest((inner - a) / (b - a), "uniform").pvalue > 1e-4
     with pytest.raises(ValueError, match="bounds_fraction"):
         ws.sample_with_bounds(chain, rng, 10, bounds_fraction=1.0)
 

@@ -197,8 +197,11 @@ def test_samples_to_converge_extrapolates_a_geometric_record():
     assert est is not None and abs(math.log2(est / n0) - first) <= 1
     assert ws.samples_to_converge(record[:first + 1]) == record[first][0]  # converged: now
     assert ws.samples_to_converge([(1000, 1.0), (2000, 1.1), (4000, 1.3)]) is None
-    # changes of 86 % then 85.8 %: shrinking, but it would take hundreds of doublings
+    # per-doubling changes of 10 % then 5 %: three more doublings reach 1 %; changes of
+    # 86 % then 85.8 % shrink too, but would need hundreds of doublings: no estimate
+    assert ws.samples_to_converge([(1000, 1.0), (2000, 1.1), (4000, 1.155)]) == 4000 << 3
     assert ws.samples_to_converge([(1000, 1.0), (2000, 1.86), (4000, 3.4559)]) is None
+    assert ws._aitken([1.0, 1.5, 1.5]) == 1.5  # the record has stopped growing
     assert math.isnan(ws._aitken([1.0, 1.1, 1.3]))  # growing changes: no limit
     assert ws._aitken([1.0, 1.5, 1.75]) == pytest.approx(2.0)  # a geometric series
 

@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from emrm_drake.arm.spec import as_chain
-from emrm_drake.analysis.workspace import (doubling_change, reach_bound, sample_with_bounds,
-                                           tip_positions_T)
+from emrm_drake.analysis.workspace import (_aitken, doubling_change, reach_bound,
+                                           sample_with_bounds, tip_positions_T)
 
 BOUNDS_FRACTION = 0.5  # per joint; more than the 3-D sampler's: long arms fill C's rim faster
 CELL_SIZE = 0.0005  # m: cross-section cells, a tenth of the 5 mm voxel
@@ -38,6 +38,7 @@ START_SAMPLES = 250_000
 CHUNK = 1 << 18
 MAX_RADIAL_CELLS = 4000  # C's grid: at most 4000 x 8000 cells (32 MB, its table 128 MB)
 MAX_CELLS = 2 * MAX_RADIAL_CELLS ** 2
+VOXEL_QUERY_BLOCK = 1 << 22  # voxels per summed-area query block (16 MB of int32)
 
 
 def revolution_joint(spec) -> int | None:
@@ -103,9 +104,14 @@ class RevolvedWorkspace:
         zs = np.arange(z_lo, z_hi + 1) * voxel_size
         za = np.clip(np.floor((zs[:-1] - self.grid_z0) / c).astype(np.int64), 0, nz)
         zb = np.clip(np.ceil((zs[1:] - self.grid_z0) / c).astype(np.int64), 0, nz)
-        count = (S[b[:, None], zb[None, :]] - S[a[:, None], zb[None, :]]
-                 - S[b[:, None], za[None, :]] + S[a[:, None], za[None, :]])
-        return float(4 * np.count_nonzero(count > 0) * voxel_size ** 3)
+        occupied = 0
+        step = max(1, VOXEL_QUERY_BLOCK // max(len(a), 1))  # z layers per block: memory flat
+        for j in range(0, len(za), step):
+            lo_z, hi_z = za[None, j:j + step], zb[None, j:j + step]
+            count = (S[b[:, None], hi_z] - S[a[:, None], hi_z]
+                     - S[b[:, None], lo_z] + S[a[:, None], lo_z])
+            occupied += int(np.count_nonzero(count > 0))
+        return float(4 * occupied * voxel_size ** 3)
 
     def to_json(self) -> dict:
         return {
@@ -196,11 +202,16 @@ def revolved_workspace(spec, cell_size: float = CELL_SIZE, tol: float = TOLERANC
     v_fine = record[-1][1]
     v_coarse = _cell_volume(_coarsen2(grid), 2 * cell_size)
     volume = 2 * v_fine - v_coarse
-    # the first-order term Richardson removes bounds what a second-order rest can be; the
-    # sampling change of the last doubling adds to it
-    uncertainty = 0.25 * abs(v_coarse - v_fine) + abs(record[-1][1] - record[-2][1]
-                                                      if len(record) >= 2 else v_fine)
-    converged = len(record) >= 2 and abs(record[-1][1] / record[-2][1] - 1) < tol
+    converged = bool(doubling_change(record) < tol)  # False for a single entry
+    # A quarter of the first-order term Richardson removes (what a second-order rest can
+    # be), plus the cells' growth still to come, twice (Richardson doubles the fine cells'
+    # under-filling): the Aitken limit of the record, or, where the record supports none,
+    # ten last doublings' worth.
+    values = [v for _, v in record]
+    limit = _aitken(values)
+    last = abs(values[-1] - values[-2]) if len(values) >= 2 else values[-1]
+    to_come = abs(limit - values[-1]) if math.isfinite(limit) else 10 * last
+    uncertainty = 0.25 * abs(v_coarse - v_fine) + 2 * max(to_come, last if not converged else 0.0)
     return RevolvedWorkspace(chain.name, chain.joints[i].name, cell_size, done, volume,
                              uncertainty, v_fine, v_coarse, record, bool(converged), tol,
                              bounds_fraction, rmax, (zmin, zmax), 0.0, z0, grid)
@@ -258,7 +269,9 @@ def measure_workspace(spec, voxel_size: float = 0.005, samples: int = 16_000_000
             "coarse_voxel_volume_m3": exact[2 * voxel_size],
             "continuous_volume_m3": rev.volume_m3,
             "continuous_volume_uncertainty_m3": rev.volume_uncertainty_m3,
-            "lower_bound": False, "converged": rev.converged,
+            # an unconverged cross-section misses cells: its voxel count is a lower bound
+            "lower_bound": not rev.converged, "converged": rev.converged,
+            "cross_section_last_doubling_change": rev.last_doubling_change,
             "monte_carlo_share_of_exact": mc.volume_m3 / exact[voxel_size]}
     else:
         out["volume"] = {

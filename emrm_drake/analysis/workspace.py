@@ -214,14 +214,14 @@ def _exposed_faces(cube: np.ndarray) -> int:
 
 
 def _aitken(values) -> float:
-    """Limit of a sequence whose differences shrink geometrically (last three terms); nan
-    when they do not shrink (the record supports no extrapolation) or are all zero (the
-    last value: nothing left to add)."""
+    """Limit of a sequence whose differences shrink geometrically (last three terms); the
+    last value when the last difference is zero (nothing left to add); nan when they do
+    not shrink (the record supports no extrapolation)."""
     if len(values) < 3:
         return float("nan")
     a, b, c = values[-3:]
     d1, d2 = b - a, c - b
-    if d1 == 0 and d2 == 0:
+    if d2 == 0 and d1 >= 0:  # the last doubling added nothing: the record has stopped
         return float(c)
     if d1 <= 0 or d2 <= 0 or d2 >= d1:
         return float("nan")
