@@ -90,9 +90,10 @@ def test_cli_design(tmp_path):
     assert [r["modules"] for r in rows] == [1, 2, 3]
     assert all(r["T_Nm"] == pytest.approx(r["T_drake_Nm"]) for r in rows)
     assert [r["W_m3"] for r in rows] == sorted(r["W_m3"] for r in rows)
-    assert data["seed_closed_forms"]["decision"]["argmax_modules"] in (1, 2, 3, 4)
+    assert data["seed_closed_forms"]["decision"]["argmax_modules"] == 3  # the seed's forms
     assert (out / "design.png").stat().st_size > 0
-    assert data["two_modules_if"]["seed_closed_forms"]["torque_cap_Nm"] is not None
+    assert data["two_modules_if"]["seed_closed_forms"]["torque_cap_Nm"] == [
+        [pytest.approx(2.0782, abs=1e-3), pytest.approx(7.5754, abs=1e-3)]]
 
 
 def test_two_modules_win_only_under_a_requirement_or_a_cap():
@@ -103,9 +104,27 @@ def test_two_modules_win_only_under_a_requirement_or_a_cap():
     W, T, n = list(f["W_m3"].values()), list(f["T_Nm"].values()), list(f["W_m3"])
     assert ds.decide(W, T, n)["argmax_modules"] == 3
     c = ds.conditions_for(W, T, n, target=2)
-    lo, hi = c["workspace_requirement_m3"]
+    [[lo, hi]] = c["workspace_requirement_m3"]
     assert W[0] < lo and W[1] <= hi < W[2]
     assert ds._argmax_counts(W, T, n, 0.65, 1.0, W_req=(lo + hi) / 2) == 2
     assert ds._argmax_counts(W, T, n, 0.65, 1.0, W_req=hi * 1.05) != 2
-    assert c["torque_cap_Nm"] == [pytest.approx(T[1]), pytest.approx(T[2])]
-    assert ds.conditions_for(W, T, n, target=1)["torque_cap_Nm"][0] == pytest.approx(T[0])
+    [[t_lo, t_hi]] = c["torque_cap_Nm"]
+    assert (t_lo, t_hi) == (pytest.approx(T[1]), pytest.approx(T[2]))
+    assert "0.254-1.51 L" in ds.conditions_text(c) and "[2.08, 7.58) N m" in ds.conditions_text(c)
+    # 3 modules win as printed: their ranges have no upper end
+    c3 = ds.conditions_for(W, T, n, target=3)
+    assert c3["workspace_requirement_m3"][-1][1] is None and c3["torque_cap_Nm"][-1][1] is None
+    assert ds.conditions_for(W, T, n, target=4) == dict(ds.conditions_for(W, T, n, target=4),
+                                                         workspace_requirement_m3=[],
+                                                         torque_cap_Nm=[])
+
+
+def test_conditions_are_every_interval_not_their_hull():
+    """A win set split in two gives two intervals."""
+    W, T, n = [1.0, 2.0, 4.0], [1.0, 2.0, 3.0], [1, 2, 3]
+    wins = lambda target: [ds._argmax_counts(W, T, n, 0.65, 1.0, w) == target
+                           for w in np.geomspace(1.0, 4.0, 400)]
+    for target in (1, 2, 3):
+        c = ds.conditions_for(W, T, n, target=target)
+        runs = sum(1 for a, b in zip([False] + wins(target), wins(target)) if b and not a)
+        assert len(c["workspace_requirement_m3"]) == runs

@@ -79,11 +79,14 @@ def test_markdown_tables_become_html_tables():
 
 
 @pytest.mark.parametrize("findings, needle", [("x.txt", "must name a .json file"),
-                                              ("missing/x.json", "existing directory")])
+                                              ("missing/x.json", "existing directory"),
+                                              ("r/x.json", "outside --out")])
 def test_a_bad_findings_path_is_refused_before_any_work(tmp_path, capsys, findings, needle):
     out = tmp_path / "r"
+    if findings.startswith("r/"):
+        out.mkdir()  # an earlier run's directory
     assert main(["report", "--quick", "--out", str(out), "--findings",
                  str(tmp_path / findings)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0]
-    assert not out.exists()
+    assert not out.exists() or not any(out.iterdir())

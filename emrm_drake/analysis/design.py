@@ -216,28 +216,62 @@ def _argmax_counts(W, T, counts, K1, shape, W_req=None) -> int:
     return int(np.asarray(counts)[int(np.argmax(aggregate(W, T, K1, shape)))])
 
 
+def _runs(xs, wins) -> list[list]:
+    """Contiguous runs of True in `wins` over the sorted grid `xs`, as [first, last]."""
+    out, start = [], None
+    for x, w in zip(xs, wins):
+        if w and start is None:
+            start = x
+        if not w and start is not None:
+            out.append([start, prev])
+            start = None
+        prev = x
+    if start is not None:
+        out.append([start, prev])
+    return out
+
+
 def conditions_for(W, T, counts, target: int = 2, K1: float = K1_SEED,
                    shape: float = DEFAULT_SHAPE) -> dict:
     """What the seed would have to add for `target` modules to win eq. 5 (it prints no
-    U1, U2 and no constraint g_j of eq. 3): the range of a workspace requirement W_req
-    (U1 of min(W, W_req), so volume beyond the requirement is worth nothing) and of a
-    torque cap T_max (candidates with T > T_max infeasible, as a g_j of eq. 3) under which
-    `target` is the argmax; None where none exists."""
+    U1, U2 and no constraint g_j of eq. 3): the ranges of a workspace requirement W_req
+    (U1 of min(W, W_req): volume beyond the requirement is worth nothing) and of a torque
+    cap T_max (candidates with T > T_max infeasible, as a g_j of eq. 3) under which
+    `target` is the argmax. Each is a list of [low, high] intervals (high None: no upper
+    end, the target wins without the threshold too); an empty list where none exists.
+    W_req is resolved on a 4001-point geometric grid between the smallest and largest W."""
     W, T, counts = np.asarray(W, float), np.asarray(T, float), list(counts)
     grid = np.unique(np.concatenate([np.geomspace(W.min() * (1 + 1e-9), W.max(), 4001), W]))
-    wins = grid[[_argmax_counts(W, T, counts, K1, shape, w) == target for w in grid]]
-    caps = []
-    for cap in np.unique(T):
+    wins = [_argmax_counts(W, T, counts, K1, shape, w) == target for w in grid]
+    requirement = [[float(a), float(b)] for a, b in _runs(grid, wins)]
+    if requirement and requirement[-1][1] >= W.max() and \
+            _argmax_counts(W, T, counts, K1, shape) == target:
+        requirement[-1][1] = None  # no requirement at all: the target wins as printed
+    caps = np.unique(T)
+    cap_wins = []
+    for cap in caps:
         feasible = T <= cap
         c = [n for n, f in zip(counts, feasible) if f]
-        if target in c and _argmax_counts(W[feasible], T[feasible], c, K1, shape) == target:
-            above = T[T > cap]
-            caps.append((float(cap), float(above.min()) if above.size else math.inf))
+        cap_wins.append(target in c and
+                        _argmax_counts(W[feasible], T[feasible], c, K1, shape) == target)
+    torque = []
+    for a, b in _runs(list(caps), cap_wins):  # a cap in [a, the next T above b)
+        above = caps[caps > b]
+        torque.append([float(a), float(above.min()) if above.size else None])
     return {"target_modules": target, "K1": K1, "utility_shape_a": shape,
-            "workspace_requirement_m3": ([float(wins.min()), float(wins.max())]
-                                         if wins.size else None),
-            "torque_cap_Nm": ([min(a for a, _ in caps), max(b for _, b in caps)]
-                              if caps else None)}
+            "workspace_requirement_m3": requirement, "torque_cap_Nm": torque}
+
+
+def conditions_text(c: dict) -> str:
+    """'a workspace requirement saturates U1 at 0.254-1.51 L or a torque cap ...'."""
+    def hi(x, scale, unit):
+        return "and above" if x is None else f"{x * scale:.3g} {unit}"
+    parts = [f"a workspace requirement saturates U1 at {lo * 1e3:.3g}-{hi(h, 1e3, 'L')}"
+             .replace("-and above", " L and above")
+             for lo, h in c["workspace_requirement_m3"]]
+    parts += [f"a torque cap in eq. 3 lies in [{lo:.3g}, " + ("inf" if h is None else f"{h:.3g}")
+              + ") N m" for lo, h in c["torque_cap_Nm"]]
+    return " or ".join(parts) if parts else "never"
 
 
 def argmax_map(W, T, counts, shapes=(0.0, 0.5, 1.0, 2.0, 4.0), K1s=None) -> dict:

@@ -48,6 +48,11 @@ def _convergence_figure(results, labels):
 def _volume_line(name: str, v: dict) -> str:
     h = v["voxel_size_m"] * 1e3
     line = f"{name}: voxel volume {v['voxel_volume_m3'] * 1e3:.3f} L at {h:g} mm voxels "
+    if "continuous_volume_m3" in v and v["lower_bound"]:
+        return line + (f"(a lower bound: the cross-section has not converged, its last "
+                       f"doubling added {v['cross_section_last_doubling_change']:.2%}); "
+                       f"continuous {v['continuous_volume_m3'] * 1e3:.3f} +- "
+                       f"{v['continuous_volume_uncertainty_m3'] * 1e3:.3f} L")
     if v["lower_bound"]:
         need = v.get("samples_to_converge_estimate")
         return line + ("(a lower bound, not converged; " + _extrapolation_text(v) + "; "
@@ -111,6 +116,10 @@ def _workspace(args) -> int:
           f"on {main.symmetry_noise_floor_iou:.1%} of their voxels")
     if main.convergence_note() and m["revolved"] is None:
         print(f"{name}: {main.convergence_note()}")
+    elif m["revolved"] is not None and not m["revolved"].converged:
+        print(f"{name}: NOT CONVERGED: the cross-section's last doubling of "
+              f"{m['revolved'].samples:,} samples added {m['revolved'].last_doubling_change:.2%} "
+              f"(criterion < {m['revolved'].tolerance:.1%}); its voxel volumes are lower bounds")
     if args.compare:
         _compare(spec, m, args, out)
     if args.link_study:
@@ -206,6 +215,8 @@ def comparison_markdown(data: dict) -> str:
     ratio1 = same_link["volume"]["voxel_volume_m3"] / ev["voxel_volume_m3"]
     ratio2 = same_len["volume"]["voxel_volume_m3"] / ev["voxel_volume_m3"]
     at_least = "at least " if loose else ""
+    if loose:  # a lower bound is never rounded up
+        ratio1, ratio2 = math.floor(ratio1), math.floor(ratio2)
     lines += ["", "## Verdict", "",
               f"- *EMRM smaller than JPL*: {v['emrm_smaller']}. The JPL arm's volume is "
               f"{at_least}{ratio1:.0f}x the EMRM's at the same link length (the seed's setting) "
@@ -410,17 +421,15 @@ def _design(args) -> int:
           f"{data['model']['decision_1_to_4']['argmax_modules']}, model 1..{len(rows)} "
           f"{data['model'][f'decision_1_to_{len(rows)}']['argmax_modules']}")
     for key, c in data["two_modules_if"].items():
-        w, t = c["workspace_requirement_m3"], c["torque_cap_Nm"]
-        print(f"two modules win ({key}) only if " + " or ".join(
-            ([f"a workspace requirement saturates U1 at {w[0] * 1e3:.3g}-{w[1] * 1e3:.3g} L"]
-             if w else []) + ([f"a torque cap in eq. 3 lies in [{t[0]:.3g}, {t[1]:.3g}) N m"]
-                              if t else [])) if (w or t) else f"two modules never win ({key})")
+        print(f"two modules win ({key}) only if {ds.conditions_text(c)}")
     for r in rows:
+        change = r["W_last_doubling_change"]
         print(f"{r['modules']} module(s): W = {r['W_m3'] * 1e3:.4g} +- "
               f"{r['W_uncertainty_m3'] * 1e3:.2g} L"
               + ("" if r["W_converged"] else
-                 f" (not converged: the last doubling changed it by "
-                 f"{r['W_last_doubling_change']:.2%}, criterion < {r['W_criterion']:.1%})")
+                 " (not converged: " + (f"the last doubling changed it by {change:.2%}"
+                                        if math.isfinite(change) else "one sample count only")
+                 + f", criterion < {r['W_criterion']:.1%})")
               + f", T = {r['T_Nm']:.3g} N m")
     print(f"wrote {args.out}")
     return 0

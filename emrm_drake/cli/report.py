@@ -68,12 +68,15 @@ def _workspace_findings(d: Path) -> list[Finding]:
     emrm, link, same = (data[k] for k in list(data)[:3])
     ev = emrm["volume"]
     bound = lambda x: (">= " if x["volume"]["lower_bound"] else "") + \
-        f"{x['volume']['voxel_volume_m3'] * 1e3:.0f} L"
+        f"{x['volume']['voxel_volume_m3'] * 1e3:.1f} L"
     h = ev["voxel_size_m"] * 1e3
-    size = (f"EMRM {ev['voxel_volume_m3'] * 1e3:.2f} L at {h:g} mm voxels, exact (continuous "
-            f"{ev.get('continuous_volume_m3', float('nan')) * 1e3:.2f} L); JPL {bound(link)} at "
-            f"the same link length, {bound(same)} at the same maximum length"
-            + (" (Monte-Carlo lower bounds)" if link["volume"]["lower_bound"] else ""))
+    how = ("exact" if "continuous_volume_m3" in ev and not ev["lower_bound"] else
+           "a lower bound" if ev["lower_bound"] else "converged")
+    size = (f"EMRM {ev['voxel_volume_m3'] * 1e3:.2f} L at {h:g} mm voxels, {how}"
+            + (f" (continuous {ev['continuous_volume_m3'] * 1e3:.2f} L)"
+               if "continuous_volume_m3" in ev else "")
+            + f"; JPL {bound(link)} at the same link length, {bound(same)} at the same maximum "
+              f"length" + (" (Monte-Carlo lower bounds)" if link["volume"]["lower_bound"] else ""))
 
     def sym(x, key="rotational"):
         s = x["symmetry_verdicts"][key]
@@ -131,26 +134,35 @@ def _manipulability_findings(d: Path) -> list[Finding]:
 
 
 def _design_findings(d: Path) -> list[Finding]:
+    from emrm_drake.analysis.design import conditions_text
+
     data = _json(d / "design.json")
     seed = data["seed_closed_forms"]
-    model = data["model"]
-    c = data["two_modules_if"]["seed_closed_forms"]
-    w, t = c["workspace_requirement_m3"], c["torque_cap_Nm"]
-    cm = data["two_modules_if"]["model_1_to_4"]
-    wm, tm = cm["workspace_requirement_m3"], cm["torque_cap_Nm"]
+    picks = lambda m: sorted({_argmax_at(p, data["K1"]) for p in m.values()})
+    seed_picks = picks(seed["argmax_vs_K1_by_shape"])
+    model_picks = picks(data["model"]["argmax_vs_K1_by_shape_1_to_4"])
+    shapes = ", ".join(f"{float(a):g}" for a in seed["argmax_vs_K1_by_shape"])
     wins = seed["decision"]["argmax_modules"]
-    verdict = ("holds" if wins == 2 else "does not follow from what is printed")
-    cond = lambda w, t: " or ".join(
-        ([f"a workspace requirement saturates U1 at {w[0] * 1e3:.3g}-{w[1] * 1e3:.3g} L"]
-         if w else []) + ([f"a torque cap in eq. 3 lies in [{t[0]:.3g}, {t[1]:.3g}) N m"]
-                          if t else [])) or "never"
+    verdict = "holds" if wins == 2 else "does not follow from what is printed"
+    c = data["two_modules_if"]
     return [Finding("two_modules", "two modules are the best module count (eq. 2-5, Fig. 8)",
                     verdict,
                     f"the seed prints no U1, U2 and no constraint of eq. 3; at K1 = "
-                    f"{data['K1']:g} its closed forms pick {wins} modules and the model "
-                    f"{model['decision_1_to_4']['argmax_modules']} (of 1-4) under monotone "
-                    f"utilities without a threshold; two modules win if {cond(w, t)} (closed "
-                    f"forms), if {cond(wm, tm)} (model)")]
+                    f"{data['K1']:g} and utility shapes a = {shapes} without a threshold its "
+                    f"closed forms pick {_list(seed_picks)} modules and the model "
+                    f"{_list(model_picks)} (of 1-4); two modules win if "
+                    f"{conditions_text(c['seed_closed_forms'])} (closed forms, a = "
+                    f"{c['seed_closed_forms']['utility_shape_a']:g}), if "
+                    f"{conditions_text(c['model_1_to_4'])} (model)")]
+
+
+def _argmax_at(points: list[dict], K1: float) -> int:
+    """The module count a switch-point list gives at K1."""
+    chosen = points[0]["modules"]
+    for p in points:
+        if p["from_K1"] <= K1 + 1e-9:
+            chosen = p["modules"]
+    return chosen
 
 
 def _link_findings(d: Path) -> list[Finding]:
@@ -388,6 +400,9 @@ def _report(args) -> int:
     out = args.work
     if args.findings is not None:
         _check_findings_path(args.findings)
+        out_dir = args.out.resolve()
+        if out_dir == args.findings.resolve().parent or out_dir in args.findings.resolve().parents:
+            raise UsageError("--findings must lie outside --out (the run replaces --out whole)")
     start = time.monotonic()
     mode = "quick" if args.quick else "full"
     report_command = (f"emrm report --out {args.out}" + (" --quick" if args.quick else "")
