@@ -58,7 +58,11 @@ def test_voxel_volume_equals_a_voxel_by_voxel_count_on_the_cells():
         assert r.voxel_volume(h) == pytest.approx(4 * count * h ** 3, rel=1e-12)
 
 
-def test_an_unconverged_cross_section_is_a_lower_bound():
+def test_an_unconverged_cross_section_is_a_lower_bound(monkeypatch):
+    import functools
+
+    monkeypatch.setattr(sr, "revolved_workspace",  # a short record: 4 modules do not converge
+                        functools.partial(sr.revolved_workspace, max_samples=1_000_000))
     m = sr.measure_workspace(ArmSpec(modules=4), voxel_size=0.01, samples=20_000)
     rev = m["revolved"]
     assert not rev.converged and m["volume"]["lower_bound"]
