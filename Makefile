@@ -35,14 +35,14 @@ models: $(VENV)/.installed
 bench: $(VENV)/.installed-test
 	for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
-# Every experiment behind a seed verdict at its documented size (about 8 minutes on 2
+# Every experiment behind a seed verdict at its documented size (about 4 minutes on 2
 # cores): runs/report/report.html, and docs/findings.json, which the README's findings
 # table must match (tests/test_report.py).
 report: $(VENV)/.installed-test
 	$(VENV)/bin/emrm report --out runs/report --findings docs/findings.json
 
 # Execute every notebook with its full parameters and store the outputs in place
-# (about 2 minutes on 2 cores); NB=06 runs only the ones whose names start so.
+# (about 3 minutes on 2 cores); NB=06 runs only the ones whose names start so.
 notebooks: $(VENV)/.installed-notebooks
 	$(PY) notebooks/execute.py $(NB)
 
