@@ -201,9 +201,9 @@ def test_samples_to_converge_extrapolates_a_geometric_record():
     # 86 % then 85.8 % shrink too, but would need hundreds of doublings: no estimate
     assert ws.samples_to_converge([(1000, 1.0), (2000, 1.1), (4000, 1.155)]) == 4000 << 3
     assert ws.samples_to_converge([(1000, 1.0), (2000, 1.86), (4000, 3.4559)]) is None
-    assert ws._aitken([1.0, 1.5, 1.5]) == 1.5  # the record has stopped growing
-    assert math.isnan(ws._aitken([1.0, 1.1, 1.3]))  # growing changes: no limit
-    assert ws._aitken([1.0, 1.5, 1.75]) == pytest.approx(2.0)  # a geometric series
+    assert ws.aitken_limit([1.0, 1.5, 1.5]) == 1.5  # the record has stopped growing
+    assert math.isnan(ws.aitken_limit([1.0, 1.1, 1.3]))  # growing changes: no limit
+    assert ws.aitken_limit([1.0, 1.5, 1.75]) == pytest.approx(2.0)  # a geometric series
 
 
 def test_a_short_last_step_is_not_a_converged_doubling():

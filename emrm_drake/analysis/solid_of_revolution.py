@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from emrm_drake.arm.spec import as_chain
-from emrm_drake.analysis.workspace import (_aitken, doubling_change, reach_bound,
-                                           sample_with_bounds, tip_positions_T)
+from emrm_drake.analysis.workspace import (aitken_limit, coarsen, doubling_change,
+                                           reach_bound, sample_with_bounds, tip_positions_T)
 
 BOUNDS_FRACTION = 0.5  # per joint; more than the 3-D sampler's: long arms fill C's rim faster
 CELL_SIZE = 0.0005  # m: cross-section cells, a tenth of the 5 mm voxel
@@ -140,11 +140,6 @@ def _cell_volume(cells: np.ndarray, c: float) -> float:
     return float(2 * math.pi * c * c * (cells.sum(axis=1) @ r))
 
 
-def _coarsen2(cells: np.ndarray) -> np.ndarray:
-    nr, nz = (cells.shape[0] // 2) * 2, (cells.shape[1] // 2) * 2
-    return cells[:nr, :nz].reshape(nr // 2, 2, nz // 2, 2).any(axis=(1, 3))
-
-
 def revolved_workspace(spec, cell_size: float = CELL_SIZE, tol: float = TOLERANCE,
                        max_samples: int = MAX_SAMPLES, seed: int = 0,
                        bounds_fraction: float = BOUNDS_FRACTION, free=None,
@@ -193,14 +188,13 @@ def revolved_workspace(spec, cell_size: float = CELL_SIZE, tol: float = TOLERANC
         if done < target:
             continue
         record.append((done, _cell_volume(cells.reshape(nr, nz), cell_size)))
-        change = abs(record[-1][1] / record[-2][1] - 1) if len(record) >= 2 else math.inf
-        if change < tol or 2 * target > max_samples:
+        if doubling_change(record) < tol or 2 * target > max_samples:  # nan: go on
             break
         target *= 2
     bar.close()
     grid = cells.reshape(nr, nz)
     v_fine = record[-1][1]
-    v_coarse = _cell_volume(_coarsen2(grid), 2 * cell_size)
+    v_coarse = _cell_volume(coarsen(grid), 2 * cell_size)
     volume = 2 * v_fine - v_coarse
     converged = bool(doubling_change(record) < tol)  # False for a single entry
     # A quarter of the first-order term Richardson removes (what a second-order rest can
@@ -208,7 +202,7 @@ def revolved_workspace(spec, cell_size: float = CELL_SIZE, tol: float = TOLERANC
     # under-filling): the Aitken limit of the record, or, where the record supports none,
     # ten last doublings' worth.
     values = [v for _, v in record]
-    limit = _aitken(values)
+    limit = aitken_limit(values)
     last = abs(values[-1] - values[-2]) if len(values) >= 2 else values[-1]
     to_come = abs(limit - values[-1]) if math.isfinite(limit) else 10 * last
     uncertainty = 0.25 * abs(v_coarse - v_fine) + 2 * max(to_come, last if not converged else 0.0)

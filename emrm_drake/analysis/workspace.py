@@ -124,15 +124,7 @@ def sample_joints_T(chain, rng: np.random.Generator, count: int, free=None,
                     dtype=np.float64) -> np.ndarray:
     """Uniform joint values inside the limits, joint-major (n, count); joints with
     free[i] == False stay at 0 (or at the limit nearest 0)."""
-    n = chain.num_dof
-    lo, hi = chain.lower_limits.astype(dtype), chain.upper_limits.astype(dtype)
-    qT = rng.random((n, count), dtype=dtype)
-    qT *= (hi - lo)[:, None]
-    qT += lo[:, None]
-    if free is not None:
-        fixed = ~np.asarray(free, dtype=bool)
-        qT[fixed] = np.clip(0.0, lo[fixed], hi[fixed])[:, None]
-    return qT
+    return sample_with_bounds(chain, rng, count, free, bounds_fraction=0.0, dtype=dtype)
 
 
 def sample_with_bounds(chain, rng: np.random.Generator, count: int, free=None,
@@ -201,10 +193,13 @@ class VoxelGrid:
         return occ.reshape(self.n, self.n, self.n)
 
 
-def coarsen(cube: np.ndarray) -> np.ndarray:
-    """Occupancy at twice the voxel edge: a coarse voxel is occupied if any of its 8 is."""
-    n = cube.shape[0] // 2
-    return cube[:2 * n, :2 * n, :2 * n].reshape(n, 2, n, 2, n, 2).any(axis=(1, 3, 5))
+def coarsen(grid: np.ndarray) -> np.ndarray:
+    """Occupancy at twice the cell edge, in any dimension (voxels, or a cross-section's
+    cells): a coarse cell is occupied if any of its 2^d is; an odd last row is dropped."""
+    halves = [n // 2 for n in grid.shape]
+    trimmed = grid[tuple(slice(0, 2 * n) for n in halves)]
+    pairs = [x for n in halves for x in (n, 2)]
+    return trimmed.reshape(pairs).any(axis=tuple(range(1, 2 * grid.ndim, 2)))
 
 
 def _exposed_faces(cube: np.ndarray) -> int:
@@ -213,7 +208,7 @@ def _exposed_faces(cube: np.ndarray) -> int:
     return int(sum(np.count_nonzero(np.diff(c, axis=a)) for a in range(3)))
 
 
-def _aitken(values) -> float:
+def aitken_limit(values) -> float:
     """Limit of a sequence whose differences shrink geometrically (last three terms); the
     last value when the last difference is zero (nothing left to add); nan when they do
     not shrink (the record supports no extrapolation)."""
@@ -457,7 +452,7 @@ def reachable_workspace(spec, samples: int = 2_000_000, voxel_size: float = 0.00
     coarse = float(np.count_nonzero(coarsen(cube))) * (2 * voxel_size) ** 3
     boundary = 0.5 * voxel_size ** 3 * _exposed_faces(cube)
     record = [v for _, v in convergence]
-    extrapolated = _aitken(record)
+    extrapolated = aitken_limit(record)
     # the extrapolation's error: its own correction (the limit is taken to lie within
     # one extrapolated increment of the estimate)
     extrapolated_error = abs(extrapolated - volume)  # nan without an extrapolation

@@ -109,9 +109,9 @@ def _workspace(args) -> int:
     if m["revolved"] is not None:
         files.save_figure(sr.plot_cross_section(m["revolved"]), out / "workspace_cross_section.png")
     print(_volume_line(name, m["volume"]))
-    sym = main.to_json()["symmetry_verdicts"]
+    rotational = ws.symmetry_verdict(main.symmetry_by_resolution, "rotational")["verdict"]
     print(f"{name}: symmetry at {main.symmetry_voxel_size_m * 1e3:g} mm: rotational "
-          f"{main.rotational_symmetry:.3f} ({sym['rotational']['verdict']}), mirror x-z "
+          f"{main.rotational_symmetry:.3f} ({rotational}), mirror x-z "
           f"{main.mirror_symmetry_xz:.3f}, y-z {main.mirror_symmetry_yz:.3f}; halves agree "
           f"on {main.symmetry_noise_floor_iou:.1%} of their voxels")
     if main.convergence_note() and m["revolved"] is None:
