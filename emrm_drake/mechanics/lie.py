@@ -20,28 +20,39 @@ def skew(w: np.ndarray) -> np.ndarray:
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of R (|angle| <= pi): the log map of SO(3)."""
-    c = min(max((R[0, 0] + R[1, 1] + R[2, 2] - 1.0) / 2.0, -1.0), 1.0)
+    """Rotation vector of R (|angle| <= pi): the log map of SO(3). Plain float arithmetic:
+    the planner and the IK call it every period on one matrix."""
+    R00, R01, R02 = float(R[0, 0]), float(R[0, 1]), float(R[0, 2])
+    R10, R11, R12 = float(R[1, 0]), float(R[1, 1]), float(R[1, 2])
+    R20, R21, R22 = float(R[2, 0]), float(R[2, 1]), float(R[2, 2])
+    c = min(max((R00 + R11 + R22 - 1.0) / 2.0, -1.0), 1.0)
     angle = math.acos(c)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    wx, wy, wz = R21 - R12, R02 - R20, R10 - R01
     if angle < 1e-9:
-        return 0.5 * w
-    if np.pi - angle < 1e-6:  # near pi: axis from the symmetric part
-        B = (R + np.eye(3)) / 2.0
+        return np.array([0.5 * wx, 0.5 * wy, 0.5 * wz])
+    if math.pi - angle < 1e-6:  # near pi: axis from the symmetric part
+        B = (np.asarray(R, float) + np.eye(3)) / 2.0
         axis = np.sqrt(np.clip(np.diag(B), 0.0, None))
         k = int(np.argmax(axis))
         axis = B[:, k] / max(axis[k], 1e-12)
         return angle * axis / np.linalg.norm(axis)
-    return angle / (2.0 * math.sin(angle)) * w
+    f = angle / (2.0 * math.sin(angle))
+    return np.array([f * wx, f * wy, f * wz])
 
 
 def so3_exp(w: np.ndarray) -> np.ndarray:
-    """exp([w]) for one rotation vector (Rodrigues); called every planner and IK period."""
-    angle = math.sqrt(float(w @ w))
+    """exp([w]) for one rotation vector (Rodrigues, I + sin K + (1 - cos) K^2 with K the
+    unit axis' skew matrix), in plain float arithmetic: called every planner and IK
+    period."""
+    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    angle = math.sqrt(x * x + y * y + z * z)
     if angle < 1e-12:
         return np.eye(3)
-    K = skew(w / angle)
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+    x, y, z = x / angle, y / angle, z / angle
+    s, v = math.sin(angle), 1.0 - math.cos(angle)
+    return np.array([[1.0 - v * (y * y + z * z), v * x * y - s * z, v * x * z + s * y],
+                     [v * x * y + s * z, 1.0 - v * (x * x + z * z), v * y * z - s * x],
+                     [v * x * z - s * y, v * y * z + s * x, 1.0 - v * (x * x + y * y)]])
 
 
 def exp_twist(twist: np.ndarray, theta: np.ndarray) -> np.ndarray:

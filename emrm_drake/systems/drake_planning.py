@@ -41,8 +41,9 @@ from pydrake.systems.framework import BusValue, LeafSystem
 from pydrake.trajectories import BsplineTrajectory
 
 from emrm_drake.arm.plant import add_arm
-from emrm_drake.mechanics.lie import so3_exp, so3_log
+from emrm_drake.mechanics.lie import so3_exp
 from emrm_drake.systems.obstacles import add_obstacles_to_plant
+from emrm_drake.systems.oca_ik import held_desired_state, pose_error
 
 PLANNINGS = ("potential-field", "drake-diffik", "drake-trajopt")
 
@@ -275,16 +276,19 @@ class DrakeMotion(LeafSystem):
         self.upper = model.plant.GetPositionUpperLimits()
         self._pose = self.DeclareAbstractInputPort("end_effector_pose", Value(RigidTransform()))
         self._state = self.DeclareVectorInputPort("estimated_state", 2 * n)
-        sizes = {"q_d": n, "v_d": n, "a_d": n, "t_k": 1, "offset": 6, "desired_position": 3,
+        # `sample` is [q_d; v_d; t_k], the OCA-IK's layout (`oca_ik.held_desired_state`)
+        sizes = {"sample": 2 * n + 1, "a_d": n, "offset": 6, "desired_position": 3,
                  "clearance": 1, "active_tasks": 1}
         self._group = {k: self.DeclareDiscreteState(v) for k, v in sizes.items()}
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(p.period, 0.0, self._update)
-        ticket = {self.discrete_state_ticket(self._group[k]) for k in ("q_d", "v_d", "t_k")}
-        self.DeclareVectorOutputPort("desired_state", 2 * n, self._calc_desired_state,
-                                     prerequisites_of_calc=ticket | {self.time_ticket()})
+        self.DeclareVectorOutputPort(
+            "desired_state", 2 * n, self._calc_desired_state,
+            prerequisites_of_calc={self.discrete_state_ticket(self._group["sample"]),
+                                   self.time_ticket()})
         self.DeclareStateOutputPort("desired_acceleration", self._group["a_d"])
-        for name in ("q_d", "v_d", "t_k", "desired_position", "clearance", "active_tasks"):
+        self.DeclareStateOutputPort("desired_sample", self._group["sample"])
+        for name in ("desired_position", "clearance", "active_tasks"):
             self.DeclareStateOutputPort(name, self._group[name])
 
     # the OCA-IK's interface for `add_desired_state_hold`
@@ -293,16 +297,19 @@ class DrakeMotion(LeafSystem):
         return self.params.period
 
     def _v(self, context, name):
+        if name in ("q_d", "v_d"):
+            sample = context.get_discrete_state(self._group["sample"]).value()
+            return sample[:self.n] if name == "q_d" else sample[self.n:2 * self.n]
         return context.get_discrete_state(self._group[name]).value()
 
-    def _set(self, discrete_state, **values):
+    def _set(self, discrete_state, q_d, v_d, t_k, **values):
+        values["sample"] = np.concatenate([q_d, v_d, [t_k]])
         for name, value in values.items():
             discrete_state.get_mutable_vector(self._group[name]).SetFromVector(
                 np.atleast_1d(np.asarray(value, float)))
 
     def _measured_offset(self, X_m, q_d) -> np.ndarray:
-        X_nom = self.model.tip_pose(q_d)
-        return np.concatenate([so3_log(X_m[:3, :3] @ X_nom[:3, :3].T), X_m[:3, 3] - X_nom[:3, 3]])
+        return pose_error(X_m, self.model.tip_pose(q_d))
 
     def _initialize(self, context, discrete_state):
         q = np.clip(self._state.Eval(context)[:self.n], self.lower, self.upper)
@@ -341,10 +348,9 @@ class DrakeMotion(LeafSystem):
                   active_tasks=float(clearance < p.influence_distance))
 
     def _calc_desired_state(self, context, output):
-        q_d, v_d = self._v(context, "q_d"), self._v(context, "v_d")
-        h = self.params.period
-        tau = min(max(context.get_time() - self._v(context, "t_k")[0] - h, -h), 0.0)
-        output.SetFromVector(np.concatenate([q_d + v_d * tau, v_d]))
+        output.SetFromVector(held_desired_state(
+            context.get_discrete_state(self._group["sample"]).value(), context.get_time(),
+            self.params.period))
 
 
 def make_drake_motion(planning: str, spec, obstacles, goal: RigidTransform, q0,

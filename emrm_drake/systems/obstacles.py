@@ -120,19 +120,22 @@ def _box_sdf(p, h):
 
 
 def _cylinder_sdf(p, r, half):
-    rho = np.linalg.norm(p[..., :2], axis=-1)
-    radial = _normalize(np.concatenate([p[..., :2], np.zeros(p.shape[:-1] + (1,))], -1))
-    radial = np.where((rho > 0)[..., None], radial, np.array([1.0, 0.0, 0.0]))
-    qr, qz = rho - r, np.abs(p[..., 2]) - half
-    axial = np.zeros_like(p)
-    axial[..., 2] = np.where(p[..., 2] >= 0, 1.0, -1.0)
+    """The radial and axial parts kept as scalar fields (the planner calls this every
+    period on a handful of points: the op count is the cost)."""
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    rho = np.sqrt(x * x + y * y)
+    on_axis = rho == 0
+    safe = np.where(on_axis, 1.0, rho)
+    ux, uy = np.where(on_axis, 1.0, x / safe), np.where(on_axis, 0.0, y / safe)
+    qr, qz = rho - r, np.abs(z) - half
     out_r, out_z = np.maximum(qr, 0.0), np.maximum(qz, 0.0)
-    outside = np.hypot(out_r, out_z)
+    outside = np.sqrt(out_r * out_r + out_z * out_z)
     d = outside + np.minimum(np.maximum(qr, qz), 0.0)
-    g_out = _normalize(out_r[..., None] * radial + out_z[..., None] * axial)
-    g_in = np.where((qr > qz)[..., None], radial, axial)
-    g = np.where((outside > 0)[..., None], g_out, g_in)
-    return d, g
+    out = outside > 0
+    o = np.where(out, outside, 1.0)
+    radial = np.where(out, out_r / o, qr > qz)  # the gradient's radial and axial weights
+    axial = np.where(out, out_z / o, qr <= qz) * np.where(z >= 0, 1.0, -1.0)
+    return d, np.stack([radial * ux, radial * uy, axial], axis=-1)
 
 
 def add_obstacles_to_plant(plant, obstacles: list[Obstacle]) -> list:

@@ -16,6 +16,7 @@ from pydrake.geometry import QueryObject
 from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem
+from scipy.linalg.lapack import dgesv as _dgesv
 
 from emrm_drake.arm.plant import make_plant
 from emrm_drake.arm.spec import as_chain
@@ -96,8 +97,8 @@ def box_qp(A, b, lo, hi, active=None, max_iterations: int | None = None):
     n = len(b)
     if max_iterations is None:
         max_iterations = 50 + 10 * n
-    if active is None or not np.any(active):
-        x = np.linalg.solve(A, b)
+    if active is None or not np.asarray(active).any():
+        x = _solve(A, b)
         above, below = x > hi, x < lo
         if not (above.any() or below.any()):  # most IK periods: no bound binds
             return x, np.zeros(n)
@@ -109,7 +110,7 @@ def box_qp(A, b, lo, hi, active=None, max_iterations: int | None = None):
         x = np.where(at > 0, hi, lo)
         if free.any():
             held = ~free
-            x[free] = np.linalg.solve(A[free][:, free], (b - A[:, held] @ x[held])[free])
+            x[free] = _solve(A[free][:, free], (b - A[:, held] @ x[held])[free])
             violation = np.where(free, np.maximum(x - hi, lo - x), 0.0)
             k = int(np.argmax(violation))
             if violation[k] > 1e-12:
@@ -122,6 +123,15 @@ def box_qp(A, b, lo, hi, active=None, max_iterations: int | None = None):
             return np.minimum(np.maximum(x, lo), hi), at
         at[k] = 0.0
     return _bvls(A, b, lo, hi)
+
+
+def _solve(A, b):
+    """np.linalg.solve's LAPACK call (dgesv, the same LU and the same bits) without its
+    wrapper, which costs three times the 7 x 7 solve itself."""
+    x, info = _dgesv(A, b)[2:]
+    if info != 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return x
 
 
 def _bvls(A, b, lo, hi):
@@ -147,7 +157,8 @@ def wdls_problem(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
     hi). The box bounds each joint's rate so its step stays in [lower, upper], under
     vmax and within amax dt of v_prev."""
     n = Jx.shape[1]
-    A = Jx.T @ (Wx[:, None] * Jx) + damping ** 2 * np.eye(n)
+    A = Jx.T @ (Wx[:, None] * Jx)
+    A.flat[::n + 1] += damping ** 2
     b = Jx.T @ (Wx * xdot)
     if len(wz):
         A += Jz.T @ (wz[:, None] * Jz)
@@ -172,6 +183,7 @@ def solve_wdls(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
                                 vmax, v_prev, amax))[0]
 
 
+_ORIGIN = np.zeros(3)
 DEFAULT_SENSOR_RANGE = 0.010  # m: the IR sensors see this far
 
 
@@ -210,12 +222,16 @@ class OcaIk(LeafSystem):
         self._nominal = make_plant(nominal_spec)
         self._nominal_context = self._nominal.CreateDefaultContext()
         self._tip = self._nominal.GetFrameByName("ee_tip")
+        self._world = self._nominal.world_frame()
         index = {name: i for i, name in enumerate(self.body_names)}
         unknown = sorted({b for b in arm_geometries.values() if b not in index})
         if unknown:
             raise ValueError(f"arm_geometries name bodies the nominal arm lacks: {unknown}")
         self._body_of_geometry = {gid: index[b] for gid, b in arm_geometries.items()}
         self._nb = nb = len(self.body_names)
+        P = self.params
+        self._task_gain = np.array([P.orientation_gain] * 3 + [P.position_gain] * 3)
+        self._task_weight = np.array([P.rotation_weight] * 3 + [1.0] * 3)
 
         self._desired_pose = self.DeclareAbstractInputPort("desired_pose", Value(RigidTransform()))
         self._desired_velocity = self.DeclareVectorInputPort("desired_spatial_velocity", 6)
@@ -223,54 +239,57 @@ class OcaIk(LeafSystem):
                                                             Value(RigidTransform()))
         self._state_in = self.DeclareVectorInputPort("estimated_state", 2 * n)
         self._query = self.DeclareAbstractInputPort("geometry_query", Value(QueryObject()))
-        # q_d, v_d, a_d of the last update; t_k, its time; per-body sensed clearance; the
-        # number of active obstacle tasks (each an output); and the IK's own `memory`: the
-        # calibration offset [rotation vector; position] and the rate bounds' active set
-        # (box_qp's start), named slices of one group
-        sizes = {"q_d": n, "v_d": n, "a_d": n, "t_k": 1, "clearance": nb, "active_tasks": 1,
+        # `sample`: [q_d; v_d; t_k] of the last update (what the first-order hold
+        # interpolates); a_d; per-body sensed clearance; the number of active obstacle
+        # tasks (each an output); and the IK's own `memory`: the calibration offset
+        # [rotation vector; position] and the rate bounds' active set (box_qp's start),
+        # named slices of one group. Few groups: each costs a Python round trip per update.
+        sizes = {"sample": 2 * n + 1, "a_d": n, "clearance": nb, "active_tasks": 1,
                  "memory": 6 + n}
         self._memory = {"offset": slice(0, 6), "bounds_active": slice(6, 6 + n)}
         self._group = {name: self.DeclareDiscreteState(size) for name, size in sizes.items()}
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(self.params.period, 0.0, self._update)
-        ticket = {self.discrete_state_ticket(self._group[k]) for k in ("q_d", "v_d", "t_k")}
-        self.DeclareVectorOutputPort("desired_state", 2 * n, self._calc_desired_state,
-                                     prerequisites_of_calc=ticket | {self.time_ticket()})
+        self.DeclareVectorOutputPort(
+            "desired_state", 2 * n, self._calc_desired_state,
+            prerequisites_of_calc={self.discrete_state_ticket(self._group["sample"]),
+                                   self.time_ticket()})
         self.DeclareStateOutputPort("desired_acceleration", self._group["a_d"])
         self.DeclareStateOutputPort("clearance", self._group["clearance"])
         self.DeclareStateOutputPort("active_tasks", self._group["active_tasks"])
-        for name in ("q_d", "v_d", "t_k"):  # what `add_desired_state_hold` interpolates
-            self.DeclareStateOutputPort(name, self._group[name])
+        self.DeclareStateOutputPort("desired_sample", self._group["sample"])
 
-    def _store(self, discrete_state, offset, bounds_active, **values) -> None:
+    def _store(self, discrete_state, q_d, v_d, t_k, offset, bounds_active, **values) -> None:
+        values["sample"] = np.concatenate([q_d, v_d, [t_k]])
         values["memory"] = np.concatenate([offset, bounds_active])
         for name, value in values.items():
-            discrete_state.get_mutable_vector(self._group[name]).SetFromVector(
-                np.atleast_1d(value))
+            discrete_state.set_value(self._group[name], np.atleast_1d(value))
 
-    def _value(self, context, name) -> np.ndarray:
-        if name in self._memory:
-            return context.get_discrete_state(self._group["memory"]).value()[self._memory[name]]
-        return context.get_discrete_state(self._group[name]).value()
+    def _values(self, context) -> dict:
+        """q_d, v_d, t_k, offset and bounds_active as held in `context` (views)."""
+        state = context.get_discrete_state()
+        sample, memory = (state.get_value(self._group[k]) for k in ("sample", "memory"))
+        n = self.n
+        return {"q_d": sample[:n], "v_d": sample[n:2 * n], "t_k": sample[2 * n],
+                **{k: memory[sl] for k, sl in self._memory.items()}}
 
     # ----------------------------------------------------------------- kinematics
     def tip_pose_and_jacobian(self, q, jacobian: bool = True):
         """The nominal tip pose (4x4) and its [omega; v_tip] world Jacobian at q: what
         `kinematics.pose_and_jacobians` gives (tested equal), from the nominal plant's C++
         kinematics because this runs every IK period. Leaves the plant's context at q."""
-        p, c = self._nominal, self._nominal_context
+        p, c, world = self._nominal, self._nominal_context, self._world
         p.SetPositions(c, q)
-        X = p.CalcRelativeTransform(c, p.world_frame(), self._tip).GetAsMatrix4()
+        X = p.CalcRelativeTransform(c, world, self._tip).GetAsMatrix4()
         if not jacobian:
             return X, None
         return X, p.CalcJacobianSpatialVelocity(c, JacobianWrtVariable.kV, self._tip,
-                                                np.zeros(3), p.world_frame(), p.world_frame())
+                                                _ORIGIN, world, world)
 
     # ----------------------------------------------------------------- calibration
     def model_offset(self, X_m, q_m) -> np.ndarray:
         """Measured minus nominal tip pose at the measured q: [rotation vector; position]."""
-        X_nom = self.tip_pose_and_jacobian(q_m, jacobian=False)[0]
-        return np.concatenate([so3_log(X_m[:3, :3] @ X_nom[:3, :3].T), X_m[:3, 3] - X_nom[:3, 3]])
+        return pose_error(X_m, self.tip_pose_and_jacobian(q_m, jacobian=False)[0])
 
     def _apply_offset(self, X_nom, offset):
         X = X_nom.copy()
@@ -308,15 +327,13 @@ class OcaIk(LeafSystem):
 
     # ----------------------------------------------------------------- update
     def _update(self, context, discrete_state):
-        x_m = self._state_in.Eval(context)
-        memory = self._value(context, "memory")
-        out = self.step(self._value(context, "q_d"), self._value(context, "v_d"),
-                        memory[self._memory["offset"]],
+        held = self._values(context)
+        out = self.step(held["q_d"], held["v_d"], held["offset"],
                         self._desired_pose.Eval(context).GetAsMatrix4(),
-                        self._desired_velocity.Eval(context), x_m[:self.n],
+                        self._desired_velocity.Eval(context),
+                        self._state_in.Eval(context)[:self.n],
                         self._measured_pose.Eval(context).GetAsMatrix4(),
-                        self.sense(self._query.Eval(context)),
-                        memory[self._memory["bounds_active"]])
+                        self.sense(self._query.Eval(context)), held["bounds_active"])
         self._store(discrete_state, q_d=out["q_d"], v_d=out["v_d"], a_d=out["a_d"],
                     offset=out["offset"], t_k=context.get_time(), clearance=out["clearance"],
                     active_tasks=float(out["active"]), bounds_active=out["bounds_active"])
@@ -333,17 +350,18 @@ class OcaIk(LeafSystem):
         """
         P = self.params
         alpha = P.period / (P.offset_time + P.period) if P.offset_time > 0 else 1.0
-        q_cal = q_d if P.calibration == "desired" else q_m
-        offset = offset + alpha * (self.model_offset(X_m, q_cal) - offset)
         X_nom, Jx = self.tip_pose_and_jacobian(q_d)
+        X_cal = X_nom if P.calibration == "desired" else self.tip_pose_and_jacobian(
+            q_m, jacobian=False)[0]
+        offset = offset + alpha * (pose_error(X_m, X_cal) - offset)
         e = pose_error(X_d, self._apply_offset(X_nom, offset))
-        xdot = V_d + np.concatenate([P.orientation_gain * e[:3], P.position_gain * e[3:]])
-        Wx = np.array([P.rotation_weight] * 3 + [1.0] * 3)
+        xdot = V_d + self._task_gain * e
 
         clearance = np.full(self._nb, self.sensor_range)
         Jz, wz, zdot = [], [], []
-        self._nominal.SetPositions(self._nominal_context, q_m)
-        world = self._nominal.world_frame()
+        if sensed:
+            self._nominal.SetPositions(self._nominal_context, q_m)
+        world = self._world
         for i, (d, p_B, u) in sensed.items():
             clearance[i] = min(d, self.sensor_range)
             w = float(obstacle_weight(d, P))
@@ -357,7 +375,7 @@ class OcaIk(LeafSystem):
             zdot.append(-P.obstacle_gain * (P.surface_of_influence - d))
         Jz = np.array(Jz).reshape(-1, self.n)
         qdot, bounds_active = box_qp(*wdls_problem(
-            Jx, Wx, xdot, Jz, np.array(wz), np.array(zdot), P.damping, q_d, P.period,
+            Jx, self._task_weight, xdot, Jz, np.array(wz), np.array(zdot), P.damping, q_d, P.period,
             self.lower, self.upper, self.vmax, v_d, P.max_acceleration), bounds_active)
         return {"q_d": q_d + qdot * P.period, "v_d": qdot, "a_d": (qdot - v_d) / P.period,
                 "offset": offset, "clearance": clearance, "active": len(wz),
@@ -367,22 +385,28 @@ class OcaIk(LeafSystem):
 
     # ----------------------------------------------------------------- outputs
     def _calc_desired_state(self, context, output: BasicVector):
-        # q_d is already the value at t_k + period; hold v_d (first-order hold toward it).
-        # Evaluated every plant step: kept to plain slicing.
-        q_d, v_d = self._value(context, "q_d"), self._value(context, "v_d")
-        h = self.params.period
-        tau = min(max(context.get_time() - self._value(context, "t_k")[0] - h, -h), 0.0)
-        output.SetFromVector(np.concatenate([q_d + v_d * tau, v_d]))
+        output.SetFromVector(held_desired_state(
+            context.get_discrete_state(self._group["sample"]).value(), context.get_time(),
+            self.params.period))
 
 
-def add_desired_state_hold(builder, ik: OcaIk):
-    """`ik`'s `desired_state` evaluated in C++: a SymbolicVectorSystem of the same
-    first-order hold, [q_d + v_d tau; v_d], tau = min(max(t - t_k - h, -h), 0), fed by the
-    IK's state ports (any system with state ports q_d, v_d, t_k, `n` and `params.period`:
-    the OCA-IK, `drake_planning.DrakeMotion`). Returns its output port (identical values; no Python call at the
-    rate the controller and the loggers read it)."""
+def held_desired_state(sample, t: float, period: float) -> np.ndarray:
+    """The first-order hold of a desired-joint sample [q_d; v_d; t_k] at time t: [q_d +
+    v_d tau; v_d], tau = min(max(t - t_k - period, -period), 0). q_d is the value the IK
+    commands for t_k + period, so the hold runs toward it at v_d."""
+    n = (len(sample) - 1) // 2
+    q_d, v_d = sample[:n], sample[n:2 * n]
+    tau = min(max(t - sample[2 * n] - period, -period), 0.0)
+    return np.concatenate([q_d + v_d * tau, v_d])
+
+
+def add_desired_state_hold(builder, ik):
+    """`held_desired_state` of `ik`'s `desired_sample` port evaluated in C++: a
+    SymbolicVectorSystem (any system with that port, `n` and `params.period`: the OCA-IK,
+    `drake_planning.DrakeMotion`). Returns its output port (identical values; no Python
+    call at the rate the controller and the loggers read it)."""
     import pydrake.symbolic as sym
-    from pydrake.systems.primitives import Multiplexer, SymbolicVectorSystem
+    from pydrake.systems.primitives import SymbolicVectorSystem
 
     n, h = ik.n, ik.params.period
     t = sym.Variable("t")
@@ -391,8 +415,5 @@ def add_desired_state_hold(builder, ik: OcaIk):
     hold = builder.AddNamedSystem(f"{ik.get_name()}_desired_state", SymbolicVectorSystem(
         time=t, input=np.concatenate([q, v, [t_k]]),
         output=[q[i] + v[i] * tau for i in range(n)] + [sym.Expression(v[i]) for i in range(n)]))
-    inputs = builder.AddNamedSystem(f"{ik.get_name()}_hold_inputs", Multiplexer([n, n, 1]))
-    for k, name in enumerate(("q_d", "v_d", "t_k")):
-        builder.Connect(ik.GetOutputPort(name), inputs.get_input_port(k))
-    builder.Connect(inputs.get_output_port(), hold.get_input_port())
+    builder.Connect(ik.GetOutputPort("desired_sample"), hold.get_input_port())
     return hold.get_output_port()

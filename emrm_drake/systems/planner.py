@@ -283,10 +283,9 @@ class PotentialFieldPlanner(LeafSystem):
 
     def field_state(self, context) -> FieldState:
         """The core's state as held in `context` (copies)."""
-        p = context.get_discrete_state(self._group["desired_position"]).value()
-        V = context.get_discrete_state(self._group["spatial_velocity"]).value()
-        status = context.get_discrete_state(self._group["status"]).value()
-        memory = context.get_discrete_state(self._group["memory"]).value()
+        state = context.get_discrete_state()
+        p, V, status, memory = (state.get_value(self._group[k]) for k in (
+            "desired_position", "spatial_velocity", "status", "memory"))
         sl = self._slices
         return FieldState(p_ref=p.copy(), R_ref=memory[sl["rotation"]].reshape(3, 3).copy(),
                           v=V[3:].copy(), omega=V[:3].copy(),
@@ -300,9 +299,9 @@ class PotentialFieldPlanner(LeafSystem):
                                  [s.stall_timer]])
         for name, value in (("desired_position", s.p_ref),
                             ("spatial_velocity", np.concatenate([s.omega, s.v])),
-                            ("status", [float(s.stalled), _norm(self.core.goal_p - s.p_ref)]),
+                            ("status", np.array([float(s.stalled), _norm(self.core.goal_p - s.p_ref)])),
                             ("memory", memory)):
-            discrete_state.get_mutable_vector(self._group[name]).SetFromVector(value)
+            discrete_state.set_value(self._group[name], value)
 
     def set_field_state(self, context, s: FieldState) -> None:
         """Write `s` into `context` (tests and tools that start the planner mid-plan)."""
