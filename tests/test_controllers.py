@@ -59,6 +59,36 @@ def test_switching_and_saturation():
     np.testing.assert_allclose(saturate([-50.0, 1.0, 12.0], [40.0, 5.0, 10.0]), [-40, 1, 10])
 
 
+def _sampled_sign_law_mean_error(slope, J=0.0094, K=8.33, d=4.8, h=1e-3, steps=4000):
+    """One joint of inertia J under a constant disturbance torque d, held by u = K sign(s)
+    sampled every h (Drake's discrete plant: semi-implicit Euler); the mean and the largest
+    error over the second half."""
+    q = v = 0.0
+    errors = []
+    for _ in range(steps):
+        s = -v + slope * -q
+        u = float(switching_term(np.array([s]), np.array([K]))[0])
+        v += (u - d) / J * h
+        q += v * h
+        errors.append(-q)
+    late = np.array(errors[steps // 2:])
+    return late.mean(), np.abs(late).max()
+
+
+@pytest.mark.parametrize("slope", [10.0, 160.0])
+def test_the_sampled_sign_law_settles_d_h_over_J_slope_off(slope):
+    """Why the suite's long arms get a steeper surface: at 1 kHz the switching law holds s
+    one disturbance step off zero (s ~ -d h / J), so e settles d h / (J slope) off,
+    whatever K > d. A 4-module arm's axial joint (J = 0.0094 kg m^2, K = 8.33 N m) under
+    4.8 N m: 51 mrad at the seed's 10 /s, 3.2 mrad at 160 /s."""
+    mean, largest = _sampled_sign_law_mean_error(slope)
+    predicted = 4.8 * 1e-3 / (0.0094 * slope)
+    assert mean == pytest.approx(predicted, rel=0.15)
+    assert largest < 1.6 * predicted
+    if slope == 10.0:
+        assert mean > 0.04  # the seed's slope: a 1 m arm turns this into centimetres
+
+
 def test_lyapunov_gain_bound_hand_case_and_eq75():
     M = np.array([[2.0, 0.5], [0.5, 1.0]])
     args = dict(M=M, slope=5.0, edot=np.array([0.1, -0.2]), qdd_d=np.array([1.0, -2.0]),

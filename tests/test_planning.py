@@ -186,6 +186,20 @@ def test_suite_report_counts_classes_and_gives_each_failure_its_command(tmp_path
             in fails)
 
 
+def test_suite_report_gives_each_value_of_another_varied_field_its_row(tmp_path):
+    from emrm_drake.batch import sweep
+    from emrm_drake.batch.suite_report import load_rows, planning_table
+
+    table = sweep.ResultsTable(tmp_path / "results.csv", ["scenario", "sliding_slope"])
+    for name, slope, outcome in [("suite_m4_000", "10.0", "drift"),
+                                 ("suite_m4_000", "160.0", "reach-and-hold")]:
+        table.append((name, slope, "1"), {"status": "ok", "error": "", "metrics": {
+            "outcome": outcome, "collision_steps": 0}})
+    md = planning_table(load_rows([tmp_path]))
+    assert "| potential-field + OCA-IK (goal-aware), sliding_slope=10.0 | 4 | 1 | 0/1" in md
+    assert "| potential-field + OCA-IK (goal-aware), sliding_slope=160.0 | 4 | 1 | 1/1" in md
+
+
 def test_simulate_sets_fields_and_refuses_a_bad_one(tmp_path, capsys):
     from emrm_drake.cli import main
 

@@ -24,14 +24,21 @@ def _modules(row: dict) -> int | None:
     return int(m.group(1)) if m else None
 
 
+_NAMED = {SUITE_FIELD, "planning", "planner.repulsion"}  # in the method's name itself
+
+
 def method(row: dict) -> str:
-    """The row's way of making the joint reference, as the tables name it."""
+    """The row's way of making the joint reference, as the tables name it, and any other
+    field the sweep varied (`--vary sliding_slope=10,160` gives one row per value)."""
     planning = row.get("planning") or "potential-field"
     if planning != "potential-field":
-        return planning
-    repulsion = (row.get("planner.repulsion") or row.get("repulsion")
-                 or PlannerParams().repulsion)
-    return f"potential-field + OCA-IK ({repulsion})"
+        name = planning
+    else:
+        repulsion = (row.get("planner.repulsion") or row.get("repulsion")
+                     or PlannerParams().repulsion)
+        name = f"potential-field + OCA-IK ({repulsion})"
+    extra = [f"{f}={row[f]}" for f in row.get("_fields", ()) if f not in _NAMED]
+    return ", ".join([name] + extra)
 
 
 def load_rows(dirs) -> list[dict]:

@@ -223,6 +223,10 @@ class Scenario:
         c = self.control
         _check(_finite(c.period) and 0 < c.period <= 0.01, "control.period",
                "a number in (0, 0.01] s", c.period)
+        # e_{k+1} ~ (1 - slope h) e_k on the sampled surface: past 1 / h it overshoots
+        _check(self.sliding_slope * c.period <= 1.0, "sliding_slope",
+               f"a number in (0, {1.0 / c.period:g}] 1/s (at most 1 / control.period)",
+               self.sliding_slope)
         _per_joint("control.switching_gain", c.switching_gain, n, 0.0)
         _per_joint("control.boundary_layer", c.boundary_layer, n, 0.0)
         for name in ("gain_margin", "boundary_layer_factor"):

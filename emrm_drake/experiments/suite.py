@@ -13,8 +13,10 @@ Each scenario (docs/planning.md, "The suite"):
   link's swept path (beside a joint frame of the arm halfway to the goal configuration),
   none within 4 mm of the arm at the start or at the goal configuration, of the goal's
   tolerance ball grown by the tool's half-width, or of another obstacle;
-* the standard 5 % uncertainty and eq. 79 disturbance, and a duration from the distance
-  and turn at the planner's speed limits plus 2 s to hold.
+* the standard 5 % uncertainty and eq. 79 disturbance, BELBIC-SMC with a sliding slope
+  of 160 /s (the seed's 10 /s leaves long arms' light axial joints a steady error that a
+  metre of arm turns into centimetres), and a duration from the distance and turn at the
+  planner's speed limits plus 2 s to hold.
 
 The same (modules, index, seed) gives the same scenario on every machine: each draws from
 its own `numpy.random.default_rng([seed, modules, index])`.
@@ -53,6 +55,11 @@ class SuiteParams:
     uncertainty: float = 0.05
     hold: float = 2.0  # s to hold the goal after the planned arrival
     lift_margin: float = 2.0  # extension effort >= this x the weight above (long arms)
+    # 1/s. The 1 kHz sign law holds s one disturbance step off zero (s ~ -d h / J), so a
+    # joint settles d h / (J lambda) off: 51 mrad on a 4-module arm's axial joints (J
+    # 0.0094 kg m^2) under eq. 79's 4.8 N m at the seed's 10 /s, 3 mrad at 160 /s
+    # (docs/planning.md, "Stiffer sliding surfaces for long arms")
+    sliding_slope: float = 160.0
 
 
 def _short_arm(spec: ArmSpec, fraction: float) -> ArmSpec:
@@ -271,7 +278,8 @@ def suite_scenario(modules: int, index: int, seed: int,
                 "goal": {"position": [round(float(v), 6) for v in goal],
                          "rpy": [round(float(v), 6) for v in rpy]},
                 "obstacles": [_obstacle_dict(o) for o in placed],
-                "disturbance": "eq79", "controller": "belbic-smc", "duration": duration}
+                "disturbance": "eq79", "controller": "belbic-smc",
+                "sliding_slope": p.sliding_slope, "duration": duration}
         try:  # Drake's exact distances, the true arm of the file's seed
             check_geometry(build_case_study(load_scenario(text=scenario_yaml(fields, ""))))
         except ScenarioError:

@@ -4,8 +4,10 @@
 # rock. The goal is 1.16 m up: out of a two-module arm's reach (460 mm). The goal pose is
 # the nominal arm's forward kinematics with modules 1-3 straight (extensions 15 mm each,
 # module 4 turned 0.6 rad, bends 0.25, 0.3 and 0.2 rad in modules 4-6). lift_margin 2:
-# every actuator holds twice its largest static load. Without disturbance: under eq. 79,
-# which grows with time, six modules do not hold a 4 mm goal (docs/planning.md).
+# every actuator holds twice its largest static load. Sliding slope 160 /s, the generated
+# suite's: at the seed's 10 /s the light axial joints of a long arm settle too far off
+# (docs/planning.md). Without disturbance: under eq. 79, which grows with time, the arm
+# holds the 4 mm goal until its extensions saturate near the end (docs/planning.md).
 name: confined_duct
 description: "Six modules rise through an 80 mm duct and bend past a rock to a goal 1.16 m up, out of a two-module arm's reach"
 modules: 6
@@ -21,4 +23,5 @@ obstacles:
   - {name: rock, shape: sphere, radius: 0.008, position: [0.075, 0.045, 1.150]}
 disturbance: none
 controller: belbic-smc
+sliding_slope: 160.0
 duration: 8.0
