@@ -41,6 +41,12 @@ def method(row: dict) -> str:
     return ", ".join([name] + extra)
 
 
+def _natural(name: str) -> list:
+    """Sort key with numbers in order: sliding_slope=40.0 before sliding_slope=160.0."""
+    return [(0, float(part), "") if re.fullmatch(r"\d+(\.\d+)?", part) else (1, 0.0, part)
+            for part in re.split(r"(\d+(?:\.\d+)?)", name)]
+
+
 def load_rows(dirs) -> list[dict]:
     rows = []
     for d in dirs:
@@ -66,7 +72,8 @@ def planning_table(rows: list[dict]) -> str:
             "time to goal [s] median", "min clearance [mm] median",
             "path / straight median", "planning [s] median", "failures by class"]
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
-    for (name, modules), group in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0)):
+    for (name, modules), group in sorted(groups.items(),
+                                         key=lambda kv: (_natural(kv[0][0]), kv[0][1] or 0)):
         ok = [r for r in group if r["status"] == "ok"]
         classes = Counter(r.get("outcome") or "?" for r in ok)
         held = classes.get("reach-and-hold", 0)
