@@ -111,21 +111,25 @@ def make_controller(scenario: Scenario, nominal_plant, design: ControllerDesign 
     rate); `reference=True` builds the Python systems the laws are tested on (the same
     numbers: tests/test_case_study.py pins runs of each against the other; without
     anti-windup the C++ integral is sampled where Drake's is continuous). Without
-    `diagnostics` the C++ BELBIC-SMC has no `belbic_state` port (not evaluated per tick)."""
+    `diagnostics` the C++ switching controllers have no `robust_force` port and BELBIC-SMC
+    no `belbic_state` (neither evaluated per tick)."""
     design = design or design_controller(scenario, nominal_plant)
     c, name = scenario.control, scenario.controller
     K, phi, slope = design.switching_gain, design.boundary_layer, scenario.sliding_slope
     if name == "smc":
         return (SlidingModeController(nominal_plant, slope, K, c.period) if reference else
-                make_sliding_mode_controller(nominal_plant, slope, K, c.period))
+                make_sliding_mode_controller(nominal_plant, slope, K, c.period,
+                                             robust_output=diagnostics))
     if name == "smc-boundary":
         return (BoundaryLayerSmc(nominal_plant, slope, K, phi, c.period) if reference else
-                make_sliding_mode_controller(nominal_plant, slope, K, c.period, phi))
+                make_sliding_mode_controller(nominal_plant, slope, K, c.period, phi,
+                                             robust_output=diagnostics))
     if name == "belbic-smc":  # its layer starts as smc-boundary's and learning narrows it
         if reference:
             return BelbicSmcController(nominal_plant, slope, K, c.belbic, c.period, phi)
         return make_belbic_smc_controller(nominal_plant, slope, K, c.belbic, c.period, phi,
-                                          state_output=diagnostics)
+                                          state_output=diagnostics,
+                                          robust_output=diagnostics)
     if name == "computed-torque":
         build = make_computed_torque_controller if reference else make_computed_torque_diagram
         return build(nominal_plant, *design.computed_torque_gains, c.period,

@@ -658,11 +658,12 @@ def _expression(x):
 
 
 def _law_system(n: int, law, initial_state=None, period: float = 0.0,
-                state_output: bool = True):
+                state_output: bool = True, robust_output: bool = True):
     """A SymbolicVectorSystem of `law(s, u_n, z) -> (u, robust, z_next)`: inputs [s; u_n],
-    outputs [u; robust] and, with `state_output`, z (the state as it is, like a Python
-    system's state port; Drake evaluates a port's every entry, so leave it out unless it
-    is read), discrete at `period` when it has a state.
+    outputs u, with `robust_output` robust, and with `state_output` z (the state as it is,
+    like a Python system's state port). Drake evaluates a port's every entry and shares
+    no subexpression between them, so leave out what is not read. Discrete at `period`
+    when it has a state.
 
     Drake starts a SymbolicVectorSystem's state at zero; the state's nonzero entries of
     `initial_state` are selected (no arithmetic) until a `started` entry is set by the
@@ -684,40 +685,43 @@ def _law_system(n: int, law, initial_state=None, period: float = 0.0,
     return SymbolicVectorSystem(
         state=stored, input=np.concatenate([s, u_n]),
         dynamics=[_expression(x) for x in dynamics],
-        output=[_expression(x) for x in np.concatenate([u, robust] + ([z] if state_output
-                                                                       else []))],
+        output=[_expression(x) for x in np.concatenate(
+            [u] + ([robust] if robust_output else []) + ([z] if state_output else []))],
         time_period=period if initial_state is not None else 0.0)
 
 
-def _add_law(builder, n, s, inverse, law, period, initial_state=None, state_port=None):
+def _add_law(builder, n, s, inverse, law, period, initial_state=None, state_port=None,
+             robust_output: bool = True):
     """The law's system on [s; u_n], its holds and the exported outputs generalized_force,
-    robust_force and, when named, `state_port` (the law's state)."""
+    with `robust_output` robust_force, and, when named, `state_port` (the law's state)."""
     from pydrake.systems.primitives import Demultiplexer
 
-    system = builder.AddNamedSystem("law", _law_system(n, law, initial_state, period,
-                                                       state_port is not None))
+    system = builder.AddNamedSystem("law", _law_system(
+        n, law, initial_state, period, state_port is not None, robust_output))
     inputs = builder.AddNamedSystem("law_inputs", Multiplexer([n, n]))
     builder.Connect(s, inputs.get_input_port(0))
     builder.Connect(inverse.get_output_port_generalized_force(), inputs.get_input_port(1))
     builder.Connect(inputs.get_output_port(), system.get_input_port())
-    outputs = builder.AddNamedSystem("law_outputs", Demultiplexer(
-        [n, n] + ([len(initial_state)] if state_port is not None else [])))
+    sizes = ([n] + ([n] if robust_output else [])
+             + ([len(initial_state)] if state_port is not None else []))
+    outputs = builder.AddNamedSystem("law_outputs", Demultiplexer(sizes))
     builder.Connect(system.get_output_port(), outputs.get_input_port())
     hold = builder.AddNamedSystem("hold", ZeroOrderHold(period, n))
-    robust_hold = builder.AddNamedSystem("robust_hold", ZeroOrderHold(period, n))
     builder.Connect(outputs.get_output_port(0), hold.get_input_port())
-    builder.Connect(outputs.get_output_port(1), robust_hold.get_input_port())
     builder.ExportOutput(hold.get_output_port(), "generalized_force")
-    builder.ExportOutput(robust_hold.get_output_port(), "robust_force")
+    if robust_output:
+        robust_hold = builder.AddNamedSystem("robust_hold", ZeroOrderHold(period, n))
+        builder.Connect(outputs.get_output_port(1), robust_hold.get_input_port())
+        builder.ExportOutput(robust_hold.get_output_port(), "robust_force")
     if state_port is not None:
-        builder.ExportOutput(outputs.get_output_port(2), state_port)
+        builder.ExportOutput(outputs.get_output_port(len(sizes) - 1), state_port)
 
 
 def make_sliding_mode_controller(nominal_plant: MultibodyPlant, slope, switching_gain,
                                  control_period: float = DEFAULT_CONTROL_PERIOD,
-                                 boundary_layer=None):
+                                 boundary_layer=None, robust_output: bool = True):
     """`SlidingModeController` (sign) or `BoundaryLayerSmc` (with `boundary_layer`) as a
-    C++ diagram: the same ports and law."""
+    C++ diagram: the same ports and law (`robust_force` only with `robust_output`)."""
     period = _check_period(control_period)
     n = nominal_plant.num_velocities()
     slope = _per_joint("slope", slope, n)
@@ -732,7 +736,7 @@ def make_sliding_mode_controller(nominal_plant: MultibodyPlant, slope, switching
 
     builder = DiagramBuilder()
     _, s, inverse, _ = _error_and_inverse_dynamics(builder, nominal_plant, n, slope)
-    _add_law(builder, n, s, inverse, law, period)
+    _add_law(builder, n, s, inverse, law, period, robust_output=robust_output)
     diagram = builder.Build()
     diagram.set_name("smc" if phi is None else "smc-boundary")
     return diagram
@@ -741,10 +745,12 @@ def make_sliding_mode_controller(nominal_plant: MultibodyPlant, slope, switching
 def make_belbic_smc_controller(nominal_plant: MultibodyPlant, slope, gain,
                                gains: BelbicGains = BelbicGains(),
                                control_period: float = DEFAULT_CONTROL_PERIOD,
-                               boundary_layer=None, state_output: bool = True):
+                               boundary_layer=None, state_output: bool = True,
+                               robust_output: bool = True):
     """`BelbicSmcController` as a C++ diagram; the learning state (the Python system's
     layout) is the law system's discrete state, output as `belbic_state` unless
-    `state_output` is False (then nothing evaluates it at every tick)."""
+    `state_output` is False, and u_p as `robust_force` unless `robust_output` is False
+    (then nothing evaluates them at every tick)."""
     period = _check_period(control_period)
     n = nominal_plant.num_velocities()
     slope = _per_joint("slope", slope, n)
@@ -763,7 +769,7 @@ def make_belbic_smc_controller(nominal_plant: MultibodyPlant, slope, gain,
     builder = DiagramBuilder()
     _, s, inverse, _ = _error_and_inverse_dynamics(builder, nominal_plant, n, slope)
     _add_law(builder, n, s, inverse, law, period, belbic_initial_state(n, gains).pack(),
-             "belbic_state" if state_output else None)
+             "belbic_state" if state_output else None, robust_output)
     diagram = builder.Build()
     diagram.set_name("belbic-smc")
     return diagram

@@ -252,8 +252,8 @@ def _offset_pose(X: np.ndarray, offset: np.ndarray) -> np.ndarray:
 class DrakeMotion(LeafSystem):
     """The joint reference from Drake's tools (module doc). Inputs `end_effector_pose`
     (measured RigidTransform) and `estimated_state`; outputs like the OCA-IK's:
-    `desired_state`, `desired_acceleration`, the state ports `q_d`, `v_d`, `t_k` (for the
-    C++ first-order hold), `desired_position` (where the reference puts the tip, after
+    `desired_state`, `desired_acceleration`, the state port `desired_sample` ([q_d; v_d;
+    t_k], for the C++ first-order hold), `desired_position` (where the reference puts the tip, after
     calibration), `clearance` (the nominal arm's smallest distance at q_d, one number) and
     `active_tasks` (1 while Drake's collision constraint sees an obstacle, else 0).
 
