@@ -259,6 +259,20 @@ def test_static_loads_are_drakes_gravity_forces_at_the_worst_pose(modules):
     assert s.extension_effort == max(ArmSpec().extension_effort, 2.0 * weight)
 
 
+def test_ee_effort_sets_the_end_effector_limit_the_plant_and_controller_see():
+    from emrm_drake import ArmSpec
+    from emrm_drake.systems.controllers import effort_limits_in_velocity_order
+
+    base = load_scenario(scenario_path("case_study"), disturbance="none")
+    assert base.spec().ee_effort == ArmSpec().ee_effort
+    s = load_scenario(scenario_path("case_study"), disturbance="none", ee_effort=6.0)
+    plant = build_case_study(s).station.plant
+    limits = effort_limits_in_velocity_order(plant)
+    assert limits[-1] == 6.0
+    assert np.array_equal(limits[:-1], effort_limits_in_velocity_order(
+        build_case_study(base).station.plant)[:-1])
+
+
 def test_outcome_classes_a_run_by_the_first_failure_that_applies():
     from emrm_drake.experiments.case_study import outcome
 

@@ -58,6 +58,7 @@ CASES = {
     "nan": ("name: x\nuncertainty: .nan\n", [], "uncertainty must be"),
     "big_seed": (f"name: x\nseed: {2 ** 31}\n", [], "seed must be"),
     "steep_surface": ("name: x\nsliding_slope: 1.0e+6\n", [], "sliding_slope must be"),
+    "ee_effort_negative": ("name: x\nee_effort: -2.0\n", [], "ee_effort must be"),
     "goal_in_obstacle": ("name: x\ngoal: {position: [0.04, 0.05, 0.45]}\n" + ROCK, [],
                          "goal.position is inside obstacles.rock"),
     "goal_below_base": ("name: x\ngoal: {position: [0.2, 0.0, -0.05]}\n", [],

@@ -40,6 +40,7 @@ CONTROLLER_LABELS = {"belbic-smc": "BELBIC-SMC", "smc": "sign SMC",
 SCENARIOS_DIR = MODELS_DIR / "scenarios"
 MAX_DURATION = 600.0  # s: the longest run any scenario, flag or sweep may ask for
 MAX_SEED = 2 ** 31 - 1  # numpy's seeds, as every command takes them
+MAX_EE_EFFORT = 100.0  # N m: fifty times the arm's own, far past any load here
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 MAX_SCENARIO_BYTES = 1 << 20  # 1 MiB: a scenario file, or a text given to load_scenario
 MAX_YAML_NODES = 100_000  # nodes with YAML aliases expanded: refuses an alias bomb cheaply
@@ -112,6 +113,10 @@ class Scenario:
     # the arm beyond module 1's bend held horizontal, fully extended); 0: the spec's
     # constants. Long arms need it to lift and hold themselves.
     lift_margin: float = 0.0
+    # N m, the end-effector joint's effort limit; 0: the spec's (ArmSpec.ee_effort). It
+    # carries no static load, so lift_margin leaves it, but eq. 79's bound for it passes
+    # 2 N m at t = 4 s (docs/planning.md, the confined duct)
+    ee_effort: float = 0.0
     uncertainty: float = 0.05  # fraction of every length and mass
     seed: int = 1
     start_q: list[float] = field(default_factory=list)  # empty: zero (joint_sine: its centre)
@@ -151,6 +156,8 @@ class Scenario:
                 arm, extension_effort=max(arm.extension_effort, m * weight),
                 bend_effort=max(arm.bend_effort, m * torque),
                 rotation_effort=max(arm.rotation_effort, m * torque))
+        if self.ee_effort > 0:
+            arm = dataclasses.replace(arm, ee_effort=self.ee_effort)
         return arm
 
     def q0(self) -> np.ndarray:
@@ -169,6 +176,10 @@ class Scenario:
                self.modules)
         _check(_finite(self.lift_margin) and self.lift_margin >= 0, "lift_margin",
                "a number >= 0", self.lift_margin)
+        _check(_finite(self.ee_effort) and 0 <= self.ee_effort <= MAX_EE_EFFORT, "ee_effort",
+               f"a number in [0, {MAX_EE_EFFORT:g}] N m (0: the arm's own)", self.ee_effort)
+        _check(self.ee_effort == 0 or self.end_effector, "ee_effort",
+               "0 on an arm without an end-effector", self.ee_effort)
         _check(_finite(self.uncertainty) and 0 <= self.uncertainty <= 0.5, "uncertainty",
                "a fraction in [0, 0.5]", self.uncertainty)
         _check(0 <= self.seed <= MAX_SEED, "seed", f"an integer in 0..{MAX_SEED}", self.seed)
