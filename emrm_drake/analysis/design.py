@@ -264,10 +264,8 @@ def conditions_for(W, T, counts, target: int = 2, K1: float = K1_SEED,
 
 def conditions_text(c: dict) -> str:
     """'a workspace requirement saturates U1 at 0.254-1.51 L or a torque cap ...'."""
-    def hi(x, scale, unit):
-        return "and above" if x is None else f"{x * scale:.3g} {unit}"
-    parts = [f"a workspace requirement saturates U1 at {lo * 1e3:.3g}-{hi(h, 1e3, 'L')}"
-             .replace("-and above", " L and above")
+    parts = [f"a workspace requirement saturates U1 at {lo * 1e3:.3g}"
+             + (" L and above" if h is None else f"-{h * 1e3:.3g} L")
              for lo, h in c["workspace_requirement_m3"]]
     parts += [f"a torque cap in eq. 3 lies in [{lo:.3g}, " + ("inf" if h is None else f"{h:.3g}")
               + ") N m" for lo, h in c["torque_cap_Nm"]]

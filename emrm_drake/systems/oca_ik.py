@@ -351,9 +351,9 @@ class OcaIk(LeafSystem):
         P = self.params
         alpha = P.period / (P.offset_time + P.period) if P.offset_time > 0 else 1.0
         X_nom, Jx = self.tip_pose_and_jacobian(q_d)
-        X_cal = X_nom if P.calibration == "desired" else self.tip_pose_and_jacobian(
-            q_m, jacobian=False)[0]
-        offset = offset + alpha * (pose_error(X_m, X_cal) - offset)
+        measured = (pose_error(X_m, X_nom) if P.calibration == "desired"  # X_nom is at q_d
+                    else self.model_offset(X_m, q_m))
+        offset = offset + alpha * (measured - offset)
         e = pose_error(X_d, self._apply_offset(X_nom, offset))
         xdot = V_d + self._task_gain * e
 
