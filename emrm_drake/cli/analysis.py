@@ -166,7 +166,8 @@ def _fmt_volume(v: dict) -> str:
     return f"{v['voxel_volume_m3'] * 1e3:.2f}"
 
 
-def _resolution_text(d: dict, key: str) -> str:
+def resolution_text(d: dict, key: str) -> str:
+    """A symmetry index at every voxel edge where it is resolved (`symmetry_verdict`)."""
     v = d["symmetry_verdicts"][key]
     rows = {s["voxel_size_m"]: s for s in d["symmetry_by_resolution"]}
     sizes = v["resolved_voxel_sizes_m"]
@@ -226,11 +227,11 @@ def comparison_markdown(data: dict) -> str:
               "modules turn the tip by at most 90 deg and the workspace is a thick cap; three "
               "JPL universal joints turn it by up to 135 deg about two axes each.",
               f"- *EMRM symmetric about z*: {v['emrm_symmetric']} (rotational index "
-              f"{_resolution_text(emrm, 'rotational')}): the axial joint of module 1 turns the "
+              f"{resolution_text(emrm, 'rotational')}): the axial joint of module 1 turns the "
               "whole arm about z through +-180 deg, so the set is exactly invariant.",
               f"- *JPL not symmetric*: {v['jpl_asymmetric']} for rotation about z (index "
-              f"{_resolution_text(same_link, 'rotational')} at the same link length; "
-              f"{_resolution_text(same_len, 'rotational')} at the same maximum length): its x-y "
+              f"{resolution_text(same_link, 'rotational')} at the same link length; "
+              f"{resolution_text(same_len, 'rotational')} at the same maximum length): its x-y "
               "projection is a rounded square, because pitch and yaw are each limited to "
               "+-45 deg, and its x-z and y-z projections differ (pitch comes before yaw); a "
               "turn by 180 deg maps it onto itself. It "

@@ -62,6 +62,7 @@ def _json(path: Path) -> dict:
 
 def _workspace_findings(d: Path) -> list[Finding]:
     from emrm_drake.analysis.solid_of_revolution import comparison_verdicts
+    from emrm_drake.cli.analysis import resolution_text
 
     data = _json(d / "comparison.json")
     v = comparison_verdicts(data)
@@ -77,23 +78,16 @@ def _workspace_findings(d: Path) -> list[Finding]:
                if "continuous_volume_m3" in ev else "")
             + f"; JPL {bound(link)} at the same link length, {bound(same)} at the same maximum "
               f"length" + (" (Monte-Carlo lower bounds)" if link["volume"]["lower_bound"] else ""))
-
-    def sym(x, key="rotational"):
-        s = x["symmetry_verdicts"][key]
-        rows = {r["voxel_size_m"]: r for r in x["symmetry_by_resolution"]}
-        if not s["resolved_voxel_sizes_m"]:
-            return "not resolved at these sample counts"
-        return ", ".join(f"{rows[r][key]:.3f} at {r * 1e3:g} mm"
-                         for r in s["resolved_voxel_sizes_m"])
-
+    mirror = "yes" if v["jpl_mirror_symmetric"] else "not resolved"
     return [Finding("workspace_smaller", "the EMRM's workspace is smaller than the JPL "
                     "serpentine arm's (Fig. 19-20)", v["emrm_smaller"], size),
             Finding("emrm_symmetric", "the EMRM's workspace is symmetric about z (Fig. 20)",
-                    v["emrm_symmetric"], f"rotational index {sym(emrm)}"),
+                    v["emrm_symmetric"],
+                    f"rotational index {resolution_text(emrm, 'rotational')}"),
             Finding("jpl_asymmetric", "the JPL arm's workspace is not (Fig. 20)",
                     v["jpl_asymmetric"],
-                    f"rotational index {sym(link)} (same link length); mirror-symmetric "
-                    f"across both vertical planes: {'yes' if v['jpl_mirror_symmetric'] else 'not resolved'}")]
+                    f"rotational index {resolution_text(link, 'rotational')} (same link "
+                    f"length); mirror-symmetric across both vertical planes: {mirror}")]
 
 
 def _table2_findings(d: Path) -> list[Finding]:
