@@ -59,6 +59,8 @@ CASES = {
     "big_seed": (f"name: x\nseed: {2 ** 31}\n", [], "seed must be"),
     "steep_surface": ("name: x\nsliding_slope: 1.0e+6\n", [], "sliding_slope must be"),
     "ee_effort_negative": ("name: x\nee_effort: -2.0\n", [], "ee_effort must be"),
+    "tangent_release_unknown": ("name: x\nplanner: {tangent_release: sometimes}\n", [],
+                                "planner.tangent_release must be one of"),
     "goal_in_obstacle": ("name: x\ngoal: {position: [0.04, 0.05, 0.45]}\n" + ROCK, [],
                          "goal.position is inside obstacles.rock"),
     "goal_below_base": ("name: x\ngoal: {position: [0.2, 0.0, -0.05]}\n", [],

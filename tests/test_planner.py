@@ -237,3 +237,32 @@ def test_reference_replans_from_a_held_back_tool():
     P = core.params
     step = np.linalg.norm(state.p_ref - before)
     assert step == pytest.approx((2.0 - 0.02 / P.max_lag) * P.max_speed * P.period, rel=1e-6)
+
+
+def test_clear_path_release_stops_the_reference_circling_a_goal_beside_an_obstacle():
+    """A suite case (suite_m3_013: a 5 mm sphere 27 mm from the goal, the 40 mm tool):
+    near the goal the goal still lies toward the sphere, so the half-space rule keeps
+    its tangent on, and attraction plus tangent carry the reference around the goal and
+    away from it (10 -> 20 mm over 5 s); the straight tool path to the goal keeps the
+    margin, so the clear-path rule releases the sphere and the reference arrives."""
+    import dataclasses
+
+    ob = Obstacle(name="s", shape="sphere", radius=0.005093,
+                  position=[0.019864, 0.002134, 0.590067])
+    goal = RigidTransform(RollPitchYaw(-0.165749, 0.187905, -0.472492),
+                          [0.045223, -0.003869, 0.601577])
+    start = RigidTransform([0.0, 0.0, 0.588859])  # the straight 3-module arm's tip
+    half = PlannerParams()
+    assert half.tangent_release == "half-space"  # the seed's reading stays the default
+    clear = dataclasses.replace(half, tangent_release="clear-path")
+    ends = {}
+    for params in (half, clear):
+        path, _ = plan_path(PotentialField(goal, [ob], params, tool_length=0.04), start, 8.0)
+        ends[params.tangent_release] = np.linalg.norm(path - goal.translation(), axis=1)
+    assert ends["clear-path"][-300:].max() < 1e-4
+    assert ends["half-space"][-300:].min() > 0.01  # circled out, not arriving
+
+
+def test_tangent_release_is_validated():
+    with pytest.raises(ValueError, match="planner.tangent_release must be one of"):
+        PlannerParams(tangent_release="sometimes").validate()

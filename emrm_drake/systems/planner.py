@@ -23,6 +23,7 @@ DEFAULT_GOAL_TOLERANCE = 0.004  # m: the seed's goal surface
 
 
 REPULSIONS = ("khatib", "goal-aware")
+TANGENT_RELEASES = ("half-space", "clear-path")
 
 
 @dataclass
@@ -48,13 +49,21 @@ class PlannerParams:
     # 1/rho_0)^2, whose equilibrium lies off a goal inside an obstacle's influence zone
     repulsion: str = "goal-aware"
     goal_distance: float = 0.015  # m: sigma's length scale (sigma = 1/2 there)
+    # when an obstacle stops bending the path (its tangential term off until the tool
+    # leaves its influence): "half-space", once the goal is no longer behind it (g . n >=
+    # 0, our reading of the seed); "clear-path", also once the straight tool path to the
+    # goal keeps the clearance margin from it. Near a goal beside an obstacle the
+    # half-space rule can keep a tangent on and circle the reference around the goal
+    # (the scenario suite writes "clear-path", docs/planning.md section 3)
+    tangent_release: str = "half-space"
 
     def validate(self, where: str = "planner") -> None:
-        if self.repulsion not in REPULSIONS:
-            raise ValueError(f"{where}.repulsion must be one of {', '.join(REPULSIONS)} "
-                             f"(got {self.repulsion!r})")
+        for name, allowed in (("repulsion", REPULSIONS), ("tangent_release", TANGENT_RELEASES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{where}.{name} must be one of {', '.join(allowed)} "
+                                 f"(got {getattr(self, name)!r})")
         for name, value in vars(self).items():
-            if name == "repulsion":
+            if name in ("repulsion", "tangent_release"):
                 continue
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise ValueError(f"{where}.{name} must be a number >= 0 (got {value!r})")
@@ -115,6 +124,17 @@ def tool_distance(ob: Obstacle, p: np.ndarray, tool: np.ndarray | None, points: 
     return float(d[k]), n[k]  # translating the tip moves every segment point alike
 
 
+def _path_clear(ob: Obstacle, p, goal, tool, params) -> bool:
+    """Whether the tool, moved straight from p to the goal, keeps `clearance_margin`
+    from `ob`."""
+    steps = _fractions(5)[1:, None] * (goal - p)
+    pts = p + steps
+    if tool is not None:
+        pts = (pts[:, None, :] + _fractions(params.tool_points)[None, :, None] * tool).reshape(-1, 3)
+    d, _ = ob.distance(pts)
+    return float(np.min(d)) > params.clearance_margin
+
+
 def field_velocity(p: np.ndarray, goal: np.ndarray, obstacles: list[Obstacle],
                    params: PlannerParams, state: FieldState | None = None,
                    tool: np.ndarray | None = None):
@@ -157,6 +177,10 @@ def field_velocity(p: np.ndarray, goal: np.ndarray, obstacles: list[Obstacle],
                 state.passed[j] = 1
             continue
         if state is not None and state.passed[j]:
+            continue
+        if params.tangent_release == "clear-path" and _path_clear(ob, p, goal, tool, params):
+            if state is not None:
+                state.passed[j] = 1
             continue
         prev = state.tangents[j] if state is not None else np.zeros(3)
         t = prev - (prev @ n) * n if prev @ prev > 0.0 else g - (g @ n) * n
