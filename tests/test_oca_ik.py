@@ -211,3 +211,25 @@ def test_clearance_trace_is_the_analytic_distance_per_logged_sample():
     trace = clearance_trace(diagram, plant, scene_graph, np.array([Q, turned]), ids, 0.05)
     np.testing.assert_allclose(trace, [0.010, 0.010 - (np.sqrt(2) - 1) * 0.015], atol=1e-6)
     assert clearance_trace(diagram, plant, scene_graph, np.array([Q]), ids, 0.005)[0] == 0.005
+
+
+def test_a_posture_steers_the_null_space_only():
+    """On the 7-joint arm the 6-D task leaves one joint-rate direction free. Damped toward
+    a rate r instead of zero, the solution of a feasible task moves along that direction
+    toward r and still meets the task (the task rows are unchanged): with r itself a
+    solution of the task, qdot = r; without it, the min-norm rate, which differs."""
+    from emrm_drake.systems.oca_ik import wdls_problem
+
+    J = tip_point_jacobian(SPEC, Q)
+    null = np.linalg.svd(J)[2][-1]  # J null = 0
+    base = np.array([0.1, -0.2, 0.05, 0.01, 0.3, -0.1, 0.2])
+    r = base + 0.8 * null
+    xdot = J @ r  # r meets the task exactly
+    W = np.array([0.05 ** 2] * 3 + [1.0] * 3)
+    args = (J, W, xdot, np.zeros((0, 7)), np.zeros(0), np.zeros(0), 1e-3, Q, 1e-3,
+            CHAIN.lower_limits, CHAIN.upper_limits, np.full(7, 10.0))
+    free = box_qp(*wdls_problem(*args))[0]
+    steered = box_qp(*wdls_problem(*args, rest_rate=r))[0]
+    np.testing.assert_allclose(J @ free, xdot, atol=1e-3)
+    np.testing.assert_allclose(steered, r, atol=1e-9)
+    assert abs((free - r) @ null) > 0.5  # the min-norm rate is not the posture's

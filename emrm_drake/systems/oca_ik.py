@@ -36,6 +36,9 @@ class OcaIkParams:
     obstacle_weight: float = 20.0  # w_i at d <= R_o / 2 (position task weight is 1)
     obstacle_gain: float = 20.0  # k_z, 1/s
     damping: float = 0.01  # sqrt of W_v, m
+    # 1/s: with a `posture` input [q_p; v_p] (a planned joint path), W_v damps qdot toward
+    # v_p + posture_gain (q_p - q_d) instead of zero, which steers the null space only
+    posture_gain: float = 5.0
     limit_margin: float = 1e-4  # m or rad, inside each joint range
     max_acceleration: float = 8.0  # rad/s^2 or m/s^2, every joint: bounds desired_acceleration
     offset_time: float = 0.05  # s, the calibration offset's low-pass time constant
@@ -152,14 +155,17 @@ def _bvls(A, b, lo, hi):
 
 
 def wdls_problem(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
-                 v_prev=None, amax=np.inf):
+                 v_prev=None, amax=np.inf, rest_rate=None):
     """Eq. 19 as the QP min 1/2 qdot' A qdot - b' qdot over lo <= qdot <= hi: (A, b, lo,
     hi). The box bounds each joint's rate so its step stays in [lower, upper], under
-    vmax and within amax dt of v_prev."""
+    vmax and within amax dt of v_prev. With `rest_rate` the damping term is
+    damping^2 |qdot - rest_rate|^2 instead of damping^2 |qdot|^2."""
     n = Jx.shape[1]
     A = Jx.T @ (Wx[:, None] * Jx)
     A.flat[::n + 1] += damping ** 2
     b = Jx.T @ (Wx * xdot)
+    if rest_rate is not None:
+        b += damping ** 2 * rest_rate
     if len(wz):
         A += Jz.T @ (wz[:, None] * Jz)
         b += Jz.T @ (wz * zdot)
@@ -202,7 +208,7 @@ class OcaIk(LeafSystem):
     """
 
     def __init__(self, nominal_spec, arm_geometries: dict, params: OcaIkParams | None = None,
-                 sensor_range: float = DEFAULT_SENSOR_RANGE):
+                 sensor_range: float = DEFAULT_SENSOR_RANGE, posture_input: bool = False):
         super().__init__()
         self.params = params or OcaIkParams()
         self.params.validate()
@@ -239,6 +245,8 @@ class OcaIk(LeafSystem):
                                                             Value(RigidTransform()))
         self._state_in = self.DeclareVectorInputPort("estimated_state", 2 * n)
         self._query = self.DeclareAbstractInputPort("geometry_query", Value(QueryObject()))
+        self._posture = (self.DeclareVectorInputPort("posture", 2 * n) if posture_input
+                         else None)
         # `sample`: [q_d; v_d; t_k] of the last update (what the first-order hold
         # interpolates); a_d; per-body sensed clearance; the number of active obstacle
         # tasks (each an output); and the IK's own `memory`: the calibration offset
@@ -333,12 +341,14 @@ class OcaIk(LeafSystem):
                         self._desired_velocity.Eval(context),
                         self._state_in.Eval(context)[:self.n],
                         self._measured_pose.Eval(context).GetAsMatrix4(),
-                        self.sense(self._query.Eval(context)), held["bounds_active"])
+                        self.sense(self._query.Eval(context)), held["bounds_active"],
+                        None if self._posture is None else self._posture.Eval(context))
         self._store(discrete_state, q_d=out["q_d"], v_d=out["v_d"], a_d=out["a_d"],
                     offset=out["offset"], t_k=context.get_time(), clearance=out["clearance"],
                     active_tasks=float(out["active"]), bounds_active=out["bounds_active"])
 
-    def step(self, q_d, v_d, offset, X_d, V_d, q_m, X_m, sensed, bounds_active=None) -> dict:
+    def step(self, q_d, v_d, offset, X_d, V_d, q_m, X_m, sensed, bounds_active=None,
+             posture=None) -> dict:
         """One period of eq. 19: the numeric core, callable without a diagram.
 
         X_d, X_m: desired and measured tip poses (4x4); V_d: desired [omega; v] of the tip;
@@ -374,9 +384,12 @@ class OcaIk(LeafSystem):
             wz.append(w)
             zdot.append(-P.obstacle_gain * (P.surface_of_influence - d))
         Jz = np.array(Jz).reshape(-1, self.n)
+        rest = (None if posture is None else
+                posture[self.n:] + P.posture_gain * (posture[:self.n] - q_d))
         qdot, bounds_active = box_qp(*wdls_problem(
             Jx, self._task_weight, xdot, Jz, np.array(wz), np.array(zdot), P.damping, q_d, P.period,
-            self.lower, self.upper, self.vmax, v_d, P.max_acceleration), bounds_active)
+            self.lower, self.upper, self.vmax, v_d, P.max_acceleration, rest),
+            bounds_active)
         return {"q_d": q_d + qdot * P.period, "v_d": qdot, "a_d": (qdot - v_d) / P.period,
                 "offset": offset, "clearance": clearance, "active": len(wz),
                 "bounds_active": bounds_active,
