@@ -9,7 +9,7 @@ from pydrake.math import RigidTransform
 
 from emrm_drake.arm.spec import ArmSpec
 from emrm_drake.experiments.scenario import load_scenario, scenario_path
-from emrm_drake.mechanics.kinematics import forward_kinematics
+from emrm_drake.mechanics.kinematics import forward_kinematics, pose_and_jacobians
 from emrm_drake.systems.obstacles import SHAPES, Obstacle
 
 
@@ -140,7 +140,7 @@ def test_drakes_servo_moves_toward_the_pose_and_keeps_its_safety_distance(model)
     assert min(clearances) >= p.safety_distance - 5e-4
 
 
-@pytest.mark.parametrize("planning", ["drake-diffik", "drake-trajopt"])
+@pytest.mark.parametrize("planning", ["drake-diffik", "drake-trajopt", "trajopt-guided"])
 def test_a_closed_loop_runs_on_drakes_motion(planning):
     from emrm_drake.experiments.case_study import run_scenario
 
@@ -150,6 +150,97 @@ def test_a_closed_loop_runs_on_drakes_motion(planning):
     assert m["min_obstacle_distance_m"] > 0 and m["outcome"] in (
         "out-of-time", "reach-and-hold", "drift", "stall")
     assert 0 < m["path_length_ratio"] < 10
+
+
+def test_the_guide_plays_the_plans_tip_path_and_posture_one_period_ahead(model):
+    """What the OCA-IK reads at t is the plan at t + h: the nominal tip pose, its twist
+    J qdot, and [q; qdot]; past the plan's end, the goal at rest."""
+    from pydrake.systems.framework import BasicVector
+
+    from emrm_drake.systems.drake_planning import (DrakeMotionParams, TrajectoryGuide,
+                                                   plan_trajectory, solve_goal_configuration)
+
+    spec = ArmSpec()
+    goal = RigidTransform(forward_kinematics(spec, np.array([0.01, 2.5, 0.3, 0.01, 0.3, 0.3, 0.1])))
+    q_goal, ok = solve_goal_configuration(model, goal, np.zeros(7), 0.004)
+    traj, ok_traj = plan_trajectory(model, np.zeros(7), q_goal, DrakeMotionParams(),
+                                    spec.chain().velocity_limits)
+    assert ok and ok_traj
+    h = 0.01
+    guide = TrajectoryGuide(model, traj, goal, h)
+    context = guide.CreateDefaultContext()
+    dq = traj.MakeDerivative()
+    for t in (0.0, 0.37, h * (int(traj.end_time() / h) - 2)):  # the IK reads at k h
+        context.SetTime(t)
+        q, v = traj.value(t + h).ravel(), dq.value(t + h).ravel()
+        X, J, _ = pose_and_jacobians(spec, q)
+        pose = guide.GetOutputPort("desired_pose").Eval(context).GetAsMatrix4()
+        np.testing.assert_allclose(pose, X, atol=1e-9)
+        np.testing.assert_allclose(guide.GetOutputPort("desired_spatial_velocity").Eval(context),
+                                   J @ v, atol=1e-9)
+        np.testing.assert_allclose(guide.GetOutputPort("posture").Eval(context),
+                                   np.concatenate([q, v]), atol=1e-12)
+    context.SetTime(traj.end_time() + 1.0)
+    np.testing.assert_allclose(guide.GetOutputPort("desired_pose").Eval(context).GetAsMatrix4(),
+                               goal.GetAsMatrix4(), atol=0)
+    assert not guide.GetOutputPort("desired_spatial_velocity").Eval(context).any()
+    np.testing.assert_allclose(guide.GetOutputPort("posture").Eval(context)[:7], q_goal, atol=1e-6)
+
+
+LOCAL_MINIMUM = """
+name: suite_m3_006
+modules: 3
+lift_margin: 2.0
+uncertainty: 0.05
+seed: 1
+goal: {position: [-0.088794, -0.007461, 0.595292], rpy: [0.508799, 0.354251, 0.200808]}
+obstacles:
+  - {name: obstacle1, shape: box, position: [-0.034571, -0.003405, 0.178528], size: [0.010328, 0.010488, 0.016541], rpy: [1.78652, -0.242352, -1.24324]}
+  - {name: obstacle2, shape: box, position: [-0.029087, 0.003283, 0.583071], size: [0.015764, 0.017532, 0.015086], rpy: [-1.116661, 1.032207, 2.306881]}
+  - {name: obstacle3, shape: box, position: [-0.040167, 0.047913, 0.552436], size: [0.016713, 0.018495, 0.012858], rpy: [-2.334834, 1.953994, -0.375255]}
+disturbance: eq79
+controller: belbic-smc
+sliding_slope: 160.0
+duration: 4.5
+planner: {tangent_release: clear-path}
+ik: {rotation_weight: 0.0001}
+"""
+
+
+def test_a_local_minimum_of_the_field_is_left_along_drakes_plan():
+    """suite_m3_006: obstacle tasks hold the links of the field's arm and its tip never
+    comes near the goal (the field's local minimum, docs/planning.md); tracking Drake's
+    collision-free plan, slowed to the guide's tip speeds, through the same OCA-IK and
+    controller, the arm reaches and holds, clear of every obstacle."""
+    from emrm_drake.experiments.case_study import run_scenario
+
+    base = load_scenario(text=LOCAL_MINIMUM)
+    field = run_scenario(base, None, replay=False, plots=False)
+    guided = run_scenario(dataclasses.replace(base, planning="trajopt-guided"), None,
+                          replay=False, plots=False)
+    assert field["final_position_error_m"] > 0.03 and not field["reached_goal"]
+    assert guided["planning_success"] and guided["outcome"] == "reach-and-hold"
+    assert guided["collision_steps"] == 0 and guided["min_obstacle_distance_m"] > 0.003
+
+
+def test_a_plan_is_played_no_faster_than_the_guides_tip_speeds(model):
+    from emrm_drake.systems.drake_planning import (DrakeMotionParams, plan_trajectory,
+                                                   solve_goal_configuration, tip_time_scale)
+
+    spec = ArmSpec()
+    goal = RigidTransform(forward_kinematics(spec, np.array([0.01, 2.5, 0.3, 0.01, 0.3, 0.3, 0.1])))
+    q_goal, _ = solve_goal_configuration(model, goal, np.zeros(7), 0.004)
+    traj, _ = plan_trajectory(model, np.zeros(7), q_goal, DrakeMotionParams(),
+                              spec.chain().velocity_limits)
+    k = tip_time_scale(model, traj, 0.01, 0.1)
+    assert k > 1  # the planned path is faster than that
+    dq = traj.MakeDerivative()
+    speeds = []
+    for t in np.linspace(traj.start_time(), traj.end_time(), 400):
+        q, v = traj.value(t).ravel(), dq.value(t).ravel() / k
+        _, J, _ = pose_and_jacobians(spec, q)
+        speeds.append((np.linalg.norm((J @ v)[3:]) / 0.01, np.linalg.norm((J @ v)[:3]) / 0.1))
+    assert np.max(speeds) == pytest.approx(1.0, abs=0.02)  # at the limit, at its peak
 
 
 def test_confined_duct_is_out_of_a_two_module_arms_reach():
@@ -184,6 +275,11 @@ def test_suite_report_counts_classes_and_gives_each_failure_its_command(tmp_path
     assert "suite_m2_000" not in fails
     assert ("`emrm simulate runs/suite/suite_m2_001.yaml --seed 1 --set planning=drake-diffik`"
             in fails)
+    from emrm_drake.batch.suite_report import planning_figure
+
+    bars = planning_figure(rows).axes[0].patches
+    assert [b.get_height() for b in bars] == [50.0, 0.0]  # 2 and 3 modules
+    assert [t.get_text() for t in planning_figure(rows).axes[0].texts] == ["1x"]
 
 
 def test_suite_report_gives_each_value_of_another_varied_field_its_row(tmp_path):

@@ -104,7 +104,7 @@ def build_case_study(scenario: Scenario, meshcat=None, *, reference: bool = Fals
     sine = {}
     if scenario.joint_sine is not None:
         desired_state, desired_acceleration, sine = _add_joint_sine(builder, scenario, n)
-    elif scenario.planning != "potential-field":
+    elif scenario.planning not in ("potential-field", "trajopt-guided"):
         from emrm_drake.systems.drake_planning import make_drake_motion
 
         motion, planning_info = make_drake_motion(
@@ -117,13 +117,27 @@ def build_case_study(scenario: Scenario, meshcat=None, *, reference: bool = Fals
                          else add_desired_state_hold(builder, ik))
         desired_acceleration = ik.GetOutputPort("desired_acceleration")
     else:
-        tool_length = float(np.linalg.norm(arm.nominal_spec.chain().tip_offset))
-        planner = builder.AddNamedSystem("planner", PotentialFieldPlanner(
-            goal_pose(scenario), scenario.obstacles, scenario.planner, tool_length,
-            scenario.goal_tolerance))
-        builder.Connect(pose, planner.GetInputPort("end_effector_pose"))
+        guide = None
+        if scenario.planning == "trajopt-guided":
+            from emrm_drake.systems.drake_planning import DrakeMotionParams, plan_guide
+
+            guide, planning_info = plan_guide(
+                arm.nominal_spec, scenario.obstacles, goal_pose(scenario), scenario.q0(),
+                arm.nominal_spec.chain().velocity_limits, scenario.ik.period,
+                deadline=scenario.duration - DrakeMotionParams().guide_hold)
+        if guide is not None:
+            planner = builder.AddNamedSystem("guide", guide)
+        else:  # the seed's field (also where Drake's plan failed)
+            tool_length = float(np.linalg.norm(arm.nominal_spec.chain().tip_offset))
+            planner = builder.AddNamedSystem("planner", PotentialFieldPlanner(
+                goal_pose(scenario), scenario.obstacles, scenario.planner, tool_length,
+                scenario.goal_tolerance))
+            builder.Connect(pose, planner.GetInputPort("end_effector_pose"))
         ik = builder.AddNamedSystem("oca_ik", OcaIk(arm.nominal_spec, station.arm_geometries,
-                                                     scenario.ik, scenario.sensor_range))
+                                                     scenario.ik, scenario.sensor_range,
+                                                     posture_input=guide is not None))
+        if guide is not None:
+            builder.Connect(guide.GetOutputPort("posture"), ik.GetInputPort("posture"))
         builder.Connect(planner.GetOutputPort("desired_pose"), ik.GetInputPort("desired_pose"))
         builder.Connect(planner.GetOutputPort("desired_spatial_velocity"),
                         ik.GetInputPort("desired_spatial_velocity"))

@@ -22,6 +22,7 @@ comparison is of the motion layers, not of who knows the true arm.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import os
 import time
@@ -34,6 +35,7 @@ from pydrake.multibody.inverse_kinematics import (DifferentialInverseKinematicsS
                                                   InverseKinematics,
                                                   MinimumDistanceLowerBoundConstraint)
 from pydrake.multibody.math import SpatialVelocity
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.planning import (DofMask, JointLimits, KinematicTrajectoryOptimization,
                               RobotDiagramBuilder, SceneGraphCollisionChecker)
 from pydrake.solvers import Solve
@@ -45,7 +47,7 @@ from emrm_drake.mechanics.lie import so3_exp
 from emrm_drake.systems.obstacles import add_obstacles_to_plant
 from emrm_drake.systems.oca_ik import held_desired_state, pose_error
 
-PLANNINGS = ("potential-field", "drake-diffik", "drake-trajopt")
+PLANNINGS = ("potential-field", "drake-diffik", "drake-trajopt", "trajopt-guided")
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,17 @@ class DrakeMotionParams:
     trajectory_clearance: float = 0.008  # m, along the planned path (nominal arm)
     trajectory_samples: int = 25
     speed_fraction: float = 0.5  # of each joint's velocity limit, along the planned path
+    # `trajopt-guided` plans at trajectory_clearance and at guide_clearance and keeps the
+    # shorter of the plans that succeed (SNOPT's local optima differ by up to 5x in
+    # duration), at guide_speed_fraction: the OCA-IK, not the controller, follows it
+    guide_clearance: float = 0.005  # m
+    guide_speed_fraction: float = 0.8
+    guide_hold: float = 1.0  # s: a plan must end this long before the run does
+    # the guide plays a plan no faster than the tip moves this fast (m/s) and turns this
+    # fast (rad/s): at joint speed limits a plan moved a tool at 0.8 m/s into an obstacle
+    # faster than the OCA-IK's obstacle tasks answer; 2.5 times the field's speed limits
+    guide_tip_speed: float = 0.1
+    guide_angular_speed: float = 1.0
 
 
 @contextlib.contextmanager
@@ -357,8 +370,8 @@ def make_drake_motion(planning: str, spec, obstacles, goal: RigidTransform, q0,
                       velocity_limits, params: DrakeMotionParams | None = None):
     """The `DrakeMotion` system of `planning` ("drake-diffik" or "drake-trajopt"), and
     what planning it cost: {"planning_time_s", "planning_success"}."""
-    if planning not in PLANNINGS[1:]:
-        raise ValueError(f"planning must be one of {', '.join(PLANNINGS[1:])} (got {planning!r})")
+    if planning not in PLANNINGS[1:3]:
+        raise ValueError(f"planning must be one of {', '.join(PLANNINGS[1:3])} (got {planning!r})")
     p = params or DrakeMotionParams()
     start = time.perf_counter()
     model = CollisionModel(spec, obstacles)
@@ -377,3 +390,113 @@ def make_drake_motion(planning: str, spec, obstacles, goal: RigidTransform, q0,
 def path_length(points: np.ndarray) -> float:
     return float(np.sum(np.linalg.norm(np.diff(np.asarray(points, float), axis=0), axis=1)))
 
+
+
+class TrajectoryGuide(LeafSystem):
+    """Drake's planned joint path as the OCA-IK's reference (`planning: trajopt-guided`):
+    the planner's ports (`desired_pose`, `desired_spatial_velocity` [omega; v],
+    `desired_position`, `status` [0, distance to the goal]) from the nominal arm's tip
+    along the path, and `posture` [q; v] of the path, which the OCA-IK's damping follows
+    in its null space so the links take the way the plan found around the obstacles.
+    Sampled once at construction (period h, the value for t + h at t), the path played
+    `time_scale` times slower than planned; past its end: the goal, at rest, posture the
+    path's last point."""
+
+    def __init__(self, model: CollisionModel, trajectory, goal: RigidTransform, period: float,
+                 time_scale: float = 1.0):
+        super().__init__()
+        self.period = h = float(period)
+        n, k = model.n, float(time_scale)
+        end = trajectory.end_time()
+        steps = int(np.ceil(k * end / h)) + 1
+        times = np.minimum(np.arange(steps + 1) * h / k, end)  # plan time
+        dq = trajectory.MakeDerivative()
+        q = np.array([trajectory.value(t).ravel() for t in times])
+        v = np.array([dq.value(t).ravel() for t in times]) / k
+        v[-1] = 0.0
+        plant, context, world = model.plant, model.plant_context, model.plant.world_frame()
+        poses, twists = [], []
+        for qk, vk in zip(q, v):
+            plant.SetPositions(context, qk)
+            poses.append(plant.CalcRelativeTransform(context, world, model.tip))
+            J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, model.tip,
+                                                  np.zeros(3), world, world)
+            twists.append(J @ vk)
+        poses[-1], twists[-1] = goal, np.zeros(6)
+        self._poses, self._twists, self._posture = poses, np.array(twists), np.hstack([q, v])
+        self._goal = np.asarray(goal.translation(), float)
+        self.DeclareAbstractOutputPort("desired_pose", lambda: Value(RigidTransform()),
+                                       self._calc_pose, prerequisites_of_calc={self.time_ticket()})
+        self.DeclareVectorOutputPort("desired_spatial_velocity", 6,
+                                     lambda c, o: o.SetFromVector(self._twists[self._k(c)]),
+                                     prerequisites_of_calc={self.time_ticket()})
+        self.DeclareVectorOutputPort("posture", 2 * n,
+                                     lambda c, o: o.SetFromVector(self._posture[self._k(c)]),
+                                     prerequisites_of_calc={self.time_ticket()})
+        self.DeclareVectorOutputPort(
+            "desired_position", 3,
+            lambda c, o: o.SetFromVector(self._poses[self._k(c)].translation()),
+            prerequisites_of_calc={self.time_ticket()})
+        self.DeclareVectorOutputPort("status", 2, self._calc_status,
+                                     prerequisites_of_calc={self.time_ticket()})
+
+    def _k(self, context) -> int:
+        return min(int(round(context.get_time() / self.period)) + 1, len(self._poses) - 1)
+
+    def _calc_pose(self, context, output):
+        output.set_value(self._poses[self._k(context)])
+
+    def _calc_status(self, context, output):
+        p = self._poses[self._k(context)].translation()
+        output.SetFromVector([0.0, float(np.linalg.norm(self._goal - p))])
+
+
+def tip_time_scale(model: CollisionModel, trajectory, max_speed: float,
+                   max_angular_speed: float, samples: int = 200) -> float:
+    """How many times slower to play `trajectory` so that the nominal tip moves no faster
+    than max_speed and turns no faster than max_angular_speed (at least 1)."""
+    plant, context, world = model.plant, model.plant_context, model.plant.world_frame()
+    dq = trajectory.MakeDerivative()
+    peak = 1.0
+    for t in np.linspace(trajectory.start_time(), trajectory.end_time(), samples):
+        plant.SetPositions(context, trajectory.value(t).ravel())
+        J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, model.tip,
+                                              np.zeros(3), world, world)
+        V = J @ dq.value(t).ravel()
+        peak = max(peak, np.linalg.norm(V[3:]) / max_speed,
+                   np.linalg.norm(V[:3]) / max_angular_speed)
+    return float(peak)
+
+
+def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, period: float,
+               deadline: float = np.inf, params: DrakeMotionParams | None = None):
+    """(TrajectoryGuide or None, info): Drake's goal IK and trajectory optimisation as in
+    `drake-trajopt`, at two clearances, each plan slowed to the guide's tip speeds
+    (`DrakeMotionParams`, `tip_time_scale`); the plan that ends first, if it ends by
+    `deadline` s (the run's length less the time to hold). None when none does (the
+    caller falls back to the field)."""
+    p = params or DrakeMotionParams()
+    start = time.perf_counter()
+    model = CollisionModel(spec, obstacles)
+    best, best_end, planned = None, np.inf, False
+    for clearance in (p.trajectory_clearance, p.guide_clearance):
+        q_goal, ok_ik = solve_goal_configuration(model, goal, q0, clearance)
+        if not ok_ik:
+            continue
+        trajectory, ok = plan_trajectory(
+            model, q0, q_goal, dataclasses.replace(p, trajectory_clearance=clearance,
+                                                   speed_fraction=p.guide_speed_fraction),
+            velocity_limits)
+        if not ok:
+            continue
+        planned = True
+        scale = tip_time_scale(model, trajectory, p.guide_tip_speed, p.guide_angular_speed)
+        end = scale * trajectory.end_time()
+        if end < best_end:
+            best, best_end = (trajectory, scale), end
+    used = best is not None and best_end <= deadline
+    guide = TrajectoryGuide(model, best[0], goal, period, best[1]) if used else None
+    elapsed = time.perf_counter() - start
+    return guide, {"planning_time_s": elapsed, "planning_success": bool(used),
+                   "planned": planned,
+                   "planned_duration_s": float(best_end) if best is not None else None}
