@@ -31,7 +31,9 @@ def method(row: dict) -> str:
     """The row's way of making the joint reference, as the tables name it, and any other
     field the sweep varied (`--vary sliding_slope=10,160` gives one row per value)."""
     planning = row.get("planning") or "potential-field"
-    if planning != "potential-field":
+    if planning == "trajopt-guided":
+        name = "trajopt-guided OCA-IK"
+    elif planning != "potential-field":
         name = planning
     else:
         repulsion = (row.get("planner.repulsion") or row.get("repulsion")
@@ -92,6 +94,49 @@ def planning_table(rows: list[dict]) -> str:
             _median([_number(r.get("planning_time_s") or "") for r in ok], fmt="{:.2f}"),
             failures or "-"]) + " |")
     return "\n".join(lines)
+
+
+def _rates(rows: list[dict]) -> dict:
+    """{method: {modules: (reach-and-hold share, collision runs)}} over finished runs."""
+    groups = defaultdict(list)
+    for r in rows:
+        groups[(method(r), _modules(r))].append(r)
+    rates = defaultdict(dict)
+    for (name, modules), group in groups.items():
+        ok = [r for r in group if r["status"] == "ok"]
+        held = sum(1 for r in ok if r.get("outcome") == "reach-and-hold")
+        hits = sum(1 for r in ok if (_number(r.get("collision_steps") or "") or 0) > 0)
+        rates[name][modules] = (held / len(group), hits)
+    return rates
+
+
+def planning_figure(rows: list[dict]):
+    """Reach-and-hold share per module count, one bar per method, the runs with a
+    collision step written above each bar."""
+    from matplotlib.figure import Figure
+
+    rates = _rates(rows)
+    names = sorted(rates, key=_natural)
+    modules = sorted({m for r in rates.values() for m in r if m is not None})
+    fig = Figure(figsize=(8.5, 4.2), constrained_layout=True)
+    ax = fig.add_subplot()
+    width = 0.8 / max(len(names), 1)
+    for k, name in enumerate(names):
+        x = np.arange(len(modules)) + (k - (len(names) - 1) / 2) * width
+        share = [100 * rates[name].get(m, (np.nan, 0))[0] for m in modules]
+        bars = ax.bar(x, share, width, label=name)
+        for bar, m in zip(bars, modules):
+            hits = rates[name].get(m, (0, 0))[1]
+            if hits:
+                ax.annotate(f"{hits}x", (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+                            ha="center", va="bottom", fontsize=7, color="crimson")
+    ax.set_xticks(np.arange(len(modules)), [f"{m} modules" for m in modules])
+    ax.set_ylabel("reach and hold [% of runs]")
+    ax.set_ylim(0, 110)
+    ax.grid(axis="y", alpha=0.3)
+    ax.set_title("Scenario suite (red: runs with a collision step)", fontsize=10)
+    fig.legend(fontsize=7, loc="outside lower center", ncols=2)
+    return fig
 
 
 def reproduce_command(row: dict, suite_dir: str) -> str:

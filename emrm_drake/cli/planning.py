@@ -54,6 +54,11 @@ def _suite_report(args) -> int:
                 f" (docs/planning.md).\n\n{table}\n\n## Every failure, its class and the "
                 f"command that reproduces it\n\n{failures_markdown(rows, args.suite)}\n")
         print(f"table and failures: {write_text(args.md, text)}")
+    if args.plot is not None:
+        from emrm_drake.batch.suite_report import planning_figure
+        from emrm_drake.runtime.files import save_figure
+
+        print(f"figure: {save_figure(planning_figure(rows), args.plot, dpi=110)}")
     return 0
 
 
@@ -75,4 +80,6 @@ def register(sub) -> None:
                    help="the suite directory, for the failures' commands (default runs/suite)")
     p.add_argument("--md", default=None, metavar="FILE",
                    help="also write the table and every failure with its command here")
+    p.add_argument("--plot", default=None, metavar="FILE",
+                   help="also draw the reach-and-hold shares as a bar chart (PNG) here")
     p.set_defaults(run=_suite_report)

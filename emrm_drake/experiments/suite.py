@@ -60,6 +60,11 @@ class SuiteParams:
     # 0.0094 kg m^2) under eq. 79's 4.8 N m at the seed's 10 /s, 3 mrad at 160 /s
     # (docs/planning.md, "Stiffer sliding surfaces for long arms")
     sliding_slope: float = 160.0
+    # m^2/rad^2, the OCA-IK's orientation weight (1 rad weighs like 10 mm, the default 50):
+    # where a link's obstacle task and the end-effector task conflict, the position
+    # yields less (the goal surface is a position); docs/planning.md section 3
+    rotation_weight: float = 1e-4
+    tangent_release: str = "clear-path"  # the planner's rule (`PlannerParams`)
 
 
 def _short_arm(spec: ArmSpec, fraction: float) -> ArmSpec:
@@ -279,7 +284,9 @@ def suite_scenario(modules: int, index: int, seed: int,
                          "rpy": [round(float(v), 6) for v in rpy]},
                 "obstacles": [_obstacle_dict(o) for o in placed],
                 "disturbance": "eq79", "controller": "belbic-smc",
-                "sliding_slope": p.sliding_slope, "duration": duration}
+                "sliding_slope": p.sliding_slope, "duration": duration,
+                "planner": {"tangent_release": p.tangent_release},
+                "ik": {"rotation_weight": p.rotation_weight}}
         try:  # Drake's exact distances, the true arm of the file's seed
             check_geometry(build_case_study(load_scenario(text=scenario_yaml(fields, ""))))
         except ScenarioError:
