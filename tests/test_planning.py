@@ -52,6 +52,8 @@ def test_suite_scenarios_are_valid_reachable_and_clear(suite):
             assert float(ob.distance(goal)[0]) >= (s.goal_tolerance
                                                    + PlannerParams().clearance_margin)
         assert s.disturbance == "eq79" and s.uncertainty == 0.05
+        assert (s.sliding_slope, s.planner.tangent_release, s.ik.rotation_weight) == (
+            p.sliding_slope, p.tangent_release, p.rotation_weight)
     assert shapes == set(SHAPES)
 
 
