@@ -65,6 +65,11 @@ def _median(values, scale=1.0, fmt="{:.1f}"):
     return fmt.format(float(np.median(v)) * scale) if v else "-"
 
 
+def _median_max(values, scale=1.0):
+    v = [x for x in values if x is not None]
+    return f"{float(np.median(v)) * scale:.1f} / {max(v) * scale:.1f}" if v else "-"
+
+
 def planning_table(rows: list[dict]) -> str:
     """One row per (method, module count): counts over the runs that finished."""
     groups = defaultdict(list)
@@ -72,7 +77,8 @@ def planning_table(rows: list[dict]) -> str:
         groups[(method(r), _modules(r))].append(r)
     head = ["method", "modules", "runs", "reach and hold", "collision-free",
             "time to goal [s] median", "min clearance [mm] median",
-            "path / straight median", "planning [s] median", "failures by class"]
+            "path / straight median", "final angle error [deg] median / max",
+            "planning [s] median", "failures by class"]
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
     for (name, modules), group in sorted(groups.items(),
                                          key=lambda kv: (_natural(kv[0][0]), kv[0][1] or 0)):
@@ -91,6 +97,8 @@ def planning_table(rows: list[dict]) -> str:
             _median([_number(r.get("time_to_goal_s") or "") for r in ok], fmt="{:.2f}"),
             _median([_number(r.get("min_obstacle_distance_m") or "") for r in ok], 1e3),
             _median([_number(r.get("path_length_ratio") or "") for r in ok], fmt="{:.2f}"),
+            _median_max([_number(r.get("final_orientation_error_rad") or "") for r in ok],
+                        180.0 / np.pi),
             _median([_number(r.get("planning_time_s") or "") for r in ok], fmt="{:.2f}"),
             failures or "-"]) + " |")
     return "\n".join(lines)
