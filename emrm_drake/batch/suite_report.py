@@ -77,7 +77,7 @@ def planning_table(rows: list[dict]) -> str:
         groups[(method(r), _modules(r))].append(r)
     head = ["method", "modules", "runs", "reach and hold", "collision-free",
             "time to goal [s] median", "min clearance [mm] median",
-            "path / straight median", "final angle error [deg] median / max",
+            "path / straight median", "held: final angle error [deg] median / max",
             "planning [s] median", "failures by class"]
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
     for (name, modules), group in sorted(groups.items(),
@@ -97,8 +97,8 @@ def planning_table(rows: list[dict]) -> str:
             _median([_number(r.get("time_to_goal_s") or "") for r in ok], fmt="{:.2f}"),
             _median([_number(r.get("min_obstacle_distance_m") or "") for r in ok], 1e3),
             _median([_number(r.get("path_length_ratio") or "") for r in ok], fmt="{:.2f}"),
-            _median_max([_number(r.get("final_orientation_error_rad") or "") for r in ok],
-                        180.0 / np.pi),
+            _median_max([_number(r.get("final_orientation_error_rad") or "") for r in ok
+                         if r.get("outcome") == "reach-and-hold"], 180.0 / np.pi),
             _median([_number(r.get("planning_time_s") or "") for r in ok], fmt="{:.2f}"),
             failures or "-"]) + " |")
     return "\n".join(lines)
