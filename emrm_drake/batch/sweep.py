@@ -58,7 +58,7 @@ METRICS = (
     "steady_rms_joint_error_rad", "iae", "control_effort", "chattering_tv_per_s",
     "hf_power_fraction", "du_sign_changes_per_s", "sim_time_s", "wall_time_s",
     "real_time_factor", "true_arm_max_length_m", "path_length_ratio", "planning_time_s",
-    "planning_success", "planning", "repulsion", "modules",
+    "planning_success", "planned_duration_s", "planning", "repulsion", "modules",
 )
 # Per-joint metrics over one kind of joint, so that each column has one unit:
 # (column, metric, how the joints combine, prismatic)

@@ -421,6 +421,7 @@ def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None
     metrics["path_length_ratio"] = path / straight if straight > 0 else None
     metrics["planning_time_s"] = case.planning.get("planning_time_s", 0.0)
     metrics["planning_success"] = case.planning.get("planning_success", True)
+    metrics["planned_duration_s"] = case.planning.get("planned_duration_s")
     metrics["planning"] = s.planning
     metrics["repulsion"] = s.planner.repulsion
     metrics["modules"] = s.modules

@@ -15,6 +15,11 @@ Both servo with the calibration the OCA-IK uses (`OcaIkParams.calibration`): the
 corrected by the filtered offset between the measured and the nominal tip pose, so the
 comparison is of the motion layers, not of who knows the true arm.
 
+* `trajopt-guided` (ours, on Drake's planner): the trajectory optimisation's plan
+  (`plan_guide`) played by a `TrajectoryGuide` into the OCA-IK, which tracks its tip path
+  and follows its joints in the null space, with the IR-sensor tasks and the calibration
+  on as with the field (the case study falls back to the field where no plan is found).
+
 `DrakeMotion` is the `LeafSystem`; `CollisionModel`, `solve_goal_configuration`,
 `plan_trajectory` and `DiffIkServo` are its numeric parts, callable without a diagram.
 """
@@ -64,9 +69,10 @@ class DrakeMotionParams:
     trajectory_clearance: float = 0.008  # m, along the planned path (nominal arm)
     trajectory_samples: int = 25
     speed_fraction: float = 0.5  # of each joint's velocity limit, along the planned path
-    # `trajopt-guided` plans at trajectory_clearance and at guide_clearance and keeps the
-    # shorter of the plans that succeed (SNOPT's local optima differ by up to 5x in
-    # duration), at guide_speed_fraction: the OCA-IK, not the controller, follows it
+    # `trajopt-guided` plans at trajectory_clearance and at guide_clearance (SNOPT stops
+    # at local optima of the duration, and the two differ, at times by several times),
+    # at guide_speed_fraction (the OCA-IK, not the controller, follows it), and keeps the
+    # plan that ends first once slowed to the tip speeds below
     guide_clearance: float = 0.005  # m
     guide_speed_fraction: float = 0.8
     guide_hold: float = 1.0  # s: a plan must end this long before the run does
@@ -370,8 +376,8 @@ def make_drake_motion(planning: str, spec, obstacles, goal: RigidTransform, q0,
                       velocity_limits, params: DrakeMotionParams | None = None):
     """The `DrakeMotion` system of `planning` ("drake-diffik" or "drake-trajopt"), and
     what planning it cost: {"planning_time_s", "planning_success"}."""
-    if planning not in PLANNINGS[1:3]:
-        raise ValueError(f"planning must be one of {', '.join(PLANNINGS[1:3])} (got {planning!r})")
+    if planning not in ("drake-diffik", "drake-trajopt"):
+        raise ValueError(f"planning must be drake-diffik or drake-trajopt (got {planning!r})")
     p = params or DrakeMotionParams()
     start = time.perf_counter()
     model = CollisionModel(spec, obstacles)
@@ -389,7 +395,6 @@ def make_drake_motion(planning: str, spec, obstacles, goal: RigidTransform, q0,
 
 def path_length(points: np.ndarray) -> float:
     return float(np.sum(np.linalg.norm(np.diff(np.asarray(points, float), axis=0), axis=1)))
-
 
 
 class TrajectoryGuide(LeafSystem):
@@ -478,7 +483,7 @@ def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, perio
     p = params or DrakeMotionParams()
     start = time.perf_counter()
     model = CollisionModel(spec, obstacles)
-    best, best_end, planned = None, np.inf, False
+    best, best_end = None, np.inf
     for clearance in (p.trajectory_clearance, p.guide_clearance):
         q_goal, ok_ik = solve_goal_configuration(model, goal, q0, clearance)
         if not ok_ik:
@@ -489,7 +494,6 @@ def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, perio
             velocity_limits)
         if not ok:
             continue
-        planned = True
         scale = tip_time_scale(model, trajectory, p.guide_tip_speed, p.guide_angular_speed)
         end = scale * trajectory.end_time()
         if end < best_end:
@@ -498,5 +502,4 @@ def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, perio
     guide = TrajectoryGuide(model, best[0], goal, period, best[1]) if used else None
     elapsed = time.perf_counter() - start
     return guide, {"planning_time_s": elapsed, "planning_success": bool(used),
-                   "planned": planned,
                    "planned_duration_s": float(best_end) if best is not None else None}
