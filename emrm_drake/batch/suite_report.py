@@ -142,7 +142,7 @@ def planning_figure(rows: list[dict]):
     ax.set_ylabel("reach and hold [% of runs]")
     ax.set_ylim(0, 110)
     ax.grid(axis="y", alpha=0.3)
-    ax.set_title("Scenario suite (red: runs with a collision step)", fontsize=10)
+    ax.set_title("Scenario suite (n x above a bar: n runs with a collision step)", fontsize=10)
     fig.legend(fontsize=7, loc="outside lower center", ncols=2)
     return fig
 
