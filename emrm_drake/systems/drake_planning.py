@@ -71,8 +71,9 @@ class DrakeMotionParams:
     speed_fraction: float = 0.5  # of each joint's velocity limit, along the planned path
     # `trajopt-guided` plans at trajectory_clearance and at guide_clearance (SNOPT stops
     # at local optima of the duration, and the two differ, at times by several times),
-    # at guide_speed_fraction (the OCA-IK, not the controller, follows it), and keeps the
-    # plan that ends first once slowed to the tip speeds below
+    # each at guide_speed_fraction (the OCA-IK, not the controller, follows it) or, where
+    # SNOPT fails there, at speed_fraction, and keeps the plan that ends first once
+    # slowed to the tip speeds below
     guide_clearance: float = 0.005  # m
     guide_speed_fraction: float = 0.8
     guide_hold: float = 1.0  # s: a plan must end this long before the run does
@@ -476,10 +477,10 @@ def tip_time_scale(model: CollisionModel, trajectory, max_speed: float,
 def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, period: float,
                deadline: float = np.inf, params: DrakeMotionParams | None = None):
     """(TrajectoryGuide or None, info): Drake's goal IK and trajectory optimisation as in
-    `drake-trajopt`, at two clearances, each plan slowed to the guide's tip speeds
-    (`DrakeMotionParams`, `tip_time_scale`); the plan that ends first, if it ends by
-    `deadline` s (the run's length less the time to hold). None when none does (the
-    caller falls back to the field)."""
+    `drake-trajopt`, at two clearances and up to two speed fractions, each plan slowed to
+    the guide's tip speeds (`DrakeMotionParams`, `tip_time_scale`); the plan that ends
+    first, if it ends by `deadline` s (the run's length less the time to hold). None when
+    none does (the caller falls back to the field)."""
     p = params or DrakeMotionParams()
     start = time.perf_counter()
     model = CollisionModel(spec, obstacles)
@@ -488,10 +489,13 @@ def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, perio
         q_goal, ok_ik = solve_goal_configuration(model, goal, q0, clearance)
         if not ok_ik:
             continue
-        trajectory, ok = plan_trajectory(
-            model, q0, q_goal, dataclasses.replace(p, trajectory_clearance=clearance,
-                                                   speed_fraction=p.guide_speed_fraction),
-            velocity_limits)
+        for fraction in (p.guide_speed_fraction, p.speed_fraction):
+            trajectory, ok = plan_trajectory(
+                model, q0, q_goal, dataclasses.replace(p, trajectory_clearance=clearance,
+                                                       speed_fraction=fraction),
+                velocity_limits)
+            if ok:
+                break
         if not ok:
             continue
         scale = tip_time_scale(model, trajectory, p.guide_tip_speed, p.guide_angular_speed)
