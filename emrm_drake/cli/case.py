@@ -68,6 +68,9 @@ def _simulate(args) -> int:
     scenario = _load(args, controller=args.controller, duration=args.duration, seed=args.seed,
                      **_settings(args))
     out = _out_dir(args, scenario)
+    if scenario.joint_sine is None and scenario.planning in ("drake-trajopt", "trajopt-guided"):
+        print("planning with Drake's trajectory optimisation (seconds, up to about half a "
+              "minute) ...", file=sys.stderr)
     try:
         metrics = run_scenario(scenario, out, replay=not args.no_replay, progress=terminal_progress())
     except ScenarioError as e:
