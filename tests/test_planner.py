@@ -240,7 +240,7 @@ def test_reference_replans_from_a_held_back_tool():
 
 
 def test_clear_path_release_stops_the_reference_circling_a_goal_beside_an_obstacle():
-    """A suite case (suite_m3_013: a 5 mm sphere 27 mm from the goal, the 40 mm tool):
+    """A suite case (suite_m3_013: a 5 mm sphere centred 28 mm from the goal, the 40 mm tool):
     near the goal the goal still lies toward the sphere, so the half-space rule keeps
     its tangent on, and attraction plus tangent carry the reference around the goal and
     away from it (10 -> 20 mm over 5 s); the straight tool path to the goal keeps the
