@@ -37,7 +37,7 @@ class OcaIkParams:
     obstacle_gain: float = 20.0  # k_z, 1/s
     damping: float = 0.01  # sqrt of W_v, m
     # 1/s: with a `posture` input [q_p; v_p] (a planned joint path), W_v damps qdot toward
-    # v_p + posture_gain (q_p - q_d) instead of zero, which steers the null space only
+    # the tip task's null-space part of v_p + posture_gain (q_p - q_d) instead of zero
     posture_gain: float = 5.0
     limit_margin: float = 1e-4  # m or rad, inside each joint range
     max_acceleration: float = 8.0  # rad/s^2 or m/s^2, every joint: bounds desired_acceleration
@@ -384,8 +384,10 @@ class OcaIk(LeafSystem):
             wz.append(w)
             zdot.append(-P.obstacle_gain * (P.surface_of_influence - d))
         Jz = np.array(Jz).reshape(-1, self.n)
-        rest = (None if posture is None else
-                posture[self.n:] + P.posture_gain * (posture[:self.n] - q_d))
+        rest = None
+        if posture is not None:  # projected on the tip task's null space: the tip is the task's
+            rest = posture[self.n:] + P.posture_gain * (posture[:self.n] - q_d)
+            rest = rest - np.linalg.pinv(Jx, rcond=1e-6) @ (Jx @ rest)
         qdot, bounds_active = box_qp(*wdls_problem(
             Jx, self._task_weight, xdot, Jz, np.array(wz), np.array(zdot), P.damping, q_d, P.period,
             self.lower, self.upper, self.vmax, v_d, P.max_acceleration, rest),
