@@ -233,3 +233,23 @@ def test_a_posture_steers_the_null_space_only():
     np.testing.assert_allclose(J @ free, xdot, atol=1e-3)
     np.testing.assert_allclose(steered, r, atol=1e-9)
     assert abs((free - r) @ null) > 0.5  # the min-norm rate is not the posture's
+
+
+def test_the_ik_projects_a_posture_on_the_tip_tasks_null_space():
+    """Through `OcaIk.step`, a posture that disagrees with the task (here at the suite's
+    orientation weight, as small as the damping) changes the joint rates but not the
+    tip's: the posture is projected on the tip task's null space first (no rate bound
+    binding here: where one binds, the box couples the two)."""
+    from emrm_drake.mechanics.kinematics import pose_and_jacobians
+
+    params = OcaIkParams(rotation_weight=1e-4, max_acceleration=1e3)
+    ik = OcaIk(SPEC, {}, params)
+    X, J, _ = pose_and_jacobians(SPEC, Q)
+    X_d = X.copy()
+    X_d[:3, 3] += [0.002, -0.001, 0.001]  # a small step the task asks for
+    posture = np.concatenate([Q + 0.05, np.full(7, 0.1)])  # far from what the task wants
+    common = (Q, np.zeros(7), np.zeros(6), X_d, np.zeros(6), Q, X, {})
+    free = ik.step(*common)["v_d"]
+    steered = ik.step(*common, posture=posture)["v_d"]
+    assert np.linalg.norm(steered - free) > 0.05  # the posture moves the joints
+    np.testing.assert_allclose(J @ steered, J @ free, atol=1e-9)  # and not the tip
