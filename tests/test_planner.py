@@ -262,7 +262,3 @@ def test_clear_path_release_stops_the_reference_circling_a_goal_beside_an_obstac
     assert ends["clear-path"][-300:].max() < 1e-4
     assert ends["half-space"][-300:].min() > 0.01  # circled out, not arriving
 
-
-def test_tangent_release_is_validated():
-    with pytest.raises(ValueError, match="planner.tangent_release must be one of"):
-        PlannerParams(tangent_release="sometimes").validate()

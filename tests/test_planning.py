@@ -148,7 +148,11 @@ def test_a_closed_loop_runs_on_drakes_motion(planning):
 
     s = load_scenario(scenario_path("reach_left"), planning=planning, duration=0.3)
     m = run_scenario(s, None, replay=False, plots=False)
-    assert m["planning"] == planning and m["planning_time_s"] > 0
+    if planning == "trajopt-guided":  # no plan can end a second before a 0.3 s run: the field
+        assert m["planning"] == planning and not m["planning_success"]
+        assert m["planning_time_s"] == 0.0
+    else:
+        assert m["planning"] == planning and m["planning_time_s"] > 0
     assert m["min_obstacle_distance_m"] > 0 and m["outcome"] in (
         "out-of-time", "reach-and-hold", "drift", "stall")
     assert 0 < m["path_length_ratio"] < 10

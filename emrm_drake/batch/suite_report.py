@@ -105,7 +105,8 @@ def planning_table(rows: list[dict]) -> str:
 
 
 def _rates(rows: list[dict]) -> dict:
-    """{method: {modules: (reach-and-hold share, collision runs)}} over finished runs."""
+    """{method: {modules: (reach-and-hold share, collision runs)}}; a run that errored
+    counts as not held, as in `planning_table`."""
     groups = defaultdict(list)
     for r in rows:
         groups[(method(r), _modules(r))].append(r)

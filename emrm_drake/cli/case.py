@@ -69,8 +69,12 @@ def _simulate(args) -> int:
                      **_settings(args))
     out = _out_dir(args, scenario)
     if scenario.joint_sine is None and scenario.planning in ("drake-trajopt", "trajopt-guided"):
-        print("planning with Drake's trajectory optimisation (seconds, up to about half a "
-              "minute) ...", file=sys.stderr)
+        from emrm_drake.systems.drake_planning import MIN_PLAN_DURATION, DrakeMotionParams
+
+        if (scenario.planning == "drake-trajopt"
+                or scenario.duration - DrakeMotionParams().guide_hold >= MIN_PLAN_DURATION):
+            print("planning with Drake's trajectory optimisation (seconds, up to about half "
+                  "a minute) ...", file=sys.stderr)
     try:
         metrics = run_scenario(scenario, out, replay=not args.no_replay, progress=terminal_progress())
     except ScenarioError as e:
@@ -79,6 +83,8 @@ def _simulate(args) -> int:
           f"{'reached' if metrics['reached_goal'] else 'did NOT reach'} the goal surface; "
           f"final error {metrics['final_position_error_m'] * 1e3:.2f} mm, "
           f"{metrics['collision_steps']} collision steps")
+    if scenario.planning == "trajopt-guided" and not metrics.get("planning_success", True):
+        print("no plan ended a second before the run does: the potential field planned it")
     if not args.no_replay:
         print(f"replay: {out / 'replay.html'}")
     print(f"metrics: {out / 'metrics.json'}")

@@ -58,7 +58,7 @@ class CaseStudy:
     controller: object
     design: ControllerDesign
     logs: dict
-    planner: PotentialFieldPlanner | None = None
+    planner: object = None  # PotentialFieldPlanner, or drake_planning.TrajectoryGuide
     ik: OcaIk | None = None
     meshcat: object = None
     reference: dict = field(default_factory=dict)  # joint_sine: center, amplitude
@@ -119,12 +119,12 @@ def build_case_study(scenario: Scenario, meshcat=None, *, reference: bool = Fals
     else:
         guide = None
         if scenario.planning == "trajopt-guided":
-            from emrm_drake.systems.drake_planning import DrakeMotionParams, plan_guide
+            from emrm_drake.systems.drake_planning import plan_guide
 
             guide, planning_info = plan_guide(
                 arm.nominal_spec, scenario.obstacles, goal_pose(scenario), scenario.q0(),
                 arm.nominal_spec.chain().velocity_limits, scenario.ik.period,
-                deadline=scenario.duration - DrakeMotionParams().guide_hold)
+                duration=scenario.duration)
         if guide is not None:
             planner = builder.AddNamedSystem("guide", guide)
         else:  # the seed's field (also where Drake's plan failed)

@@ -139,6 +139,14 @@ class CollisionModel:
         return self.plant.CalcRelativeTransform(self.plant_context, self.plant.world_frame(),
                                                 self.tip).GetAsMatrix4()
 
+    def tip_pose_and_jacobian(self, q):
+        """The nominal tip pose (RigidTransform) and its [omega; v] world Jacobian at q."""
+        plant, context, world = self.plant, self.plant_context, self.plant.world_frame()
+        plant.SetPositions(context, np.asarray(q, float))
+        return (plant.CalcRelativeTransform(context, world, self.tip),
+                plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, self.tip,
+                                                  np.zeros(3), world, world))
+
     def clearance(self, q, influence: float = 0.05) -> float:
         """Smallest signed distance from the arm to an obstacle (or itself) at q."""
         d = self.checker.CalcRobotClearance(np.asarray(q, float), influence).distances()
@@ -376,7 +384,7 @@ class DrakeMotion(LeafSystem):
 def make_drake_motion(planning: str, spec, obstacles, goal: RigidTransform, q0,
                       velocity_limits, params: DrakeMotionParams | None = None):
     """The `DrakeMotion` system of `planning` ("drake-diffik" or "drake-trajopt"), and
-    what planning it cost: {"planning_time_s", "planning_success"}."""
+    what planning it cost: {"planning_time_s", "planning_success", "planned_duration_s"}."""
     if planning not in ("drake-diffik", "drake-trajopt"):
         raise ValueError(f"planning must be drake-diffik or drake-trajopt (got {planning!r})")
     p = params or DrakeMotionParams()
@@ -405,28 +413,28 @@ class TrajectoryGuide(LeafSystem):
     along the path, and `posture` [q; v] of the path, which the OCA-IK's damping follows
     in its null space so the links take the way the plan found around the obstacles.
     Sampled once at construction (period h, the value for t + h at t), the path played
-    `time_scale` times slower than planned; past its end: the goal, at rest, posture the
-    path's last point."""
+    `time_scale` (>= 1) times slower than planned; past its end: the goal itself (the
+    path ends within the goal IK's 0.5 mm and 0.02 rad of it), at rest, posture the path's
+    last point."""
 
     def __init__(self, model: CollisionModel, trajectory, goal: RigidTransform, period: float,
                  time_scale: float = 1.0):
         super().__init__()
+        if not (np.isfinite(time_scale) and time_scale >= 1.0):
+            raise ValueError(f"time_scale must be >= 1 (got {time_scale!r})")
         self.period = h = float(period)
         n, k = model.n, float(time_scale)
-        end = trajectory.end_time()
-        steps = int(np.ceil(k * end / h)) + 1
-        times = np.minimum(np.arange(steps + 1) * h / k, end)  # plan time
+        start, end = trajectory.start_time(), trajectory.end_time()
+        steps = int(np.ceil(k * (end - start) / h)) + 1
+        times = np.minimum(start + np.arange(steps + 1) * h / k, end)  # plan time
         dq = trajectory.MakeDerivative()
         q = np.array([trajectory.value(t).ravel() for t in times])
         v = np.array([dq.value(t).ravel() for t in times]) / k
         v[-1] = 0.0
-        plant, context, world = model.plant, model.plant_context, model.plant.world_frame()
         poses, twists = [], []
         for qk, vk in zip(q, v):
-            plant.SetPositions(context, qk)
-            poses.append(plant.CalcRelativeTransform(context, world, model.tip))
-            J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, model.tip,
-                                                  np.zeros(3), world, world)
+            X, J = model.tip_pose_and_jacobian(qk)
+            poses.append(X)
             twists.append(J @ vk)
         poses[-1], twists[-1] = goal, np.zeros(6)
         self._poses, self._twists, self._posture = poses, np.array(twists), np.hstack([q, v])
@@ -461,28 +469,31 @@ def tip_time_scale(model: CollisionModel, trajectory, max_speed: float,
                    max_angular_speed: float, samples: int = 200) -> float:
     """How many times slower to play `trajectory` so that the nominal tip moves no faster
     than max_speed and turns no faster than max_angular_speed (at least 1)."""
-    plant, context, world = model.plant, model.plant_context, model.plant.world_frame()
     dq = trajectory.MakeDerivative()
     peak = 1.0
     for t in np.linspace(trajectory.start_time(), trajectory.end_time(), samples):
-        plant.SetPositions(context, trajectory.value(t).ravel())
-        J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, model.tip,
-                                              np.zeros(3), world, world)
-        V = J @ dq.value(t).ravel()
+        V = model.tip_pose_and_jacobian(trajectory.value(t).ravel())[1] @ dq.value(t).ravel()
         peak = max(peak, np.linalg.norm(V[3:]) / max_speed,
                    np.linalg.norm(V[:3]) / max_angular_speed)
     return float(peak)
 
 
+MIN_PLAN_DURATION = 0.1  # s, plan_trajectory's duration constraint
+
+
 def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, period: float,
-               deadline: float = np.inf, params: DrakeMotionParams | None = None):
+               duration: float = np.inf, params: DrakeMotionParams | None = None):
     """(TrajectoryGuide or None, info): Drake's goal IK and trajectory optimisation as in
     `drake-trajopt`, at two clearances and up to two speed fractions, each plan slowed to
     the guide's tip speeds (`DrakeMotionParams`, `tip_time_scale`); the plan that ends
-    first, if it ends by `deadline` s (the run's length less the time to hold). None when
-    none does (the caller falls back to the field)."""
+    first, if it ends `guide_hold` before the run's `duration`. None when none does, and
+    without planning when no plan could (the caller falls back to the field)."""
     p = params or DrakeMotionParams()
     start = time.perf_counter()
+    deadline = duration - p.guide_hold
+    if deadline < MIN_PLAN_DURATION:
+        return None, {"planning_time_s": 0.0, "planning_success": False,
+                      "planned_duration_s": None}
     model = CollisionModel(spec, obstacles)
     best, best_end = None, np.inf
     for clearance in (p.trajectory_clearance, p.guide_clearance):
