@@ -78,7 +78,7 @@ class DrakeMotionParams:
     guide_speed_fraction: float = 0.8
     guide_hold: float = 1.0  # s: a plan must end this long before the run does
     # the guide plays a plan no faster than the tip moves this fast (m/s) and turns this
-    # fast (rad/s): at joint speed limits a plan moved a tool at 0.8 m/s into an obstacle
+    # fast (rad/s): a plan at the joints' speed limits can carry the tool into an obstacle
     # faster than the OCA-IK's obstacle tasks answer; 2.5 times the field's speed limits
     guide_tip_speed: float = 0.1
     guide_angular_speed: float = 1.0
