@@ -1,3 +1,4 @@
+import dataclasses
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
@@ -262,3 +263,18 @@ def test_clear_path_release_stops_the_reference_circling_a_goal_beside_an_obstac
     assert ends["clear-path"][-300:].max() < 1e-4
     assert ends["half-space"][-300:].min() > 0.01  # circled out, not arriving
 
+
+
+def test_the_clear_path_test_sees_an_obstacle_between_far_samples():
+    """A 5 mm sphere 7 mm off a 200 mm straight path, near its start, inside the 15 mm
+    margin: four samples along the path would step over it; the test must not."""
+    from emrm_drake.systems.planner import _path_clear
+
+    ob = Obstacle(name="s", shape="sphere", radius=0.005, position=[0.025, 0.012, 0.0])
+    params = PlannerParams()
+    p, goal = np.zeros(3), np.array([0.2, 0.0, 0.0])
+    assert not _path_clear(ob, p, goal, None, params)
+    assert _path_clear(ob, p, np.array([-0.2, 0.0, 0.0]), None, params)  # away from it
+    for points in (0, 1):  # a tool of fewer than two points is the tip alone
+        assert not _path_clear(ob, p, goal, np.array([0.0, 0.0, -0.04]),
+                               dataclasses.replace(params, tool_points=points))

@@ -124,15 +124,20 @@ def tool_distance(ob: Obstacle, p: np.ndarray, tool: np.ndarray | None, points: 
     return float(d[k]), n[k]  # translating the tip moves every segment point alike
 
 
+PATH_SAMPLES_MAX = 256  # bounds the clear-path test's cost on a long path
+
+
 def _path_clear(ob: Obstacle, p, goal, tool, params) -> bool:
     """Whether the tool, moved straight from p to the goal, keeps `clearance_margin`
-    from `ob`."""
-    steps = _fractions(5)[1:, None] * (goal - p)
-    pts = p + steps
-    if tool is not None:
+    from `ob`: the tool's points (as `tool_distance` takes them) at steps of at most half
+    the margin along the path, so an obstacle cannot hide between two steps."""
+    margin = params.clearance_margin
+    steps = min(max(4, math.ceil(_norm(goal - p) / max(0.5 * margin, 1e-6))), PATH_SAMPLES_MAX)
+    pts = p + _fractions(steps + 1)[1:, None] * (goal - p)
+    if tool is not None and params.tool_points >= 2:
         pts = (pts[:, None, :] + _fractions(params.tool_points)[None, :, None] * tool).reshape(-1, 3)
     d, _ = ob.distance(pts)
-    return float(np.min(d)) > params.clearance_margin
+    return float(np.min(d)) > margin
 
 
 def field_velocity(p: np.ndarray, goal: np.ndarray, obstacles: list[Obstacle],
