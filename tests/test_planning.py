@@ -101,7 +101,10 @@ def test_collision_model_clearance_is_the_distance_to_the_rock(model):
     assert model.clearance(np.zeros(model.n)) == pytest.approx(0.025, abs=1e-6)
 
 
-def test_goal_configuration_and_trajectory_are_collision_free_and_exact(model):
+@pytest.fixture(scope="module")
+def plan(model):
+    """Drake's goal configuration and trajectory for a pose behind the rock: (goal, q_goal,
+    goal IK ok, trajectory, trajectory ok)."""
     from emrm_drake.systems.drake_planning import (DrakeMotionParams, plan_trajectory,
                                                    solve_goal_configuration)
 
@@ -109,13 +112,21 @@ def test_goal_configuration_and_trajectory_are_collision_free_and_exact(model):
     q_true = np.array([0.01, 2.5, 0.3, 0.01, 0.3, 0.3, 0.1])  # zeros is a poor seed here
     goal = RigidTransform(forward_kinematics(spec, q_true))
     q_goal, ok = solve_goal_configuration(model, goal, np.zeros(7), 0.004)
+    traj, ok_traj = plan_trajectory(model, np.zeros(7), q_goal, DrakeMotionParams(),
+                                    spec.chain().velocity_limits)
+    return goal, q_goal, ok, traj, ok_traj
+
+
+def test_goal_configuration_and_trajectory_are_collision_free_and_exact(model, plan):
+    from emrm_drake.systems.drake_planning import DrakeMotionParams
+
+    goal, q_goal, ok, traj, ok_traj = plan
     assert ok
-    X = forward_kinematics(spec, q_goal)
+    X = forward_kinematics(ArmSpec(), q_goal)
     assert np.abs(X[:3, 3] - goal.translation()).max() <= 5e-4 + 1e-9  # the box constraint
     assert model.clearance(q_goal) >= 0.004 - 1e-6
     p = DrakeMotionParams()
-    traj, ok = plan_trajectory(model, np.zeros(7), q_goal, p, spec.chain().velocity_limits)
-    assert ok
+    assert ok_traj
     np.testing.assert_allclose(traj.value(traj.start_time()).ravel(), 0.0, atol=1e-6)
     np.testing.assert_allclose(traj.value(traj.end_time()).ravel(), q_goal, atol=1e-6)
     samples = np.linspace(traj.start_time(), traj.end_time(), p.trajectory_samples)
@@ -158,19 +169,13 @@ def test_a_closed_loop_runs_on_drakes_motion(planning):
     assert 0 < m["path_length_ratio"] < 10
 
 
-def test_the_guide_plays_the_plans_tip_path_and_posture_one_period_ahead(model):
+def test_the_guide_plays_the_plans_tip_path_and_posture_one_period_ahead(model, plan):
     """What the OCA-IK reads at t is the plan at t + h: the nominal tip pose, its twist
     J qdot, and [q; qdot]; past the plan's end, the goal at rest."""
-    from pydrake.systems.framework import BasicVector
-
-    from emrm_drake.systems.drake_planning import (DrakeMotionParams, TrajectoryGuide,
-                                                   plan_trajectory, solve_goal_configuration)
+    from emrm_drake.systems.drake_planning import TrajectoryGuide
 
     spec = ArmSpec()
-    goal = RigidTransform(forward_kinematics(spec, np.array([0.01, 2.5, 0.3, 0.01, 0.3, 0.3, 0.1])))
-    q_goal, ok = solve_goal_configuration(model, goal, np.zeros(7), 0.004)
-    traj, ok_traj = plan_trajectory(model, np.zeros(7), q_goal, DrakeMotionParams(),
-                                    spec.chain().velocity_limits)
+    goal, q_goal, ok, traj, ok_traj = plan
     assert ok and ok_traj
     h = 0.01
     guide = TrajectoryGuide(model, traj, goal, h)
@@ -229,15 +234,11 @@ def test_a_local_minimum_of_the_field_is_left_along_drakes_plan():
     assert guided["collision_steps"] == 0 and guided["min_obstacle_distance_m"] > 0.003
 
 
-def test_a_plan_is_played_no_faster_than_the_guides_tip_speeds(model):
-    from emrm_drake.systems.drake_planning import (DrakeMotionParams, plan_trajectory,
-                                                   solve_goal_configuration, tip_time_scale)
+def test_a_plan_is_played_no_faster_than_the_guides_tip_speeds(model, plan):
+    from emrm_drake.systems.drake_planning import tip_time_scale
 
     spec = ArmSpec()
-    goal = RigidTransform(forward_kinematics(spec, np.array([0.01, 2.5, 0.3, 0.01, 0.3, 0.3, 0.1])))
-    q_goal, _ = solve_goal_configuration(model, goal, np.zeros(7), 0.004)
-    traj, _ = plan_trajectory(model, np.zeros(7), q_goal, DrakeMotionParams(),
-                              spec.chain().velocity_limits)
+    traj = plan[3]
     k = tip_time_scale(model, traj, 0.01, 0.1)
     assert k > 1  # the planned path is faster than that
     dq = traj.MakeDerivative()

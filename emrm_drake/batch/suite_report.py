@@ -70,11 +70,17 @@ def _median_max(values, scale=1.0):
     return f"{float(np.median(v)) * scale:.1f} / {max(v) * scale:.1f}" if v else "-"
 
 
-def planning_table(rows: list[dict]) -> str:
-    """One row per (method, module count): counts over the runs that finished."""
+def _groups(rows: list[dict]) -> dict:
+    """{(method, module count): its rows}: what a table row and a bar each count over."""
     groups = defaultdict(list)
     for r in rows:
         groups[(method(r), _modules(r))].append(r)
+    return groups
+
+
+def planning_table(rows: list[dict]) -> str:
+    """One row per (method, module count): counts over the runs that finished."""
+    groups = _groups(rows)
     head = ["method", "modules", "runs", "reach and hold", "collision-free",
             "time to goal [s] median", "min clearance [mm] median",
             "path / straight median", "held: final angle error [deg] median / max",
@@ -107,11 +113,8 @@ def planning_table(rows: list[dict]) -> str:
 def _rates(rows: list[dict]) -> dict:
     """{method: {modules: (reach-and-hold share, collision runs)}}; a run that errored
     counts as not held, as in `planning_table`."""
-    groups = defaultdict(list)
-    for r in rows:
-        groups[(method(r), _modules(r))].append(r)
     rates = defaultdict(dict)
-    for (name, modules), group in groups.items():
+    for (name, modules), group in _groups(rows).items():
         ok = [r for r in group if r["status"] == "ok"]
         held = sum(1 for r in ok if r.get("outcome") == "reach-and-hold")
         hits = sum(1 for r in ok if (_number(r.get("collision_steps") or "") or 0) > 0)
