@@ -69,10 +69,9 @@ def _simulate(args) -> int:
                      **_settings(args))
     out = _out_dir(args, scenario)
     if scenario.joint_sine is None and scenario.planning in ("drake-trajopt", "trajopt-guided"):
-        from emrm_drake.systems.drake_planning import MIN_PLAN_DURATION, DrakeMotionParams
+        from emrm_drake.systems.drake_planning import guide_can_plan
 
-        if (scenario.planning == "drake-trajopt"
-                or scenario.duration - DrakeMotionParams().guide_hold >= MIN_PLAN_DURATION):
+        if scenario.planning == "drake-trajopt" or guide_can_plan(scenario.duration):
             print("planning with Drake's trajectory optimisation (seconds, up to about half "
                   "a minute) ...", file=sys.stderr)
     try:

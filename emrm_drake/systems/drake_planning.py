@@ -481,6 +481,11 @@ def tip_time_scale(model: CollisionModel, trajectory, max_speed: float,
 MIN_PLAN_DURATION = 0.1  # s, plan_trajectory's duration constraint
 
 
+def guide_can_plan(duration: float, params: DrakeMotionParams | None = None) -> bool:
+    """Whether a plan could end `guide_hold` before a run of `duration` s ends."""
+    return duration - (params or DrakeMotionParams()).guide_hold >= MIN_PLAN_DURATION
+
+
 def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, period: float,
                duration: float = np.inf, params: DrakeMotionParams | None = None):
     """(TrajectoryGuide or None, info): Drake's goal IK and trajectory optimisation as in
@@ -491,7 +496,7 @@ def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, perio
     p = params or DrakeMotionParams()
     start = time.perf_counter()
     deadline = duration - p.guide_hold
-    if deadline < MIN_PLAN_DURATION:
+    if not guide_can_plan(duration, p):
         return None, {"planning_time_s": 0.0, "planning_success": False,
                       "planned_duration_s": None}
     model = CollisionModel(spec, obstacles)
