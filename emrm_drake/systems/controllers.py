@@ -762,13 +762,20 @@ def make_belbic_smc_controller(nominal_plant: MultibodyPlant, slope, gain,
     limit = effort_limits_in_velocity_order(nominal_plant)
     ops = _SymbolicOps()
 
+    # s_prev and primed are read by the "difference" sensory input alone: without the
+    # state output the law's state leaves them out (each state entry costs Drake's
+    # evaluator a variable per evaluation)
+    kept = 3 * n if gains.sensory_input == "surface" and not state_output else 5 * n
+
     def law(s, u_n, z):
+        z = np.concatenate([z, np.zeros(5 * n - kept)])
         out = belbic_step(BelbicState.unpack_symbolic(z), s, gain, gains, period, phi, ops)
-        return saturate(u_n + out.u_p, limit, ops), out.u_p, np.concatenate(out.state)
+        return (saturate(u_n + out.u_p, limit, ops), out.u_p,
+                np.concatenate(out.state)[:kept])
 
     builder = DiagramBuilder()
     _, s, inverse, _ = _error_and_inverse_dynamics(builder, nominal_plant, n, slope)
-    _add_law(builder, n, s, inverse, law, period, belbic_initial_state(n, gains).pack(),
+    _add_law(builder, n, s, inverse, law, period, belbic_initial_state(n, gains).pack()[:kept],
              "belbic_state" if state_output else None, robust_output)
     diagram = builder.Build()
     diagram.set_name("belbic-smc")

@@ -65,21 +65,25 @@ class Obstacle:
         """Signed distance from `points` (..., 3) to the surface (negative inside) and the
         unit outward gradient (..., 3), in the world frame."""
         R, c = _frame(tuple(self.rpy), tuple(self.position))
-        p = (np.asarray(points, float) - c) @ R  # in the obstacle frame
+        p = np.asarray(points, float) - c  # in the obstacle frame
+        if R is not None:
+            p = p @ R
         if self.shape == "sphere":
             d, g = _sphere_sdf(p, self.radius)
         elif self.shape == "box":
             d, g = _box_sdf(p, 0.5 * np.asarray(self.size, float))
         else:
             d, g = _cylinder_sdf(p, self.radius, 0.5 * self.length)
-        return d, g @ R.T
+        return d, g if R is None else g @ R.T
 
 
 @functools.lru_cache(maxsize=1024)
 def _frame(rpy: tuple, position: tuple):
-    """(R, c) of a pose; cached because the planner asks every period."""
+    """(R, c) of a pose, R None for an axis-aligned one (rotating by I changes no value
+    but the sign of a zero); cached because the planner asks every period."""
     X = RigidTransform(RollPitchYaw(np.asarray(rpy, float)), np.asarray(position, float))
-    return X.rotation().matrix(), X.translation()
+    R = X.rotation().matrix()
+    return (None if np.array_equal(R, np.eye(3)) else R), X.translation()
 
 
 def _vector(name, value, n):
@@ -93,30 +97,27 @@ def _positive(name, value):
         raise ValueError(f"{name} must be a number > 0 (got {value!r})")
 
 
-def _normalize(v):
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v / np.where(n > 0, n, 1.0)
-
-
 def _sphere_sdf(p, r):
     n = np.sqrt(np.einsum("...i,...i->...", p, p))
+    if n.all():
+        return n - r, p / n[..., None]
     g = p / np.where(n > 0, n, 1.0)[..., None]
     g[n == 0] = (0.0, 0.0, 1.0)  # the centre: any direction, a fixed one
     return n - r, g
 
 
 def _box_sdf(p, h):
+    """Few whole-array operations (the planner calls this every period on a handful of
+    points: the op count is the cost)."""
     q = np.abs(p) - h
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-    inside = np.minimum(q.max(axis=-1), 0.0)
-    d = outside + inside
+    qp = np.maximum(q, 0.0)
+    outside = np.sqrt((qp * qp).sum(axis=-1))
+    d = outside + np.minimum(q.max(axis=-1), 0.0)
     sign = np.where(p >= 0, 1.0, -1.0)
-    g_out = _normalize(np.maximum(q, 0.0) * sign)
-    face = np.argmax(q, axis=-1)
-    g_in = np.zeros_like(p)
-    np.put_along_axis(g_in, face[..., None], np.take_along_axis(sign, face[..., None], -1), -1)
-    g = np.where((outside > 0)[..., None], g_out, g_in)
-    return d, g
+    out = (outside > 0)[..., None]
+    g_out = qp * sign / np.where(out, outside[..., None], 1.0)  # |qp sign| = outside
+    g_in = np.where(np.arange(3) == q.argmax(axis=-1)[..., None], sign, 0.0)  # nearest face
+    return d, np.where(out, g_out, g_in)
 
 
 def _cylinder_sdf(p, r, half):

@@ -113,7 +113,7 @@ def box_qp(A, b, lo, hi, active=None, max_iterations: int | None = None):
         x = np.where(at > 0, hi, lo)
         if free.any():
             held = ~free
-            x[free] = _solve(A[free][:, free], (b - A[:, held] @ x[held])[free])
+            x[free] = _solve(A[np.ix_(free, free)], (b - A[:, held] @ x[held])[free])
             violation = np.where(free, np.maximum(x - hi, lo - x), 0.0)
             k = int(np.argmax(violation))
             if violation[k] > 1e-12:
@@ -267,11 +267,14 @@ class OcaIk(LeafSystem):
         self.DeclareStateOutputPort("active_tasks", self._group["active_tasks"])
         self.DeclareStateOutputPort("desired_sample", self._group["sample"])
 
-    def _store(self, discrete_state, q_d, v_d, t_k, offset, bounds_active, **values) -> None:
-        values["sample"] = np.concatenate([q_d, v_d, [t_k]])
-        values["memory"] = np.concatenate([offset, bounds_active])
-        for name, value in values.items():
-            discrete_state.set_value(self._group[name], np.atleast_1d(value))
+    def _store(self, discrete_state, q_d, v_d, t_k, offset, bounds_active, a_d, clearance,
+               active_tasks) -> None:
+        group = self._group
+        discrete_state.set_value(group["sample"], np.concatenate([q_d, v_d, [t_k]]))
+        discrete_state.set_value(group["a_d"], a_d)
+        discrete_state.set_value(group["clearance"], clearance)
+        discrete_state.set_value(group["active_tasks"], np.array([active_tasks]))
+        discrete_state.set_value(group["memory"], np.concatenate([offset, bounds_active]))
 
     def _values(self, context) -> dict:
         """q_d, v_d, t_k, offset and bounds_active as held in `context` (views)."""

@@ -315,11 +315,10 @@ class PotentialFieldPlanner(LeafSystem):
         state = context.get_discrete_state()
         p, V, status, memory = (state.get_value(self._group[k]) for k in (
             "desired_position", "spatial_velocity", "status", "memory"))
-        sl = self._slices
-        return FieldState(p_ref=p.copy(), R_ref=memory[sl["rotation"]].reshape(3, 3).copy(),
-                          v=V[3:].copy(), omega=V[:3].copy(),
-                          tangents=memory[sl["tangents"]].reshape(-1, 3).copy(),
-                          passed=memory[sl["passed"]].copy(),
+        V, memory, sl = V.copy(), memory.copy(), self._slices  # one copy each, sliced
+        return FieldState(p_ref=p.copy(), R_ref=memory[sl["rotation"]].reshape(3, 3),
+                          v=V[3:], omega=V[:3], tangents=memory[sl["tangents"]].reshape(-1, 3),
+                          passed=memory[sl["passed"]],
                           stall_timer=float(memory[sl["stall_timer"]][0]),
                           stalled=bool(status[0] > 0.5))
 
