@@ -20,8 +20,13 @@ are outside the timings. `--reference` adds the Python reference path of each co
 
 The plant's own cost depends on what it is driven through (an arm resting on a joint
 limit costs the solver more), so each controller's torques, logged from one closed-loop
-run, are also replayed open-loop into the same station: that column is the plant's share
-of the closed loop, and the difference to the closed loop the control stack's.
+run, are also replayed open-loop into the same station: that row is the plant's share of
+the closed loop, and the difference to the closed loop the control stack's. A third row
+per controller splits the stack: the station and the controller's C++ diagram alone, fed
+the closed-loop run's logged desired state (a first-order-hold `TrajectorySource`) and
+zero desired acceleration in place of the planner and the OCA-IK; what it adds to the
+replayed plant is the controller's share, the rest of the closed loop the planner's and
+the IK's (their Python updates and what they evaluate).
 
 After the timed rounds, one more run of each closed loop with `runtime.timing.CallbackTimers`
 on reports where the time goes: the milliseconds per simulated second spent in each Python
@@ -88,6 +93,32 @@ def replayed(scenario, tau_times, tau):
     return builder.Build()
 
 
+def controller_alone(scenario, tau_times, desired_state):
+    """The station closed by the scenario's C++ controller, fed a logged desired state."""
+    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from emrm_drake.experiments.control_design import design_controller, make_controller
+
+    station = make_station(scenario)
+    nominal = station.arm.nominal_plant()
+    builder = DiagramBuilder()
+    builder.AddSystem(station.diagram)
+    controller = builder.AddSystem(make_controller(scenario, nominal,
+                                                   design_controller(scenario, nominal),
+                                                   diagnostics=False))
+    reference = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(
+        tau_times, desired_state.T)))
+    zero = builder.AddSystem(ConstantVectorSource(np.zeros(station.plant.num_velocities())))
+    builder.Connect(reference.get_output_port(), controller.GetInputPort("desired_state"))
+    builder.Connect(zero.get_output_port(), controller.GetInputPort("desired_acceleration"))
+    builder.Connect(station.diagram.GetOutputPort("state"),
+                    controller.GetInputPort("estimated_state"))
+    builder.Connect(controller.GetOutputPort("generalized_force"),
+                    station.diagram.GetInputPort("actuation"))
+    return builder.Build()
+
+
 def timed(diagram, scenario, duration):
     simulator = make_simulator(diagram, scenario.time_step)
     simulator.Initialize()
@@ -120,12 +151,16 @@ def main(argv=None):
 
         s = dataclasses.replace(base, controller=controller)
         _, arrays = simulate(build_case_study(s))
-        torques[controller] = (s, arrays["t"], arrays["tau"])
+        torques[controller] = (s, arrays["t"], arrays["tau"],
+                               np.hstack([arrays["q_d"], arrays["v_d"]]))
         best[f"plant driven by {controller}"] = np.inf
+        best[f"{controller} on a logged x_d"] = np.inf
     for _ in range(args.rounds):
-        for controller, (s, t, tau) in torques.items():
+        for controller, (s, t, tau, x_d) in torques.items():
             name = f"plant driven by {controller}"
             best[name] = min(best[name], timed(replayed(s, t, tau), s, args.duration))
+            name = f"{controller} on a logged x_d"
+            best[name] = min(best[name], timed(controller_alone(s, t, x_d), s, args.duration))
         best["plant_only"] = min(best["plant_only"], timed(plant_only(base), base,
                                                           args.duration))
         for controller, reference in variants:
@@ -149,7 +184,11 @@ def main(argv=None):
     print(f"{args.scenario}, {args.duration:g} s simulated, best of {args.rounds}, "
           f"{os.cpu_count()} cores")
     print(f"{'diagram':<34}{'wall [s]':>10}{'x plant-only':>14}{'real-time factor':>18}")
-    for name, wall in best.items():
+    order = ["plant_only", *(label(*v) for v in variants),
+             *(f"{p}{c}{q}" for c in CONTROLLERS
+               for p, q in (("plant driven by ", ""), ("", " on a logged x_d")))]
+    for name in order:
+        wall = best[name]
         ratio = wall / best["plant_only"]
         rows.append({"diagram": name, "wall_time_s": wall, "ratio_to_plant_only": ratio,
                      "real_time_factor": args.duration / wall})

@@ -170,6 +170,37 @@ def test_obstacle_distance_gradient(shape, kw, rng):
     np.testing.assert_allclose(np.linalg.norm(g, axis=1), 1.0)
 
 
+@pytest.mark.parametrize("rpy", [[0.0, 0.0, 0.0], [0.3, -0.2, 0.5]])
+@pytest.mark.parametrize("shape, kw", [("box", {"size": [0.02, 0.03, 0.01]}),
+                                       ("cylinder", {"radius": 0.01, "length": 0.03}),
+                                       ("sphere", {"radius": 0.01})])
+def test_obstacle_distance_matches_scene_graph(shape, kw, rpy, rng):
+    """The planner's distances against Drake's own signed distance to a point, axis-aligned
+    (where the rotation is skipped) and rotated, inside and outside."""
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+
+    from emrm_drake.systems.obstacles import add_obstacles_to_plant
+
+    ob = Obstacle(name="o", shape=shape, position=[0.01, 0.02, 0.4], rpy=rpy, **kw)
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    add_obstacles_to_plant(plant, [ob])
+    plant.Finalize()
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
+    pts = ob.position + rng.normal(scale=0.015, size=(60, 3))
+    d, g = ob.distance(pts)
+    checked = 0
+    for k, p in enumerate(pts):
+        (ref,) = query.ComputeSignedDistanceToPoint(p, threshold=1.0)
+        assert d[k] == pytest.approx(ref.distance, abs=1e-12)
+        if abs(ref.distance) > 1e-4 and np.linalg.norm(ref.grad_W) > 0.5:  # off edges
+            np.testing.assert_allclose(g[k], ref.grad_W.ravel(), atol=1e-9)
+            checked += 1
+    assert checked > 40
+
+
 def test_obstacle_validation_names_the_field():
     with pytest.raises(ValueError, match=r"obstacles.rock.radius must be a number > 0"):
         Obstacle(name="rock", shape="sphere", radius=-0.01).validate()
