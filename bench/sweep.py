@@ -1,15 +1,23 @@
 """Sweep throughput on 1 and on 2 local Dask workers: the same short runs, timed whole.
 
-    .venv/bin/python bench/sweep.py [--runs 16] [--duration 0.5] [--out runs/bench/sweep]
+    .venv/bin/python bench/sweep.py [--runs 16] [--duration 0.5] [--rounds 3]
+                                    [--out runs/bench/sweep]
 
 The runs are `emrm sweep`'s (`batch.sweep.run_sweep` on a local cluster of
 single-threaded worker processes on 127.0.0.1): the case study with sign SMC for
 `duration` simulated seconds, seeds 1..runs, no files but the table. The cluster is
 started (and its workers warmed by one throw-away run each) before the clock starts, so
-the timings are of the sweep itself. Reports runs per second, the parallel efficiency of
-2 workers (throughput on 2 / (2 x throughput on 1): 100 % is perfect scaling; the machine
-has os.cpu_count() cores and the client process shares them) and each worker's peak
-resident memory. Everything goes to OUT.json.
+the timings are of the sweep itself, best of `rounds` sweeps on the same cluster (a
+sweep of 16 short runs takes about a second on two workers, so one hiccup of the shared
+machine would otherwise set the result).
+
+Reports runs per second, the parallel efficiency of 2 workers (throughput on 2 / (2 x
+throughput on 1): 100 % is perfect scaling; the machine has os.cpu_count() cores and the
+client process shares them), each worker's peak resident memory, and how much a worker's
+resident memory grows per run (after a garbage collection): Drake keeps every diagram
+holding a Python-derived system alive (its `pydrake` bindings tie such a system to its
+diagram through references the collector cannot follow), so a worker grows by about one
+case-study diagram per run. Everything goes to OUT.json.
 """
 
 from __future__ import annotations
@@ -34,39 +42,60 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
 
 
-def measure(workers: int, grid) -> dict:
-    with dask_client(None, workers) as client, tempfile.TemporaryDirectory() as out:
+def _rss_mb() -> float:
+    import gc
+
+    gc.collect()
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2.0 ** 20
+
+
+def measure(workers: int, grid, rounds: int) -> dict:
+    with dask_client(None, workers) as client:
         warm = [client.submit(execute, case_study_metrics, grid.scenario_text,
                               grid.overrides(grid.runs()[0]), pure=False, workers=[w])
                 for w in client.scheduler_info()["workers"]]
         client.gather(warm)
-        start = time.perf_counter()
-        report = run_sweep(grid, out, client, progress=False)
-        wall = time.perf_counter() - start
+        before = client.run(_rss_mb)
+        wall = float("inf")
+        for _ in range(rounds):
+            with tempfile.TemporaryDirectory() as out:  # a fresh table: every run runs
+                start = time.perf_counter()
+                report = run_sweep(grid, out, client, progress=False)
+                wall = min(wall, time.perf_counter() - start)
         memory = client.run(_peak_rss_mb)
+        after = client.run(_rss_mb)
+    growth = sum(after[w] - before[w] for w in before) / (rounds * report.ran)
     return {"workers": workers, "runs": report.ran, "failed": report.failed, "wall_s": wall,
-            "runs_per_s": report.ran / wall, "peak_rss_mb_per_worker": sorted(memory.values())}
+            "runs_per_s": report.ran / wall, "peak_rss_mb_per_worker": sorted(memory.values()),
+            "rss_growth_mb_per_run": growth}
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=16)
     ap.add_argument("--duration", type=float, default=0.5, help="simulated s per run")
+    ap.add_argument("--rounds", type=int, default=3, help="sweeps per worker count (best)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench/sweep"))
     args = ap.parse_args(argv)
+    if not 1 <= args.rounds <= 20:
+        ap.error(f"--rounds must be in 1..20 (got {args.rounds})")
     grid = make_grid("case_study", ["controller=smc"], f"1-{args.runs}",
                      overrides={"duration": args.duration})
-    rows = [measure(w, grid) for w in (1, 2)]
+    rows = [measure(w, grid, args.rounds) for w in (1, 2)]
     one, two = rows
     efficiency = two["runs_per_s"] / (2.0 * one["runs_per_s"])
-    print(f"{args.runs} runs of {args.duration:g} s (case study, sign SMC), "
-          f"{os.cpu_count()} cores")
-    print(f"{'workers':>8}{'wall [s]':>10}{'runs/s':>9}{'peak RSS per worker [MB]':>28}")
+    print(f"{args.runs} runs of {args.duration:g} s (case study, sign SMC), best of "
+          f"{args.rounds} sweeps, {os.cpu_count()} cores")
+    print(f"{'workers':>8}{'wall [s]':>10}{'runs/s':>9}{'peak RSS per worker [MB]':>28}"
+          f"{'RSS growth per run [MB]':>26}")
     for r in rows:
         rss = ", ".join(f"{m:.0f}" for m in r["peak_rss_mb_per_worker"])
-        print(f"{r['workers']:>8}{r['wall_s']:>10.2f}{r['runs_per_s']:>9.2f}{rss:>28}")
+        print(f"{r['workers']:>8}{r['wall_s']:>10.2f}{r['runs_per_s']:>9.2f}{rss:>28}"
+              f"{r['rss_growth_mb_per_run']:>26.1f}")
     print(f"parallel efficiency on 2 workers: {100 * efficiency:.0f} %")
     write_json(args.out.with_suffix(".json"), {"runs": args.runs, "duration_s": args.duration,
+                                              "rounds": args.rounds,
                                               "cores": os.cpu_count(), "results": rows,
                                               "parallel_efficiency_2": efficiency})
     print(f"wrote {args.out.with_suffix('.json')}")
