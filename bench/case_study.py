@@ -51,7 +51,8 @@ from pydrake.systems.primitives import ConstantVectorSource
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from emrm_drake.experiments.case_study import build_case_study  # noqa: E402
-from emrm_drake.experiments.scenario import CONTROLLERS, load_scenario, scenario_path  # noqa: E402
+from emrm_drake.experiments.scenario import (CONTROLLERS, ScenarioError,  # noqa: E402
+                                             load_scenario, scenario_path)
 from emrm_drake.experiments.station import make_station  # noqa: E402
 from emrm_drake.runtime.files import write_json  # noqa: E402
 from emrm_drake.runtime.simulation import make_simulator  # noqa: E402
@@ -93,7 +94,7 @@ def replayed(scenario, tau_times, tau):
     return builder.Build()
 
 
-def controller_alone(scenario, tau_times, desired_state):
+def controller_alone(scenario, times, desired_state):
     """The station closed by the scenario's C++ controller, fed a logged desired state."""
     from pydrake.systems.primitives import TrajectorySource
     from pydrake.trajectories import PiecewisePolynomial
@@ -108,7 +109,7 @@ def controller_alone(scenario, tau_times, desired_state):
                                                    design_controller(scenario, nominal),
                                                    diagnostics=False))
     reference = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(
-        tau_times, desired_state.T)))
+        times, desired_state.T)))
     zero = builder.AddSystem(ConstantVectorSource(np.zeros(station.plant.num_velocities())))
     builder.Connect(reference.get_output_port(), controller.GetInputPort("desired_state"))
     builder.Connect(zero.get_output_port(), controller.GetInputPort("desired_acceleration"))
@@ -130,13 +131,21 @@ def timed(diagram, scenario, duration):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="case_study")
-    ap.add_argument("--duration", type=float, default=2.0, help="simulated s per run")
-    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--duration", type=float, default=2.0,
+                    help="simulated s per run (0.05..60)")
+    ap.add_argument("--rounds", type=int, default=5, help="timed runs per diagram (1..100)")
     ap.add_argument("--reference", action="store_true",
                     help="also the Python reference path of each controller")
     ap.add_argument("--out", type=Path, default=Path("runs/bench/case_study"))
     args = ap.parse_args(argv)
-    base = load_scenario(scenario_path(args.scenario), duration=args.duration)
+    for name, value, lo, hi in (("--rounds", args.rounds, 1, 100),
+                                ("--duration", args.duration, 0.05, 60.0)):
+        if not lo <= value <= hi:
+            ap.error(f"{name} must be in {lo:g}..{hi:g} (got {value:g})")
+    try:
+        base = load_scenario(scenario_path(args.scenario), duration=args.duration)
+    except ScenarioError as e:
+        ap.error(str(e))
     variants = [(c, False) for c in CONTROLLERS]
     if args.reference:
         variants += [(c, True) for c in CONTROLLERS]

@@ -13,7 +13,8 @@ machine would otherwise set the result).
 
 Reports runs per second, the parallel efficiency of 2 workers (throughput on 2 / (2 x
 throughput on 1): 100 % is perfect scaling; the machine has os.cpu_count() cores and the
-client process shares them), each worker's peak resident memory, and how much a worker's
+client process, which also runs the local cluster's scheduler, shares them: its CPU time
+per sweep is printed), each worker's peak resident memory, and how much a worker's
 resident memory grows per run (after a garbage collection): Drake keeps every diagram
 holding a Python-derived system alive (its `pydrake` bindings tie such a system to its
 diagram through references the collector cannot follow), so a worker grows by about one
@@ -57,29 +58,35 @@ def measure(workers: int, grid, rounds: int) -> dict:
                 for w in client.scheduler_info()["workers"]]
         client.gather(warm)
         before = client.run(_rss_mb)
-        wall = float("inf")
+        wall = client_cpu = float("inf")
         for _ in range(rounds):
             with tempfile.TemporaryDirectory() as out:  # a fresh table: every run runs
-                start = time.perf_counter()
+                start, cpu = time.perf_counter(), time.process_time()
                 report = run_sweep(grid, out, client, progress=False)
                 wall = min(wall, time.perf_counter() - start)
+                client_cpu = min(client_cpu, time.process_time() - cpu)
         memory = client.run(_peak_rss_mb)
         after = client.run(_rss_mb)
     growth = sum(after[w] - before[w] for w in before) / (rounds * report.ran)
     return {"workers": workers, "runs": report.ran, "failed": report.failed, "wall_s": wall,
-            "runs_per_s": report.ran / wall, "peak_rss_mb_per_worker": sorted(memory.values()),
+            "runs_per_s": report.ran / wall, "client_cpu_s": client_cpu,
+            "peak_rss_mb_per_worker": sorted(memory.values()),
             "rss_growth_mb_per_run": growth}
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=16)
-    ap.add_argument("--duration", type=float, default=0.5, help="simulated s per run")
-    ap.add_argument("--rounds", type=int, default=3, help="sweeps per worker count (best)")
+    ap.add_argument("--runs", type=int, default=16, help="runs per sweep (2..1000)")
+    ap.add_argument("--duration", type=float, default=0.5,
+                    help="simulated s per run (0.05..60)")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="sweeps per worker count, the best timed (1..100)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench/sweep"))
     args = ap.parse_args(argv)
-    if not 1 <= args.rounds <= 20:
-        ap.error(f"--rounds must be in 1..20 (got {args.rounds})")
+    for name, value, lo, hi in (("--runs", args.runs, 2, 1000), ("--rounds", args.rounds, 1, 100),
+                                ("--duration", args.duration, 0.05, 60.0)):
+        if not lo <= value <= hi:
+            ap.error(f"{name} must be in {lo:g}..{hi:g} (got {value:g})")
     grid = make_grid("case_study", ["controller=smc"], f"1-{args.runs}",
                      overrides={"duration": args.duration})
     rows = [measure(w, grid, args.rounds) for w in (1, 2)]
@@ -87,12 +94,12 @@ def main(argv=None):
     efficiency = two["runs_per_s"] / (2.0 * one["runs_per_s"])
     print(f"{args.runs} runs of {args.duration:g} s (case study, sign SMC), best of "
           f"{args.rounds} sweeps, {os.cpu_count()} cores")
-    print(f"{'workers':>8}{'wall [s]':>10}{'runs/s':>9}{'peak RSS per worker [MB]':>28}"
-          f"{'RSS growth per run [MB]':>26}")
+    print(f"{'workers':>8}{'wall [s]':>10}{'runs/s':>9}{'client CPU [s]':>16}"
+          f"{'peak RSS per worker [MB]':>28}{'RSS growth per run [MB]':>26}")
     for r in rows:
         rss = ", ".join(f"{m:.0f}" for m in r["peak_rss_mb_per_worker"])
-        print(f"{r['workers']:>8}{r['wall_s']:>10.2f}{r['runs_per_s']:>9.2f}{rss:>28}"
-              f"{r['rss_growth_mb_per_run']:>26.1f}")
+        print(f"{r['workers']:>8}{r['wall_s']:>10.2f}{r['runs_per_s']:>9.2f}"
+              f"{r['client_cpu_s']:>16.2f}{rss:>28}{r['rss_growth_mb_per_run']:>26.1f}")
     print(f"parallel efficiency on 2 workers: {100 * efficiency:.0f} %")
     write_json(args.out.with_suffix(".json"), {"runs": args.runs, "duration_s": args.duration,
                                               "rounds": args.rounds,

@@ -289,3 +289,23 @@ def test_outcome_classes_a_run_by_the_first_failure_that_applies():
     assert outcome({**never, "goal_reach_shortfall_m": 0.002}) == "unreachable"
     assert outcome({**never, "planner_stalled": True}) == "stall"
     assert outcome(never) == "out-of-time"
+
+
+def test_a_released_diagram_is_freed():
+    """pydrake keeps a diagram holding Python-derived systems alive after its last use;
+    `release_diagram` lets it go (a sweep's worker would otherwise grow by a diagram per
+    run), and the diagram still ran first."""
+    import gc
+    import weakref
+
+    from emrm_drake.experiments.case_study import simulate
+    from emrm_drake.runtime.simulation import release_diagram
+
+    case = build_case_study(load_scenario(scenario_path("case_study"), duration=0.05))
+    metrics, _ = simulate(case)
+    assert metrics["sim_time_s"] == pytest.approx(0.05)
+    diagram = weakref.ref(case.diagram)
+    release_diagram(case.diagram)
+    del case
+    gc.collect()
+    assert diagram() is None

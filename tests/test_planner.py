@@ -189,16 +189,23 @@ def test_obstacle_distance_matches_scene_graph(shape, kw, rpy, rng):
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
-    pts = ob.position + rng.normal(scale=0.015, size=(60, 3))
+    r = kw.get("radius", 0.0)
+    half = {"box": np.array(kw.get("size", [0, 0, 0])) / 2,  # a box inside the shape
+            "cylinder": np.array([r / np.sqrt(2), r / np.sqrt(2), kw.get("length", 0) / 2]),
+            "sphere": np.full(3, r / np.sqrt(3))}[shape]
+    inside = ob.pose.rotation().matrix() @ (rng.uniform(-0.9, 0.9, (20, 3)) * half).T
+    pts = np.vstack([ob.position + rng.normal(scale=0.015, size=(60, 3)),
+                     ob.position + inside.T])
     d, g = ob.distance(pts)
+    assert (d < 0).sum() >= 20
     checked = 0
     for k, p in enumerate(pts):
         (ref,) = query.ComputeSignedDistanceToPoint(p, threshold=1.0)
         assert d[k] == pytest.approx(ref.distance, abs=1e-12)
-        if abs(ref.distance) > 1e-4 and np.linalg.norm(ref.grad_W) > 0.5:  # off edges
+        if abs(ref.distance) > 1e-4 and np.linalg.norm(ref.grad_W) > 0.5:  # off the surface
             np.testing.assert_allclose(g[k], ref.grad_W.ravel(), atol=1e-9)
             checked += 1
-    assert checked > 40
+    assert checked > 60
 
 
 def test_obstacle_validation_names_the_field():

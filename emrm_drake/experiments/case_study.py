@@ -34,7 +34,7 @@ from emrm_drake.mechanics.kinematics import forward_kinematics
 from emrm_drake.mechanics.lie import so3_log
 from emrm_drake.runtime.files import (check_run_directory, run_directory, save_npz,
                                       write_json)
-from emrm_drake.runtime.simulation import advance, make_simulator
+from emrm_drake.runtime.simulation import advance, make_simulator, release_diagram
 from emrm_drake.systems.oca_ik import OcaIk, add_desired_state_hold
 from emrm_drake.systems.planner import PotentialFieldPlanner
 from emrm_drake.systems.sensors import clearance_trace
@@ -331,7 +331,11 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *, repla
     elif meshcat is None:
         meshcat = make_meshcat()
     case = build_case_study(scenario, meshcat)
-    metrics, arrays = simulate(case, progress=progress)
+    try:
+        metrics, arrays = simulate(case, progress=progress)
+    finally:
+        release_diagram(case.diagram)  # the diagram is not used again: let it go
+    del case
     if out_dir is None:
         return metrics
     with run_directory(out_dir) as tmp:

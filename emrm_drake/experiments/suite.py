@@ -219,6 +219,7 @@ def suite_scenario(modules: int, index: int, seed: int,
     name = f"suite_m{modules}_{index:03d}"
     from emrm_drake.experiments.case_study import build_case_study, check_geometry
     from emrm_drake.experiments.scenario import ScenarioError
+    from emrm_drake.runtime.simulation import release_diagram
 
     base = load_scenario(scenario_path("case_study"), name=name, modules=modules,
                          lift_margin=p.lift_margin if modules > 2 else 0.0, obstacles=[])
@@ -287,10 +288,15 @@ def suite_scenario(modules: int, index: int, seed: int,
                 "sliding_slope": p.sliding_slope, "duration": duration,
                 "planner": {"tangent_release": p.tangent_release},
                 "ik": {"rotation_weight": p.rotation_weight}}
+        case = None
         try:  # Drake's exact distances, the true arm of the file's seed
-            check_geometry(build_case_study(load_scenario(text=scenario_yaml(fields, ""))))
+            case = build_case_study(load_scenario(text=scenario_yaml(fields, "")))
+            check_geometry(case)
         except ScenarioError:
             continue
+        finally:
+            if case is not None:  # built only to check: let it go
+                release_diagram(case.diagram)
         return fields
     raise RuntimeError(f"suite: no valid scenario for {modules} modules, index {index} after "
                        "50 goals (loosen the suite's bounds)")

@@ -44,6 +44,25 @@ def make_simulator(diagram, time_step: float):
     return simulator
 
 
+def release_diagram(diagram) -> None:
+    """Let Python free `diagram` once nothing will use it again (call it last).
+
+    pydrake keeps each Python-derived system (our planner, IK and pose sensor) alive from
+    its C++ side, and ties every system to its diagram with references of its own; the
+    two together keep a finished diagram, its plants and SceneGraph included, alive for
+    good, so a process that builds one diagram per run (a sweep's worker) grows by a
+    diagram per run. Dropping the ties lets the diagram go; the Python systems stay
+    (`bench/sweep.py` measures what is left per run)."""
+    from pydrake.systems.framework import Diagram
+
+    stack = [diagram]
+    while stack:
+        system = stack.pop()
+        if isinstance(system, Diagram):
+            stack.extend(system.GetSystems())
+        getattr(system, "__dict__", {}).pop("_pydrake_internal_ref_cycle_peers", None)
+
+
 PROGRESS_LINE_PERIOD = 5.0  # s of wall time between progress lines off a terminal
 
 

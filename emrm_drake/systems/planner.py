@@ -311,7 +311,8 @@ class PotentialFieldPlanner(LeafSystem):
         self.DeclareStateOutputPort("status", self._group["status"])
 
     def field_state(self, context) -> FieldState:
-        """The core's state as held in `context` (copies)."""
+        """The core's state as held in `context`: views into a private copy of each state
+        group (`step` writes only its tangent and passed entries)."""
         state = context.get_discrete_state()
         p, V, status, memory = (state.get_value(self._group[k]) for k in (
             "desired_position", "spatial_velocity", "status", "memory"))
