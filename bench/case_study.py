@@ -50,6 +50,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from emrm_drake.cli.args import HelpFormatter, float_in_range, int_in_range  # noqa: E402
 from emrm_drake.experiments.case_study import build_case_study  # noqa: E402
 from emrm_drake.experiments.scenario import (CONTROLLERS, ScenarioError,  # noqa: E402
                                              load_scenario, scenario_path)
@@ -129,19 +130,17 @@ def timed(diagram, scenario, duration):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=HelpFormatter)
     ap.add_argument("--scenario", default="case_study")
-    ap.add_argument("--duration", type=float, default=2.0,
-                    help="simulated s per run (0.05..60)")
-    ap.add_argument("--rounds", type=int, default=5, help="timed runs per diagram (1..100)")
+    ap.add_argument("--duration", type=float_in_range(0.05, 60.0, "s"), default=2.0,
+                    help="simulated s per run")
+    ap.add_argument("--rounds", type=int_in_range(1, 100), default=5,
+                    help="timed runs per diagram")
     ap.add_argument("--reference", action="store_true",
                     help="also the Python reference path of each controller")
     ap.add_argument("--out", type=Path, default=Path("runs/bench/case_study"))
     args = ap.parse_args(argv)
-    for name, value, lo, hi in (("--rounds", args.rounds, 1, 100),
-                                ("--duration", args.duration, 0.05, 60.0)):
-        if not lo <= value <= hi:
-            ap.error(f"{name} must be in {lo:g}..{hi:g} (got {value:g})")
     try:
         base = load_scenario(scenario_path(args.scenario), duration=args.duration)
     except ScenarioError as e:

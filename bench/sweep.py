@@ -15,10 +15,10 @@ Reports runs per second, the parallel efficiency of 2 workers (throughput on 2 /
 throughput on 1): 100 % is perfect scaling; the machine has os.cpu_count() cores and the
 client process, which also runs the local cluster's scheduler, shares them: its CPU time
 per sweep is printed), each worker's peak resident memory, and how much a worker's
-resident memory grows per run (after a garbage collection): Drake keeps every diagram
-holding a Python-derived system alive (its `pydrake` bindings tie such a system to its
-diagram through references the collector cannot follow), so a worker grows by about one
-case-study diagram per run. Everything goes to OUT.json.
+resident memory grows per run (after a garbage collection): `pydrake` keeps every
+Python-derived system (planner, IK, pose sensor) alive after its last use, and
+`run_scenario` frees the rest of each finished diagram (`release_diagram`), so what
+stays is those systems. Everything goes to OUT.json.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from emrm_drake.batch.sweep import (case_study_metrics, dask_client, execute,  # noqa: E402
                                     make_grid, run_sweep)
+from emrm_drake.cli.args import HelpFormatter, float_in_range, int_in_range  # noqa: E402
 from emrm_drake.runtime.files import write_json  # noqa: E402
 
 
@@ -75,18 +76,15 @@ def measure(workers: int, grid, rounds: int) -> dict:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=16, help="runs per sweep (2..1000)")
-    ap.add_argument("--duration", type=float, default=0.5,
-                    help="simulated s per run (0.05..60)")
-    ap.add_argument("--rounds", type=int, default=3,
-                    help="sweeps per worker count, the best timed (1..100)")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=HelpFormatter)
+    ap.add_argument("--runs", type=int_in_range(2, 1000), default=16, help="runs per sweep")
+    ap.add_argument("--duration", type=float_in_range(0.05, 60.0, "s"), default=0.5,
+                    help="simulated s per run")
+    ap.add_argument("--rounds", type=int_in_range(1, 100), default=3,
+                    help="sweeps per worker count, the best timed")
     ap.add_argument("--out", type=Path, default=Path("runs/bench/sweep"))
     args = ap.parse_args(argv)
-    for name, value, lo, hi in (("--runs", args.runs, 2, 1000), ("--rounds", args.rounds, 1, 100),
-                                ("--duration", args.duration, 0.05, 60.0)):
-        if not lo <= value <= hi:
-            ap.error(f"{name} must be in {lo:g}..{hi:g} (got {value:g})")
     grid = make_grid("case_study", ["controller=smc"], f"1-{args.runs}",
                      overrides={"duration": args.duration})
     rows = [measure(w, grid, args.rounds) for w in (1, 2)]
