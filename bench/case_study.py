@@ -28,6 +28,13 @@ zero desired acceleration in place of the planner and the OCA-IK; what it adds t
 replayed plant is the controller's share, the rest of the closed loop the planner's and
 the IK's (their Python updates and what they evaluate).
 
+A fourth row per controller asks what compiled numeric cores would buy: the closed loop
+again, with the planner's `PotentialField.step` and the OCA-IK's `OcaIk.step` returning,
+in order, the outputs they gave in the logged run (no arithmetic), so everything else
+stays: their systems' state reads and writes, their input evaluations (the pose sensor,
+SceneGraph's distance query), the holds and the logs. Its trajectory is the closed loop's
+(checked: the final states must be identical, or the bench says so).
+
 After the timed rounds, one more run of each closed loop with `runtime.timing.CallbackTimers`
 on reports where the time goes: the milliseconds per simulated second spent in each Python
 callback, and the rest (Drake's C++: the plant, SceneGraph, the C++ blocks, the event
@@ -38,6 +45,7 @@ Everything goes to OUT.json.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import os
 import sys
@@ -51,7 +59,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from emrm_drake.cli.args import HelpFormatter, float_in_range, int_in_range  # noqa: E402
-from emrm_drake.experiments.case_study import build_case_study  # noqa: E402
+from emrm_drake.experiments.case_study import build_case_study, simulate  # noqa: E402
 from emrm_drake.experiments.scenario import (CONTROLLERS, ScenarioError,  # noqa: E402
                                              load_scenario, scenario_path)
 from emrm_drake.experiments.station import make_station  # noqa: E402
@@ -121,12 +129,63 @@ def controller_alone(scenario, times, desired_state):
     return builder.Build()
 
 
-def timed(diagram, scenario, duration):
+def timed(diagram, scenario, duration, final_state: list | None = None):
+    """Wall time of `duration` simulated s; with `final_state`, appends the station's
+    final [q; v] to it."""
     simulator = make_simulator(diagram, scenario.time_step)
     simulator.Initialize()
     start = time.perf_counter()
     simulator.AdvanceTo(duration)
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    if final_state is not None:
+        station = diagram.GetSubsystemByName("station")
+        final_state.append(station.GetOutputPort("state").Eval(
+            station.GetMyContextFromRoot(simulator.get_context())))
+    return wall
+
+
+class CoreTape:
+    """The planner's and the OCA-IK's numeric-core outputs of one run: `with
+    tape.recording():` stores them, `with tape.playing():` returns them in order in place
+    of the arithmetic (the closed loop with its cores at zero cost). Either patches the
+    classes for the duration of the block."""
+
+    TARGETS = ((planner.PotentialField, "step"), (oca_ik.OcaIk, "step"))
+
+    def __init__(self):
+        self.tapes = {target: [] for target in self.TARGETS}
+        self._saved = []
+
+    def _patch(self, make):
+        for owner, name in self.TARGETS:
+            original = getattr(owner, name)
+            self._saved.append((owner, name, original))
+            setattr(owner, name, make(original, self.tapes[(owner, name)]))
+        return self
+
+    def recording(self):
+        def make(original, tape):
+            def recorded(*args, **kwargs):
+                out = original(*args, **kwargs)
+                tape.append(copy.deepcopy(out))
+                return out
+            return recorded
+        return self._patch(make)
+
+    def playing(self):
+        def make(original, tape):
+            played = iter(tape)
+            return lambda *args, **kwargs: next(played)
+        return self._patch(make)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        for owner, name, original in reversed(self._saved):
+            setattr(owner, name, original)
+        self._saved.clear()
+        return False
 
 
 def main(argv=None):
@@ -153,22 +212,30 @@ def main(argv=None):
         return f"{controller} (Python)" if reference else controller
 
     best = {"plant_only": np.inf, **{label(*v): np.inf for v in variants}}
-    torques = {}
+    torques, tapes, diverged = {}, {}, set()
     for controller in CONTROLLERS:
-        from emrm_drake.experiments.case_study import simulate
-
         s = dataclasses.replace(base, controller=controller)
+        tape, final = CoreTape(), []
+        with tape.recording():
+            timed(build_case_study(s).diagram, s, args.duration, final)
+        tapes[controller] = (tape, final[0])
         _, arrays = simulate(build_case_study(s))
         torques[controller] = (s, arrays["t"], arrays["tau"],
                                np.hstack([arrays["q_d"], arrays["v_d"]]))
-        best[f"plant driven by {controller}"] = np.inf
-        best[f"{controller} on a logged x_d"] = np.inf
+        for row in ("plant driven by {}", "{} on a logged x_d", "{}, cores replayed"):
+            best[row.format(controller)] = np.inf
     for _ in range(args.rounds):
         for controller, (s, t, tau, x_d) in torques.items():
             name = f"plant driven by {controller}"
             best[name] = min(best[name], timed(replayed(s, t, tau), s, args.duration))
             name = f"{controller} on a logged x_d"
             best[name] = min(best[name], timed(controller_alone(s, t, x_d), s, args.duration))
+            name, (tape, final_state) = f"{controller}, cores replayed", tapes[controller]
+            diagram, final = build_case_study(s).diagram, []
+            with tape.playing():
+                best[name] = min(best[name], timed(diagram, s, args.duration, final))
+            if not np.array_equal(final[0], final_state):
+                diverged.add(controller)
         best["plant_only"] = min(best["plant_only"], timed(plant_only(base), base,
                                                           args.duration))
         for controller, reference in variants:
@@ -194,20 +261,25 @@ def main(argv=None):
     print(f"{'diagram':<34}{'wall [s]':>10}{'x plant-only':>14}{'real-time factor':>18}")
     order = ["plant_only", *(label(*v) for v in variants),
              *(f"{p}{c}{q}" for c in CONTROLLERS
-               for p, q in (("plant driven by ", ""), ("", " on a logged x_d")))]
+               for p, q in (("plant driven by ", ""), ("", " on a logged x_d"),
+                            ("", ", cores replayed")))]
     for name in order:
         wall = best[name]
         ratio = wall / best["plant_only"]
         rows.append({"diagram": name, "wall_time_s": wall, "ratio_to_plant_only": ratio,
                      "real_time_factor": args.duration / wall})
         print(f"{name:<34}{wall:>10.3f}{ratio:>14.2f}{args.duration / wall:>18.2f}")
+    for controller in sorted(diverged):
+        print(f"note: {controller}, cores replayed, ended in another state than the logged "
+              f"run (its timing is not the closed loop's trajectory)")
     print("\nwhere the time goes (one timed run each; ms per simulated second):")
     for name, c in costs.items():
         parts = ", ".join(f"{k} {v:.0f}" for k, v in c["ms_per_simulated_s"].items())
         print(f"  {name}: {parts}")
     write_json(args.out.with_suffix(".json"), {
         "scenario": args.scenario, "duration_s": args.duration, "rounds": args.rounds,
-        "cores": os.cpu_count(), "results": rows, "where_the_time_goes": costs})
+        "cores": os.cpu_count(), "results": rows,
+        "cores_replay_diverged": sorted(diverged), "where_the_time_goes": costs})
     print(f"wrote {args.out.with_suffix('.json')}")
     return 0
 
