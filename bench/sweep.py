@@ -9,7 +9,10 @@ single-threaded worker processes on 127.0.0.1): the case study with sign SMC for
 started (and its workers warmed by one throw-away run each) before the clock starts, so
 the timings are of the sweep itself, best of `rounds` sweeps on the same cluster (a
 sweep of 16 short runs takes about a second on two workers, so one hiccup of the shared
-machine would otherwise set the result).
+machine would otherwise set the result). Both clusters are up together and their sweeps
+interleaved (a round sweeps once on each), so a drift of the machine's speed between the
+1-worker and the 2-worker sweeps cannot pass for a scaling loss; the idle cluster's
+scheduler and nanny heartbeats are the price, in the client's CPU.
 
 Reports runs per second, the parallel efficiency of 2 workers (throughput on 2 / (2 x
 throughput on 1): 100 % is perfect scaling; the machine has os.cpu_count() cores and the
@@ -24,6 +27,7 @@ stays is those systems. Everything goes to OUT.json.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import tempfile
@@ -52,27 +56,46 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2.0 ** 20
 
 
-def measure(workers: int, grid, rounds: int) -> dict:
-    with dask_client(None, workers) as client:
-        warm = [client.submit(execute, case_study_metrics, grid.scenario_text,
-                              grid.overrides(grid.runs()[0]), pure=False, workers=[w])
-                for w in client.scheduler_info()["workers"]]
-        client.gather(warm)
-        before = client.run(_rss_mb)
-        wall = client_cpu = float("inf")
+def _warm(client, grid) -> dict:
+    """One throw-away run on each worker; returns each worker's resident memory after."""
+    warm = [client.submit(execute, case_study_metrics, grid.scenario_text,
+                          grid.overrides(grid.runs()[0]), pure=False, workers=[w])
+            for w in client.scheduler_info()["workers"]]
+    client.gather(warm)
+    return client.run(_rss_mb)
+
+
+def _sweep(client, grid) -> tuple[float, float, object]:
+    with tempfile.TemporaryDirectory() as out:  # a fresh table: every run runs
+        start, cpu = time.perf_counter(), time.process_time()
+        report = run_sweep(grid, out, client, progress=False)
+        return time.perf_counter() - start, time.process_time() - cpu, report
+
+
+def measure(grid, rounds: int, counts=(1, 2)) -> list[dict]:
+    """Best of `rounds` sweeps on each worker count, the counts' sweeps interleaved (one
+    round sweeps once on each cluster, all of them up at once), so a drift of the shared
+    machine's speed hits every count alike."""
+    with contextlib.ExitStack() as stack:
+        clients = {w: stack.enter_context(dask_client(None, w)) for w in counts}
+        before = {w: _warm(c, grid) for w, c in clients.items()}
+        best = {w: {"wall": float("inf"), "cpu": float("inf")} for w in counts}
+        reports = {}
         for _ in range(rounds):
-            with tempfile.TemporaryDirectory() as out:  # a fresh table: every run runs
-                start, cpu = time.perf_counter(), time.process_time()
-                report = run_sweep(grid, out, client, progress=False)
-                wall = min(wall, time.perf_counter() - start)
-                client_cpu = min(client_cpu, time.process_time() - cpu)
-        memory = client.run(_peak_rss_mb)
-        after = client.run(_rss_mb)
-    growth = sum(after[w] - before[w] for w in before) / (rounds * report.ran)
-    return {"workers": workers, "runs": report.ran, "failed": report.failed, "wall_s": wall,
-            "runs_per_s": report.ran / wall, "client_cpu_s": client_cpu,
-            "peak_rss_mb_per_worker": sorted(memory.values()),
-            "rss_growth_mb_per_run": growth}
+            for w, client in clients.items():
+                wall, cpu, reports[w] = _sweep(client, grid)
+                best[w]["wall"], best[w]["cpu"] = (min(best[w]["wall"], wall),
+                                                   min(best[w]["cpu"], cpu))
+        rows = []
+        for w, client in clients.items():
+            memory, after, report = client.run(_peak_rss_mb), client.run(_rss_mb), reports[w]
+            growth = sum(after[k] - before[w][k] for k in after) / (rounds * report.ran)
+            rows.append({"workers": w, "runs": report.ran, "failed": report.failed,
+                         "wall_s": best[w]["wall"], "runs_per_s": report.ran / best[w]["wall"],
+                         "client_cpu_s": best[w]["cpu"],
+                         "peak_rss_mb_per_worker": sorted(memory.values()),
+                         "rss_growth_mb_per_run": growth})
+    return rows
 
 
 def main(argv=None):
@@ -87,7 +110,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     grid = make_grid("case_study", ["controller=smc"], f"1-{args.runs}",
                      overrides={"duration": args.duration})
-    rows = [measure(w, grid, args.rounds) for w in (1, 2)]
+    rows = measure(grid, args.rounds)
     one, two = rows
     efficiency = two["runs_per_s"] / (2.0 * one["runs_per_s"])
     print(f"{args.runs} runs of {args.duration:g} s (case study, sign SMC), best of "
