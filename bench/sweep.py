@@ -16,7 +16,7 @@ scheduler and nanny heartbeats are the price, in the client's CPU.
 
 Reports runs per second, the parallel efficiency of 2 workers (throughput on 2 / (2 x
 throughput on 1): 100 % is perfect scaling; the machine has os.cpu_count() cores and the
-client process, which also runs the local cluster's scheduler, shares them: its CPU time
+client process, which also runs the local clusters' schedulers, shares them: its CPU time
 per sweep is printed), each worker's peak resident memory, and how much a worker's
 resident memory grows per run (after a garbage collection): `pydrake` keeps every
 Python-derived system (planner, IK, pose sensor) alive after its last use, and
