@@ -14,7 +14,9 @@ solver treats as constraints: that is this baseline's cost.
 
 Every diagram is timed from `Simulator.Initialize()` to the end of `AdvanceTo`, best of
 `rounds`, interleaved (one round runs every diagram once), so machine noise hits all
-alike. Building the diagrams (and the gain design) and the metrics computed after a run
+alike; the median of the rounds is printed beside the best, and the plant-only diagram's
+slowest round over its fastest says how much the machine drifted during the run (every
+round's time is in the JSON). Building the diagrams (and the gain design) and the metrics computed after a run
 are outside the timings. `--reference` adds the Python reference path of each controller
 (`build_case_study(reference=True)`).
 
@@ -211,7 +213,7 @@ def main(argv=None):
     def label(controller, reference):
         return f"{controller} (Python)" if reference else controller
 
-    best = {"plant_only": np.inf, **{label(*v): np.inf for v in variants}}
+    walls = {"plant_only": [], **{label(*v): [] for v in variants}}  # every round's
     torques, tapes, diverged = {}, {}, set()
     for controller in CONTROLLERS:
         s = dataclasses.replace(base, controller=controller)
@@ -223,26 +225,24 @@ def main(argv=None):
         torques[controller] = (s, arrays["t"], arrays["tau"],
                                np.hstack([arrays["q_d"], arrays["v_d"]]))
         for row in ("plant driven by {}", "{} on a logged x_d", "{}, cores replayed"):
-            best[row.format(controller)] = np.inf
+            walls[row.format(controller)] = []
     for _ in range(args.rounds):
         for controller, (s, t, tau, x_d) in torques.items():
             name = f"plant driven by {controller}"
-            best[name] = min(best[name], timed(replayed(s, t, tau), s, args.duration))
+            walls[name].append(timed(replayed(s, t, tau), s, args.duration))
             name = f"{controller} on a logged x_d"
-            best[name] = min(best[name], timed(controller_alone(s, t, x_d), s, args.duration))
+            walls[name].append(timed(controller_alone(s, t, x_d), s, args.duration))
             name, (tape, final_state) = f"{controller}, cores replayed", tapes[controller]
             diagram, final = build_case_study(s).diagram, []
             with tape.playing():
-                best[name] = min(best[name], timed(diagram, s, args.duration, final))
+                walls[name].append(timed(diagram, s, args.duration, final))
             if not np.array_equal(final[0], final_state):
                 diverged.add(controller)
-        best["plant_only"] = min(best["plant_only"], timed(plant_only(base), base,
-                                                          args.duration))
+        walls["plant_only"].append(timed(plant_only(base), base, args.duration))
         for controller, reference in variants:
             s = dataclasses.replace(base, controller=controller)
             case = build_case_study(s, reference=reference)
-            best[label(controller, reference)] = min(best[label(controller, reference)],
-                                                     timed(case.diagram, s, args.duration))
+            walls[label(controller, reference)].append(timed(case.diagram, s, args.duration))
     costs = {}
     for controller, reference in variants:
         s = dataclasses.replace(base, controller=controller)
@@ -258,17 +258,22 @@ def main(argv=None):
     rows = []
     print(f"{args.scenario}, {args.duration:g} s simulated, best of {args.rounds}, "
           f"{os.cpu_count()} cores")
-    print(f"{'diagram':<34}{'wall [s]':>10}{'x plant-only':>14}{'real-time factor':>18}")
+    print(f"{'diagram':<34}{'wall [s]':>10}{'median [s]':>12}{'x plant-only':>14}"
+          f"{'real-time factor':>18}")
     order = ["plant_only", *(label(*v) for v in variants),
              *(f"{p}{c}{q}" for c in CONTROLLERS
                for p, q in (("plant driven by ", ""), ("", " on a logged x_d"),
                             ("", ", cores replayed")))]
+    base_wall = min(walls["plant_only"])
     for name in order:
-        wall = best[name]
-        ratio = wall / best["plant_only"]
-        rows.append({"diagram": name, "wall_time_s": wall, "ratio_to_plant_only": ratio,
+        wall, median = min(walls[name]), float(np.median(walls[name]))
+        ratio = wall / base_wall
+        rows.append({"diagram": name, "wall_time_s": wall, "median_wall_time_s": median,
+                     "round_wall_times_s": walls[name], "ratio_to_plant_only": ratio,
                      "real_time_factor": args.duration / wall})
-        print(f"{name:<34}{wall:>10.3f}{ratio:>14.2f}{args.duration / wall:>18.2f}")
+        print(f"{name:<34}{wall:>10.3f}{median:>12.3f}{ratio:>14.2f}{args.duration / wall:>18.2f}")
+    print(f"the machine's drift in this run: the plant-only diagram's slowest round took "
+          f"{max(walls['plant_only']) / base_wall:.2f}x its fastest")
     for controller in sorted(diverged):
         print(f"note: {controller}, cores replayed, ended in another state than the logged "
               f"run (its timing is not the closed loop's trajectory)")
