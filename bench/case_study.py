@@ -14,11 +14,13 @@ solver treats as constraints: that is this baseline's cost.
 
 Every diagram is timed from `Simulator.Initialize()` to the end of `AdvanceTo`, best of
 `rounds`, interleaved (one round runs every diagram once), so machine noise hits all
-alike; the median of the rounds is printed beside the best, and the plant-only diagram's
-slowest round over its fastest says how much the machine drifted during the run (every
-round's time is in the JSON). Building the diagrams (and the gain design) and the metrics computed after a run
-are outside the timings. `--reference` adds the Python reference path of each controller
-(`build_case_study(reference=True)`).
+alike. The ratio to plant-only is of the best times; beside it, the median over the
+rounds of each round's own ratio (the diagram's time over that round's plant-only time),
+which one lucky plant-only round cannot move. The plant-only diagram's slowest round over
+its fastest says how much the machine drifted during the run (every round's time is in
+the JSON). Building the diagrams (and the gain design) and the metrics computed after a
+run are outside the timings. `--reference` adds the Python reference path of each
+controller (`build_case_study(reference=True)`).
 
 The plant's own cost depends on what it is driven through (an arm resting on a joint
 limit costs the solver more), so each controller's torques, logged from one closed-loop
@@ -30,12 +32,14 @@ zero desired acceleration in place of the planner and the OCA-IK; what it adds t
 replayed plant is the controller's share, the rest of the closed loop the planner's and
 the IK's (their Python updates and what they evaluate).
 
-A fourth row per controller asks what compiled numeric cores would buy: the closed loop
-again, with the planner's `PotentialField.step` and the OCA-IK's `OcaIk.step` returning,
-in order, the outputs they gave in the logged run (no arithmetic), so everything else
-stays: their systems' state reads and writes, their input evaluations (the pose sensor,
-SceneGraph's distance query), the holds and the logs. Its trajectory is the closed loop's
-(checked: the final states must be identical, or the bench says so).
+A fourth row per controller bounds what compiled numeric cores could buy: the closed
+loop again, with the planner's `PotentialField.step` and the OCA-IK's `OcaIk.step`
+returning, in order, the outputs they gave in a recorded run, so their arithmetic and
+the Drake calls inside them (the nominal plant's kinematics and Jacobians, the projection
+onto SO(3)) cost nothing, and everything else stays: their systems' state reads and
+writes, their input evaluations (the pose sensor, SceneGraph's distance query), the holds
+and the logs. Its trajectory is the recorded one (checked: every recorded output played
+and the final states identical, or the bench says so).
 
 After the timed rounds, one more run of each closed loop with `runtime.timing.CallbackTimers`
 on reports where the time goes: the milliseconds per simulated second spent in each Python
@@ -149,38 +153,54 @@ def timed(diagram, scenario, duration, final_state: list | None = None):
 class CoreTape:
     """The planner's and the OCA-IK's numeric-core outputs of one run: `with
     tape.recording():` stores them, `with tape.playing():` returns them in order in place
-    of the arithmetic (the closed loop with its cores at zero cost). Either patches the
-    classes for the duration of the block."""
+    of the calls (the closed loop with its cores at zero cost). Either patches the classes
+    for the duration of the block; past the tape's end the original runs, and `complete()`
+    says whether the last playback used every entry and no more."""
 
     TARGETS = ((planner.PotentialField, "step"), (oca_ik.OcaIk, "step"))
 
     def __init__(self):
         self.tapes = {target: [] for target in self.TARGETS}
+        self.played = {}
+        self._make = None
         self._saved = []
 
-    def _patch(self, make):
-        for owner, name in self.TARGETS:
-            original = getattr(owner, name)
-            self._saved.append((owner, name, original))
-            setattr(owner, name, make(original, self.tapes[(owner, name)]))
-        return self
-
     def recording(self):
-        def make(original, tape):
+        def make(target, original):
+            tape = self.tapes[target]
+
             def recorded(*args, **kwargs):
                 out = original(*args, **kwargs)
                 tape.append(copy.deepcopy(out))
                 return out
             return recorded
-        return self._patch(make)
+        self._make = make
+        return self
 
     def playing(self):
-        def make(original, tape):
-            played = iter(tape)
-            return lambda *args, **kwargs: next(played)
-        return self._patch(make)
+        def make(target, original):
+            tape, self.played[target] = self.tapes[target], 0
+
+            def played(*args, **kwargs):
+                k = self.played[target]
+                self.played[target] = k + 1
+                return tape[k] if k < len(tape) else original(*args, **kwargs)
+            return played
+        self._make = make
+        return self
+
+    def complete(self) -> bool:
+        return all(self.played.get(t) == len(self.tapes[t]) for t in self.TARGETS)
 
     def __enter__(self):
+        try:
+            for owner, name in self.TARGETS:
+                original = getattr(owner, name)
+                setattr(owner, name, self._make((owner, name), original))
+                self._saved.append((owner, name, original))
+        except BaseException:
+            self.__exit__()
+            raise
         return self
 
     def __exit__(self, *exc):
@@ -236,7 +256,7 @@ def main(argv=None):
             diagram, final = build_case_study(s).diagram, []
             with tape.playing():
                 walls[name].append(timed(diagram, s, args.duration, final))
-            if not np.array_equal(final[0], final_state):
+            if not (tape.complete() and np.array_equal(final[0], final_state)):
                 diverged.add(controller)
         walls["plant_only"].append(timed(plant_only(base), base, args.duration))
         for controller, reference in variants:
@@ -258,25 +278,26 @@ def main(argv=None):
     rows = []
     print(f"{args.scenario}, {args.duration:g} s simulated, best of {args.rounds}, "
           f"{os.cpu_count()} cores")
-    print(f"{'diagram':<34}{'wall [s]':>10}{'median [s]':>12}{'x plant-only':>14}"
+    print(f"{'diagram':<34}{'wall [s]':>10}{'x plant-only':>14}{'median x':>10}"
           f"{'real-time factor':>18}")
     order = ["plant_only", *(label(*v) for v in variants),
              *(f"{p}{c}{q}" for c in CONTROLLERS
                for p, q in (("plant driven by ", ""), ("", " on a logged x_d"),
                             ("", ", cores replayed")))]
-    base_wall = min(walls["plant_only"])
+    baseline = np.array(walls["plant_only"])
     for name in order:
-        wall, median = min(walls[name]), float(np.median(walls[name]))
-        ratio = wall / base_wall
-        rows.append({"diagram": name, "wall_time_s": wall, "median_wall_time_s": median,
-                     "round_wall_times_s": walls[name], "ratio_to_plant_only": ratio,
+        wall, ratio = min(walls[name]), min(walls[name]) / baseline.min()
+        median = float(np.median(np.array(walls[name]) / baseline))  # the rounds' own ratios
+        rows.append({"diagram": name, "wall_time_s": wall, "ratio_to_plant_only": ratio,
+                     "median_round_ratio": median, "round_wall_times_s": walls[name],
                      "real_time_factor": args.duration / wall})
-        print(f"{name:<34}{wall:>10.3f}{median:>12.3f}{ratio:>14.2f}{args.duration / wall:>18.2f}")
+        print(f"{name:<34}{wall:>10.3f}{ratio:>14.2f}{median:>10.2f}"
+              f"{args.duration / wall:>18.2f}")
     print(f"the machine's drift in this run: the plant-only diagram's slowest round took "
-          f"{max(walls['plant_only']) / base_wall:.2f}x its fastest")
+          f"{baseline.max() / baseline.min():.2f}x its fastest")
     for controller in sorted(diverged):
-        print(f"note: {controller}, cores replayed, ended in another state than the logged "
-              f"run (its timing is not the closed loop's trajectory)")
+        print(f"note: {controller}, cores replayed, did not play its tape through or ended in "
+              f"another state than the logged run (its timing is not the closed loop's)")
     print("\nwhere the time goes (one timed run each; ms per simulated second):")
     for name, c in costs.items():
         parts = ", ".join(f"{k} {v:.0f}" for k, v in c["ms_per_simulated_s"].items())

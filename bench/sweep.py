@@ -8,11 +8,12 @@ single-threaded worker processes on 127.0.0.1): the case study with sign SMC for
 `duration` simulated seconds, seeds 1..runs, no files but the table. The cluster is
 started (and its workers warmed by one throw-away run each) before the clock starts, so
 the timings are of the sweep itself, best of `rounds` sweeps on the same cluster (a
-sweep of 16 short runs takes about a second on two workers, so one hiccup of the shared
-machine would otherwise set the result). Both clusters are up together and their sweeps
-interleaved (a round sweeps once on each), so a drift of the machine's speed between the
-1-worker and the 2-worker sweeps cannot pass for a scaling loss; the idle cluster's
-scheduler and nanny heartbeats are the price, in the client's CPU.
+sweep of 16 short runs takes a few seconds, so one hiccup of the shared machine would
+otherwise set the result). Both clusters are up together and their sweeps interleaved (a
+round sweeps once on each, the order alternating), so a drift of the machine's speed
+between the 1-worker and the 2-worker sweeps cannot pass for a scaling loss. The price:
+the idle cluster's scheduler (in the client process) and its worker and nanny processes
+keep their heartbeats going on the same cores while the other cluster sweeps.
 
 Reports runs per second, the parallel efficiency of 2 workers (throughput on 2 / (2 x
 throughput on 1): 100 % is perfect scaling; the machine has os.cpu_count() cores and the
@@ -74,23 +75,25 @@ def _sweep(client, grid) -> tuple[float, float, object]:
 
 def measure(grid, rounds: int, counts=(1, 2)) -> list[dict]:
     """Best of `rounds` sweeps on each worker count, the counts' sweeps interleaved (one
-    round sweeps once on each cluster, all of them up at once), so a drift of the shared
-    machine's speed hits every count alike."""
+    round sweeps once on each cluster, all of them up at once, the order alternating), so
+    a drift of the shared machine's speed hits every count alike; `failed` counts the
+    failed runs of every sweep."""
     with contextlib.ExitStack() as stack:
         clients = {w: stack.enter_context(dask_client(None, w)) for w in counts}
         before = {w: _warm(c, grid) for w, c in clients.items()}
         best = {w: {"wall": float("inf"), "cpu": float("inf")} for w in counts}
-        reports = {}
-        for _ in range(rounds):
-            for w, client in clients.items():
-                wall, cpu, reports[w] = _sweep(client, grid)
+        reports, failed = {}, dict.fromkeys(counts, 0)
+        for k in range(rounds):
+            for w in (counts if k % 2 == 0 else counts[::-1]):
+                wall, cpu, reports[w] = _sweep(clients[w], grid)
+                failed[w] += reports[w].failed  # a failed run is quicker: count every one
                 best[w]["wall"], best[w]["cpu"] = (min(best[w]["wall"], wall),
                                                    min(best[w]["cpu"], cpu))
         rows = []
         for w, client in clients.items():
             memory, after, report = client.run(_peak_rss_mb), client.run(_rss_mb), reports[w]
             growth = sum(after[k] - before[w][k] for k in after) / (rounds * report.ran)
-            rows.append({"workers": w, "runs": report.ran, "failed": report.failed,
+            rows.append({"workers": w, "runs": report.ran, "failed": failed[w],
                          "wall_s": best[w]["wall"], "runs_per_s": report.ran / best[w]["wall"],
                          "client_cpu_s": best[w]["cpu"],
                          "peak_rss_mb_per_worker": sorted(memory.values()),
@@ -122,6 +125,10 @@ def main(argv=None):
         print(f"{r['workers']:>8}{r['wall_s']:>10.2f}{r['runs_per_s']:>9.2f}"
               f"{r['client_cpu_s']:>16.2f}{rss:>28}{r['rss_growth_mb_per_run']:>26.1f}")
     print(f"parallel efficiency on 2 workers: {100 * efficiency:.0f} %")
+    for r in rows:
+        if r["failed"]:
+            print(f"note: {r['failed']} runs failed on {r['workers']} worker(s) (a failed run "
+                  f"ends early, so the timings are not of the whole sweep)")
     write_json(args.out.with_suffix(".json"), {"runs": args.runs, "duration_s": args.duration,
                                               "rounds": args.rounds,
                                               "cores": os.cpu_count(), "results": rows,
