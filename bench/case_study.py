@@ -71,7 +71,7 @@ from emrm_drake.experiments.scenario import (CONTROLLERS, ScenarioError,  # noqa
 from emrm_drake.experiments.station import make_station  # noqa: E402
 from emrm_drake.runtime.files import write_json  # noqa: E402
 from emrm_drake.runtime.simulation import make_simulator  # noqa: E402
-from emrm_drake.runtime.timing import CallbackTimers  # noqa: E402
+from emrm_drake.runtime.timing import CallbackTimers, patched_methods  # noqa: E402
 from emrm_drake.systems import controllers, disturbances, oca_ik, planner, sensors  # noqa: E402
 
 CALLBACKS = {
@@ -162,8 +162,6 @@ class CoreTape:
     def __init__(self):
         self.tapes = {target: [] for target in self.TARGETS}
         self.played = {}
-        self._make = None
-        self._saved = []
 
     def recording(self):
         def make(target, original):
@@ -174,8 +172,7 @@ class CoreTape:
                 tape.append(copy.deepcopy(out))
                 return out
             return recorded
-        self._make = make
-        return self
+        return patched_methods(self.TARGETS, make)
 
     def playing(self):
         def make(target, original):
@@ -186,28 +183,10 @@ class CoreTape:
                 self.played[target] = k + 1
                 return tape[k] if k < len(tape) else original(*args, **kwargs)
             return played
-        self._make = make
-        return self
+        return patched_methods(self.TARGETS, make)
 
     def complete(self) -> bool:
         return all(self.played.get(t) == len(self.tapes[t]) for t in self.TARGETS)
-
-    def __enter__(self):
-        try:
-            for owner, name in self.TARGETS:
-                original = getattr(owner, name)
-                setattr(owner, name, self._make((owner, name), original))
-                self._saved.append((owner, name, original))
-        except BaseException:
-            self.__exit__()
-            raise
-        return self
-
-    def __exit__(self, *exc):
-        for owner, name, original in reversed(self._saved):
-            setattr(owner, name, original)
-        self._saved.clear()
-        return False
 
 
 def main(argv=None):

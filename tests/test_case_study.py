@@ -309,3 +309,37 @@ def test_a_released_diagram_is_freed():
     del case
     gc.collect()
     assert diagram() is None
+
+
+def test_callback_timers_count_and_every_patch_comes_back():
+    """`CallbackTimers` counts a patched method's calls and restores it; `patched_methods`
+    restores what it patched when a later target fails (a bench's probe must not leave a
+    class patched)."""
+    from emrm_drake.runtime.timing import CallbackTimers, patched_methods
+
+    class Probe:
+        def a(self):
+            return 1
+
+        def b(self):
+            return 2
+
+    originals = (Probe.a, Probe.b)
+    with CallbackTimers({"a": (Probe, "a")}) as timers:
+        assert Probe.a is not originals[0]
+        assert [Probe().a() for _ in range(3)] == [1, 1, 1]
+    assert timers.calls["a"] == 3 and timers.seconds["a"] >= 0.0
+    assert (Probe.a, Probe.b) == originals
+
+    def make(target, original):
+        if target[1] == "missing":
+            raise AttributeError("no such method")
+        return lambda self: -original(self)
+
+    with pytest.raises(AttributeError):
+        with patched_methods(((Probe, "a"), (Probe, "missing")), make):
+            pass
+    assert (Probe.a, Probe.b) == originals
+    with patched_methods(((Probe, "b"),), make):
+        assert Probe().b() == -2
+    assert Probe.b is originals[1]

@@ -1,10 +1,28 @@
 """Where a simulation's wall time goes: timers around named Python callbacks, off unless a
-`CallbackTimers` is active (the benches use it; nothing in a run pays for it otherwise)."""
+`CallbackTimers` is active (the benches use it; nothing in a run pays for it otherwise),
+and `patched_methods`, the class patching they and the benches' other probes share."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import time
+
+
+@contextlib.contextmanager
+def patched_methods(targets, make):
+    """For the block, each (owner, name) of `targets` is `make((owner, name), original)`;
+    every original comes back on exit, also when patching fails halfway."""
+    saved = []
+    try:
+        for owner, name in targets:
+            original = getattr(owner, name)
+            setattr(owner, name, make((owner, name), original))
+            saved.append((owner, name, original))
+        yield
+    finally:
+        for owner, name, original in reversed(saved):
+            setattr(owner, name, original)
 
 
 class CallbackTimers:
@@ -18,30 +36,31 @@ class CallbackTimers:
         self.targets = dict(targets)
         self.seconds = {label: 0.0 for label in self.targets}
         self.calls = {label: 0 for label in self.targets}
-        self._saved = []
+        self._patches = None
 
     def __enter__(self):
-        for label, (owner, name) in self.targets.items():
-            original = getattr(owner, name)
-            self._saved.append((owner, name, original))
+        labels = {target: label for label, target in self.targets.items()}
+
+        def make(target, original):
+            label = labels[target]
 
             @functools.wraps(original)
-            def timed(*args, _original=original, _label=label, **kwargs):
+            def timed(*args, **kwargs):
                 start = time.perf_counter()
                 try:
-                    return _original(*args, **kwargs)
+                    return original(*args, **kwargs)
                 finally:
-                    self.seconds[_label] += time.perf_counter() - start
-                    self.calls[_label] += 1
+                    self.seconds[label] += time.perf_counter() - start
+                    self.calls[label] += 1
+            return timed
 
-            setattr(owner, name, timed)
+        self._patches = patched_methods(list(self.targets.values()), make)
+        self._patches.__enter__()
         return self
 
     def __exit__(self, *exc):
-        for owner, name, original in reversed(self._saved):
-            setattr(owner, name, original)
-        self._saved.clear()
-        return False
+        patches, self._patches = self._patches, None
+        return patches.__exit__(*exc) if patches is not None else False
 
     def reset(self) -> None:
         for label in self.targets:
