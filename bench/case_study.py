@@ -1,7 +1,7 @@
 """Closed-loop case-study diagram vs a plant-only simulation of the same scenario.
 
     .venv/bin/python bench/case_study.py [--scenario case_study] [--duration 2] [--rounds 5]
-                                         [--reference] [--out runs/bench/case_study]
+                                         [--out runs/bench/case_study]
 
 The plant-only baseline is the scenario's station (`experiments.station.make_station`)
 with the disturbance "none" (a C++ zero source) and zero actuation: Drake's discrete
@@ -19,8 +19,7 @@ rounds of each round's own ratio (the diagram's time over that round's plant-onl
 which one lucky plant-only round cannot move. The plant-only diagram's slowest round over
 its fastest says how much the machine drifted during the run (every round's time is in
 the JSON). Building the diagrams (and the gain design) and the metrics computed after a
-run are outside the timings. `--reference` adds the Python reference path of each
-controller (`build_case_study(reference=True)`).
+run are outside the timings. Every registered controller gets its rows.
 
 The plant's own cost depends on what it is driven through (an arm resting on a joint
 limit costs the solver more), so each controller's torques, logged from one closed-loop
@@ -66,13 +65,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from emrm_drake.cli.args import HelpFormatter, float_in_range, int_in_range  # noqa: E402
 from emrm_drake.experiments.case_study import build_case_study, simulate  # noqa: E402
-from emrm_drake.experiments.scenario import (CONTROLLERS, ScenarioError,  # noqa: E402
-                                             load_scenario, scenario_path)
+from emrm_drake.experiments.scenario import (ScenarioError, load_scenario,  # noqa: E402
+                                             scenario_path)
 from emrm_drake.experiments.station import make_station  # noqa: E402
 from emrm_drake.runtime.files import write_json  # noqa: E402
 from emrm_drake.runtime.simulation import make_simulator  # noqa: E402
 from emrm_drake.runtime.timing import CallbackTimers, patched_methods  # noqa: E402
-from emrm_drake.systems import controllers, disturbances, oca_ik, planner, sensors  # noqa: E402
+from emrm_drake.systems import disturbances, oca_ik, planner, sensors  # noqa: E402
+from emrm_drake.systems.controllers import controller_names  # noqa: E402
 
 CALLBACKS = {
     "planner update (100 Hz)": (planner.PotentialFieldPlanner, "_update"),
@@ -81,8 +81,6 @@ CALLBACKS = {
     "OCA-IK desired_state (Python hold)": (oca_ik.OcaIk, "_calc_desired_state"),
     "pose sensor": (sensors.EndEffectorPoseSensor, "_calc"),
     "disturbance (Python source)": (disturbances.DisturbanceSource, "_calc"),
-    "controller update (Python)": (controllers._JointSpaceController, "_update"),
-    "anti-windup integral (Python)": (controllers.ClampedIntegral, "_update"),
 }
 
 
@@ -197,24 +195,16 @@ def main(argv=None):
                     help="simulated s per run")
     ap.add_argument("--rounds", type=int_in_range(1, 100), default=5,
                     help="timed runs per diagram")
-    ap.add_argument("--reference", action="store_true",
-                    help="also the Python reference path of each controller")
     ap.add_argument("--out", type=Path, default=Path("runs/bench/case_study"))
     args = ap.parse_args(argv)
     try:
         base = load_scenario(scenario_path(args.scenario), duration=args.duration)
     except ScenarioError as e:
         ap.error(str(e))
-    variants = [(c, False) for c in CONTROLLERS]
-    if args.reference:
-        variants += [(c, True) for c in CONTROLLERS]
-
-    def label(controller, reference):
-        return f"{controller} (Python)" if reference else controller
-
-    walls = {"plant_only": [], **{label(*v): [] for v in variants}}  # every round's
+    names = controller_names()
+    walls = {"plant_only": [], **{c: [] for c in names}}  # every round's
     torques, tapes, diverged = {}, {}, set()
-    for controller in CONTROLLERS:
+    for controller in names:
         s = dataclasses.replace(base, controller=controller)
         tape, final = CoreTape(), []
         with tape.recording():
@@ -238,29 +228,28 @@ def main(argv=None):
             if not (tape.complete() and np.array_equal(final[0], final_state)):
                 diverged.add(controller)
         walls["plant_only"].append(timed(plant_only(base), base, args.duration))
-        for controller, reference in variants:
+        for controller in names:
             s = dataclasses.replace(base, controller=controller)
-            case = build_case_study(s, reference=reference)
-            walls[label(controller, reference)].append(timed(case.diagram, s, args.duration))
+            walls[controller].append(timed(build_case_study(s).diagram, s, args.duration))
     costs = {}
-    for controller, reference in variants:
+    for controller in names:
         s = dataclasses.replace(base, controller=controller)
         with CallbackTimers(CALLBACKS) as timers:  # systems built inside are timed
-            case = build_case_study(s, reference=reference)
+            case = build_case_study(s)
             timers.reset()
             wall = timed(case.diagram, s, args.duration)
         per_s = {k: 1e3 * v / args.duration for k, v in timers.seconds.items() if timers.calls[k]}
         per_s["rest: Drake C++ (plant, SceneGraph, C++ blocks, events)"] = (
             1e3 * wall / args.duration - sum(per_s.values()))
-        costs[label(controller, reference)] = {"wall_time_s": wall, "ms_per_simulated_s": per_s,
+        costs[controller] = {"wall_time_s": wall, "ms_per_simulated_s": per_s,
                                                "calls": {k: v for k, v in timers.calls.items() if v}}
     rows = []
     print(f"{args.scenario}, {args.duration:g} s simulated, best of {args.rounds}, "
           f"{os.cpu_count()} cores")
     print(f"{'diagram':<34}{'wall [s]':>10}{'x plant-only':>14}{'median x':>10}"
           f"{'real-time factor':>18}")
-    order = ["plant_only", *(label(*v) for v in variants),
-             *(f"{p}{c}{q}" for c in CONTROLLERS
+    order = ["plant_only", *names,
+             *(f"{p}{c}{q}" for c in names
                for p, q in (("plant driven by ", ""), ("", " on a logged x_d"),
                             ("", ", cores replayed")))]
     baseline = np.array(walls["plant_only"])

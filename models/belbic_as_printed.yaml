@@ -2,5 +2,5 @@
 # `emrm sweep --include` or `emrm simulate`-style overrides: the default is the corrected
 # reading 12 of docs/controllers.md.
 control:
-  belbic: {sensory_input: difference, integrand: si_mo, initial_amygdala_weight: 0.0,
-           weight_bound: 100.0, orbitofrontal_bound: 100.0}
+  belbic_smc: {sensory_input: difference, integrand: si_mo, initial_amygdala_weight: 0.0,
+               weight_bound: 100.0, orbitofrontal_bound: 100.0}

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from emrm_drake.experiments.case_study import build_case_study, run_scenario
+from emrm_drake.systems.controllers import controller_names
 from emrm_drake.experiments.scenario import (SCENARIOS_DIR, ScenarioError, load_scenario, scenario_path)
 
 COMMITTED = sorted(SCENARIOS_DIR.glob("*.yaml"))
@@ -52,7 +53,7 @@ def test_case_study_is_the_seeds():
     ("name: x\nstart_q: [0.05, 0, 0, 0, 0, 0, 0]\n", "start_q[0] must be within module1_extension"),
     ("name: x\nplanner: {max_speed: -1}\n", "planner.max_speed must be a number >= 0"),
     ("name: x\ncontrol: {switching_gain: [1, 2]}\n", "control.switching_gain must be empty"),
-    ("name: x\ncontrol: {belbic: {mu: 0}}\n", "control.belbic.mu must be > 0"),
+    ("name: x\ncontrol: {belbic_smc: {mu: 0}}\n", "control.belbic_smc.mu must be > 0"),
     ("name: x\nik: {nope: 1}\n", "unknown field 'ik.nope'"),
     ("- a\n- b\n", "a scenario must be a YAML mapping"),
 ])
@@ -151,12 +152,11 @@ def test_compare_runs_every_controller(tmp_path):
                       "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
     summary = (tmp_path / "summary.md").read_text()
-    for c in ("belbic-smc", "smc", "smc-boundary", "computed-torque"):
+    for c in controller_names():
         assert c in summary
         assert (tmp_path / c / "metrics.json").exists()
     data = json.loads((tmp_path / "compare.json").read_text())
-    assert [r["controller"] for r in data["runs"]] == ["belbic-smc", "smc", "smc-boundary",
-                                                       "computed-torque"]
+    assert [r["controller"] for r in data["runs"]] == list(controller_names())
     assert len({r["seed"] for r in data["runs"]}) == 1
 
 
@@ -198,34 +198,42 @@ def test_the_committed_printed_belbic_fields_are_as_printed():
     from pydrake.common.yaml import yaml_load
 
     from emrm_drake.batch.sweep import flatten_overrides
-    from emrm_drake.systems.controllers import BelbicGains
+    from emrm_drake.systems.controllers.belbic_smc import BelbicGains
 
     path = SCENARIOS_DIR.parent / "belbic_as_printed.yaml"
     s = load_scenario(CASE, **flatten_overrides(yaml_load(data=path.read_text())))
-    assert s.control.belbic == BelbicGains.as_printed()
-    assert load_scenario(CASE).control.belbic == BelbicGains()
+    assert s.control.belbic_smc == BelbicGains.as_printed()
+    assert load_scenario(CASE).control.belbic_smc == BelbicGains()
 
 
-@pytest.mark.parametrize("name, controller", [
-    ("case_study", c) for c in ("belbic-smc", "smc", "smc-boundary", "computed-torque")] + [
-    ("link_example", c) for c in ("belbic-smc", "computed-torque")])
-def test_the_cpp_closed_loop_pins_the_python_one(name, controller):
-    """The closed loop built of C++ blocks (disturbance table, IK hold, controller
-    diagrams) against the Python systems it replaces, on a 0.5 s run: the same trajectory
-    (sign SMC to the bit; the others, whose products and sums Drake's symbolic evaluator
-    may order differently, to 1e-12 m or rad)."""
-    from emrm_drake.experiments.case_study import simulate
+def test_the_loops_cpp_blocks_equal_the_python_systems_they_stand_for():
+    """The disturbance table against the Python DisturbanceSource (exact at any time) and
+    the C++ first-order hold of the IK's samples against the IK's own desired_state port,
+    along a run (the controllers' laws: tests/test_controllers.py
+    against numpy)."""
+    from emrm_drake.experiments.station import make_station
+    from emrm_drake.runtime.simulation import make_simulator
 
-    s = load_scenario(scenario_path(name), controller=controller, duration=0.5)
-    m_py, py = simulate(build_case_study(s, reference=True))
-    m_cpp, cpp = simulate(build_case_study(s))
-    assert py["q"].shape == cpp["q"].shape
-    tolerance = 0.0 if controller == "smc" else 1e-12
-    np.testing.assert_allclose(cpp["q"], py["q"], rtol=0, atol=tolerance)
-    np.testing.assert_allclose(cpp["tau"], py["tau"], rtol=0, atol=1e3 * tolerance)
-    np.testing.assert_array_equal(cpp["disturbance"], py["disturbance"])
-    for key in ("rms_joint_error_rad", "chattering_tv_per_s"):
-        assert m_cpp[key] == pytest.approx(m_py[key], rel=1e-9)
+    s = load_scenario(CASE, duration=0.3)
+    case = build_case_study(s)
+    python = make_station(s, table=False).diagram
+    python_ctx = python.CreateDefaultContext()
+    sim = make_simulator(case.diagram, s.time_step)
+    sim.Initialize()
+    root = sim.get_mutable_context()
+    for t in (0.0004, 0.012, 0.0123, 0.105, 0.1057, 0.299):  # on and between the ticks
+        sim.AdvanceTo(t)
+        held = case.controller.GetInputPort("desired_state").Eval(
+            case.controller.GetMyContextFromRoot(root))
+        own = case.ik.GetOutputPort("desired_state").Eval(case.ik.GetMyContextFromRoot(root))
+        np.testing.assert_allclose(held, own, rtol=0, atol=1e-15)
+        if abs(t / s.time_step - round(t / s.time_step)) > 1e-9:
+            continue  # the table holds the plant steps' values
+        python_ctx.SetTime(root.get_time())
+        np.testing.assert_array_equal(
+            case.station.diagram.GetOutputPort("disturbance").Eval(
+                case.station.diagram.GetMyContextFromRoot(root)),
+            python.GetOutputPort("disturbance").Eval(python_ctx))
 
 
 @pytest.mark.parametrize("modules", [2, 4, 6])

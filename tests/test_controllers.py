@@ -1,4 +1,5 @@
-"""SMC / BELBIC numeric cores (hand-computed cases) and their Drake systems."""
+"""The controllers' numeric cores (hand-computed cases) and each plug-in's compiled diagram
+against a numpy evaluation of its law on random states and references."""
 
 import dataclasses
 
@@ -9,12 +10,16 @@ from pydrake.systems.analysis import Simulator
 
 from emrm_drake.arm.spec import ArmSpec
 from emrm_drake.arm.plant import make_plant
-from emrm_drake.systems.controllers import (
-    DEFAULT_COMPUTED_TORQUE_BANDWIDTH, BelbicGains, BelbicSmcController, BelbicState,
-    BoundaryLayerSmc, SlidingModeController, belbic_initial_state, belbic_step,
-    clamped_integral_step, computed_torque_gains, equivalent_control, lyapunov_gain_bound,
-    make_computed_torque_controller, saturate, saturation_free_bandwidth, sliding_surface,
-    switching_term)
+from emrm_drake.systems.controllers import (DesignInputs, SwitchingGains, build_checked,
+                                            effort_limits_in_velocity_order,
+                                            equivalent_control, get_controller,
+                                            lyapunov_gain_bound, nominal_terms, saturate,
+                                            sliding_surface, switching_term)
+from emrm_drake.systems.controllers.belbic_smc import (BelbicGains, BelbicState,
+                                                       belbic_initial_state, belbic_step)
+from emrm_drake.systems.controllers.computed_torque import (
+    DEFAULT_COMPUTED_TORQUE_BANDWIDTH, ComputedTorqueParams, clamped_integral_step,
+    computed_torque_gains, saturation_free_bandwidth)
 from emrm_drake.systems.disturbances import (DisturbanceSource, disturbance_profile_values,
                                              disturbance_bound, held_rand, sample_index,
                                              seed_disturbance)
@@ -36,20 +41,51 @@ def test_equivalent_control_hand_case():
     np.testing.assert_allclose(batch, [[2.5, 1.5], [5.0, 3.0]])
 
 
-def test_controller_equivalent_force_is_eq57_on_the_nominal_model():
-    """The systems compute u_n by one inverse-dynamics call; it must equal eq. 57 from
-    M0 and f0 = C0 v + g0 (reflected inertia and gravity included)."""
+def inputs_for(n, period=H, slope=5.0, gain=1.0, boundary_layer=0.1, inertia=1.0):
+    """DesignInputs with the given per-joint values (the bounds unused by the laws)."""
+    full = (lambda v: np.broadcast_to(np.asarray(v, float), (n,)).copy())
+    return DesignInputs(period=period, slope=slope, disturbance_bound=np.zeros(n),
+                        nominal_force_bound=np.zeros(n), start_inertia=full(inertia),
+                        switching_gain=full(gain), boundary_layer=full(boundary_layer))
+
+
+def build(name, plant, gains, params=None, inputs=None, diagnostics=True):
+    plugin = get_controller(name)
+    inputs = inputs or inputs_for(plant.num_velocities())
+    if params is None and plugin.Params is not None:
+        params = plugin.Params()
+    return build_checked(plugin, plant, gains, params, inputs, diagnostics)
+
+
+def random_states(rng, plant, count, near=None):
+    """(x, x_d, qdd_d) triples within the joint ranges, velocities of order 1 /s; with
+    `near`, q_d within about `near` of q (every other tick) or anywhere in range."""
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    n = plant.num_velocities()
+    for k in range(count):
+        q, q_d = rng.uniform(lo, hi, (2, n))
+        v, v_d, a_d = rng.normal(size=(3, n))
+        if near is not None and k % 2:
+            q_d, v_d, a_d = q + near * rng.normal(size=n), v + near * rng.normal(size=n), a_d * near
+        yield np.r_[q, v], np.r_[q_d, v_d], a_d
+
+
+def test_smc_law_on_the_seven_dof_arm_is_eq59_on_the_nominal_model():
+    """u_n inside the diagram is one inverse-dynamics call; with K sign(s) it must equal
+    eq. 57 + 58 from M0 and f0 = C0 v + g0 (reflected inertia and gravity included)."""
     plant = make_plant(ArmSpec())
-    ctrl = SlidingModeController(plant, 7.0, 1.0)
-    rng = np.random.default_rng(3)
-    for _ in range(5):
-        q = rng.uniform(-0.5, 0.5, 7)
-        q[[0, 3]] = rng.uniform(0.0, 0.09, 2)
-        v, edot, qdd_d = rng.normal(size=(3, 7))
-        M0, f0 = ctrl.nominal_dynamics(q, v)
-        np.testing.assert_allclose(ctrl.equivalent_force(np.r_[q, v], edot, qdd_d),
-                                   equivalent_control(M0, f0, qdd_d, edot, 7.0),
-                                   rtol=1e-12, atol=1e-12)
+    gain = np.linspace(0.5, 2.0, 7)
+    ctrl = build("smc", plant, SwitchingGains(gain), inputs=inputs_for(7, slope=7.0))
+    limit = effort_limits_in_velocity_order(plant)
+    for x, xd, ad in random_states(np.random.default_rng(3), plant, 5):
+        M0, f0 = nominal_terms(plant, x[:7], x[7:])
+        e, edot = xd[:7] - x[:7], xd[7:] - x[7:]
+        want, _ = get_controller("smc").law(sliding_surface(e, edot, 7.0),
+                                            equivalent_control(M0, f0, ad, edot, 7.0),
+                                            SwitchingGains(gain), limit)
+        _, ctx = _run(ctrl, x, xd, ad, 0.5 * H)
+        np.testing.assert_allclose(ctrl.GetOutputPort("generalized_force").Eval(ctx), want,
+                                   rtol=1e-9, atol=1e-9)
 
 
 def test_switching_and_saturation():
@@ -326,13 +362,6 @@ def nominal():
     return make_plant(ArmSpec(modules=1, end_effector=None))
 
 
-def _nominal_terms(plant, q, v):
-    c = plant.CreateDefaultContext()
-    plant.SetPositions(c, q)
-    plant.SetVelocities(c, v)
-    return plant.CalcMassMatrix(c), plant.CalcBiasTerm(c) - plant.CalcGravityGeneralizedForces(c)
-
-
 def _run(system, x, xd, ad, t):
     sim = Simulator(system)
     ctx = sim.get_mutable_context()
@@ -350,10 +379,10 @@ AD = np.array([0.1, -0.5, 0.3])
 
 def test_smc_system_matches_the_core_and_holds(nominal):
     slope, gain = 5.0, np.array([4.0, 1.5, 1.0])
-    ctrl = SlidingModeController(nominal, slope, gain)
+    ctrl = build("smc", nominal, SwitchingGains(gain), inputs=inputs_for(3, slope=slope))
     assert not ctrl.HasDirectFeedthrough(0, 0)
     sim, ctx = _run(ctrl, X, XD, AD, 0.5 * H)
-    M0, f0 = _nominal_terms(make_plant(ArmSpec(modules=1, end_effector=None)), X[:3], X[3:])
+    M0, f0 = nominal_terms(make_plant(ArmSpec(modules=1, end_effector=None)), X[:3], X[3:])
     e, edot = XD[:3] - X[:3], XD[3:] - X[3:]
     want = saturate(equivalent_control(M0, f0, AD, edot, slope)
                     + gain * np.sign(sliding_surface(e, edot, slope)), [40.0, 5.0, 10.0])
@@ -368,13 +397,14 @@ def test_smc_system_matches_the_core_and_holds(nominal):
 
 
 def test_boundary_layer_and_saturation(nominal):
-    ctrl = BoundaryLayerSmc(nominal, 5.0, [4.0, 1.5, 1.0], [0.1, 0.1, 0.1])
+    ctrl = build("smc-boundary", nominal, SwitchingGains(np.array([4.0, 1.5, 1.0]),
+                                                         np.array([0.1, 0.1, 0.1])))
     _, ctx = _run(ctrl, X, XD, AD, 0.5 * H)
     s = sliding_surface(XD[:3] - X[:3], XD[3:] - X[3:], 5.0)
     np.testing.assert_allclose(ctrl.GetOutputPort("robust_force").Eval(ctx),
                                np.array([4.0, 1.5, 1.0]) * np.clip(s / 0.1, -1, 1))
     far = np.concatenate([[0.03, 3.0, 0.7], [0.0, 0.0, 0.0]])
-    big = SlidingModeController(nominal, 5.0, 1000.0)
+    big = build("smc", nominal, SwitchingGains(np.full(3, 1000.0)))
     _, ctx = _run(big, np.zeros(6), far, np.zeros(3), 0.5 * H)
     np.testing.assert_allclose(big.GetOutputPort("generalized_force").Eval(ctx), [40, 5, 10])
 
@@ -382,7 +412,8 @@ def test_boundary_layer_and_saturation(nominal):
 def test_belbic_system_matches_repeated_core_steps(nominal):
     gains = BelbicGains.as_printed(mu=50.0, initial_amygdala_weight=0.5)
     period = 2e-3
-    ctrl = BelbicSmcController(nominal, 5.0, [4.0, 1.5, 1.0], gains, control_period=period)
+    ctrl = build("belbic-smc", nominal, SwitchingGains(np.array([4.0, 1.5, 1.0])), gains,
+                 inputs_for(3, period=period))
     sim = Simulator(ctrl)
     ctx = sim.get_mutable_context()
     ctrl.GetInputPort("desired_state").FixValue(ctx, XD)
@@ -437,18 +468,19 @@ def _ct_run(ct, x, xd, ad, ticks):
 
 def test_computed_torque_matches_inverse_dynamics_with_its_integral(nominal):
     kp, ki, kd = computed_torque_gains(H)
-    M0, f0 = _nominal_terms(nominal, X[:3], X[3:])
+    M0, f0 = nominal_terms(nominal, X[:3], X[3:])
     e, edot = XD[:3] - X[:3], XD[3:] - X[3:]
     for anti_windup in (True, False):
-        ct = make_computed_torque_controller(nominal, kp, ki, kd, H, anti_windup=anti_windup)
+        ct = build("computed-torque", nominal, (kp, ki, kd),
+                   ComputedTorqueParams(anti_windup=anti_windup))
         u, _ = _ct_run(ct, X, XD, AD, 1)  # first tick: no integral yet
         np.testing.assert_allclose(u, saturate(M0 @ (AD + kp * e + kd * edot) + f0,
                                                [40.0, 5.0, 10.0]), rtol=1e-6)
     # 20 ticks of a constant, unsaturating error: the integral is 19 h e before tick 20
     x = np.concatenate([XD[:3] - [1e-4, 1e-3, 1e-3], XD[3:]])
     e = XD[:3] - x[:3]
-    M0, f0 = _nominal_terms(nominal, x[:3], x[3:])
-    ct = make_computed_torque_controller(nominal, kp, ki, kd, H)
+    M0, f0 = nominal_terms(nominal, x[:3], x[3:])
+    ct = build("computed-torque", nominal, (kp, ki, kd))
     u, _ = _ct_run(ct, x, XD, AD, 20)
     want = M0 @ (AD + kp * e + ki * 19 * H * e) + f0
     assert np.all(np.abs(want) < [40.0, 5.0, 10.0])
@@ -458,25 +490,25 @@ def test_computed_torque_matches_inverse_dynamics_with_its_integral(nominal):
 def test_computed_torque_integral_does_not_wind_up_while_saturated(nominal):
     kp, ki, kd = computed_torque_gains(H)
     far = np.concatenate([[0.03, 3.0, 1.2], np.zeros(3)])  # saturates every joint at once
-    ct = make_computed_torque_controller(nominal, kp, ki, kd, H)
+    ct = build("computed-torque", nominal, (kp, ki, kd))
     u, ctx = _ct_run(ct, np.zeros(6), far, np.zeros(3), 50)
     np.testing.assert_allclose(u, [40.0, 5.0, 10.0])
     integral = ct.GetSubsystemByName("integral")
     z = integral.GetMyContextFromRoot(ctx).get_discrete_state(0).value()  # group 0: z
     np.testing.assert_array_equal(z, 0.0)
-    # Drake's own integral (anti_windup=False) has grown by 50 ticks of e meanwhile
-    raw = make_computed_torque_controller(nominal, kp, ki, kd, H, anti_windup=False)
+    # the unguarded integral (anti_windup false) has grown by 50 ticks of e meanwhile
+    raw = build("computed-torque", nominal, (kp, ki, kd), ComputedTorqueParams(anti_windup=False))
     _, ctx = _ct_run(raw, np.zeros(6), far, np.zeros(3), 50)
-    zr = raw.GetSubsystemByName("inverse_dynamics").GetMyContextFromRoot(ctx) \
-        .get_continuous_state_vector().CopyToVector()[:3]
-    np.testing.assert_allclose(zr, far[:3] * 49.5 * H, rtol=1e-6)
+    zr = raw.GetSubsystemByName("integral").GetMyContextFromRoot(ctx) \
+        .get_discrete_state(0).value()
+    np.testing.assert_allclose(zr, far[:3] * 50 * H, rtol=1e-12)
 
 
 def test_controller_argument_errors(nominal):
     with pytest.raises(ValueError, match="control_period"):
-        SlidingModeController(nominal, 5.0, 1.0, control_period=0.0)
+        build("smc", nominal, SwitchingGains(np.ones(3)), inputs=inputs_for(3, period=0.0))
     with pytest.raises(ValueError, match="switching_gain"):
-        SlidingModeController(nominal, 5.0, [1.0, 2.0])
+        build("smc", nominal, SwitchingGains(np.array([1.0, 2.0])))
 
 
 # --------------------------------------------------------------------------- disturbances
@@ -651,8 +683,74 @@ def test_corrected_belbic_tracks_where_the_printed_reading_does_not():
 def test_corrected_belbic_controller_needs_the_boundary_layer():
     plant = make_plant(ArmSpec(modules=1, end_effector=None))
     with pytest.raises(ValueError, match="needs boundary_layer"):
-        BelbicSmcController(plant, 5.0, 1.0, BelbicGains())
+        build("belbic-smc", plant, SwitchingGains(np.ones(3)), BelbicGains())
     with pytest.raises(ValueError, match="orbitofrontal_bound"):
         BelbicGains(orbitofrontal_bound=0.0)
     with pytest.raises(ValueError, match="sensory_input"):
         BelbicGains(sensory_input="level")
+
+
+# --------------------------------------------------------------------------- laws, random
+
+
+def _ticks(ctrl, plant, rng, count, period=H, near=None):
+    """Drive `ctrl` with new random inputs every tick; yields (x, x_d, a_d, u)."""
+    sim = Simulator(ctrl)
+    ctx = sim.get_mutable_context()
+    for k, (x, xd, ad) in enumerate(random_states(rng, plant, count, near)):
+        for name, value in (("estimated_state", x), ("desired_state", xd),
+                            ("desired_acceleration", ad)):
+            ctrl.GetInputPort(name).FixValue(ctx, value)
+        sim.AdvanceTo((k + 0.5) * period)
+        yield x, xd, ad, ctrl.GetOutputPort("generalized_force").Eval(ctx)
+
+
+def test_boundary_layer_law_on_random_states(nominal):
+    rng = np.random.default_rng(7)
+    gains = SwitchingGains(rng.uniform(0.5, 5.0, 3), rng.uniform(0.01, 1.0, 3))
+    ctrl = build("smc-boundary", nominal, gains, inputs=inputs_for(3, slope=8.0))
+    limit = effort_limits_in_velocity_order(nominal)
+    for x, xd, ad, u in _ticks(ctrl, nominal, rng, 20):
+        M0, f0 = nominal_terms(nominal, x[:3], x[3:])
+        e, edot = xd[:3] - x[:3], xd[3:] - x[3:]
+        want, _ = get_controller("smc-boundary").law(
+            sliding_surface(e, edot, 8.0), equivalent_control(M0, f0, ad, edot, 8.0), gains,
+            limit)
+        np.testing.assert_allclose(u, want, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("gains", [BelbicGains(), BelbicGains.as_printed(mu=30.0)],
+                         ids=["corrected", "printed"])
+def test_belbic_law_over_ticks_of_random_states(nominal, gains):
+    rng = np.random.default_rng(11)
+    switching = SwitchingGains(rng.uniform(0.5, 5.0, 3), rng.uniform(0.05, 1.0, 3))
+    ctrl = build("belbic-smc", nominal, switching, gains, inputs_for(3, slope=6.0))
+    plugin, limit = get_controller("belbic-smc"), effort_limits_in_velocity_order(nominal)
+    state, learned = belbic_initial_state(3, gains), False
+    for x, xd, ad, u in _ticks(ctrl, nominal, rng, 30):
+        M0, f0 = nominal_terms(nominal, x[:3], x[3:])
+        e, edot = xd[:3] - x[:3], xd[3:] - x[3:]
+        want, out = plugin.law(state, sliding_surface(e, edot, 6.0),
+                               equivalent_control(M0, f0, ad, edot, 6.0), switching, gains, H,
+                               limit)
+        learned |= not np.allclose(out.state.amygdala, state.amygdala)
+        state = out.state
+        np.testing.assert_allclose(u, want, rtol=1e-9, atol=1e-9)
+    assert learned  # the weights moved: the state path was exercised
+
+
+@pytest.mark.parametrize("anti_windup", [True, False])
+def test_computed_torque_law_over_ticks_of_random_states(nominal, anti_windup):
+    rng = np.random.default_rng(5)
+    gains = computed_torque_gains(H, 30.0)
+    params = ComputedTorqueParams(30.0, anti_windup)
+    ctrl = build("computed-torque", nominal, gains, params)
+    plugin, limit = get_controller("computed-torque"), effort_limits_in_velocity_order(nominal)
+    z, saturated = np.zeros(3), 0
+    for x, xd, ad, u in _ticks(ctrl, nominal, rng, 30, near=1e-3):
+        M0, f0 = nominal_terms(nominal, x[:3], x[3:])
+        want, z = plugin.law(z, xd[:3] - x[:3], xd[3:] - x[3:], ad, M0, f0, gains, params, H,
+                             limit)
+        saturated += int(np.any(np.abs(want) >= limit))
+        np.testing.assert_allclose(u, want, rtol=1e-9, atol=1e-9)
+    assert 0 < saturated < 30  # both sides of the anti-windup rule were met

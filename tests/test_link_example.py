@@ -13,8 +13,9 @@ from emrm_drake.arm.plant import add_plant_and_scene_graph
 from emrm_drake.arm.spec import ArmSpec
 from emrm_drake.cli import main
 from emrm_drake.experiments.link_example import run_link_example, simulate_controller
-from emrm_drake.experiments.scenario import CONTROLLERS, JointSine, load_scenario, scenario_path
-from emrm_drake.systems.controllers import BelbicGains
+from emrm_drake.experiments.scenario import JointSine, load_scenario, scenario_path
+from emrm_drake.systems.controllers import controller_names
+from emrm_drake.systems.controllers.belbic_smc import BelbicGains
 from emrm_drake.systems.disturbances import DisturbanceSource
 
 LINK = scenario_path("link_example")
@@ -50,7 +51,7 @@ def test_reference_reverses_at_the_seed_times():
 def test_outputs_written_and_complete(report):
     out, rep = report
     data = json.loads((out / "metrics.json").read_text())
-    assert set(data["controllers"]) == set(CONTROLLERS)
+    assert set(data["controllers"]) == set(controller_names())
     for m in data["controllers"].values():
         for key in ("rms_joint_error_rad", "max_joint_error_rad", "steady_rms_joint_error_rad",
                     "control_effort", "chattering_tv_per_s", "hf_power_fraction"):
@@ -89,7 +90,7 @@ def test_tracking_and_chattering_on_the_geared_link(report):
     # sign SMC chatters: most of its power is above the cutoff; the boundary layer's is not
     assert min(m["smc"]["hf_power_fraction_per_joint"]) > 0.5
     assert max(m["smc-boundary"]["hf_power_fraction_per_joint"]) < 0.05
-    for name in CONTROLLERS:  # identical saturation for every controller
+    for name in controller_names():  # identical saturation for every controller
         u = rep["results"][name]["tau"]
         assert np.all(np.abs(u) <= EFFORT + 1e-9)
 
@@ -110,7 +111,7 @@ def test_gains_come_from_bounds_known_before_the_run(report):
 
 def test_computed_torque_default_bandwidth_does_not_saturate_at_the_start(report):
     _, rep = report
-    w = SHORT.control.computed_torque_bandwidth
+    w = SHORT.control.computed_torque.bandwidth
     assert np.all(np.asarray(rep["computed_torque_saturation_free_bandwidth"]) > w)
     u = rep["results"]["computed-torque"]["tau"]
     assert np.all(np.abs(u).max(axis=0) < EFFORT)  # never at the limit
@@ -121,8 +122,8 @@ def test_anti_windup_prevents_the_100_rad_s_wind_up():
     peaks = {}
     for anti_windup in (False, True):
         s = load_scenario(LINK, duration=0.6, **{
-            "control.computed_torque_bandwidth": 100.0,
-            "control.computed_torque_anti_windup": anti_windup})
+            "control.computed_torque.bandwidth": 100.0,
+            "control.computed_torque.anti_windup": anti_windup})
         case, _, r = simulate_controller(s, "computed-torque")
         peaks[anti_windup] = np.abs(r["q_d"] - r["q"]).max(axis=0)
         assert np.any(np.abs(r["tau"]) >= EFFORT - 1e-9)  # both saturate
@@ -164,14 +165,18 @@ def test_period_is_configurable():
 def test_cli(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["link-example", "--out", str(out), "--duration", "0.2",
-                 "--controllers", "smc,computed-torque", "--ct-bandwidth", "30",
-                 "--belbic-integrand", "mo", "--belbic-initial-previous-s", "zero"]) == 0
+                 "--controllers", "smc,computed-torque",
+                 "--set", "control.computed_torque.bandwidth=30",
+                 "--set", "control.belbic_smc.integrand=mo",
+                 "--set", "control.belbic_smc.initial_previous_s=zero"]) == 0
     data = json.loads((out / "metrics.json").read_text())
     assert set(data["controllers"]) == {"smc", "computed-torque"}
-    assert data["computed_torque_gains_kp_ki_kd"] == pytest.approx([2700.0, 27000.0, 90.0])
-    assert data["scenario"]["control"]["belbic"]["integrand"] == "mo"
-    assert data["scenario"]["control"]["belbic"]["initial_previous_s"] == "zero"
-    assert main(["link-example", "--out", str(out), "--belbic-integrand", "x"]) == 2
+    assert "kp, ki, kd = 2700, 2.7e+04, 90" in data["designs"]["computed-torque"]
+    assert data["scenario"]["control"]["belbic_smc"]["integrand"] == "mo"
+    assert data["scenario"]["control"]["belbic_smc"]["initial_previous_s"] == "zero"
+    assert main(["link-example", "--out", str(out), "--set",
+                 "control.belbic_smc.integrand=x"]) == 2
+    assert "control.belbic_smc.integrand must be" in capsys.readouterr().err
     assert main(["link-example", "--out", str(out), "--duration", "-1"]) == 2
     assert "--duration" in capsys.readouterr().err
     assert main(["link-example", "--out", str(out), "--controllers", "pid"]) == 2
@@ -182,16 +187,17 @@ def test_cli(tmp_path, capsys):
 def test_the_printed_reading_from_the_cli_is_as_printed(tmp_path):
     out = tmp_path / "run"
     assert main(["link-example", "--out", str(out), "--duration", "0.05",
-                 "--controllers", "belbic-smc", "--belbic-reading", "printed"]) == 0
+                 "--controllers", "belbic-smc", "--include", "belbic_as_printed"]) == 0
     data = json.loads((out / "metrics.json").read_text())
-    assert BelbicGains(**data["scenario"]["control"]["belbic"]) == BelbicGains.as_printed()
+    assert BelbicGains(**data["scenario"]["control"]["belbic_smc"]) == BelbicGains.as_printed()
+    assert "as printed" in data["designs"]["belbic-smc"]
 
 
 def test_the_same_builder_runs_the_seven_dof_arm_with_eq79():
     """The case study's configuration (eq. 79, slope 10) through the same code path."""
     s = load_scenario(LINK, duration=0.05, modules=2, end_effector=True, disturbance="eq79",
                       sliding_slope=10.0, uncertainty=0.05)
-    for name in CONTROLLERS:
+    for name in controller_names():
         case, _, r = simulate_controller(s, name)
         assert case.design.switching_gain.shape == (7,)
         assert np.all(case.design.switching_gain > 0)
@@ -201,8 +207,8 @@ def test_the_same_builder_runs_the_seven_dof_arm_with_eq79():
 def test_per_joint_belbic_parameters_reach_the_json(tmp_path):
     mu = np.array([1e4, 600.0, 600.0])
     s = load_scenario(LINK, duration=0.05)
-    s.control.belbic = BelbicGains.as_printed(mu=mu, integrand="mo")
+    s.control.belbic_smc = BelbicGains.as_printed(mu=mu, integrand="mo")
     run_link_example(tmp_path, s, controllers=("belbic-smc",), figures=False)
     data = json.loads((tmp_path / "metrics.json").read_text())
-    assert data["scenario"]["control"]["belbic"]["mu"] == mu.tolist()
+    assert data["scenario"]["control"]["belbic_smc"]["mu"] == mu.tolist()
     assert "mu (10000, 600, 600)" in (tmp_path / "summary.md").read_text()

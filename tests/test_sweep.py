@@ -40,7 +40,7 @@ def test_vary_parsing_types_aliases_and_canonical_values():
     grid = parse_vary(["controller=smc,belbic-smc", "K_m=3,4.5", "modules=2",
                        "goal.position=[0.04,0.05,0.45],[0,0,0.5]", "mu=1e-1"])
     assert list(grid) == ["controller", "control.switching_gain", "modules", "goal.position",
-                          "control.belbic.mu"]
+                          "control.belbic_smc.mu"]
     assert grid["control.switching_gain"] == [[3.0], [4.5]]  # a bare number: every joint
     assert grid["modules"] == [2] and isinstance(grid["modules"][0], int)
     assert grid["goal.position"] == [[0.04, 0.05, 0.45], [0.0, 0.0, 0.5]]
@@ -52,7 +52,7 @@ def test_vary_parsing_types_aliases_and_canonical_values():
 
 @pytest.mark.parametrize("vary, seeds, needle", [
     ("frobnicate=1,2", "1", "--vary frobnicate: unknown field 'frobnicate'"),
-    ("control.belbic.nu=1", "1", "unknown field 'nu' in control.belbic"),
+    ("control.belbic_smc.nu=1", "1", "unknown field 'nu' in control.belbic_smc"),
     ("modules=two", "1", "--vary modules: 'two' is not an integer"),
     ("modules=2.5", "1", "--vary modules: '2.5' is not an integer"),
     ("uncertainty=high", "1", "--vary uncertainty: 'high' is not a number"),

@@ -32,19 +32,17 @@ from emrm_drake.runtime.files import save_figure, write_json, write_text
 from emrm_drake.runtime.simulation import Progress, terminal_progress
 from emrm_drake.experiments.scenario import Scenario
 from emrm_drake.experiments.metrics import by_joint_kind
+from emrm_drake.systems.controllers import controllers
 
-# Aliases for the seed's symbols (chapter VI): K_m = K_r, mu, alpha, beta, lambda, phi.
+# Aliases for the dissertation's symbols (chapter VI): K_m = K_r, phi, the slope lambda,
+# and each controller's own (`Controller.aliases`: BELBIC's mu, alpha, beta, ...).
 ALIASES = {
     "gain": "control.switching_gain",
     "K_m": "control.switching_gain",
     "K_r": "control.switching_gain",
-    "mu": "control.belbic.mu",
-    "alpha": "control.belbic.amygdala_rate",
-    "beta": "control.belbic.orbitofrontal_rate",
-    "gamma": "control.belbic.gamma",
-    "delta": "control.belbic.delta",
     "phi": "control.boundary_layer",
     "slope": "sliding_slope",
+    **{k: v for c in controllers().values() for k, v in c.aliases.items()},
 }
 NOT_VARIED = {"seed": "use --seeds", "name": "it only labels the scenario",
               "obstacles": "vary obstacle layouts with separate scenario files"}
@@ -233,7 +231,7 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def flatten_overrides(data: dict, prefix: str = "") -> dict:
-    """{"control": {"belbic": {"mu": 2}}} -> {"control.belbic.mu": 2} (a gains snippet)."""
+    """{"control": {"pd": {"bandwidth": 5}}} -> {"control.pd.bandwidth": 5} (a snippet)."""
     out = {}
     for key, value in data.items():
         path = f"{prefix}{key}"
@@ -299,7 +297,8 @@ def make_grid(scenario_path, vary: list[str], seeds: str, include=None,
     """The validated grid of an `emrm sweep` command line (SweepError on any bad part);
     `overrides` (e.g. the duration) apply to every run, after `include`'s fields."""
     from emrm_drake.experiments.scenario import (ScenarioError, load_scenario,
-                                                 parse_yaml_mapping, read_scenario_text)
+                                                 parse_yaml_mapping, read_scenario_text,
+                                                 snippet_path)
     from emrm_drake.experiments.scenario import scenario_path as resolve
 
     suite = {}
@@ -325,7 +324,8 @@ def make_grid(scenario_path, vary: list[str], seeds: str, include=None,
     base = {}
     if include is not None:
         try:
-            base = flatten_overrides(parse_yaml_mapping(read_scenario_text(include)))
+            base = flatten_overrides(parse_yaml_mapping(read_scenario_text(
+                snippet_path(include))))
             load_scenario(text=next(iter(suite.values()), text), **base)
         except ScenarioError as e:
             raise SweepError(f"--include {include}: {e}") from None

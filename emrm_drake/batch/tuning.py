@@ -20,18 +20,13 @@ from pathlib import Path
 import numpy as np
 
 from emrm_drake.runtime.files import save_figure, write_json, write_text
+from emrm_drake.systems.controllers import controllers
 from emrm_drake.batch.sweep import (SweepError, _git_commit, case_study_metrics, execute,
                               parse_seeds, resolve_field)
 
-# field -> (lo, hi): the value's range, or the multiplier's for a per-joint list field
-DEFAULT_PARAMS = {
-    "belbic-smc": {"control.switching_gain": (0.1, 10.0), "control.belbic.mu": (0.1, 10.0),
-                   "control.belbic.amygdala_rate": (0.005, 0.5),
-                   "control.belbic.orbitofrontal_rate": (0.01, 1.0)},
-    "smc": {"control.switching_gain": (0.1, 10.0)},
-    "smc-boundary": {"control.switching_gain": (0.1, 10.0),
-                     "control.boundary_layer": (0.1, 10.0)},
-}
+# controller -> {field -> (lo, hi)}: the value's range, or the multiplier's for a per-joint
+# list field; the controllers that declare tunable gains (`Controller.tunable`)
+DEFAULT_PARAMS = {name: dict(c.tunable) for name, c in controllers().items() if c.tunable}
 SCALED_FIELDS = ("control.switching_gain", "control.boundary_layer")
 ERROR_METRIC = "rms_joint_error_rad"
 CHATTER_METRIC = "chattering_tv_per_s"

@@ -48,6 +48,36 @@ def float_in_range(lo: float, hi: float = math.inf, unit: str = ""):
     return parse
 
 
+def set_overrides(pairs) -> dict:
+    """--set FIELD=VALUE pairs as scenario overrides (the fields and spelling of
+    `emrm sweep --vary`, one value each)."""
+    from emrm_drake.batch.sweep import SweepError, parse_vary
+
+    try:
+        grid = parse_vary(pairs or [])
+    except SweepError as e:
+        raise UsageError(str(e).replace("--vary", "--set").replace("--seeds", "--seed")) from None
+    for name, values in grid.items():
+        if len(values) != 1:
+            raise UsageError(f"--set {name}: one value (got {len(values)}; emrm sweep varies)")
+    return {name: values[0] for name, values in grid.items()}
+
+
+def include_overrides(name_or_path) -> dict:
+    """The scenario fields of an --include file (or committed snippet), flattened."""
+    from emrm_drake.batch.sweep import flatten_overrides
+    from emrm_drake.experiments.scenario import (ScenarioError, parse_yaml_mapping,
+                                                 read_scenario_text, snippet_path)
+
+    if name_or_path is None:
+        return {}
+    try:
+        return flatten_overrides(parse_yaml_mapping(read_scenario_text(
+            snippet_path(name_or_path))))
+    except ScenarioError as e:
+        raise UsageError(f"--include {name_or_path}: {e}") from None
+
+
 class HelpFormatter(argparse.HelpFormatter):
     """Every option's help ends with its range (from its type) and its default."""
 

@@ -140,7 +140,7 @@ def _tune(args) -> int:
 
 
 def register(sub) -> None:
-    from emrm_drake.experiments.scenario import CONTROLLERS
+    from emrm_drake.systems.controllers import controllers
 
     p = sub.add_parser("sweep", help="a Monte-Carlo sweep of a scenario on Dask")
     p.add_argument("scenario", help="a scenario YAML file, or a committed name: case_study")
@@ -156,9 +156,10 @@ def register(sub) -> None:
                    help="wall time after which a run stops and is recorded as failed, s "
                         f"(default {DEFAULT_RUN_TIME_LIMIT:g})")
     p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--include", type=Path, default=None, metavar="GAINS.yaml",
-                   help="scenario fields applied to every run (e.g. emrm tune's "
-                        "best_gains.yaml; default: none)")
+    p.add_argument("--include", default=None, metavar="GAINS.yaml",
+                   help="scenario fields applied to every run: a YAML file (e.g. emrm "
+                        "tune's best_gains.yaml) or a committed snippet (belbic_as_printed; "
+                        "default: none)")
     p.add_argument("--retry-failed", action="store_true",
                    help="rerun the runs recorded as failed instead of skipping them")
     _add_cluster_args(p)
@@ -197,8 +198,9 @@ def register(sub) -> None:
     p = sub.add_parser("tune", help="search a controller's gains (differential evolution "
                                     "on Dask)")
     p.add_argument("scenario", help="a scenario YAML file, or a committed name: case_study")
-    p.add_argument("--controller", choices=[c for c in CONTROLLERS if c != "computed-torque"],
-                   required=True, help="the controller whose gains are searched")
+    p.add_argument("--controller", choices=[n for n, c in controllers().items() if c.tunable],
+                   required=True, help="the controller whose gains are searched (those "
+                                       "with tunable gains)")
     p.add_argument("--seeds", default="1-3", metavar="A-B",
                    help="seeds every candidate is scored on (default 1-3)")
     p.add_argument("--param", action="append", metavar="FIELD=LO:HI",

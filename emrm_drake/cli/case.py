@@ -7,10 +7,12 @@ from pathlib import Path
 
 
 from emrm_drake.runtime.simulation import terminal_progress
-from emrm_drake.cli.args import SEED_ARG, UsageError, check_out_dir, float_in_range
+from emrm_drake.cli.args import (SEED_ARG, UsageError, check_out_dir, float_in_range,
+                                 set_overrides)
 from emrm_drake.experiments.metrics import by_joint_kind
-from emrm_drake.experiments.scenario import (CONTROLLERS, MAX_DURATION, ScenarioError,
-                                             load_scenario, scenario_path)
+from emrm_drake.experiments.scenario import (MAX_DURATION, ScenarioError, load_scenario,
+                                             scenario_path)
+from emrm_drake.systems.controllers import controller_names
 
 SUMMARY_KEYS = (  # (metric, label, format, scale to the label's unit)
     ("reached_goal", "reached the goal surface", "{}"),
@@ -47,26 +49,11 @@ def _out_dir(args, scenario) -> Path:
     return out
 
 
-def _settings(args) -> dict:
-    """--set FIELD=VALUE pairs as scenario overrides (the fields and spelling of
-    `emrm sweep --vary`, one value each)."""
-    from emrm_drake.batch.sweep import SweepError, parse_vary
-
-    try:
-        grid = parse_vary(args.set or [])
-    except SweepError as e:
-        raise UsageError(str(e).replace("--vary", "--set").replace("--seeds", "--seed")) from None
-    for name, values in grid.items():
-        if len(values) != 1:
-            raise UsageError(f"--set {name}: one value (got {len(values)}; emrm sweep varies)")
-    return {name: values[0] for name, values in grid.items()}
-
-
 def _simulate(args) -> int:
     from emrm_drake.experiments.case_study import run_scenario
 
     scenario = _load(args, controller=args.controller, duration=args.duration, seed=args.seed,
-                     **_settings(args))
+                     **set_overrides(args.set))
     out = _out_dir(args, scenario)
     if scenario.joint_sine is None and scenario.planning in ("drake-trajopt", "trajopt-guided"):
         from emrm_drake.systems.drake_planning import guide_can_plan
@@ -124,7 +111,7 @@ def _compare(args) -> int:
     out = _out_dir(args, base)
     rows = []
     with run_directory(out) as work:  # every controller's run, then the table: one unit
-        for controller in CONTROLLERS:
+        for controller in controller_names():
             scenario = _load(args, controller=controller, duration=args.duration,
                              seed=args.seed)
             print(f"running {controller} ...", file=sys.stderr)
@@ -169,7 +156,7 @@ def register(sub) -> None:
         p.add_argument("scenario", help="a scenario YAML file, or the name of a committed one "
                                         "(`emrm scenarios` lists them)")
         if name == "simulate":
-            p.add_argument("--controller", choices=CONTROLLERS, default=None,
+            p.add_argument("--controller", choices=controller_names(), default=None,
                            help="the controller (default: the scenario's)")
         p.add_argument("--duration", type=float_in_range(1e-3, MAX_DURATION, "s"),
                        default=None, help="simulated time, s (default: the scenario's)")

@@ -83,20 +83,19 @@ def _add_joint_sine(builder, scenario: Scenario, n: int):
                                                               "amplitude": amplitude}
 
 
-def build_case_study(scenario: Scenario, meshcat=None, *, reference: bool = False) -> CaseStudy:
+def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
     """Wire the closed loop of `scenario` (validated) around its station. Everything that
     runs at the control rate is a C++ block (the disturbance table, the IK's hold, the
-    controller); `reference=True` builds the Python systems instead (the same numbers,
-    tested: the reference the C++ path is checked against)."""
+    controller)."""
     builder = DiagramBuilder()
-    station = make_station(scenario, meshcat, table=not reference)
+    station = make_station(scenario, meshcat)
     builder.AddSystem(station.diagram)
     arm = station.arm
     n = station.plant.num_positions()
     nominal = arm.nominal_plant()
     design = design_controller(scenario, nominal)
     controller = builder.AddNamedSystem(
-        "controller", make_controller(scenario, nominal, design, reference=reference,
+        "controller", make_controller(scenario, nominal, design,
                                       diagnostics=scenario.joint_sine is not None))
     state = station.diagram.GetOutputPort("state")
     pose = station.diagram.GetOutputPort("end_effector_pose")
@@ -113,8 +112,7 @@ def build_case_study(scenario: Scenario, meshcat=None, *, reference: bool = Fals
         ik = builder.AddNamedSystem("drake_motion", motion)
         builder.Connect(pose, ik.GetInputPort("end_effector_pose"))
         builder.Connect(state, ik.GetInputPort("estimated_state"))
-        desired_state = (ik.GetOutputPort("desired_state") if reference
-                         else add_desired_state_hold(builder, ik))
+        desired_state = add_desired_state_hold(builder, ik)
         desired_acceleration = ik.GetOutputPort("desired_acceleration")
     else:
         guide = None
@@ -145,8 +143,7 @@ def build_case_study(scenario: Scenario, meshcat=None, *, reference: bool = Fals
         builder.Connect(state, ik.GetInputPort("estimated_state"))
         builder.Connect(station.diagram.GetOutputPort("query_object"),
                         ik.GetInputPort("geometry_query"))
-        desired_state = (ik.GetOutputPort("desired_state") if reference
-                         else add_desired_state_hold(builder, ik))
+        desired_state = add_desired_state_hold(builder, ik)
         desired_acceleration = ik.GetOutputPort("desired_acceleration")
     builder.Connect(desired_state, controller.GetInputPort("desired_state"))
     builder.Connect(desired_acceleration, controller.GetInputPort("desired_acceleration"))

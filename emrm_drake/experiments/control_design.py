@@ -15,9 +15,10 @@ disturbance plus what the model error makes of the nominal force. Per joint j,
 
 D and F are sampled every 10 ms of the run. The boundary layer is phi_j =
 boundary_layer_factor * h K_j / M0_jj at the start: twice the band one switching tick
-moves s by, the narrowest the sampled loop (one tick of hold delay) holds. Computed torque
-is a triple pole at `computed_torque_bandwidth` (`computed_torque_gains`). A scenario's
-explicit `control.switching_gain` / `control.boundary_layer` replace the rule.
+moves s by, the narrowest the sampled loop (one tick of hold delay) holds. A scenario's
+explicit `control.switching_gain` / `control.boundary_layer` replace the rule. These, D, F
+and the start's nominal inertia are the `DesignInputs` every controller plug-in designs
+its own gains from (computed torque: a triple pole; PD: a per-joint bandwidth).
 """
 
 from __future__ import annotations
@@ -26,14 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emrm_drake.experiments.scenario import CONTROLLERS, Scenario, ScenarioError
-from emrm_drake.systems.controllers import (BelbicSmcController, BoundaryLayerSmc,
-                                            SlidingModeController, computed_torque_gains,
-                                            effort_limits_in_velocity_order,
-                                            make_belbic_smc_controller,
-                                            make_computed_torque_controller,
-                                            make_computed_torque_diagram,
-                                            make_sliding_mode_controller)
+from emrm_drake.experiments.scenario import Scenario, ScenarioError
+from emrm_drake.systems.controllers import (ControllerError, DesignInputs, build_checked,
+                                            effort_limits_in_velocity_order, get_controller)
 from emrm_drake.systems.disturbances import disturbance_bound
 
 DESIGN_SAMPLE_PERIOD = 0.01  # s
@@ -41,13 +37,26 @@ DESIGN_SAMPLE_PERIOD = 0.01  # s
 
 @dataclass
 class ControllerDesign:
-    """Per joint (velocity order): what `make_controller` builds the controllers from."""
+    """Per joint (velocity order): what `make_controller` builds the controller from."""
 
-    switching_gain: np.ndarray  # K_r = K_m (N or N m)
-    boundary_layer: np.ndarray  # phi (m/s or rad/s)
-    disturbance_bound: np.ndarray  # D (N or N m)
-    nominal_force_bound: np.ndarray  # F (N or N m)
-    computed_torque_gains: tuple  # (kp, ki, kd)
+    inputs: DesignInputs  # the a-priori bounds and the shared switching design
+    gains: object  # the scenario's controller's own design (`Controller.design`)
+
+    @property
+    def switching_gain(self) -> np.ndarray:  # K_r = K_m (N or N m)
+        return self.inputs.switching_gain
+
+    @property
+    def boundary_layer(self) -> np.ndarray:  # phi (m/s or rad/s)
+        return self.inputs.boundary_layer
+
+    @property
+    def disturbance_bound(self) -> np.ndarray:  # D (N or N m)
+        return self.inputs.disturbance_bound
+
+    @property
+    def nominal_force_bound(self) -> np.ndarray:  # F (N or N m)
+        return self.inputs.nominal_force_bound
 
 
 def design_times(scenario: Scenario) -> np.ndarray:
@@ -77,8 +86,8 @@ def nominal_force_bound(scenario: Scenario, nominal_plant, t) -> np.ndarray:
     return np.abs(force).max(axis=0)
 
 
-def design_controller(scenario: Scenario, nominal_plant) -> ControllerDesign:
-    """The gains of the module doc for `scenario` on its nominal plant."""
+def design_inputs(scenario: Scenario, nominal_plant) -> DesignInputs:
+    """D, F, K, phi and M0_jj at the start of the module doc for `scenario`."""
     n = nominal_plant.num_velocities()
     c = scenario.control
     t = design_times(scenario)
@@ -91,47 +100,41 @@ def design_controller(scenario: Scenario, nominal_plant) -> ControllerDesign:
         K = _broadcast(c.switching_gain, n)
     else:
         K = c.gain_margin * np.maximum(D + scenario.uncertainty * F, 1e-9)
+    ctx = nominal_plant.CreateDefaultContext()
+    nominal_plant.SetPositions(ctx, scenario.q0())
+    inertia = np.diag(nominal_plant.CalcMassMatrix(ctx)).copy()
     if c.boundary_layer:
         phi = _broadcast(c.boundary_layer, n)
     else:
-        ctx = nominal_plant.CreateDefaultContext()
-        nominal_plant.SetPositions(ctx, scenario.q0())
-        phi = c.boundary_layer_factor * c.period * K / np.diag(nominal_plant.CalcMassMatrix(ctx))
-    return ControllerDesign(K, phi, D, F, computed_torque_gains(c.period,
-                                                                c.computed_torque_bandwidth))
+        phi = c.boundary_layer_factor * c.period * K / inertia
+    return DesignInputs(period=c.period, slope=scenario.sliding_slope, disturbance_bound=D,
+                        nominal_force_bound=F, start_inertia=inertia, switching_gain=K,
+                        boundary_layer=phi)
+
+
+def controller_params(scenario: Scenario, name: str | None = None):
+    """The scenario's parameter block of controller `name` (default: its own), or None."""
+    plugin = get_controller(name or scenario.controller)
+    return getattr(scenario.control, plugin.key()) if plugin.Params is not None else None
+
+
+def design_controller(scenario: Scenario, nominal_plant) -> ControllerDesign:
+    """The gains of the module doc for `scenario` on its nominal plant."""
+    inputs = design_inputs(scenario, nominal_plant)
+    plugin = get_controller(scenario.controller)
+    return ControllerDesign(inputs, plugin.design(inputs, controller_params(scenario)))
 
 
 def make_controller(scenario: Scenario, nominal_plant, design: ControllerDesign | None = None,
-                    *, reference: bool = False, diagnostics: bool = True):
+                    *, diagnostics: bool = True):
     """The scenario's controller (`scenario.controller`) on the nominal plant, with the
-    design's gains (K_r = K_m). Every controller has the ports `estimated_state`,
-    `desired_state`, `desired_acceleration` and `generalized_force`.
-
-    By default the C++ diagrams of systems/controllers.py (nothing in Python at the control
-    rate); `reference=True` builds the Python systems the laws are tested on (the same
-    numbers: tests/test_case_study.py pins runs of each against the other; without
-    anti-windup the C++ integral is sampled where Drake's is continuous). Without
-    `diagnostics` the C++ switching controllers have no `robust_force` port and BELBIC-SMC
-    no `belbic_state` (neither evaluated per tick)."""
+    design's gains: a Diagram with the ports `estimated_state`, `desired_state`,
+    `desired_acceleration` and `generalized_force`, nothing in Python at the control rate.
+    Without `diagnostics` no optional output (`robust_force`, `belbic_state`) is built."""
     design = design or design_controller(scenario, nominal_plant)
-    c, name = scenario.control, scenario.controller
-    K, phi, slope = design.switching_gain, design.boundary_layer, scenario.sliding_slope
-    if name == "smc":
-        return (SlidingModeController(nominal_plant, slope, K, c.period) if reference else
-                make_sliding_mode_controller(nominal_plant, slope, K, c.period,
-                                             robust_output=diagnostics))
-    if name == "smc-boundary":
-        return (BoundaryLayerSmc(nominal_plant, slope, K, phi, c.period) if reference else
-                make_sliding_mode_controller(nominal_plant, slope, K, c.period, phi,
-                                             robust_output=diagnostics))
-    if name == "belbic-smc":  # its layer starts as smc-boundary's and learning narrows it
-        if reference:
-            return BelbicSmcController(nominal_plant, slope, K, c.belbic, c.period, phi)
-        return make_belbic_smc_controller(nominal_plant, slope, K, c.belbic, c.period, phi,
-                                          state_output=diagnostics,
-                                          robust_output=diagnostics)
-    if name == "computed-torque":
-        build = make_computed_torque_controller if reference else make_computed_torque_diagram
-        return build(nominal_plant, *design.computed_torque_gains, c.period,
-                     anti_windup=c.computed_torque_anti_windup)
-    raise ScenarioError(f"controller must be one of {', '.join(CONTROLLERS)} (got {name!r})")
+    try:
+        plugin = get_controller(scenario.controller)
+        return build_checked(plugin, nominal_plant, design.gains,
+                             controller_params(scenario), design.inputs, diagnostics)
+    except ControllerError as e:
+        raise ScenarioError(str(e)) from None

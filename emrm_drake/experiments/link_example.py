@@ -28,13 +28,13 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from emrm_drake.experiments.case_study import build_case_study, simulate
-from emrm_drake.experiments.control_design import design_times
-from emrm_drake.experiments.scenario import CONTROLLER_LABELS, CONTROLLERS, Scenario
+from emrm_drake.experiments.control_design import controller_params, design_times
+from emrm_drake.experiments.scenario import Scenario
 from emrm_drake.runtime.files import (check_run_directory, run_directory, save_figure,
                                       write_json, write_text)
-from emrm_drake.systems.controllers import (computed_torque_gains,
-                                            effort_limits_in_velocity_order,
-                                            saturation_free_bandwidth)
+from emrm_drake.systems.controllers import (controller_names, effort_limits_in_velocity_order,
+                                            get_controller, label)
+from emrm_drake.systems.controllers.computed_torque import saturation_free_bandwidth
 from emrm_drake.systems.disturbances import disturbance_bound
 
 
@@ -149,7 +149,7 @@ def _grid(results, spec, title, ylabel_fmt, transform, path, names):
             ax.plot(r["t"], transform(r, j, units[j]), lw=0.7)
             ax.grid(alpha=0.3)
             if j == 0:
-                ax.set_title(CONTROLLER_LABELS.get(name, name), fontsize=10)
+                ax.set_title(label(name), fontsize=10)
             if c == 0:
                 ax.set_ylabel(ylabel_fmt.format(joint=joint.name, pos=units[j][1],
                                                 force=units[j][2]), fontsize=8)
@@ -196,11 +196,6 @@ def write_figures(out: Path, results: dict, scenario: Scenario) -> list[Path]:
     return paths
 
 
-def _g(x) -> str:
-    """A scalar or a per-joint list, compactly."""
-    return "(" + ", ".join(f"{v:g}" for v in x) + ")" if np.ndim(x) else f"{x:g}"
-
-
 def _fmt(x) -> str:
     return f"{x:.3g}" if abs(x) >= 1e-3 or x == 0 else f"{x:.2e}"
 
@@ -216,18 +211,9 @@ def summary_markdown(report: dict, spec) -> str:
              f"disturbance {cfg['disturbance']} x {cfg['disturbance_scale']:g}, slope "
              f"{cfg['sliding_slope']:g} 1/s, control period {ctl['period'] * 1e3:g} ms, "
              f"{cfg['duration']:g} s.", "",
-             f"BELBIC reading: {_belbic_reading(ctl['belbic'])}; "
-             f"mu {_g(ctl['belbic']['mu'])}, gamma {_g(ctl['belbic']['gamma'])}, delta "
-             f"{_g(ctl['belbic']['delta'])}, rates {_g(ctl['belbic']['amygdala_rate'])} / "
-             f"{_g(ctl['belbic']['orbitofrontal_rate'])}, G_A(0) "
-             f"{_g(ctl['belbic']['initial_amygdala_weight'])}, bounds G_A <= "
-             f"{_g(ctl['belbic']['weight_bound'])}, |G_OC| <= "
-             f"{_g(ctl['belbic']['orbitofrontal_bound'])}.", "",
-             "Computed torque: triple pole at "
-             f"{min(ctl['computed_torque_bandwidth'], 0.1 / ctl['period']):g} rad/s "
-             f"(kp, ki, kd = {', '.join(f'{x:.4g}' for x in report['computed_torque_gains_kp_ki_kd'])}), "
-             f"{'with' if ctl['computed_torque_anti_windup'] else 'WITHOUT'} anti-windup; "
-             "saturation-free bandwidth at the start per joint: " + ", ".join(
+             *[f"- {label(name)}: {text}." for name, text in report["designs"].items()
+               if text], "",
+             "Computed torque's saturation-free bandwidth at the start per joint: " + ", ".join(
                  f"{x:.3g}" for x in report["computed_torque_saturation_free_bandwidth"])
              + " rad/s.", "",
              "Switching gain K_r = K_m per joint: " + ", ".join(
@@ -251,7 +237,7 @@ def summary_markdown(report: dict, spec) -> str:
         for j, joint in enumerate(joints):
             s, pu, fu = units[j]
             lines.append(
-                f"| {CONTROLLER_LABELS.get(name, name)} | {joint} | "
+                f"| {label(name)} | {joint} | "
                 f"{_fmt(m['rms_joint_error_rad_per_joint'][j] * s)} {pu} | "
                 f"{_fmt(m['max_joint_error_rad_per_joint'][j] * s)} {pu} | "
                 f"{_fmt(m['steady_rms_joint_error_rad_per_joint'][j] * s)} {pu} | "
@@ -262,7 +248,7 @@ def summary_markdown(report: dict, spec) -> str:
                 f"{_fmt(m['du_sign_changes_per_s_per_joint'][j])} | "
                 f"{'yes' if conv[name]['converges_per_joint'][j] else 'no'} |")
     lines += ["", "## Wall time", ""]
-    lines += [f"- {CONTROLLER_LABELS.get(n, n)}: {m['wall_time_s']:.2f} s" for n, m in
+    lines += [f"- {label(n)}: {m['wall_time_s']:.2f} s" for n, m in
               report["controllers"].items()]
     v = report["verdict"]
     lines += ["", "## The seed's claims, checked", ""]
@@ -292,7 +278,7 @@ def summary_markdown(report: dict, spec) -> str:
             lines.append("  Why it fails: " + "; ".join(parts) + ".")
     b = report["controllers"].get("belbic-smc")
     if b is not None and v.get("belbic_chatters_less_than_smc") and \
-            ctl["belbic"]["integrand"] != "none" and \
+            ctl["belbic_smc"]["integrand"] != "none" and \
             not all(conv["belbic-smc"]["converges_per_joint"]):
         peaks = b["robust_max_over_gain_per_joint"]
         lines.append("  But this is no merit where BELBIC-SMC does not track: its u_p peaks at "
@@ -316,11 +302,11 @@ def summary_markdown(report: dict, spec) -> str:
         pinned = sum(abs(x) > 0.999 for x in b["belbic_final_integral"])
         rel = np.asarray(b["steady_rms_joint_error_rad_per_joint"]) / np.asarray(
             report["reference_amplitude"])
-        held = "u_p / K_m" if ctl["belbic"]["integrand"] == "none" else "integrals"
+        held = "u_p / K_m" if ctl["belbic_smc"]["integrand"] == "none" else "integrals"
         tail = (f" Final {held}: " + ", ".join(f"{x:.3g}" for x in b["belbic_final_integral"])
                 + f" ({pinned} of {len(joints)} pinned at the +-1 clip); steady RMS error = "
                 + ", ".join(f"{100 * x:.0f} %" for x in rel) + " of the start error A.")
-        if ctl["belbic"]["integrand"] == "none":
+        if ctl["belbic_smc"]["integrand"] == "none":
             net = np.asarray(b["belbic_final_amygdala_weight"]) - np.asarray(
                 b["belbic_final_orbitofrontal_weight"])
             lines.append(
@@ -328,7 +314,7 @@ def summary_markdown(report: dict, spec) -> str:
                 "layer of width phi / G, G = G_A - G_OC; final G " + ", ".join(
                     f"{x:.3g}" for x in net) + ", so s settles where the layer's slope holds "
                 "the disturbance, as with the boundary-layer SMC, only nearer s = 0." + tail)
-        elif ctl["belbic"]["integrand"] == "mo":
+        elif ctl["belbic_smc"]["integrand"] == "mo":
             lines.append(
                 "- Reason BELBIC-SMC (reading \"mo\") does not converge: SI is a difference of "
                 "s, so int(MO) dt telescopes to (G_A - G_OC) mu h_ref (s - s_anchor), clipped: "
@@ -341,27 +327,14 @@ def summary_markdown(report: dict, spec) -> str:
                 "SI x MO = (G_A - G_OC) SI^2 has the sign of the net weight, never that of s, "
                 "and SI is a difference of s, so u_p has no rest point at s = 0." + tail)
     lines.append("- Ranking by steady RMS error (total): " + ", ".join(
-        CONTROLLER_LABELS.get(n, n) for n in v["ranking_by_steady_rms"]) + ".")
+        label(n) for n in v["ranking_by_steady_rms"]) + ".")
     lines.append("- Ranking by chattering (total TV of u): " + ", ".join(
-        CONTROLLER_LABELS.get(n, n) for n in v["ranking_by_chattering_tv"]) + ".")
+        label(n) for n in v["ranking_by_chattering_tv"]) + ".")
     lines += ["", "Why, and what the numbers mean: docs/controllers.md.", ""]
     return "\n".join(lines)
 
 
-def _belbic_reading(b: dict) -> str:
-    """One line naming the BELBIC reading of a config (its dict form)."""
-    si = ("SI = mu s / phi" if b["sensory_input"] == "surface"
-          else "SI = mu (s_r - s_r-1), s_-1 = "
-          + ("s_0" if b["initial_previous_s"] == "first" else "0"))
-    u_p = {"si_mo": "u_p = K_m int(SI x MO) dt (eq. 68 as printed)",
-           "mo": "u_p = K_m int(MO) dt", "none": "u_p = K_m clip(MO)"}[b["integrand"]]
-    name = ("as printed" if (b["sensory_input"], b["integrand"]) == ("difference", "si_mo")
-            else "corrected, reading 12" if (b["sensory_input"], b["integrand"]) == (
-                "surface", "none") else "mixed")
-    return f"{name}: {si}, {u_p}"
-
-
-def run_link_example(out_dir, scenario: Scenario, controllers=CONTROLLERS,
+def run_link_example(out_dir, scenario: Scenario, controllers=None,
                      progress: bool = False, figures: bool = True) -> dict:
     """Run the benchmark `scenario` (a `joint_sine` one) with each controller; write
     metrics.json, summary.md and the figures into out_dir. Returns the report, with the
@@ -370,14 +343,16 @@ def run_link_example(out_dir, scenario: Scenario, controllers=CONTROLLERS,
         raise ValueError("the single-link benchmark needs a joint_sine scenario "
                          "(models/scenarios/link_example.yaml)")
     out = check_run_directory(out_dir)
+    controllers = controller_names() if controllers is None else tuple(controllers)
     for name in controllers:
-        if name not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {name!r})")
-    results, metrics, case = {}, {}, None
+        get_controller(name)  # a one-line ValueError naming the registered ones
+    results, metrics, designs, case = {}, {}, {}, None
     for name in controllers:
         case, m, arrays = simulate_controller(scenario, name, progress)
         results[name] = {**arrays, "wall_time_s": m["wall_time_s"]}
         metrics[name] = m
+        designs[name] = get_controller(name).describe(
+            case.design.gains, controller_params(case.scenario))
     s = scenario
     report = {"scenario": dataclasses.asdict(s), "spec": repr(case.station.arm.nominal_spec),
               "true_spec": repr(case.station.arm.true_spec),
@@ -388,8 +363,7 @@ def run_link_example(out_dir, scenario: Scenario, controllers=CONTROLLERS,
               "disturbance_bound": case.design.disturbance_bound.tolist(),
               "nominal_force_bound": case.design.nominal_force_bound.tolist(),
               "quasi_sliding_band": quasi_sliding_band(case).tolist(),
-              "computed_torque_gains_kp_ki_kd": list(computed_torque_gains(
-                  s.control.period, s.control.computed_torque_bandwidth)),
+              "designs": designs,
               "computed_torque_saturation_free_bandwidth": ct_saturation_free_bandwidth(
                   case).tolist(),
               "controllers": metrics,

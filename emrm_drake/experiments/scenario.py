@@ -26,17 +26,14 @@ from pydrake.common.yaml import yaml_dump, yaml_load_typed
 
 from emrm_drake.arm.sdf import MODELS_DIR
 from emrm_drake.arm.spec import KNUCKLE_RADIUS, LINK_WIDTH, MAX_MODULES, ArmSpec
-from emrm_drake.systems.controllers import (DEFAULT_COMPUTED_TORQUE_BANDWIDTH,
-                                            DEFAULT_CONTROL_PERIOD, BelbicGains)
+from emrm_drake.systems.controllers import (DEFAULT_CONTROL_PERIOD, controller_names,
+                                            controllers)
 from emrm_drake.systems.disturbances import PROFILES, check_profile
 from emrm_drake.systems.drake_planning import PLANNINGS
 from emrm_drake.systems.obstacles import Obstacle
 from emrm_drake.systems.oca_ik import DEFAULT_SENSOR_RANGE, OcaIkParams
 from emrm_drake.systems.planner import DEFAULT_GOAL_TOLERANCE, PlannerParams
 
-CONTROLLERS = ("belbic-smc", "smc", "smc-boundary", "computed-torque")
-CONTROLLER_LABELS = {"belbic-smc": "BELBIC-SMC", "smc": "sign SMC",
-                     "smc-boundary": "boundary-layer SMC", "computed-torque": "computed torque"}
 SCENARIOS_DIR = MODELS_DIR / "scenarios"
 MAX_DURATION = 600.0  # s: the longest run any scenario, flag or sweep may ask for
 MAX_SEED = 2 ** 31 - 1  # numpy's seeds, as every command takes them
@@ -83,11 +80,11 @@ class JointSine:
 
 
 @dataclass
-class ControlParams:
-    """The controllers' shared settings and the gain design (`control_design`): the seed
-    uses one switching gain for SMC's K_r and BELBIC-SMC's K_m."""
+class SwitchingDesign:
+    """The switching controllers' shared design (`control_design`): the dissertation uses
+    one switching gain for SMC's K_r and BELBIC-SMC's K_m."""
 
-    period: float = DEFAULT_CONTROL_PERIOD  # s
+    period: float = DEFAULT_CONTROL_PERIOD  # s, every controller's
     # K_r = K_m per joint (N or N m): one value for all, one per joint, or empty for the
     # design rule gain_margin (D + uncertainty F) of control_design
     switching_gain: list[float] = field(default_factory=list)
@@ -96,10 +93,20 @@ class ControlParams:
     boundary_layer: list[float] = field(default_factory=list)
     gain_margin: float = 1.5
     boundary_layer_factor: float = 2.0
-    # rad/s, the triple pole (capped at 0.1 / period)
-    computed_torque_bandwidth: float = DEFAULT_COMPUTED_TORQUE_BANDWIDTH
-    computed_torque_anti_windup: bool = True
-    belbic: BelbicGains = field(default_factory=BelbicGains)
+
+
+# `control`: the shared fields above and one block per registered controller that has
+# parameters of its own (`control.<key>`: `control.belbic_smc`, `control.computed_torque`)
+ControlParams = dataclasses.make_dataclass(
+    "ControlParams",
+    [(c.key(), c.Params, field(default_factory=c.Params))
+     for c in controllers().values() if c.Params is not None],
+    bases=(SwitchingDesign,),
+    namespace={"__module__": __name__,
+               "__doc__": "The controllers' settings: the shared switching design and each "
+                          "controller's own block, `control.<key>`."})
+# an old field -> its new place (refused with a pointer)
+RENAMED = {old: new for c in controllers().values() for old, new in c.renamed.items()}
 
 
 @dataclass
@@ -212,8 +219,8 @@ class Scenario:
             check_profile(self.disturbance, n)
         except ValueError as e:
             raise ScenarioError(f"disturbance: {e}") from None
-        _check(self.controller in CONTROLLERS, "controller", f"one of {', '.join(CONTROLLERS)}",
-               self.controller)
+        _check(self.controller in controller_names(), "controller",
+               f"one of {', '.join(controller_names())}", self.controller)
         _check(self.planning in PLANNINGS, "planning", f"one of {', '.join(PLANNINGS)}",
                self.planning)
         for name in ("sensor_range", "goal_tolerance", "disturbance_hold", "time_step",
@@ -243,10 +250,10 @@ class Scenario:
         for name in ("gain_margin", "boundary_layer_factor"):
             _check(_finite(getattr(c, name)) and getattr(c, name) >= 1, f"control.{name}",
                    "a number >= 1", getattr(c, name))
-        _check(_finite(c.computed_torque_bandwidth) and c.computed_torque_bandwidth > 0,
-               "control.computed_torque_bandwidth", "a number > 0 rad/s",
-               c.computed_torque_bandwidth)
-        _wrap(lambda: c.belbic.validate("control.belbic"), None)
+        for plugin in controllers().values():
+            params = getattr(c, plugin.key(), None)
+            if hasattr(params, "validate"):
+                _wrap(params.validate, f"control.{plugin.key()}")
         return self
 
 
@@ -493,11 +500,22 @@ def load_scenario(path: str | Path | None = None, *, text: str | None = None,
     for key, value in overrides.items():
         if value is not None:
             _set(data, key, value)
+    _check_renamed(data)
     try:
         scenario = _load_typed(Scenario, data)
     except (RuntimeError, ValueError, TypeError, AttributeError):
         raise ScenarioError(_locate(Scenario, data, "")) from None
     return scenario.validate()
+
+
+def _check_renamed(data: dict) -> None:
+    for old, new in RENAMED.items():
+        *path, leaf = old.split(".")
+        node = data
+        for part in path:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict) and leaf in node:
+            raise ScenarioError(f"{old} has moved to {new}")
 
 
 def committed_scenarios() -> dict[str, Path]:
@@ -514,6 +532,19 @@ def scenario_path(name_or_path: str | Path) -> Path:
     committed = committed_scenarios()
     if str(name_or_path) not in committed:
         raise ScenarioError(f"{name_or_path!s:.80} is neither a file nor a committed scenario "
+                            f"({', '.join(committed)})")
+    return committed[str(name_or_path)]
+
+
+def snippet_path(name_or_path: str | Path) -> Path:
+    """A path as given, or the name of a committed snippet of scenario fields in models/
+    (`belbic_as_printed`: BELBIC-SMC's eq. 65-68 as printed), for `--include`."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        return p
+    committed = {q.stem: q for q in sorted(MODELS_DIR.glob("*.yaml"))}
+    if str(name_or_path) not in committed:
+        raise ScenarioError(f"{name_or_path!s:.80} is neither a file nor a committed snippet "
                             f"({', '.join(committed)})")
     return committed[str(name_or_path)]
 
