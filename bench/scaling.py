@@ -43,6 +43,7 @@ from emrm_drake.runtime.files import save_figure, write_json  # noqa: E402
 from emrm_drake.mechanics.kinematics import forward_kinematics, space_jacobian  # noqa: E402
 from emrm_drake.arm.spec import MAX_MODULES, ArmSpec  # noqa: E402
 from emrm_drake.arm.plant import make_plant, tip_frame  # noqa: E402
+from emrm_drake.systems.controllers import DISSERTATION  # noqa: E402
 
 FK_BATCH = 1000
 DYN_BATCH = 200
@@ -167,7 +168,7 @@ def main(argv=None) -> int:
     p.add_argument("--modules", type=int, nargs=2, default=(2, MAX_MODULES),
                    metavar=("FIRST", "LAST"))
     p.add_argument("--repeats", type=int, default=5, help="rounds per kernel (>= 1)")
-    p.add_argument("--controller", default="belbic-smc")
+    p.add_argument("--controller", default=DISSERTATION)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/bench/scaling", help="output path without suffix")
     p.add_argument("--png", type=Path, default=None, help="also copy the plot here")

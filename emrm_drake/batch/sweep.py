@@ -752,6 +752,12 @@ def read_results(path: str | Path) -> tuple[list[str], list[dict]]:
     return fields, rows
 
 
+def _label(field, value) -> str:
+    """A controller's label (`emrm sweep --vary controller=...`), else the value."""
+    c = controllers().get(value) if field == "controller" else None
+    return c.label if c is not None else str(value)
+
+
 def box_plots(results_csv: str | Path, png: str | Path, *, x: str, hue: str | None = None,
               metrics=(("final_position_error_m", "final position error [mm]", 1e3),
                        ("rms_error_extensions_m", "RMS error, extensions [mm]", 1e3),
@@ -775,7 +781,13 @@ def box_plots(results_csv: str | Path, png: str | Path, *, x: str, hue: str | No
     axes = fig.subplots(1, len(metrics))
     axes = np.atleast_1d(axes)
     width = 0.8 / len(hues)
-    colors = rcParams["axes.prop_cycle"].by_key()["color"]
+    cycle = rcParams["axes.prop_cycle"].by_key()["color"]
+
+    def color(field, value, k):  # a controller's own colour, else the cycle's
+        if field == "controller" and value in controllers():
+            return controllers()[value].color
+        return cycle[k % len(cycle)]
+
     for ax, (name, label, scale) in zip(axes, metrics):
         for h, hv in enumerate(hues):
             data, pos = [], []
@@ -785,12 +797,13 @@ def box_plots(results_csv: str | Path, png: str | Path, *, x: str, hue: str | No
                 pos.append(i + (h - (len(hues) - 1) / 2) * width)
             bp = ax.boxplot(data, positions=pos, widths=width * 0.9, patch_artist=True,
                             manage_ticks=False)
-            for patch in bp["boxes"]:
-                patch.set_facecolor(colors[h % len(colors)])
+            for i, patch in enumerate(bp["boxes"]):
+                patch.set_facecolor(color(hue, hv, h) if hue else color(x, xs[i], 0))
                 patch.set_alpha(0.6)
             if hue:
-                ax.plot([], [], "s", color=colors[h % len(colors)], label=f"{hue.split('.')[-1]} = {hv}")
-        ax.set_xticks(range(len(xs)), xs, rotation=20)
+                ax.plot([], [], "s", color=color(hue, hv, h),
+                        label=f"{hue.split('.')[-1]} = {_label(hue, hv)}")
+        ax.set_xticks(range(len(xs)), [_label(x, v) for v in xs], rotation=20)
         ax.set_xlabel(x)
         ax.set_ylabel(label)
         if name in log_metrics:

@@ -9,6 +9,7 @@ from pathlib import Path
 from emrm_drake.runtime.simulation import terminal_progress
 from emrm_drake.cli.args import MODULES_ARG, add_out_arg, check_out_dir
 from emrm_drake.arm.spec import ArmSpec, SerpentineSpec, as_chain
+from emrm_drake.systems.controllers import DISSERTATION
 
 
 def spec_from_args(model: str, modules: int | None):
@@ -86,7 +87,7 @@ def _joint_sweep(args) -> int:
 
 # The main job: the seed's case study with its own controller, BELBIC-SMC (the corrected
 # reading 12 of docs/controllers.md; the printed one does not track).
-DEMO_CONTROLLER = "belbic-smc"
+DEMO_CONTROLLER = DISSERTATION
 
 
 def _demo(args) -> int:

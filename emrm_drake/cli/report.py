@@ -24,6 +24,8 @@ import numpy as np
 
 from emrm_drake.cli.args import UsageError, add_out_arg, writes_run_directory
 from emrm_drake.runtime import files
+from emrm_drake.systems.controllers import (BOUNDARY_LAYER, CONVENTIONAL, DISSERTATION,
+                                            label)
 
 VERDICTS = ("holds", "refuted", "does not follow from what is printed",
             "holds within these conditions", "not resolved")
@@ -162,9 +164,9 @@ def _argmax_at(points: list[dict], K1: float) -> int:
 def _link_findings(d: Path) -> list[Finding]:
     v = _json(d / "metrics.json")["verdict"]
     conv = v["convergence"]
-    joints = len(conv["belbic-smc"]["converges_per_joint"])
-    b = sum(conv["belbic-smc"]["converges_per_joint"])
-    s = sum(conv["smc"]["converges_per_joint"])
+    joints = len(conv[DISSERTATION]["converges_per_joint"])
+    b = sum(conv[DISSERTATION]["converges_per_joint"])
+    s = sum(conv[CONVENTIONAL]["converges_per_joint"])
     return [Finding("belbic_converges", "BELBIC-SMC's errors converge while SMC's do not "
                     "(Fig. 22-24; our corrected reading)", "holds" if v["belbic_converges_and_smc_does_not"] else "refuted",
                     f"corrected BELBIC-SMC converges on {b} of {joints} joints, sign SMC on "
@@ -178,8 +180,8 @@ def _link_findings(d: Path) -> list[Finding]:
 
 def _printed_findings(d: Path) -> list[Finding]:
     m = _json(d / "metrics.json")
-    c = m["controllers"]["belbic-smc"]
-    conv = m["verdict"]["convergence"]["belbic-smc"]["converges_per_joint"]
+    c = m["controllers"][DISSERTATION]
+    conv = m["verdict"]["convergence"][DISSERTATION]["converges_per_joint"]
     rms = c["steady_rms_joint_error_rad_per_joint"]
     return [Finding("belbic_as_printed", "BELBIC-SMC as printed (eq. 66-69) tracks the "
                     "reference", "holds" if all(conv) else "refuted",
@@ -190,7 +192,7 @@ def _printed_findings(d: Path) -> list[Finding]:
 
 
 def _case_findings(d: Path) -> list[Finding]:
-    m = _json(d / "belbic-smc" / "metrics.json")
+    m = _json(d / DISSERTATION / "metrics.json")
     verdict = ("holds" if m["outcome"] == "reach-and-hold" else
                "not resolved" if m["outcome"] == "out-of-time" else "refuted")
     return [Finding("case_study", "with BELBIC-SMC the arm reaches the goal past the obstacle "
@@ -209,16 +211,17 @@ def _robustness_findings(d: Path) -> list[Finding]:
         by.setdefault(r["controller"], []).append(r)
     med = lambda c, k: float(np.median([float(r[k]) for r in by[c]]))
     held = lambda c: sum(r["reach_and_hold"] == "true" for r in by[c])
-    ext = med("belbic-smc", "rms_error_extensions_m") / med("smc", "rms_error_extensions_m")
-    rev = med("belbic-smc", "rms_error_revolutes_rad") / med("smc", "rms_error_revolutes_rad")
-    n = len(by["belbic-smc"])
-    better = [ext < 1, rev < 1, held("belbic-smc") >= held("smc")]
+    ext = med(DISSERTATION, "rms_error_extensions_m") / med(CONVENTIONAL, "rms_error_extensions_m")
+    rev = med(DISSERTATION, "rms_error_revolutes_rad") / med(CONVENTIONAL, "rms_error_revolutes_rad")
+    n = len(by[DISSERTATION])
+    better = [ext < 1, rev < 1, held(DISSERTATION) >= held(CONVENTIONAL)]
     verdict = ("holds" if all(better) else "refuted" if not any(better[:2])
                else "holds within these conditions")
     return [Finding("robustness", "BELBIC-SMC tracks better than SMC under model uncertainty "
                     "(ch. VII)", verdict,
                     f"over {n} seeds at 5 % uncertainty (our corrected reading): reach and hold "
-                    f"{held('belbic-smc')} (BELBIC-SMC) vs {held('smc')} (sign SMC); median RMS "
+                    f"{held(DISSERTATION)} ({label(DISSERTATION)}) vs {held(CONVENTIONAL)} "
+                    f"({label(CONVENTIONAL)}); median RMS "
                     f"error {ext:.2f}x sign SMC's on the extensions ({'better' if ext < 1 else 'worse'}), "
                     f"{rev:.2f}x on the revolutes ({'better' if rev < 1 else 'worse'})")]
 
@@ -251,20 +254,20 @@ EXPERIMENTS = (
                _link_findings),
     Experiment("link_example_printed", "Eq. 66-69 as printed, on the single link",
                "BELBIC-SMC as printed tracks the reference",
-               ("link-example", "--include", "belbic_as_printed", "--controllers", "belbic-smc"),
-               ("link-example", "--include", "belbic_as_printed", "--controllers", "belbic-smc",
+               ("link-example", "--include", "belbic_as_printed", "--controllers", DISSERTATION),
+               ("link-example", "--include", "belbic_as_printed", "--controllers", DISSERTATION,
                 "--duration", "1"),
                ("fig16_tracking_errors.png",), None, _printed_findings),
     Experiment("case_study", "Ch. V, VII: the case study",
                "the planner, the OCA-IK and BELBIC-SMC bring the tool to the goal past the "
                "obstacle", ("compare", "case_study", "--no-replay"),
                ("compare", "case_study", "--no-replay", "--duration", "3"),
-               ("belbic-smc/path.png", "belbic-smc/errors.png"), "summary.md", _case_findings),
+               (f"{DISSERTATION}/path.png", f"{DISSERTATION}/errors.png"), "summary.md", _case_findings),
     Experiment("robustness", "Ch. VII: robustness under model uncertainty",
                "BELBIC-SMC outperforms SMC on the uncertain arm",
-               ("sweep", "case_study", "--vary", "controller=belbic-smc,smc,smc-boundary",
+               ("sweep", "case_study", "--vary", f"controller={DISSERTATION},{CONVENTIONAL},{BOUNDARY_LAYER}",
                 "--seeds", "1-10", "--workers", "2"),
-               ("sweep", "case_study", "--vary", "controller=belbic-smc,smc", "--seeds", "1-2",
+               ("sweep", "case_study", "--vary", f"controller={DISSERTATION},{CONVENTIONAL}", "--seeds", "1-2",
                 "--duration", "1", "--workers", "1"),
                (), "summary.md", _robustness_findings),
 )

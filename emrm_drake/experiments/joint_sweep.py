@@ -28,6 +28,7 @@ from emrm_drake.mechanics.kinematics import forward_kinematics
 from emrm_drake.runtime.files import check_run_directory, run_directory, write_json
 from emrm_drake.runtime.replay import draw_path, make_meshcat, record_replay, write_replay
 from emrm_drake.runtime.simulation import make_simulator
+from emrm_drake.systems.controllers import MODEL_BASED
 
 SWEEP_FRACTION = 0.98
 HOLD = 0.5  # s at rest before and after the sweep
@@ -50,7 +51,7 @@ def joint_sweep(spec, fraction: float = SWEEP_FRACTION) -> PiecewisePolynomial:
 def sweep_scenario(modules: int = 2, duration: float = 1.0) -> Scenario:
     """The nominal `modules`-module arm, alone, under the computed-torque baseline."""
     return Scenario(name="joint_sweep", modules=modules, uncertainty=0.0, disturbance="none",
-                    controller="computed-torque", duration=duration).validate()
+                    controller=MODEL_BASED, duration=duration).validate()
 
 
 def build_sweep_diagram(scenario: Scenario, meshcat, trajectory: PiecewisePolynomial):

@@ -32,7 +32,7 @@ from emrm_drake.experiments.control_design import controller_params, design_time
 from emrm_drake.experiments.scenario import Scenario
 from emrm_drake.runtime.files import (check_run_directory, run_directory, save_figure,
                                       write_json, write_text)
-from emrm_drake.systems.controllers import (controller_names, effort_limits_in_velocity_order,
+from emrm_drake.systems.controllers import (CONVENTIONAL, DISSERTATION, controller_names, effort_limits_in_velocity_order,
                                             get_controller, label)
 from emrm_drake.systems.controllers.computed_torque import saturation_free_bandwidth
 from emrm_drake.systems.disturbances import disturbance_bound
@@ -94,8 +94,8 @@ def converging(result: dict, amplitude, tolerance: float = 0.05):
 def verdict(metrics: dict, results: dict, amplitude) -> dict:
     """The seed's claims, checked per joint from the numbers (docs/controllers.md)."""
     out = {}
-    if "belbic-smc" in metrics and "smc" in metrics:
-        b, s = metrics["belbic-smc"], metrics["smc"]
+    if DISSERTATION in metrics and CONVENTIONAL in metrics:
+        b, s = metrics[DISSERTATION], metrics[CONVENTIONAL]
         less_tv = [x < y for x, y in zip(b["chattering_tv_per_s_per_joint"],
                                          s["chattering_tv_per_s_per_joint"])]
         less_hf = [x < y for x, y in zip(b["hf_power_fraction_per_joint"],
@@ -109,9 +109,9 @@ def verdict(metrics: dict, results: dict, amplitude) -> dict:
         conv[name] = {"converges_per_joint": [bool(x) for x in ok],
                       "last_over_first_third_rms_per_joint": [float(x) for x in ratio]}
     out["convergence"] = conv
-    if "belbic-smc" in conv and "smc" in conv:
-        bj = conv["belbic-smc"]["converges_per_joint"]
-        sj = conv["smc"]["converges_per_joint"]
+    if DISSERTATION in conv and CONVENTIONAL in conv:
+        bj = conv[DISSERTATION]["converges_per_joint"]
+        sj = conv[CONVENTIONAL]["converges_per_joint"]
         out["belbic_converges_and_smc_does_not_per_joint"] = [a and not c for a, c in
                                                             zip(bj, sj)]
         out["belbic_converges_and_smc_does_not"] = all(
@@ -265,8 +265,8 @@ def summary_markdown(report: dict, spec) -> str:
             f"{'holds' if v['belbic_converges_and_smc_does_not'] else 'does not hold'} "
             f"(per joint: {', '.join('yes' if x else 'no' for x in per)}). 'Converges' = "
             "last-third RMS < half the first third's and < 5 % of the reference amplitude.")
-        bconv = conv["belbic-smc"]["converges_per_joint"]
-        sconv = conv["smc"]["converges_per_joint"]
+        bconv = conv[DISSERTATION]["converges_per_joint"]
+        sconv = conv[CONVENTIONAL]["converges_per_joint"]
         if not v["belbic_converges_and_smc_does_not"]:
             parts = []
             if not all(bconv):
@@ -276,10 +276,10 @@ def summary_markdown(report: dict, spec) -> str:
                 parts.append("sign SMC converges on "
                              + ", ".join(j for j, ok in zip(joints, sconv) if ok))
             lines.append("  Why it fails: " + "; ".join(parts) + ".")
-    b = report["controllers"].get("belbic-smc")
+    b = report["controllers"].get(DISSERTATION)
     if b is not None and v.get("belbic_chatters_less_than_smc") and \
             ctl["belbic_smc"]["integrand"] != "none" and \
-            not all(conv["belbic-smc"]["converges_per_joint"]):
+            not all(conv[DISSERTATION]["converges_per_joint"]):
         peaks = b["robust_max_over_gain_per_joint"]
         lines.append("  But this is no merit where BELBIC-SMC does not track: its u_p peaks at "
                      + ", ".join(f"{100 * x:.2g} %" for x in peaks) + " of K_m per joint, "
@@ -291,14 +291,14 @@ def summary_markdown(report: dict, spec) -> str:
         lines.append(f"- Reason on {', '.join(wide)}: the quasi-sliding band K h / (M0_jj alpha) "
                      "exceeds the reference amplitude, so no switching law can hold these "
                      "joints at this control period (a scale problem of the model and eq. 78).")
-    b = report["controllers"].get("belbic-smc")
+    b = report["controllers"].get(DISSERTATION)
     if b is not None and not v.get("belbic_chatters_less_than_smc", True):
         noisy = [f"{joints[j]} ({b['hf_power_fraction_per_joint'][j]:.2f})"
                  for j, ok in enumerate(v["belbic_chatters_less_than_smc_per_joint"]) if not ok]
         lines.append("- Reason BELBIC-SMC chatters on " + ", ".join(noisy) + " (HF fraction): "
                      "a large per-tick change of s makes the integral's increment throw it "
                      "across [-1, 1], so u_p itself switches between -K_m and +K_m.")
-    if b is not None and not all(conv["belbic-smc"]["converges_per_joint"]):
+    if b is not None and not all(conv[DISSERTATION]["converges_per_joint"]):
         pinned = sum(abs(x) > 0.999 for x in b["belbic_final_integral"])
         rel = np.asarray(b["steady_rms_joint_error_rad_per_joint"]) / np.asarray(
             report["reference_amplitude"])

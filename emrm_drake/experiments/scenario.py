@@ -26,7 +26,8 @@ from pydrake.common.yaml import yaml_dump, yaml_load_typed
 
 from emrm_drake.arm.sdf import MODELS_DIR
 from emrm_drake.arm.spec import KNUCKLE_RADIUS, LINK_WIDTH, MAX_MODULES, ArmSpec
-from emrm_drake.systems.controllers import (DEFAULT_CONTROL_PERIOD, controller_names,
+from emrm_drake.systems.controllers import (DEFAULT_CONTROL_PERIOD, DISSERTATION,
+                                            controller_names,
                                             controllers)
 from emrm_drake.systems.disturbances import PROFILES, check_profile
 from emrm_drake.systems.drake_planning import PLANNINGS
@@ -139,7 +140,7 @@ class Scenario:
     # per joint, a declared bound on the applied disturbance for the gain design (N or
     # N m); empty: the profile's own bound over the run (eq. 79 at rand = 1)
     disturbance_bound: list[float] = field(default_factory=list)
-    controller: str = "belbic-smc"
+    controller: str = DISSERTATION
     # how the joint reference is made: the seed's potential-field planner + OCA-IK, or
     # Drake's tools as the yardstick (systems/drake_planning.py, docs/planning.md)
     planning: str = "potential-field"

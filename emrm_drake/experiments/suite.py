@@ -36,6 +36,7 @@ from emrm_drake.mechanics.kinematics import forward_kinematics, joint_frame_pose
 from emrm_drake.mechanics.lie import so3_log
 from emrm_drake.systems.obstacles import SHAPES, Obstacle
 from emrm_drake.systems.planner import PlannerParams
+from emrm_drake.systems.controllers import DISSERTATION
 
 MAX_SUITE_COUNT = 1000  # scenarios per module count
 SUITE_MODULES = (2, 3, 4, 6)
@@ -284,7 +285,7 @@ def suite_scenario(modules: int, index: int, seed: int,
                 "goal": {"position": [round(float(v), 6) for v in goal],
                          "rpy": [round(float(v), 6) for v in rpy]},
                 "obstacles": [_obstacle_dict(o) for o in placed],
-                "disturbance": "eq79", "controller": "belbic-smc",
+                "disturbance": "eq79", "controller": DISSERTATION,
                 "sliding_slope": p.sliding_slope, "duration": duration,
                 "planner": {"tangent_release": p.tangent_release},
                 "ik": {"rotation_weight": p.rotation_weight}}

@@ -8,7 +8,8 @@ from emrm_drake.systems.controllers.blocks import (  # noqa: F401
     equivalent_control, lyapunov_gain_bound, nominal_terms, saturate, sliding_surface,
     switching_term)
 from emrm_drake.systems.controllers.registry import (  # noqa: F401
-    Controller, ControllerError, DesignInputs, build_checked, color, controller_names,
+    BOUNDARY_LAYER, CONVENTIONAL, DISSERTATION, MODEL_BASED, Controller, ControllerError,
+    DesignInputs, build_checked, color, controller_names,
     controllers, discover, get_controller, label, register, unregister)
 
 discover()

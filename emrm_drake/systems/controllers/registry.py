@@ -19,6 +19,12 @@ PORTS_IN = ("estimated_state", "desired_state", "desired_acceleration")
 PORT_OUT = "generalized_force"
 NAME = re.compile(r"[a-z][a-z0-9]*(-[a-z0-9]+)*")
 _NOT_PLUGINS = {"blocks", "registry"}
+# The roles the dissertation's claims, the defaults and the joint sweep refer to: the
+# only place outside a controller's own module that names one (docs/controllers.md).
+DISSERTATION = "belbic-smc"  # the dissertation's controller, every scenario's default
+CONVENTIONAL = "smc"  # the conventional SMC the dissertation compares it with
+BOUNDARY_LAYER = "smc-boundary"  # the standard chattering fix, the comparisons' third arm
+MODEL_BASED = "computed-torque"  # the model-based yardstick (the joint sweep's tracker)
 
 
 class ControllerError(ValueError):
