@@ -16,6 +16,7 @@ import pytest
 
 from emrm_drake.batch import sweep
 from emrm_drake.experiments.scenario import hyper_redundant_scenario
+from emrm_drake.systems.controllers import controller_names
 from emrm_drake.cli import main
 from emrm_drake.batch.sweep import SweepError, make_grid, parse_seeds, parse_vary, run_sweep
 
@@ -263,8 +264,7 @@ def test_kill_and_rerun_resumes(client, tmp_path):
 
 
 @pytest.mark.parametrize("modules", [3, 5])
-@pytest.mark.parametrize("controller", ["belbic-smc", "smc", "smc-boundary",
-                                        "computed-torque"])
+@pytest.mark.parametrize("controller", controller_names())
 def test_planner_ik_and_controllers_work_for_more_modules(modules, controller):
     s = hyper_redundant_scenario(modules, duration=0.5, controller=controller)
     assert s.spec().num_dof == 3 * modules + 1
