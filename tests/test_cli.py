@@ -1,3 +1,4 @@
+import json
 import subprocess
 import sys
 
@@ -117,3 +118,20 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_in_a_log(monkeypatch, capsys)
     quiet = simulation.Progress(4.0, False)
     quiet.update(4.0)
     assert capsys.readouterr().err == ""  # at most one line per period; none when off
+
+
+def test_set_takes_the_fields_that_have_a_flag_too(tmp_path, capsys):
+    """--set controller=... and --set duration=... (fields sweep --vary takes) run; a
+    flag given beside them wins."""
+    out = tmp_path / "run"
+    assert main(["simulate", "case_study", "--no-replay", "--out", str(out),
+                 "--set", "controller=pd", "--set", "duration=0.05"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["controller"] == "pd" and m["sim_time_s"] == pytest.approx(0.05)
+    assert main(["simulate", "case_study", "--no-replay", "--out", str(out),
+                 "--set", "duration=5", "--duration", "0.04", "--controller", "smc",
+                 "--set", "controller=pd"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["controller"] == "smc" and m["sim_time_s"] == pytest.approx(0.04)
+    assert main(["simulate", "case_study", "--out", str(out), "--set", "controller=nope"]) == 2
+    assert "controller must be one of" in capsys.readouterr().err

@@ -52,8 +52,9 @@ def _out_dir(args, scenario) -> Path:
 def _simulate(args) -> int:
     from emrm_drake.experiments.case_study import run_scenario
 
-    scenario = _load(args, controller=args.controller, duration=args.duration, seed=args.seed,
-                     **set_overrides(args.set))
+    flags = {"controller": args.controller, "duration": args.duration, "seed": args.seed}
+    scenario = _load(args, **{**set_overrides(args.set),  # a given flag wins over --set
+                              **{k: v for k, v in flags.items() if v is not None}})
     out = _out_dir(args, scenario)
     if scenario.joint_sine is None and scenario.planning in ("drake-trajopt", "trajopt-guided"):
         from emrm_drake.systems.drake_planning import guide_can_plan
