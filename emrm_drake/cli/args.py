@@ -63,6 +63,21 @@ def set_overrides(pairs) -> dict:
     return {name: values[0] for name, values in grid.items()}
 
 
+def add_set_arg(p, example: str) -> None:
+    """--set FIELD=VALUE, repeatable (`set_overrides`)."""
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                   help=f"set a scenario field, e.g. {example} (repeatable; the fields of "
+                        "sweep --vary)")
+
+
+def add_include_arg(p, what: str) -> None:
+    """--include GAINS.yaml: a file or a committed snippet (`include_overrides`)."""
+    p.add_argument("--include", default=None, metavar="GAINS.yaml",
+                   help=f"scenario fields {what}: a YAML file (e.g. emrm tune's "
+                        "best_gains.yaml) or a committed snippet (belbic_as_printed: eq. "
+                        "65-68 as printed; default: none)")
+
+
 def include_overrides(name_or_path) -> dict:
     """The scenario fields of an --include file (or committed snippet), flattened."""
     from emrm_drake.batch.sweep import flatten_overrides

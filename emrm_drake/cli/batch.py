@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 
 from emrm_drake.batch.sweep import DEFAULT_RUN_TIME_LIMIT
-from emrm_drake.cli.args import SEED_ARG, UsageError, float_in_range, int_in_range
+from emrm_drake.cli.args import (SEED_ARG, UsageError, add_include_arg, float_in_range,
+                                 int_in_range)
 from emrm_drake.experiments.scenario import MAX_DURATION
 
 
@@ -156,10 +157,7 @@ def register(sub) -> None:
                    help="wall time after which a run stops and is recorded as failed, s "
                         f"(default {DEFAULT_RUN_TIME_LIMIT:g})")
     p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--include", default=None, metavar="GAINS.yaml",
-                   help="scenario fields applied to every run: a YAML file (e.g. emrm "
-                        "tune's best_gains.yaml) or a committed snippet (belbic_as_printed; "
-                        "default: none)")
+    add_include_arg(p, "applied to every run")
     p.add_argument("--retry-failed", action="store_true",
                    help="rerun the runs recorded as failed instead of skipping them")
     _add_cluster_args(p)

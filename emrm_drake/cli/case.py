@@ -7,8 +7,8 @@ from pathlib import Path
 
 
 from emrm_drake.runtime.simulation import terminal_progress
-from emrm_drake.cli.args import (SEED_ARG, UsageError, check_out_dir, float_in_range,
-                                 set_overrides)
+from emrm_drake.cli.args import (SEED_ARG, UsageError, add_set_arg, check_out_dir,
+                                 float_in_range, set_overrides)
 from emrm_drake.experiments.metrics import by_joint_kind
 from emrm_drake.experiments.scenario import (MAX_DURATION, ScenarioError, load_scenario,
                                              scenario_path)
@@ -170,7 +170,5 @@ def register(sub) -> None:
         p.add_argument("--no-replay", action="store_true",
                        help="skip the Meshcat replay (replay.html)")
         if name == "simulate":
-            p.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                           help="set a scenario field, e.g. planner.repulsion=goal-aware or "
-                                "planning=drake-diffik (repeatable; the fields of sweep --vary)")
+            add_set_arg(p, "planner.repulsion=goal-aware or planning=drake-diffik")
         p.set_defaults(run=fn)

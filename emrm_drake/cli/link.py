@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from emrm_drake.runtime.simulation import terminal_progress
-from emrm_drake.cli.args import (SEED_ARG, UsageError, check_out_dir, float_in_range,
-                                 include_overrides, set_overrides)
+from emrm_drake.cli.args import (SEED_ARG, UsageError, add_include_arg, add_set_arg,
+                                 check_out_dir, float_in_range, include_overrides,
+                                 set_overrides)
 from emrm_drake.experiments.metrics import by_joint_kind, steady_error_text
 from emrm_drake.systems.controllers import controller_names
 
@@ -61,13 +62,8 @@ def register(sub) -> None:
                                       "min(1 ms, it), the disturbance is held as long)")
     p.add_argument("--disturbance-scale", type=float_in_range(0.0, 100.0), default=None,
                    help="multiplier on eq. 78 (default 1: as printed)")
-    p.add_argument("--include", default=None, metavar="GAINS.yaml",
-                   help="scenario fields for every controller's run: a YAML file or a "
-                        "committed snippet (belbic_as_printed: eq. 65-68 as printed)")
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                   help="set a scenario field, after --include, e.g. "
-                        "control.computed_torque.bandwidth=50 or control.belbic_smc.mu=2 "
-                        "(repeatable)")
+    add_include_arg(p, "for every controller's run")
+    add_set_arg(p, "control.computed_torque.bandwidth=50, after --include")
     p.add_argument("--controllers", default=None,
                    help=f"comma list (default: {','.join(controller_names())})")
     p.set_defaults(run=_run)

@@ -16,7 +16,7 @@ import numpy as np
 from emrm_drake.systems.controllers.blocks import (DEFAULT_CONTROL_PERIOD, NUMPY,
                                                    SwitchingGains, build_switching_diagram,
                                                    effort_limits_in_velocity_order,
-                                                   per_joint, saturate)
+                                                   saturate)
 from emrm_drake.systems.controllers.registry import Controller, register
 
 
@@ -212,10 +212,7 @@ class BelbicSmc(Controller):
         if params.sensory_input == "surface" and gains.boundary_layer is None:
             raise ValueError("BELBIC-SMC with sensory_input 'surface' needs boundary_layer "
                              "(phi per joint, > 0)")
-        gains = SwitchingGains(
-            per_joint("gain", gains.switching_gain, n),
-            None if gains.boundary_layer is None
-            else per_joint("boundary_layer", gains.boundary_layer, n))
+        gains = SwitchingGains(*gains).checked(n, "gain")
         limit = effort_limits_in_velocity_order(nominal_plant)
         ops = SymbolicOps()
         # s_prev and primed are read by the "difference" sensory input alone: without the

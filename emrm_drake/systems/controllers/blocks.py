@@ -301,9 +301,7 @@ def add_law(builder, n, s, inverse, law, period, initial_state=None, state_port=
              + ([len(initial_state)] if state_port is not None else []))
     outputs = builder.AddNamedSystem("law_outputs", Demultiplexer(sizes))
     builder.Connect(system.get_output_port(), outputs.get_input_port())
-    hold = builder.AddNamedSystem("hold", ZeroOrderHold(period, n))
-    builder.Connect(outputs.get_output_port(0), hold.get_input_port())
-    builder.ExportOutput(hold.get_output_port(), "generalized_force")
+    add_held_output(builder, outputs.get_output_port(0), period, n)
     if robust_output:
         robust_hold = builder.AddNamedSystem("robust_hold", ZeroOrderHold(period, n))
         builder.Connect(outputs.get_output_port(1), robust_hold.get_input_port())
@@ -321,6 +319,27 @@ class SwitchingGains(NamedTuple):
 
     switching_gain: np.ndarray
     boundary_layer: np.ndarray | None = None
+
+    def checked(self, n: int, gain_name: str = "switching_gain") -> "SwitchingGains":
+        """n values each, finite and > 0 (ValueError naming the field)."""
+        return SwitchingGains(per_joint(gain_name, self.switching_gain, n),
+                              None if self.boundary_layer is None
+                              else per_joint("boundary_layer", self.boundary_layer, n))
+
+
+def add_held_output(builder, port, period: float, n: int, limit=None):
+    """`generalized_force`: a ZeroOrderHold of `port` at the control period, then (with
+    `limit`) a Saturation at the effort limits."""
+    from pydrake.systems.primitives import Saturation
+
+    hold = builder.AddNamedSystem("hold", ZeroOrderHold(period, n))
+    builder.Connect(port, hold.get_input_port())
+    out = hold.get_output_port()
+    if limit is not None:
+        sat = builder.AddNamedSystem("saturation", Saturation(-limit, limit))
+        builder.Connect(out, sat.get_input_port())
+        out = sat.get_output_port()
+    builder.ExportOutput(out, "generalized_force")
 
 
 def build_switching_diagram(nominal_plant: MultibodyPlant, slope, period: float, law,

@@ -9,6 +9,7 @@ import numpy as np
 
 from emrm_drake.systems.controllers.blocks import (DEFAULT_CONTROL_PERIOD, NUMPY,
                                                    add_error_and_inverse_dynamics,
+                                                   add_held_output,
                                                    check_period,
                                                    effort_limits_in_velocity_order,
                                                    expression, per_joint, saturate)
@@ -106,8 +107,7 @@ class ComputedTorque(Controller):
         only: no algebraic loop)."""
         import pydrake.symbolic as sym
         from pydrake.systems.framework import DiagramBuilder
-        from pydrake.systems.primitives import (Multiplexer, Saturation,
-                                                SymbolicVectorSystem, ZeroOrderHold)
+        from pydrake.systems.primitives import Multiplexer, SymbolicVectorSystem
 
         from emrm_drake.systems.controllers.blocks import SymbolicOps
 
@@ -134,11 +134,7 @@ class ComputedTorque(Controller):
                         inputs_mux.get_input_port(1))
         builder.Connect(inputs_mux.get_output_port(), integral.get_input_port())
         builder.Connect(integral.get_output_port(), acceleration.get_input_port(3))
-        hold = builder.AddNamedSystem("hold", ZeroOrderHold(period, n))
-        sat = builder.AddNamedSystem("saturation", Saturation(-limit, limit))
-        builder.Connect(inverse.get_output_port_generalized_force(), hold.get_input_port())
-        builder.Connect(hold.get_output_port(), sat.get_input_port())
-        builder.ExportOutput(sat.get_output_port(), "generalized_force")
+        add_held_output(builder, inverse.get_output_port_generalized_force(), period, n, limit)
         return builder.Build()
 
     def describe(self, gains, params) -> str:

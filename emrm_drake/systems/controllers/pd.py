@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emrm_drake.systems.controllers.blocks import (add_gain, add_tracking_error,
+from emrm_drake.systems.controllers.blocks import (add_gain, add_held_output,
+                                                   add_tracking_error,
                                                    check_period,
                                                    effort_limits_in_velocity_order,
                                                    per_joint, saturate)
@@ -51,8 +52,7 @@ class PdGravity(Controller):
     def build(self, nominal_plant, gains, params, inputs, diagnostics=True):
         from pydrake.systems.controllers import InverseDynamics
         from pydrake.systems.framework import DiagramBuilder
-        from pydrake.systems.primitives import (Adder, PassThrough, Saturation,
-                                                SharedPointerSystem, ZeroOrderHold)
+        from pydrake.systems.primitives import Adder, PassThrough, SharedPointerSystem
 
         period = check_period(inputs.period)
         n = nominal_plant.num_velocities()
@@ -68,11 +68,7 @@ class PdGravity(Controller):
         builder.Connect(add_gain(builder, "kp_e", kp, e), total.get_input_port(0))
         builder.Connect(add_gain(builder, "kd_edot", kd, edot), total.get_input_port(1))
         builder.Connect(gravity.get_output_port_generalized_force(), total.get_input_port(2))
-        hold = builder.AddNamedSystem("hold", ZeroOrderHold(period, n))
-        sat = builder.AddNamedSystem("saturation", Saturation(-limit, limit))
-        builder.Connect(total.get_output_port(), hold.get_input_port())
-        builder.Connect(hold.get_output_port(), sat.get_input_port())
-        builder.ExportOutput(sat.get_output_port(), "generalized_force")
+        add_held_output(builder, total.get_output_port(), period, n, limit)
         # the reference acceleration is not used by this law; the port is every controller's
         unused = builder.AddNamedSystem("unused_desired_acceleration", PassThrough(n))
         builder.ExportInput(unused.get_input_port(), "desired_acceleration")

@@ -4,7 +4,7 @@
 from emrm_drake.systems.controllers.blocks import (NUMPY, SwitchingGains,
                                                    build_switching_diagram,
                                                    effort_limits_in_velocity_order,
-                                                   per_joint, saturate, switching_term)
+                                                   saturate, switching_term)
 from emrm_drake.systems.controllers.registry import Controller, register
 
 
@@ -29,11 +29,7 @@ class SignSmc(Controller):
     def build(self, nominal_plant, gains, params, inputs, diagnostics=True):
         from emrm_drake.systems.controllers.blocks import SymbolicOps
 
-        n = nominal_plant.num_velocities()
-        gains = SwitchingGains(
-            per_joint("switching_gain", gains.switching_gain, n),
-            None if gains.boundary_layer is None
-            else per_joint("boundary_layer", gains.boundary_layer, n))
+        gains = SwitchingGains(*gains).checked(nominal_plant.num_velocities())
         limit = effort_limits_in_velocity_order(nominal_plant)
         ops = SymbolicOps()
 
