@@ -57,6 +57,29 @@ def test_suite_scenarios_are_valid_reachable_and_clear(suite):
     assert shapes == set(SHAPES)
 
 
+# sha256 of suite_files(modules=(2, 3), count=4, seed=0) as first written: a change to the
+# obstacle code, or a shape added, must leave every generated file as it was
+SUITE_SHA256 = {
+    "suite_m2_000.yaml": "2963e3cec50315faccaa628fa9b6a31965be85081d957860377ad43a3c78c7cb",
+    "suite_m2_001.yaml": "5a146b6c9d8b77600c7544051ecf74329a20e1299f3f54a64844eea4525b7cf8",
+    "suite_m2_002.yaml": "050bb428fc36734726bc5173c1b6927915929f3afd060eb93295c71ab39696ff",
+    "suite_m2_003.yaml": "eb029d485f2a380d337d4c54566f685f3ca1c3ef14b65414db764a5d90a077b5",
+    "suite_m3_000.yaml": "3e619fd1e02798450a921c62f39f102c5ab92b6fc5499b89a48fbb7fcf879288",
+    "suite_m3_001.yaml": "51ff4d1b41e3902e7bb9f17b1ec05404e0bc8a76f37437b30cbe70093c1e3829",
+    "suite_m3_002.yaml": "4f69ad131994330c801d656ef54bef4f21c3726bf8388c0cb7dbdbcec53eaaf2",
+    "suite_m3_003.yaml": "df4c70a26dae65ee4f7ce5ab8025f02fdc753056cde87e0ada1d56726195d9d5",
+}
+
+
+def test_a_generated_suite_is_the_same_file_for_file():
+    import hashlib
+
+    from emrm_drake.experiments.suite import suite_files
+
+    files = suite_files(modules=(2, 3), count=4, seed=0)
+    assert {n: hashlib.sha256(t.encode()).hexdigest() for n, t in files.items()} == SUITE_SHA256
+
+
 def test_a_suite_directory_sweeps_like_one_scenario(tmp_path, suite):
     from emrm_drake.batch.sweep import make_grid
 
