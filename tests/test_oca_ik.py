@@ -4,7 +4,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from emrm_drake import ArmSpec
 from emrm_drake.mechanics.kinematics import forward_kinematics, joint_frame_poses, tip_point_jacobian
-from emrm_drake.systems.obstacles import Obstacle, add_obstacles_to_plant
+from emrm_drake.systems.obstacles import SphereObstacle, add_obstacles_to_plant
 from emrm_drake.arm.plant import add_plant_and_scene_graph, arm_collision_geometries
 from emrm_drake.systems.oca_ik import (OcaIk, OcaIkParams, box_qp, obstacle_weight,
                                       solve_wdls)
@@ -139,7 +139,7 @@ def test_ik_tip_kinematics_match_the_poe_kinematics():
     period); they must be the POE kinematics of the seed (chapter III)."""
     from emrm_drake.mechanics.kinematics import pose_and_jacobians
 
-    ik, _ = _ik_with_obstacle(Obstacle(name="far", shape="sphere", radius=0.005,
+    ik, _ = _ik_with_obstacle(SphereObstacle(name="far", radius=0.005,
                                        position=[0.3, 0.3, 0.0]))
     rng = np.random.default_rng(7)
     for q in rng.uniform(CHAIN.lower_limits, CHAIN.upper_limits, (10, 7)):
@@ -154,7 +154,7 @@ def _rock_beside_tube(gap):
     frames = dict(zip([b.name for b in CHAIN.bodies[1:]], joint_frame_poses(SPEC, Q)))
     tube = frames["module2_tube"]
     centre = tube[:3, :3] @ np.array([0.015 + gap + 0.005, 0.0, 0.04]) + tube[:3, 3]
-    ik, query = _ik_with_obstacle(Obstacle(name="r", shape="sphere", radius=0.005,
+    ik, query = _ik_with_obstacle(SphereObstacle(name="r", radius=0.005,
                                            position=list(centre)))
     return ik, query, tube
 
@@ -202,7 +202,7 @@ def test_clearance_trace_is_the_analytic_distance_per_logged_sample():
     centre = tube[:3, :3] @ np.array([0.015 + 0.010 + 0.005, 0.0, 0.04]) + tube[:3, 3]
     builder = DiagramBuilder()
     plant, scene_graph, _ = add_plant_and_scene_graph(builder, SPEC)
-    ids = add_obstacles_to_plant(plant, [Obstacle(name="r", shape="sphere", radius=0.005,
+    ids = add_obstacles_to_plant(plant, [SphereObstacle(name="r", radius=0.005,
                                                   position=list(centre))])
     plant.Finalize()
     diagram = builder.Build()

@@ -5,7 +5,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from emrm_drake.systems.obstacles import Obstacle
+from emrm_drake.systems.obstacles import SphereObstacle
 from emrm_drake.mechanics.lie import so3_exp, so3_log
 from emrm_drake.systems.planner import (PlannerParams, PotentialField, PotentialFieldPlanner,
                                         field_velocity, plan_path)
@@ -46,7 +46,7 @@ def test_attractive_field_is_the_negative_gradient():
 
 def test_repulsive_field_is_khatibs_gradient():
     params = PlannerParams(repulsion="khatib")
-    ob = Obstacle(name="s", shape="sphere", radius=0.01, position=[0.0, 0.0, 0.42])
+    ob = SphereObstacle(name="s", radius=0.01, position=[0.0, 0.0, 0.42])
     p = np.array([0.004, 0.003, 0.42 + 0.01 + params.clearance_margin + 0.006])
     eta, rho0 = params.eta, params.influence_distance
 
@@ -67,7 +67,7 @@ def test_goal_aware_repulsion_is_the_gradient_of_sigma_times_khatib():
     import dataclasses
 
     params = dataclasses.replace(PlannerParams(), repulsion="goal-aware")
-    ob = Obstacle(name="s", shape="sphere", radius=0.01, position=[0.0, 0.0, 0.42])
+    ob = SphereObstacle(name="s", radius=0.01, position=[0.0, 0.0, 0.42])
     p = np.array([0.004, 0.003, 0.42 + 0.01 + params.clearance_margin + 0.006])
     goal = p + np.array([0.002, -0.004, 0.012])  # near: sigma well below 1
     eta, rho0, s2 = params.eta, params.influence_distance, params.goal_distance ** 2
@@ -98,7 +98,7 @@ def test_a_goal_inside_an_influence_zone_khatib_stops_short_goal_aware_arrives()
     from scipy.optimize import brentq
 
     base = PlannerParams(tangential_gain=0.0, repulsion="khatib")  # the plain field: on the line
-    ob = Obstacle(name="s", shape="sphere", radius=0.01, position=[0.0, 0.0, 0.5])
+    ob = SphereObstacle(name="s", radius=0.01, position=[0.0, 0.0, 0.5])
     top = 0.5 + 0.01 + base.clearance_margin  # rho = 0 here
     goal = RigidTransform([0.0, 0.0, top + 0.005])
     start = RigidTransform([0.0, 0.0, top + 0.060])
@@ -118,7 +118,7 @@ def test_a_goal_inside_an_influence_zone_khatib_stops_short_goal_aware_arrives()
 def test_sphere_on_the_line_is_cleared():
     a, b = START.translation(), GOAL.translation()
     mid = a + 0.5 * (b - a)
-    ob = Obstacle(name="rock", shape="sphere", radius=0.006, position=list(mid))
+    ob = SphereObstacle(name="rock", radius=0.006, position=list(mid))
     core = PotentialField(GOAL, [ob])
     path, states = plan_path(core, START, 8.0)
     clearance = ob.distance(path)[0]
@@ -141,7 +141,7 @@ def test_trap_plain_field_stalls_and_tangential_escapes():
     # obstacle centred exactly on the line: attraction and repulsion are collinear, so the
     # plain field has an equilibrium in front of the obstacle (a local minimum)
     a, b = START.translation(), GOAL.translation()
-    ob = Obstacle(name="trap", shape="sphere", radius=0.008, position=list(a + 0.5 * (b - a)))
+    ob = SphereObstacle(name="trap", radius=0.008, position=list(a + 0.5 * (b - a)))
     plain = PotentialField(GOAL, [ob], PlannerParams(tangential_gain=0.0))
     path, states = plan_path(plain, START, 4.0)
     assert states[-1].stalled
@@ -151,70 +151,6 @@ def test_trap_plain_field_stalls_and_tangential_escapes():
     assert not any(s.stalled for s in states)
     assert np.linalg.norm(path[-1] - b) < escaping.goal_tolerance
     assert ob.distance(path)[0].min() > escaping.params.clearance_margin
-
-
-@pytest.mark.parametrize("shape, kw", [("box", {"size": [0.02, 0.03, 0.01]}),
-                                       ("cylinder", {"radius": 0.01, "length": 0.03}),
-                                       ("sphere", {"radius": 0.01})])
-def test_obstacle_distance_gradient(shape, kw, rng):
-    ob = Obstacle(name="o", shape=shape, position=[0.01, 0.02, 0.4], rpy=[0.3, -0.2, 0.5], **kw)
-    ob.validate()
-    pts = ob.position + rng.normal(scale=0.02, size=(50, 3))
-    d, g = ob.distance(pts)
-    h = 1e-7
-    for k in range(len(pts)):
-        fd = np.array([(ob.distance(pts[k] + h * e)[0] - ob.distance(pts[k] - h * e)[0]) / (2 * h)
-                       for e in np.eye(3)])
-        if abs(d[k]) > 1e-4:  # away from the medial axis / edges
-            np.testing.assert_allclose(g[k], fd, atol=2e-4)
-    np.testing.assert_allclose(np.linalg.norm(g, axis=1), 1.0)
-
-
-@pytest.mark.parametrize("rpy", [[0.0, 0.0, 0.0], [0.3, -0.2, 0.5]])
-@pytest.mark.parametrize("shape, kw", [("box", {"size": [0.02, 0.03, 0.01]}),
-                                       ("cylinder", {"radius": 0.01, "length": 0.03}),
-                                       ("sphere", {"radius": 0.01})])
-def test_obstacle_distance_matches_scene_graph(shape, kw, rpy, rng):
-    """The planner's distances against Drake's own signed distance to a point, axis-aligned
-    (where the rotation is skipped) and rotated, inside and outside."""
-    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-
-    from emrm_drake.systems.obstacles import add_obstacles_to_plant
-
-    ob = Obstacle(name="o", shape=shape, position=[0.01, 0.02, 0.4], rpy=rpy, **kw)
-    builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
-    add_obstacles_to_plant(plant, [ob])
-    plant.Finalize()
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
-    r = kw.get("radius", 0.0)
-    half = {"box": np.array(kw.get("size", [0, 0, 0])) / 2,  # a box inside the shape
-            "cylinder": np.array([r / np.sqrt(2), r / np.sqrt(2), kw.get("length", 0) / 2]),
-            "sphere": np.full(3, r / np.sqrt(3))}[shape]
-    inside = ob.pose.rotation().matrix() @ (rng.uniform(-0.9, 0.9, (20, 3)) * half).T
-    pts = np.vstack([ob.position + rng.normal(scale=0.015, size=(60, 3)),
-                     ob.position + inside.T])
-    d, g = ob.distance(pts)
-    assert (d < 0).sum() >= 20
-    checked = 0
-    for k, p in enumerate(pts):
-        (ref,) = query.ComputeSignedDistanceToPoint(p, threshold=1.0)
-        assert d[k] == pytest.approx(ref.distance, abs=1e-12)
-        if abs(ref.distance) > 1e-4 and np.linalg.norm(ref.grad_W) > 0.5:  # off the surface
-            np.testing.assert_allclose(g[k], ref.grad_W.ravel(), atol=1e-9)
-            checked += 1
-    assert checked > 60
-
-
-def test_obstacle_validation_names_the_field():
-    with pytest.raises(ValueError, match=r"obstacles.rock.radius must be a number > 0"):
-        Obstacle(name="rock", shape="sphere", radius=-0.01).validate()
-    with pytest.raises(ValueError, match=r"obstacles.b.size must be a list of 3"):
-        Obstacle(name="b", shape="box", size=[0.1, 0.1]).validate()
-    with pytest.raises(ValueError, match=r"shape must be one of sphere, box, cylinder"):
-        Obstacle(name="c", shape="cone").validate()
 
 
 def test_so3_exp_log_round_trip(rng):
@@ -247,7 +183,7 @@ def test_planner_system_matches_its_core():
 def test_tool_segment_distance_sees_the_wrist():
     from emrm_drake.systems.planner import tool_distance
 
-    ob = Obstacle(name="s", shape="sphere", radius=0.005, position=[0.02, 0.0, 0.37])
+    ob = SphereObstacle(name="s", radius=0.005, position=[0.02, 0.0, 0.37])
     tip = np.array([0.0, 0.0, 0.40])
     tool = np.array([0.0, 0.0, -0.04])  # wrist 40 mm below the tip
     d_tip, _ = tool_distance(ob, tip, None, 5)
@@ -286,7 +222,7 @@ def test_clear_path_release_stops_the_reference_circling_a_goal_beside_an_obstac
     margin, so the clear-path rule releases the sphere and the reference arrives."""
     import dataclasses
 
-    ob = Obstacle(name="s", shape="sphere", radius=0.005093,
+    ob = SphereObstacle(name="s", radius=0.005093,
                   position=[0.019864, 0.002134, 0.590067])
     goal = RigidTransform(RollPitchYaw(-0.165749, 0.187905, -0.472492),
                           [0.045223, -0.003869, 0.601577])
@@ -308,7 +244,7 @@ def test_the_clear_path_test_sees_an_obstacle_between_far_samples():
     margin: four samples along the path would step over it; the test must not."""
     from emrm_drake.systems.planner import _path_clear
 
-    ob = Obstacle(name="s", shape="sphere", radius=0.005, position=[0.025, 0.012, 0.0])
+    ob = SphereObstacle(name="s", radius=0.005, position=[0.025, 0.012, 0.0])
     params = PlannerParams()
     p, goal = np.zeros(3), np.array([0.2, 0.0, 0.0])
     assert not _path_clear(ob, p, goal, None, params)

@@ -10,7 +10,7 @@ from pydrake.math import RigidTransform
 from emrm_drake.arm.spec import ArmSpec
 from emrm_drake.experiments.scenario import load_scenario, scenario_path
 from emrm_drake.mechanics.kinematics import forward_kinematics, pose_and_jacobians
-from emrm_drake.systems.obstacles import SHAPES, Obstacle
+from emrm_drake.systems.obstacles import SphereObstacle
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +36,7 @@ def test_suite_scenarios_are_valid_reachable_and_clear(suite):
     reachable by an arm 5 % short at the goal orientation, 40 to 160 mm from the start
     tip, and clear of every obstacle by the tolerance ball and the tool's half-width."""
     from emrm_drake.experiments.case_study import goal_pose, goal_reach_shortfall
-    from emrm_drake.experiments.suite import SuiteParams, _short_arm
+    from emrm_drake.experiments.suite import SUITE_SHAPES, SuiteParams, _short_arm
     from emrm_drake.systems.planner import PlannerParams
 
     p, shapes = SuiteParams(), set()
@@ -54,7 +54,7 @@ def test_suite_scenarios_are_valid_reachable_and_clear(suite):
         assert s.disturbance == "eq79" and s.uncertainty == 0.05
         assert (s.sliding_slope, s.planner.tangent_release, s.ik.rotation_weight) == (
             p.sliding_slope, p.tangent_release, p.rotation_weight)
-    assert shapes == set(SHAPES)
+    assert shapes == set(SUITE_SHAPES)
 
 
 # sha256 of suite_files(modules=(2, 3), count=4, seed=0) as first written: a change to the
@@ -114,7 +114,7 @@ def test_the_suite_command_writes_files_that_load(tmp_path, capsys):
 def model():
     from emrm_drake.systems.drake_planning import CollisionModel
 
-    rock = Obstacle(name="rock", shape="sphere", radius=0.01, position=[0.05, 0.0, 0.30])
+    rock = SphereObstacle(name="rock", radius=0.01, position=[0.05, 0.0, 0.30])
     return CollisionModel(ArmSpec(), [rock])
 
 

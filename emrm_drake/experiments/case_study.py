@@ -226,10 +226,8 @@ def _replay_scene(meshcat, scenario: Scenario, arrays: dict) -> tuple[str, str]:
         g = np.asarray(scenario.goal.position, float)
         points.append(g + scenario.goal_tolerance * np.vstack([np.eye(3), -np.eye(3)]))
     for ob in scenario.obstacles:
-        half = (ob.radius if ob.shape != "box" else 0.5 * max(ob.size)) + (
-            0.5 * ob.length if ob.shape == "cylinder" else 0.0)
-        points.append(np.asarray(ob.position, float) + half * np.vstack([np.eye(3),
-                                                                         -np.eye(3)]))
+        points.append(np.asarray(ob.position, float) + ob.bounding_radius() * np.vstack(
+            [np.eye(3), -np.eye(3)]))
     points = np.vstack(points)
     view_radius = max(0.5 * float(np.linalg.norm(points.max(0) - points.min(0))), 0.02)
     tube = max(0.0004, 0.008 * view_radius)

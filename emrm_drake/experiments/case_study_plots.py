@@ -13,35 +13,9 @@ from emrm_drake.runtime.files import save_figure
 
 
 def obstacle_surface(ob, resolution: int = 16) -> np.ndarray:
-    """Points (k, 3) in mm on the obstacle's surface, in the world frame: a sphere's or a
-    cylinder's mesh, a box's faces; for drawing it as its shape."""
-    u = np.linspace(0.0, 2 * np.pi, 2 * resolution)
-    if ob.shape == "sphere":
-        v = np.linspace(0.0, np.pi, resolution)
-        U, V = np.meshgrid(u, v)
-        local = ob.radius * np.stack([np.cos(U) * np.sin(V), np.sin(U) * np.sin(V), np.cos(V)],
-                                     axis=-1)
-    elif ob.shape == "cylinder":
-        h = np.linspace(-0.5 * ob.length, 0.5 * ob.length, resolution)
-        U, H = np.meshgrid(u, h)
-        local = np.stack([ob.radius * np.cos(U), ob.radius * np.sin(U), H], axis=-1)
-    else:
-        half = 0.5 * np.asarray(ob.size, float)
-        g = np.linspace(-1.0, 1.0, resolution)
-        A, B = np.meshgrid(g, g)
-        faces = []
-        for axis in range(3):
-            for sign in (-1.0, 1.0):
-                f = np.zeros(A.shape + (3,))
-                others = [k for k in range(3) if k != axis]
-                f[..., axis] = sign * half[axis]
-                f[..., others[0]] = A * half[others[0]]
-                f[..., others[1]] = B * half[others[1]]
-                faces.append(f)
-        local = np.concatenate(faces, axis=0)
-    R = ob.pose.rotation().matrix()
-    world = local.reshape(-1, 3) @ R.T + np.asarray(ob.position, float)
-    return 1e3 * world.reshape(local.shape)
+    """Points (..., 3) in mm on the obstacle's surface (its shape's `surface`), in the
+    world frame; for drawing it as its shape."""
+    return 1e3 * ob.surface(resolution)
 
 
 def _draw_obstacles_3d(ax, obstacles):

@@ -379,7 +379,8 @@ def run_link_example(out_dir, scenario: Scenario, controllers=CONTROLLERS,
         results[name] = {**arrays, "wall_time_s": m["wall_time_s"]}
         metrics[name] = m
     s = scenario
-    report = {"scenario": dataclasses.asdict(s), "spec": repr(case.station.arm.nominal_spec),
+    scenario_fields = {**dataclasses.asdict(s), "obstacles": [o.as_dict() for o in s.obstacles]}
+    report = {"scenario": scenario_fields, "spec": repr(case.station.arm.nominal_spec),
               "true_spec": repr(case.station.arm.true_spec),
               "reference_center": case.reference["center"].tolist(),
               "reference_amplitude": case.reference["amplitude"].tolist(),

@@ -30,7 +30,7 @@ from emrm_drake.systems.controllers import (DEFAULT_COMPUTED_TORQUE_BANDWIDTH,
                                             DEFAULT_CONTROL_PERIOD, BelbicGains)
 from emrm_drake.systems.disturbances import PROFILES, check_profile
 from emrm_drake.systems.drake_planning import PLANNINGS
-from emrm_drake.systems.obstacles import Obstacle
+from emrm_drake.systems.obstacles import Obstacle, obstacle_class
 from emrm_drake.systems.oca_ik import DEFAULT_SENSOR_RANGE, OcaIkParams
 from emrm_drake.systems.planner import DEFAULT_GOAL_TOLERANCE, PlannerParams
 
@@ -493,11 +493,36 @@ def load_scenario(path: str | Path | None = None, *, text: str | None = None,
     for key, value in overrides.items():
         if value is not None:
             _set(data, key, value)
+    obstacles = data.pop("obstacles", [])
     try:
         scenario = _load_typed(Scenario, data)
     except (RuntimeError, ValueError, TypeError, AttributeError):
         raise ScenarioError(_locate(Scenario, data, "")) from None
+    scenario.obstacles = _load_obstacles(obstacles)
     return scenario.validate()
+
+
+def _load_obstacles(entries) -> list[Obstacle]:
+    """Each entry into the class its `shape` names (a sphere if it names none), strictly
+    as Drake loads the rest: an unknown key, or another shape's, is refused."""
+    if not isinstance(entries, list):
+        raise ScenarioError(f"obstacles must be a list of mappings (got {_short(entries)})")
+    out = []
+    for k, entry in enumerate(entries):
+        name = entry.get("name") if isinstance(entry, dict) else None
+        label = f"obstacles.{name}" if isinstance(name, str) and name else f"obstacles[{k}]"
+        if not isinstance(entry, dict):
+            raise ScenarioError(f"{label} must be a mapping (got {_short(entry)})")
+        fields = dict(entry)
+        try:
+            cls = obstacle_class(fields.pop("shape", "sphere"))
+        except ValueError as e:
+            raise ScenarioError(f"{label}.{e}") from None
+        try:
+            out.append(_load_typed(cls, fields))
+        except (RuntimeError, ValueError, TypeError, AttributeError):
+            raise ScenarioError(_locate(cls, fields, label)) from None
+    return out
 
 
 def committed_scenarios() -> dict[str, Path]:

@@ -39,6 +39,9 @@ from emrm_drake.systems.planner import PlannerParams
 
 MAX_SUITE_COUNT = 1000  # scenarios per module count
 SUITE_MODULES = (2, 3, 4, 6)
+# the shapes the generator draws from, named here: a shape added to the registry changes
+# no generated suite
+SUITE_SHAPES = ("sphere", "box", "cylinder")
 
 
 @dataclass(frozen=True)
@@ -127,24 +130,8 @@ def sample_goal(spec: ArmSpec, rng: np.random.Generator, p: SuiteParams, tries: 
     return None
 
 
-def _half_extent(ob: Obstacle) -> float:
-    if ob.shape == "sphere":
-        return ob.radius
-    if ob.shape == "box":
-        return 0.5 * float(np.linalg.norm(ob.size))
-    return math.hypot(ob.radius, 0.5 * ob.length)
-
-
 def _random_obstacle(name: str, rng: np.random.Generator) -> Obstacle:
-    shape = str(rng.choice(SHAPES))
-    rpy = rng.uniform(-math.pi, math.pi, 3).tolist()
-    if shape == "sphere":
-        return Obstacle(name=name, shape=shape, radius=float(rng.uniform(0.005, 0.010)))
-    if shape == "box":
-        return Obstacle(name=name, shape=shape, size=rng.uniform(0.008, 0.020, 3).tolist(),
-                        rpy=rpy)
-    return Obstacle(name=name, shape=shape, radius=float(rng.uniform(0.003, 0.006)),
-                    length=float(rng.uniform(0.020, 0.060)), rpy=rpy)
+    return SHAPES[str(rng.choice(SUITE_SHAPES))].random(name, rng)
 
 
 def _unit_perpendicular(axis: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -245,7 +232,7 @@ def suite_scenario(modules: int, index: int, seed: int,
             if len(placed) == wanted:
                 break
             ob = _random_obstacle(f"obstacle{len(placed) + 1}", rng)
-            size = _half_extent(ob)
+            size = ob.bounding_radius()
             if rng.uniform() < 0.5:  # near the straight tip path
                 axis = (goal - start_tip) / np.linalg.norm(goal - start_tip)
                 c = start_tip + rng.uniform(0.25, 0.75) * (goal - start_tip)
@@ -260,7 +247,7 @@ def suite_scenario(modules: int, index: int, seed: int,
                 continue
             if float(ob.distance(goal)[0]) < base.goal_tolerance + planner.clearance_margin + p.clearance:
                 continue
-            if any(np.linalg.norm(c - np.asarray(o.position)) < size + _half_extent(o) + p.clearance
+            if any(np.linalg.norm(c - np.asarray(o.position)) < size + o.bounding_radius() + p.clearance
                    for o in placed):
                 continue
             if c[2] - size < 0.03:  # above the base block
@@ -283,7 +270,7 @@ def suite_scenario(modules: int, index: int, seed: int,
                 "uncertainty": p.uncertainty, "seed": 1,
                 "goal": {"position": [round(float(v), 6) for v in goal],
                          "rpy": [round(float(v), 6) for v in rpy]},
-                "obstacles": [_obstacle_dict(o) for o in placed],
+                "obstacles": [o.as_dict(digits=6) for o in placed],
                 "disturbance": "eq79", "controller": "belbic-smc",
                 "sliding_slope": p.sliding_slope, "duration": duration,
                 "planner": {"tangent_release": p.tangent_release},
@@ -300,20 +287,6 @@ def suite_scenario(modules: int, index: int, seed: int,
         return fields
     raise RuntimeError(f"suite: no valid scenario for {modules} modules, index {index} after "
                        "50 goals (loosen the suite's bounds)")
-
-
-def _obstacle_dict(o: Obstacle) -> dict:
-    d = {"name": o.name, "shape": o.shape,
-         "position": [round(float(v), 6) for v in o.position]}
-    if o.shape in ("sphere", "cylinder"):
-        d["radius"] = round(float(o.radius), 6)
-    if o.shape == "cylinder":
-        d["length"] = round(float(o.length), 6)
-    if o.shape == "box":
-        d["size"] = [round(float(v), 6) for v in o.size]
-    if o.shape != "sphere":
-        d["rpy"] = [round(float(v), 6) for v in o.rpy]
-    return d
 
 
 def scenario_yaml(fields: dict, header: str) -> str:

@@ -107,7 +107,7 @@ def frame_arm(meshcat, scenario: Scenario):
     points = [np.array([[0.0, 0.0, 0.0], [0.0, 0.0, reach]]),
               0.3 * reach * np.array([[1, 0, 0.5], [-1, 0, 0.5], [0, 1, 0.5], [0, -1, 0.5]])]
     for ob in scenario.obstacles:
-        points.append(np.asarray(ob.position, float) + ob.radius * np.vstack([np.eye(3),
-                                                                            -np.eye(3)]))
+        points.append(np.asarray(ob.position, float) + ob.bounding_radius() * np.vstack(
+            [np.eye(3), -np.eye(3)]))
     meshcat.SetProperty("/Axes", "visible", False)
     frame_camera(meshcat, np.vstack(points), margin=1.2)
