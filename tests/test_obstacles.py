@@ -144,3 +144,52 @@ def test_an_obstacle_without_a_shape_is_a_sphere():
     (ob,) = load_scenario(text=_obstacle_yaml({"name": "o", "radius": 0.01,
                                                "position": [0.1, 0.1, 0.3]})).obstacles
     assert ob.shape == "sphere" and ob.radius == 0.01
+
+
+def test_capsule_distance_is_the_distance_to_its_segment_less_its_radius(rng):
+    """Against the textbook formula in the world frame: the segment's ends from the pose,
+    the nearest point by projection, clamped; rotated, inside and outside."""
+    from pydrake.math import RollPitchYaw
+
+    from emrm_drake.systems.obstacles import CapsuleObstacle
+
+    for _ in range(5):
+        ob = CapsuleObstacle(name="c", radius=rng.uniform(0.003, 0.01),
+                             length=rng.uniform(0.005, 0.05), position=rng.normal(size=3).tolist(),
+                             rpy=rng.uniform(-np.pi, np.pi, 3).tolist())
+        ob.validate()
+        axis = RollPitchYaw(ob.rpy).ToRotationMatrix().matrix()[:, 2]
+        a = np.asarray(ob.position) - 0.5 * ob.length * axis
+        b = a + ob.length * axis
+        pts = np.vstack([ob.position + rng.normal(scale=0.03, size=(300, 3)),
+                         _inside(ob, rng, 50)])
+        t = np.clip((pts - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+        off = pts - (a + t[:, None] * (b - a))
+        n = np.linalg.norm(off, axis=1)
+        d, g = ob.distance(pts)
+        assert (d < 0).sum() >= 50 and (d > 0).sum() >= 100
+        np.testing.assert_allclose(d, n - ob.radius, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(g, off / n[:, None], rtol=0, atol=1e-12)
+    centre = np.asarray(ob.position)  # on the segment: a unit gradient all the same
+    assert ob.distance(centre)[0] == pytest.approx(-ob.radius)
+    assert np.linalg.norm(ob.distance(centre)[1]) == pytest.approx(1.0)
+
+
+def test_a_capsule_scenario_simulates_with_plots_and_replay(tmp_path):
+    from emrm_drake.cli import main
+    from emrm_drake.experiments.scenario import scenario_path
+    from emrm_drake.runtime.replay import embedded_commands
+
+    text = scenario_path("case_study").read_text().replace(
+        "{name: rock1, shape: sphere, radius: 0.008, position: [0.016, 0.020, 0.426]}",
+        "{name: pill, shape: capsule, radius: 0.006, length: 0.02, position: [0.016, 0.020, "
+        "0.426], rpy: [1.5708, 0.0, 0.3]}")
+    assert "capsule" in text
+    (tmp_path / "capsule.yaml").write_text(text)
+    out = tmp_path / "run"
+    assert main(["simulate", str(tmp_path / "capsule.yaml"), "--duration", "0.3",
+                 "--out", str(out)]) == 0
+    for name in ("path.png", "errors.png", "joint_errors.png", "replay.html", "metrics.json"):
+        assert (out / name).stat().st_size > 0, name
+    commands = b"".join(embedded_commands((out / "replay.html").read_text()))
+    assert b"obstacle_pill" in commands

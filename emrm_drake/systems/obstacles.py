@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
-from pydrake.geometry import Box, Cylinder, Sphere
+from pydrake.geometry import Box, Capsule, Cylinder, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import CoulombFriction
 
@@ -248,6 +248,47 @@ class CylinderObstacle(Obstacle):
         rpy = _random_rpy(rng)
         return cls(name=name, radius=float(rng.uniform(0.003, 0.006)),
                    length=float(rng.uniform(0.020, 0.060)), rpy=rpy)
+
+
+@register_shape("capsule")
+@dataclass
+class CapsuleObstacle(Obstacle):
+    """The points within `radius` of a segment of `length` along its z axis."""
+
+    radius: float = 0.0
+    length: float = 0.0  # of the cylindrical part, along its z axis
+
+    def check(self, label):
+        _positive(f"{label}.radius", self.radius)
+        _positive(f"{label}.length", self.length)
+
+    def local_distance(self, p):
+        half = 0.5 * self.length
+        to_axis = p - np.stack([np.zeros_like(p[..., 0]), np.zeros_like(p[..., 0]),
+                                np.clip(p[..., 2], -half, half)], axis=-1)
+        return _ball_sdf(to_axis, self.radius)  # about the segment's nearest point
+
+    def drake_shape(self):
+        return Capsule(self.radius, self.length)
+
+    def local_surface(self, resolution):
+        """Rows of latitude from the top pole to the bottom one, each half-sphere moved
+        half the length out along z."""
+        u = np.linspace(0.0, 2 * np.pi, 2 * resolution)
+        v = np.linspace(0.0, np.pi, resolution + resolution % 2)  # even: no row on the equator
+        U, V = np.meshgrid(u, v)
+        r, half = self.radius, 0.5 * self.length
+        return np.stack([r * np.cos(U) * np.sin(V), r * np.sin(U) * np.sin(V),
+                         r * np.cos(V) + np.where(V < 0.5 * np.pi, half, -half)], axis=-1)
+
+    def bounding_radius(self):
+        return self.radius + 0.5 * self.length
+
+    @classmethod
+    def random(cls, name, rng):
+        rpy = _random_rpy(rng)
+        return cls(name=name, radius=float(rng.uniform(0.003, 0.006)),
+                   length=float(rng.uniform(0.010, 0.040)), rpy=rpy)
 
 
 @functools.lru_cache(maxsize=1024)
