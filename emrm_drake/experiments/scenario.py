@@ -30,7 +30,7 @@ from emrm_drake.systems.controllers import (DEFAULT_COMPUTED_TORQUE_BANDWIDTH,
                                             DEFAULT_CONTROL_PERIOD, BelbicGains)
 from emrm_drake.systems.disturbances import PROFILES, check_profile
 from emrm_drake.systems.drake_planning import PLANNINGS
-from emrm_drake.systems.obstacles import Obstacle, obstacle_class
+from emrm_drake.systems.obstacles import DEFAULT_SHAPE, Obstacle, obstacle_class
 from emrm_drake.systems.oca_ik import DEFAULT_SENSOR_RANGE, OcaIkParams
 from emrm_drake.systems.planner import DEFAULT_GOAL_TOLERANCE, PlannerParams
 
@@ -503,7 +503,7 @@ def load_scenario(path: str | Path | None = None, *, text: str | None = None,
 
 
 def _load_obstacles(entries) -> list[Obstacle]:
-    """Each entry into the class its `shape` names (a sphere if it names none), strictly
+    """Each entry into the class its `shape` names (DEFAULT_SHAPE if none), strictly
     as Drake loads the rest: an unknown key, or another shape's, is refused."""
     if not isinstance(entries, list):
         raise ScenarioError(f"obstacles must be a list of mappings (got {_short(entries)})")
@@ -515,7 +515,7 @@ def _load_obstacles(entries) -> list[Obstacle]:
             raise ScenarioError(f"{label} must be a mapping (got {_short(entry)})")
         fields = dict(entry)
         try:
-            cls = obstacle_class(fields.pop("shape", "sphere"))
+            cls = obstacle_class(fields.pop("shape", DEFAULT_SHAPE))
         except ValueError as e:
             raise ScenarioError(f"{label}.{e}") from None
         try:

@@ -20,6 +20,7 @@ from pydrake.multibody.plant import CoulombFriction
 
 OBSTACLE_RGBA = np.array([0.55, 0.35, 0.25, 1.0])
 SHAPES: dict[str, type["Obstacle"]] = {}  # name -> class, in the order registered
+DEFAULT_SHAPE = "sphere"  # of an entry that names none
 
 
 def register_shape(name: str):
