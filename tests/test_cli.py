@@ -117,3 +117,12 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_in_a_log(monkeypatch, capsys)
     quiet = simulation.Progress(4.0, False)
     quiet.update(4.0)
     assert capsys.readouterr().err == ""  # at most one line per period; none when off
+
+
+def test_simulate_a_joint_sine_scenario_prints_its_tracking_errors(tmp_path, capsys):
+    out = tmp_path / "link"
+    assert main(["simulate", "link_example", "--duration", "0.2", "--no-replay",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "steady RMS joint error" in printed and "goal" not in printed
+    assert (out / "metrics.json").is_file()

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from emrm_drake.runtime.simulation import terminal_progress
 from emrm_drake.cli.args import SEED_ARG, UsageError, check_out_dir, float_in_range
-from emrm_drake.experiments.metrics import by_joint_kind
+from emrm_drake.experiments.metrics import by_joint_kind, steady_error_text
 from emrm_drake.experiments.scenario import (CONTROLLERS, MAX_DURATION, ScenarioError,
                                              load_scenario, scenario_path)
 
@@ -78,10 +78,13 @@ def _simulate(args) -> int:
         metrics = run_scenario(scenario, out, replay=not args.no_replay, progress=terminal_progress())
     except ScenarioError as e:
         raise UsageError(f"{args.scenario}: {e}") from None
-    print(f"{scenario.name} with {scenario.controller}, seed {scenario.seed}: "
-          f"{'reached' if metrics['reached_goal'] else 'did NOT reach'} the goal surface; "
-          f"final error {metrics['final_position_error_m'] * 1e3:.2f} mm, "
-          f"{metrics['collision_steps']} collision steps")
+    if scenario.joint_sine is not None:  # a joint-space reference: no goal to reach
+        outcome = steady_error_text(metrics)
+    else:
+        outcome = (f"{'reached' if metrics['reached_goal'] else 'did NOT reach'} the goal "
+                   f"surface; final error {metrics['final_position_error_m'] * 1e3:.2f} mm, "
+                   f"{metrics['collision_steps']} collision steps")
+    print(f"{scenario.name} with {scenario.controller}, seed {scenario.seed}: {outcome}")
     if scenario.planning == "trajopt-guided" and not metrics.get("planning_success", True):
         print("no plan ended a second before the run does: the potential field planned it")
     if not args.no_replay:
