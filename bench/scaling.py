@@ -128,7 +128,8 @@ def closed_loop(modules: int, controller: str, repeats: int = 1) -> dict:
     return {"closed_loop_s": m["wall_time_s"],
             "closed_loop_build_and_metrics_s": total - m["wall_time_s"],
             "closed_loop_final_error_m": m["final_position_error_m"],
-            "closed_loop_rms_joint_error_rad": m["rms_joint_error_rad"],
+            "closed_loop_rms_error_extensions_m": m["rms_error_extensions_m"],
+            "closed_loop_rms_error_revolutes_rad": m["rms_error_revolutes_rad"],
             "closed_loop_collision_steps": m["collision_steps"],
             "extension_effort_N": s.spec().extension_effort}
 

@@ -115,8 +115,10 @@ def test_short_run_writes_every_output(tmp_path):
         assert (tmp_path / name).stat().st_size > 0, name
     saved = json.loads((tmp_path / "metrics.json").read_text())
     for key in ("reached_goal", "final_position_error_m", "final_orientation_error_rad",
-                "min_obstacle_distance_m", "collision_steps", "rms_joint_error_rad",
-                "max_joint_error_rad", "steady_rms_joint_error_rad", "control_effort",
+                "min_obstacle_distance_m", "collision_steps", "rms_error_extensions_m",
+                "rms_error_revolutes_rad", "max_error_extensions_m", "max_error_revolutes_rad",
+                "steady_rms_error_extensions_m", "steady_rms_error_revolutes_rad",
+                "rms_joint_error_per_joint", "joint_units", "control_effort",
                 "chattering_tv_per_s", "hf_power_fraction", "sim_time_s", "wall_time_s",
                 "real_time_factor"):
         assert key in saved, key
@@ -224,7 +226,7 @@ def test_the_cpp_closed_loop_pins_the_python_one(name, controller):
     np.testing.assert_allclose(cpp["q"], py["q"], rtol=0, atol=tolerance)
     np.testing.assert_allclose(cpp["tau"], py["tau"], rtol=0, atol=1e3 * tolerance)
     np.testing.assert_array_equal(cpp["disturbance"], py["disturbance"])
-    for key in ("rms_joint_error_rad", "chattering_tv_per_s"):
+    for key in ("rms_error_extensions_m", "rms_error_revolutes_rad", "chattering_tv_per_s"):
         assert m_cpp[key] == pytest.approx(m_py[key], rel=1e-9)
 
 

@@ -52,8 +52,13 @@ def test_outputs_written_and_complete(report):
     data = json.loads((out / "metrics.json").read_text())
     assert set(data["controllers"]) == set(CONTROLLERS)
     for m in data["controllers"].values():
-        for key in ("rms_joint_error_rad", "max_joint_error_rad", "steady_rms_joint_error_rad",
-                    "control_effort", "chattering_tv_per_s", "hf_power_fraction"):
+        for key in ("rms_joint_error", "max_joint_error", "steady_rms_joint_error"):
+            assert len(m[f"{key}_per_joint"]) == 3
+        for key in ("rms_error_extensions_m", "rms_error_revolutes_rad", "max_error_extensions_m",
+                    "max_error_revolutes_rad", "steady_rms_error_extensions_m",
+                    "steady_rms_error_revolutes_rad"):
+            assert np.isfinite(m[key])
+        for key in ("control_effort", "chattering_tv_per_s", "hf_power_fraction"):
             assert np.isfinite(m[key]) and len(m[f"{key}_per_joint"]) == 3
     assert "does not hold" in (out / "summary.md").read_text() or \
         "holds" in (out / "summary.md").read_text()
@@ -84,7 +89,7 @@ def test_tracking_and_chattering_on_the_geared_link(report):
     band = np.asarray(rep["quasi_sliding_band"])
     assert np.all(band < 0.2 * amplitude)  # K h / (M alpha): no longer hundreds of degrees
     for name in ("smc", "computed-torque"):  # last third of 1 s: within 5 % of A
-        assert np.all(np.asarray(m[name]["steady_rms_joint_error_rad_per_joint"])
+        assert np.all(np.asarray(m[name]["steady_rms_joint_error_per_joint"])
                       < 0.05 * amplitude), name
     # sign SMC chatters: most of its power is above the cutoff; the boundary layer's is not
     assert min(m["smc"]["hf_power_fraction_per_joint"]) > 0.5

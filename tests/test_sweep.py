@@ -96,18 +96,19 @@ def test_a_table_from_an_older_metric_list_keeps_its_columns(tmp_path):
     path.write_text("controller,seed,status,error,iae\nsmc,1,ok,,0.5\n")
     table = sweep.ResultsTable(path, ["controller"])
     table.append(("smc", "2"), {"status": "ok", "error": "",
-                                "metrics": {"iae": 0.25, "rms_joint_error_rad": 1.0}})
+                                "metrics": {"iae": 0.25, "rms_error_revolutes_rad": 1.0}})
     lines = path.read_text().splitlines()
     assert lines[0] == "controller,seed,status,error,iae" and lines[2] == "smc,2,ok,,0.25"
 
 
 def test_per_joint_metrics_split_into_one_unit_columns(tmp_path):
-    """Extensions (m, N) and revolutes (rad, N m) never share a column: RMS over the joints
-    of one kind, totals of the control TV per kind, from the run's per-joint metrics."""
+    """Extensions (m, N) and revolutes (rad, N m) never share a column: the run's errors
+    per kind, totals of the control TV per kind from the run's per-joint metrics."""
     path = tmp_path / "results.csv"
     table = sweep.ResultsTable(path, ["controller"])
     table.append(("smc", "1"), {"status": "ok", "error": "", "metrics": {
-        "rms_joint_error_rad": 9.9, "rms_joint_error_rad_per_joint": [0.003, 0.3, 0.4],
+        "rms_error_extensions_m": 0.003, "rms_error_revolutes_rad": math.sqrt(0.125),
+        "steady_rms_error_extensions_m": None,
         "chattering_tv_per_s_per_joint": [5.0, 1.0, 2.0],
         "prismatic_joints": [True, False, False]}})
     row = rows_of(path)[0]
@@ -177,7 +178,7 @@ def test_tiny_grid_rows_failures_and_summary(client, tmp_path):
             assert math.isfinite(float(r["final_position_error_m"]))
     ok = {(r["controller"], r["seed"]): r for r in rows if r["status"] == "ok"}
     # the seeds draw different arms (5 % uncertainty): different numbers
-    assert ok["smc", "1"]["rms_joint_error_rad"] != ok["smc", "2"]["rms_joint_error_rad"]
+    assert ok["smc", "1"]["rms_error_revolutes_rad"] != ok["smc", "2"]["rms_error_revolutes_rad"]
     # a worker's row is the same run as one in this process (Drake is deterministic)
     from emrm_drake.experiments.scenario import load_scenario
 
@@ -274,7 +275,7 @@ def test_planner_ik_and_controllers_work_for_more_modules(modules, controller):
     assert m["final_position_error_m"] < start_error - 0.005  # moved >= 5 mm toward it
     assert m["collision_steps"] == 0
     assert m["max_reference_tracking_error_m"] < 0.010
-    assert len(m["rms_joint_error_rad_per_joint"]) == 3 * modules + 1
+    assert len(m["rms_joint_error_per_joint"]) == 3 * modules + 1
 
 
 def test_scaled_effort_lifts_the_arm():

@@ -19,7 +19,8 @@ def quadratic_bowl(k_ref, phi_ref, scenario):
     """Metrics with a known optimum: error is least at K = 2 K_ref(joint 0), chattering at
     phi = 0.5 phi_ref(joint 0) (the refs are bound with functools.partial)."""
     k, phi = scenario.control.switching_gain[0], scenario.control.boundary_layer[0]
-    return {"rms_joint_error_rad": 1.0 + math.log10(k / (2.0 * k_ref)) ** 2,
+    return {"rms_error_revolutes_rad": 1.0 + math.log10(k / (2.0 * k_ref)) ** 2,
+            "rms_error_extensions_m": None,  # an arm of revolutes alone
             "chattering_tv_per_s": 2.0 + 3.0 * math.log10(phi / (0.5 * phi_ref)) ** 2,
             "final_position_error_m": 0.001 * scenario.seed}
 
@@ -42,9 +43,10 @@ def test_search_finds_a_known_optimum_and_writes_an_includable_snippet(tmp_path)
     assert kappa_k == pytest.approx(2.0, rel=0.1) and kappa_phi == pytest.approx(0.5, rel=0.1)
     # the objective by hand from the best row's means
     row = best["row"]
-    e0, c0 = result["scales"]["E0"], result["scales"]["C0"]
+    assert set(result["scales"]["E0"]) == {"rms_error_revolutes_rad"}
+    e0, c0 = result["scales"]["E0"]["rms_error_revolutes_rad"], result["scales"]["C0"]
     assert e0 == pytest.approx(1.0 + math.log10(0.5) ** 2)
-    assert best["objective"] == pytest.approx(row["mean_rms_joint_error_rad"] / e0
+    assert best["objective"] == pytest.approx(row["mean_rms_error_revolutes_rad"] / e0
                                               + 0.5 * row["mean_chattering_tv_per_s"] / c0)
     # history: one row per candidate, the same numbers as the JSON
     with open(tmp_path / "history.csv", newline="") as f:
@@ -77,9 +79,11 @@ def test_tiny_real_search_on_a_local_cluster(tmp_path):
     assert all(r["failed_runs"] == 0 for r in rows)
     # the two halves of J are the normalised means (could be anything else if mis-wired)
     e0, c0 = result["scales"]["E0"], result["scales"]["C0"]
+    assert set(e0) == {"rms_error_extensions_m", "rms_error_revolutes_rad"}
     for r in rows:
-        assert r["objective"] == pytest.approx(r["mean_rms_joint_error_rad"] / e0
-                                               + 0.5 * r["mean_chattering_tv_per_s"] / c0)
+        error = (r["mean_rms_error_extensions_m"] / e0["rms_error_extensions_m"]
+                 + r["mean_rms_error_revolutes_rad"] / e0["rms_error_revolutes_rad"]) / 2
+        assert r["objective"] == pytest.approx(error + 0.5 * r["mean_chattering_tv_per_s"] / c0)
     # the gains matter: candidates differ in chattering
     assert len({round(r["mean_chattering_tv_per_s"], 6) for r in rows}) > 1
 

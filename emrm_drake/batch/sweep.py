@@ -54,19 +54,16 @@ METRICS = (
     "reach_and_hold", "outcome", "reached_goal", "time_to_goal_s", "in_goal_fraction_after_reaching", "ends_in_goal",
     "final_position_error_m", "final_orientation_error_rad", "goal_reach_shortfall_m",
     "min_obstacle_distance_m", "collision_steps", "max_active_obstacle_tasks", "planner_stalled",
-    "max_reference_tracking_error_m", "rms_joint_error_rad", "max_joint_error_rad",
-    "steady_rms_joint_error_rad", "iae", "control_effort", "chattering_tv_per_s",
+    "max_reference_tracking_error_m", "rms_error_extensions_m", "rms_error_revolutes_rad",
+    "max_error_extensions_m", "max_error_revolutes_rad", "steady_rms_error_extensions_m",
+    "steady_rms_error_revolutes_rad", "iae", "control_effort", "chattering_tv_per_s",
     "hf_power_fraction", "du_sign_changes_per_s", "sim_time_s", "wall_time_s",
     "real_time_factor", "true_arm_max_length_m", "path_length_ratio", "planning_time_s",
     "planning_success", "planned_duration_s", "planning", "repulsion", "modules",
 )
-# Per-joint metrics over one kind of joint, so that each column has one unit:
-# (column, metric, how the joints combine, prismatic)
+# Per-joint metrics over one kind of joint, so that each column has one unit (the joint
+# errors come so from the run): (column, metric, how the joints combine, prismatic)
 KIND_METRICS = (
-    ("rms_error_extensions_m", "rms_joint_error_rad", "rms", True),
-    ("rms_error_revolutes_rad", "rms_joint_error_rad", "rms", False),
-    ("steady_rms_error_extensions_m", "steady_rms_joint_error_rad", "rms", True),
-    ("steady_rms_error_revolutes_rad", "steady_rms_joint_error_rad", "rms", False),
     ("control_tv_extensions_n_per_s", "chattering_tv_per_s", "sum", True),
     ("control_tv_revolutes_nm_per_s", "chattering_tv_per_s", "sum", False),
 )

@@ -33,7 +33,8 @@ DEFAULT_PARAMS = {
                      "control.boundary_layer": (0.1, 10.0)},
 }
 SCALED_FIELDS = ("control.switching_gain", "control.boundary_layer")
-ERROR_METRIC = "rms_joint_error_rad"
+# the joint tracking error per kind of joint (one unit each); E / E0 is their mean ratio
+ERROR_METRICS = ("rms_error_extensions_m", "rms_error_revolutes_rad")
 CHATTER_METRIC = "chattering_tv_per_s"
 FAILED_SCORE = 1e6
 
@@ -79,15 +80,14 @@ class Problem:
                "objective": FAILED_SCORE, "failed_runs": failed,
                "errors": sorted({r["error"] for r in results if r["status"] != "ok"})}
         if ok:
-            for key in (ERROR_METRIC, CHATTER_METRIC, "final_position_error_m",
+            for key in (*ERROR_METRICS, CHATTER_METRIC, "final_position_error_m",
                         "collision_steps"):
                 vals = [r["metrics"].get(key) for r in ok]
                 row[f"mean_{key}"] = float(np.mean([v for v in vals if v is not None])) \
                     if any(v is not None for v in vals) else None
         if not failed and self.scales:
-            row["objective"] = objective_value(row[f"mean_{ERROR_METRIC}"],
-                                               row[f"mean_{CHATTER_METRIC}"], self.scales,
-                                               self.chattering_weight)
+            row["objective"] = objective_value(mean_errors(row), row[f"mean_{CHATTER_METRIC}"],
+                                               self.scales, self.chattering_weight)
         return row
 
     def evaluate_batch(self, xs, client=None, generation: int = 0) -> list[float]:
@@ -123,10 +123,19 @@ class Problem:
         return self.evaluate_batch([x])[0]
 
 
-def objective_value(mean_error: float, mean_chatter: float, scales: dict,
+def mean_errors(row: dict) -> dict:
+    """{error metric: its mean over the seeds} of a scored row, for the kinds of joint the
+    arm has (a kind it has none of is None in every run)."""
+    return {key: row[f"mean_{key}"] for key in ERROR_METRICS
+            if row.get(f"mean_{key}") is not None}
+
+
+def objective_value(mean_error: dict, mean_chatter: float, scales: dict,
                     chattering_weight: float) -> float:
-    """J = E / E0 + w C / C0 (docs/sweeps.md, "Gain tuning")."""
-    return float(mean_error / scales["E0"] + chattering_weight * mean_chatter / scales["C0"])
+    """J = E / E0 + w C / C0 (docs/sweeps.md, "Gain tuning"), E / E0 the mean over the
+    kinds of joint of each kind's error over its own E0 (`scales["E0"]`, by metric)."""
+    ratio = float(np.mean([mean_error[key] / scales["E0"][key] for key in scales["E0"]]))
+    return float(ratio + chattering_weight * mean_chatter / scales["C0"])
 
 
 def parse_params(texts: list[str], controller: str) -> dict[str, tuple[float, float]]:
@@ -244,7 +253,7 @@ def gains_snippet(gains: dict, header: str) -> str:
 
 def _history_csv(problem: Problem) -> str:
     cols = ["index", "generation", *problem.params, "objective", "failed_runs",
-            f"mean_{ERROR_METRIC}", f"mean_{CHATTER_METRIC}", "mean_final_position_error_m",
+            *(f"mean_{key}" for key in ERROR_METRICS), f"mean_{CHATTER_METRIC}", "mean_final_position_error_m",
             "mean_collision_steps", "errors"]
     buf = io.StringIO()
     w = csv.DictWriter(buf, cols, extrasaction="ignore", lineterminator="\n")
@@ -288,9 +297,9 @@ def tune(problem: Problem, out, client=None, *, generations: int = 4, popsize: i
     base_row = problem.history[-1]
     if base_row["failed_runs"]:
         raise SweepError(f"the scenario's own gains fail: {'; '.join(base_row['errors'])}")
-    problem.scales = {"E0": base_row[f"mean_{ERROR_METRIC}"],
-                      "C0": base_row[f"mean_{CHATTER_METRIC}"]}
-    if not (problem.scales["E0"] > 0 and problem.scales["C0"] > 0):
+    problem.scales = {"E0": mean_errors(base_row), "C0": base_row[f"mean_{CHATTER_METRIC}"]}
+    if not (problem.scales["E0"] and all(e > 0 for e in problem.scales["E0"].values())
+            and problem.scales["C0"] > 0):
         raise SweepError(f"the baseline's error or chattering is zero: {problem.scales}")
     base_row["objective"] = objective_value(problem.scales["E0"], problem.scales["C0"],
                                             problem.scales, problem.chattering_weight)
@@ -325,8 +334,9 @@ def tune(problem: Problem, out, client=None, *, generations: int = 4, popsize: i
         "scenario": problem.scenario_name, "controller": problem.controller,
         "seeds": problem.seeds, "params": {k: list(v) for k, v in problem.params.items()},
         "base_overrides": problem.base_overrides,
-        "objective": "J = mean_seeds(rms_joint_error_rad) / E0 + w * "
-                     "mean_seeds(chattering_tv_per_s) / C0, (E0, C0) of the scenario's gains",
+        "objective": "J = mean_kinds(mean_seeds(rms_error_<kind>) / E0_<kind>) + w * "
+                     "mean_seeds(chattering_tv_per_s) / C0, kind = extensions (m), revolutes "
+                     "(rad); (E0, C0) of the scenario's gains",
         "chattering_weight": problem.chattering_weight, "scales": problem.scales,
         "reference_vectors": problem.references,
         "baseline": {"variables": problem.baseline, "gains": problem.gains(problem.baseline),

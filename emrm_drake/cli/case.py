@@ -23,14 +23,17 @@ SUMMARY_KEYS = (  # (metric, label, format, scale to the label's unit)
     ("hf_power_fraction", "HF power fraction of u", "{:.3f}"),
     ("real_time_factor", "real-time factor (simulated / wall time)", "{:.2f}"),
 )
-# Per-joint metrics reported separately for the extensions (m, N) and the revolutes (rad,
-# N m): (metric, how the joints combine, label, its unit per kind and scale, format)
+# Metrics reported separately for the extensions (m, N) and the revolutes (rad, N m):
+# (the metric per kind, or a per-joint metric and how its joints combine, label, its unit
+# per kind and scale, format)
 SPLIT_KEYS = (
-    ("rms_joint_error_rad", "rms", "RMS joint error", {True: ("mm", 1e3), False: ("deg", 57.29577951308232)}, "{:.2f}"),
-    ("steady_rms_joint_error_rad", "rms", "steady RMS joint error (last third)",
+    ({True: "rms_error_extensions_m", False: "rms_error_revolutes_rad"}, "RMS joint error",
      {True: ("mm", 1e3), False: ("deg", 57.29577951308232)}, "{:.2f}"),
-    ("chattering_tv_per_s", "sum", "control TV", {True: ("N/s", 1.0), False: ("N m/s", 1.0)}, "{:.0f}"),
-    ("control_effort", "sum", "control effort", {True: ("N^2 s", 1.0), False: ("N^2 m^2 s", 1.0)}, "{:.2f}"),
+    ({True: "steady_rms_error_extensions_m", False: "steady_rms_error_revolutes_rad"},
+     "steady RMS joint error (last third)",
+     {True: ("mm", 1e3), False: ("deg", 57.29577951308232)}, "{:.2f}"),
+    (("chattering_tv_per_s", "sum"), "control TV", {True: ("N/s", 1.0), False: ("N m/s", 1.0)}, "{:.0f}"),
+    (("control_effort", "sum"), "control effort", {True: ("N^2 s", 1.0), False: ("N^2 m^2 s", 1.0)}, "{:.2f}"),
 )
 
 
@@ -108,10 +111,11 @@ def summary_table(rows: list[dict]) -> str:
             else:
                 cells.append(fmt.format(v * scale[0]))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    for key, how, label, units, fmt in SPLIT_KEYS:
+    for key, label, units, fmt in SPLIT_KEYS:
         for prismatic, kind in ((True, "extensions"), (False, "revolutes")):
             unit, scale = units[prismatic]
-            values = [by_joint_kind(r, key, how, prismatic) for r in rows]
+            values = [r.get(key[prismatic]) if isinstance(key, dict)
+                      else by_joint_kind(r, *key, prismatic) for r in rows]
             if all(v is None for v in values):
                 continue
             cells = ["-" if v is None else fmt.format(v * scale) for v in values]

@@ -168,7 +168,10 @@ def _link_findings(d: Path) -> list[Finding]:
     return [Finding("belbic_converges", "BELBIC-SMC's errors converge while SMC's do not "
                     "(Fig. 22-24; our corrected reading)", "holds" if v["belbic_converges_and_smc_does_not"] else "refuted",
                     f"corrected BELBIC-SMC converges on {b} of {joints} joints, sign SMC on "
-                    f"{s}; steady-error ranking {', '.join(v['ranking_by_steady_rms'])}"),
+                    f"{s}; steady-error ranking "
+                    + "; ".join(f"{kind}: {', '.join(v[f'ranking_by_steady_rms_{kind}'])}"
+                                for kind in ("extensions", "revolutes")
+                                if f"ranking_by_steady_rms_{kind}" in v)),
             Finding("belbic_chatters_less", "BELBIC-SMC chatters less than SMC (Fig. 22-24; "
                     "our corrected reading)",
                     "holds" if v["belbic_chatters_less_than_smc"] else "refuted",
@@ -180,7 +183,7 @@ def _printed_findings(d: Path) -> list[Finding]:
     m = _json(d / "metrics.json")
     c = m["controllers"]["belbic-smc"]
     conv = m["verdict"]["convergence"]["belbic-smc"]["converges_per_joint"]
-    rms = c["steady_rms_joint_error_rad_per_joint"]
+    rms = c["steady_rms_joint_error_per_joint"]
     return [Finding("belbic_as_printed", "BELBIC-SMC as printed (eq. 66-69) tracks the "
                     "reference", "holds" if all(conv) else "refuted",
                     f"steady RMS error {rms[0] * 1e3:.1f} mm (extension), "

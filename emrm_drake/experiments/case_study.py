@@ -381,7 +381,8 @@ def evaluate(case: CaseStudy, context, wall_time: float):
         "real_time_factor": float(t[-1] / wall_time) if wall_time > 0 else None,
         "true_arm_max_length_m": case.station.arm.true_spec.max_length,
     })
-    metrics.update(tracking_metrics(t, q, q_d, tau, reference_frequency_hz=reference_frequency))
+    metrics.update(tracking_metrics(t, q, q_d, tau, reference_frequency_hz=reference_frequency,
+                                    prismatic=metrics["prismatic_joints"]))
     return metrics, arrays
 
 

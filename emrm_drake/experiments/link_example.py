@@ -116,8 +116,10 @@ def verdict(metrics: dict, results: dict, amplitude) -> dict:
                                                             zip(bj, sj)]
         out["belbic_converges_and_smc_does_not"] = all(
             out["belbic_converges_and_smc_does_not_per_joint"])
-    ranking = sorted(metrics, key=lambda k: metrics[k]["steady_rms_joint_error_rad"])
-    out["ranking_by_steady_rms"] = ranking
+    for kind, key in (("extensions", "steady_rms_error_extensions_m"),
+                      ("revolutes", "steady_rms_error_revolutes_rad")):
+        if all(metrics[k][key] is not None for k in metrics):  # one unit per ranking
+            out[f"ranking_by_steady_rms_{kind}"] = sorted(metrics, key=lambda k: metrics[k][key])
     out["ranking_by_chattering_tv"] = sorted(metrics,
                                              key=lambda k: metrics[k]["chattering_tv_per_s"])
     return out
@@ -252,9 +254,9 @@ def summary_markdown(report: dict, spec) -> str:
             s, pu, fu = units[j]
             lines.append(
                 f"| {CONTROLLER_LABELS.get(name, name)} | {joint} | "
-                f"{_fmt(m['rms_joint_error_rad_per_joint'][j] * s)} {pu} | "
-                f"{_fmt(m['max_joint_error_rad_per_joint'][j] * s)} {pu} | "
-                f"{_fmt(m['steady_rms_joint_error_rad_per_joint'][j] * s)} {pu} | "
+                f"{_fmt(m['rms_joint_error_per_joint'][j] * s)} {pu} | "
+                f"{_fmt(m['max_joint_error_per_joint'][j] * s)} {pu} | "
+                f"{_fmt(m['steady_rms_joint_error_per_joint'][j] * s)} {pu} | "
                 f"{_fmt(m['iae_per_joint'][j] * s)} {pu} s | "
                 f"{_fmt(m['control_effort_per_joint'][j])} {fu}^2 s | "
                 f"{_fmt(m['chattering_tv_per_s_per_joint'][j])} {fu}/s | "
@@ -314,7 +316,7 @@ def summary_markdown(report: dict, spec) -> str:
                      "across [-1, 1], so u_p itself switches between -K_m and +K_m.")
     if b is not None and not all(conv["belbic-smc"]["converges_per_joint"]):
         pinned = sum(abs(x) > 0.999 for x in b["belbic_final_integral"])
-        rel = np.asarray(b["steady_rms_joint_error_rad_per_joint"]) / np.asarray(
+        rel = np.asarray(b["steady_rms_joint_error_per_joint"]) / np.asarray(
             report["reference_amplitude"])
         held = "u_p / K_m" if ctl["belbic"]["integrand"] == "none" else "integrals"
         tail = (f" Final {held}: " + ", ".join(f"{x:.3g}" for x in b["belbic_final_integral"])
@@ -340,8 +342,10 @@ def summary_markdown(report: dict, spec) -> str:
                 "- Reason BELBIC-SMC (eq. 68 as printed) does not converge: its integrand "
                 "SI x MO = (G_A - G_OC) SI^2 has the sign of the net weight, never that of s, "
                 "and SI is a difference of s, so u_p has no rest point at s = 0." + tail)
-    lines.append("- Ranking by steady RMS error (total): " + ", ".join(
-        CONTROLLER_LABELS.get(n, n) for n in v["ranking_by_steady_rms"]) + ".")
+    for kind in ("extensions", "revolutes"):
+        if f"ranking_by_steady_rms_{kind}" in v:
+            lines.append(f"- Ranking by steady RMS error ({kind}): " + ", ".join(
+                CONTROLLER_LABELS.get(n, n) for n in v[f"ranking_by_steady_rms_{kind}"]) + ".")
     lines.append("- Ranking by chattering (total TV of u): " + ", ".join(
         CONTROLLER_LABELS.get(n, n) for n in v["ranking_by_chattering_tv"]) + ".")
     lines += ["", "Why, and what the numbers mean: docs/controllers.md.", ""]

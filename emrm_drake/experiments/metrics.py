@@ -2,8 +2,16 @@
 
 All functions take uniformly sampled logs: t (N,) in s, q and q_d (N, n) in joint units
 (rad for revolute, m for prismatic joints), u (N, n) in N m or N. Every metric is reported
-per joint and as a total; the totals add (or take the max of) joint-unit quantities, so
-they mix rad and m (N m and N) on arms with prismatic joints and are for ranking only.
+per joint (`<key>_per_joint`, each entry in its joint's unit: `joint_units` names it).
+
+The joint errors are reported as scalars per kind of joint only, so that each number has
+one unit: `rms_error_extensions_m` and `rms_error_revolutes_rad` (the RMS over the joints
+of that kind of their RMS errors), `max_error_extensions_m` and `max_error_revolutes_rad`,
+`steady_rms_error_extensions_m` and `steady_rms_error_revolutes_rad`. A kind the arm has
+no joint of gets None (null in metrics.json, an empty cell in a sweep's table). The other
+totals (`iae`, `control_effort`, `chattering_tv_per_s`, `du_sign_changes_per_s`) add
+joint-unit quantities, so they mix rad and m (N m and N) on arms with prismatic joints and
+are for ranking only; `by_joint_kind` splits them.
 
 Chattering is measured three ways, because each alone can be gamed:
 
@@ -19,20 +27,34 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import welch
 
-METRIC_KEYS = ("rms_joint_error_rad", "max_joint_error_rad", "steady_rms_joint_error_rad",
-               "iae", "control_effort", "chattering_tv_per_s", "hf_power_fraction",
+# metrics with a total and a per-joint list (`<key>`, `<key>_per_joint`)
+METRIC_KEYS = ("iae", "control_effort", "chattering_tv_per_s", "hf_power_fraction",
                "du_sign_changes_per_s")
+# the joint errors: per-joint lists, and one scalar per kind of joint (module doc)
+ERROR_KEYS = ("rms_joint_error", "max_joint_error", "steady_rms_joint_error")
+# (scalar key, per-joint metric, how the joints combine, prismatic)
+ERROR_KIND_KEYS = (
+    ("rms_error_extensions_m", "rms_joint_error", "rms", True),
+    ("rms_error_revolutes_rad", "rms_joint_error", "rms", False),
+    ("max_error_extensions_m", "max_joint_error", "max", True),
+    ("max_error_revolutes_rad", "max_joint_error", "max", False),
+    ("steady_rms_error_extensions_m", "steady_rms_joint_error", "rms", True),
+    ("steady_rms_error_revolutes_rad", "steady_rms_joint_error", "rms", False),
+)
 
 
 def by_joint_kind(row: dict, key: str, how: str, prismatic: bool) -> float | None:
     """A run's `key` over its extensions (prismatic) or its revolutes alone, so that one
-    number has one unit: the RMS ("rms") or the sum ("sum") of `key_per_joint`; None when
-    the arm has no joint of that kind. `row` is a metrics dict with "prismatic_joints"."""
+    number has one unit: the RMS ("rms"), the max ("max") or the sum ("sum") of
+    `key_per_joint`; None when the arm has no joint of that kind. `row` is a metrics dict
+    with "prismatic_joints"."""
     values = [v for v, p in zip(row.get(f"{key}_per_joint", []),
                                 row.get("prismatic_joints", [])) if p == prismatic]
     if not values:
         return None
-    return float(np.sqrt(np.mean(np.square(values)))) if how == "rms" else float(np.sum(values))
+    if how == "rms":
+        return float(np.sqrt(np.mean(np.square(values))))
+    return float(np.max(values)) if how == "max" else float(np.sum(values))
 
 
 def steady_error_text(row: dict) -> str:
@@ -40,7 +62,8 @@ def steady_error_text(row: dict) -> str:
     parts = []
     for prismatic, unit, scale, kind in ((True, "mm", 1e3, "extensions"),
                                          (False, "deg", np.degrees(1.0), "revolutes")):
-        v = by_joint_kind(row, "steady_rms_joint_error_rad", "rms", prismatic)
+        v = row.get("steady_rms_error_extensions_m" if prismatic
+                    else "steady_rms_error_revolutes_rad")
         if v is not None:
             parts.append(f"{v * scale:.3g} {unit} ({kind})")
     return "steady RMS joint error " + ", ".join(parts)
@@ -88,9 +111,16 @@ def hf_power_fraction(u, sample_period: float, cutoff_hz: float):
 
 
 def tracking_metrics(t, q, q_d, u, reference_frequency_hz: float,
-                     cutoff_hz: float | None = None, steady_fraction: float = 1.0 / 3.0) -> dict:
-    """Every metric of the module, per joint (`<key>_per_joint`) and in total (`<key>`)."""
+                     cutoff_hz: float | None = None, steady_fraction: float = 1.0 / 3.0, *,
+                     prismatic) -> dict:
+    """Every metric of the module, per joint (`<key>_per_joint`), in total (`<key>`) or, for
+    the joint errors, per kind of joint (module doc). `prismatic` (n,): which joints are
+    extensions (m), the others being revolutes (rad)."""
     t, q, q_d, u, h = _check_logs(t, q, q_d, u)
+    prismatic = [bool(p) for p in prismatic]
+    if len(prismatic) != q.shape[1]:
+        raise ValueError(f"prismatic must name the kind of each of the {q.shape[1]} joints "
+                         f"(got {len(prismatic)})")
     if not 0.0 < steady_fraction <= 1.0:
         raise ValueError(f"steady_fraction must be in (0, 1] (got {steady_fraction})")
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(u))):
@@ -107,9 +137,9 @@ def tracking_metrics(t, q, q_d, u, reference_frequency_hz: float,
         flips.append(np.count_nonzero(nz[1:] != nz[:-1]))
     hf_joint, hf_total = hf_power_fraction(u, h, cutoff)
     per = {
-        "rms_joint_error_rad": np.sqrt(np.mean(e ** 2, axis=0)),
-        "max_joint_error_rad": np.max(np.abs(e), axis=0),
-        "steady_rms_joint_error_rad": np.sqrt(np.mean(tail ** 2, axis=0)),
+        "rms_joint_error": np.sqrt(np.mean(e ** 2, axis=0)),
+        "max_joint_error": np.max(np.abs(e), axis=0),
+        "steady_rms_joint_error": np.sqrt(np.mean(tail ** 2, axis=0)),
         "iae": np.sum(np.abs(e), axis=0) * h,
         "control_effort": np.sum(u ** 2, axis=0) * h,
         "chattering_tv_per_s": np.sum(np.abs(du), axis=0) / duration,
@@ -117,16 +147,18 @@ def tracking_metrics(t, q, q_d, u, reference_frequency_hz: float,
         "du_sign_changes_per_s": np.array(flips, dtype=float) / duration,
     }
     total = {
-        "rms_joint_error_rad": float(np.sqrt(np.mean(e ** 2))),
-        "max_joint_error_rad": float(np.max(np.abs(e))),
-        "steady_rms_joint_error_rad": float(np.sqrt(np.mean(tail ** 2))),
         "iae": float(per["iae"].sum()),
         "control_effort": float(per["control_effort"].sum()),
         "chattering_tv_per_s": float(per["chattering_tv_per_s"].sum()),
         "hf_power_fraction": hf_total,
         "du_sign_changes_per_s": float(per["du_sign_changes_per_s"].sum()),
     }
-    out = {}
+    out = {"prismatic_joints": prismatic,
+           "joint_units": ["m" if p else "rad" for p in prismatic]}
+    for key in ERROR_KEYS:
+        out[f"{key}_per_joint"] = [float(x) for x in per[key]]
+    for name, key, how, kind in ERROR_KIND_KEYS:
+        out[name] = by_joint_kind(out, key, how, kind)
     for key in METRIC_KEYS:
         out[key] = total[key]
         out[f"{key}_per_joint"] = [float(x) for x in per[key]]
