@@ -319,3 +319,47 @@ def test_simulate_sets_fields_and_refuses_a_bad_one(tmp_path, capsys):
     assert "planner.repulsion must be one of" in capsys.readouterr().err
     assert main(["simulate", "case_study", "--set", "seed=2", "--out", str(tmp_path / "x")]) == 2
     assert "--seed" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+def test_drake_log_level_is_scoped_and_restored():
+    import logging
+
+    from emrm_drake.runtime.drake_log import drake_log_level
+
+    logger = logging.getLogger("drake")
+    before = logger.level
+    with drake_log_level(logging.ERROR):
+        assert logger.level == logging.ERROR
+        with drake_log_level(logging.WARNING):  # never louder than the enclosing scope
+            assert logger.level == logging.ERROR
+    assert logger.level == before
+    with pytest.raises(RuntimeError), drake_log_level(logging.ERROR):
+        raise RuntimeError
+    assert logger.level == before
+
+
+def test_drakes_servo_keeps_the_qp_solvers_output_and_its_failures_quiet(model, capfd,
+                                                                         caplog):
+    """OSQP's polish step printf's a line to the C stdout (not Drake's logger) on most
+    solves from this start, and a QP that fails (the start inside the safety distance)
+    logs a WARNING through Drake's logger: neither reaches the process's output, and the
+    logger's level is back after the call."""
+    import ctypes
+    import logging
+
+    from emrm_drake.systems.drake_planning import CollisionModel, DiffIkServo, DrakeMotionParams
+
+    servo = DiffIkServo(model, DrakeMotionParams())
+    target = RigidTransform(forward_kinematics(ArmSpec(), np.zeros(7)))  # straight up
+    touching = CollisionModel(ArmSpec(), [Obstacle(name="rock", shape="sphere", radius=0.01,
+                                                   position=[0.03, 0.0, 0.30])])
+    stuck = DiffIkServo(touching, DrakeMotionParams())
+    with caplog.at_level(logging.INFO, logger="drake"):
+        for _ in range(3):
+            assert np.abs(servo.velocity(np.full(7, 0.05), target, np.zeros(7))).max() > 0
+        np.testing.assert_array_equal(stuck.velocity(np.zeros(7), target, np.zeros(7)), 0.0)
+    ctypes.CDLL(None).fflush(None)  # C stdio buffers what it prints to a file
+    out = capfd.readouterr().out
+    assert "Polishing" not in out and out == ""
+    assert not [r for r in caplog.records if r.name == "drake"]
+    assert logging.getLogger("drake").level == logging.INFO

@@ -15,6 +15,7 @@ import sys
 from emrm_drake.cli import analysis, arm, batch, case, link, planning, report
 from emrm_drake.cli.args import HelpFormatter, UsageError
 from emrm_drake.experiments.scenario import ScenarioError
+from emrm_drake.runtime.drake_log import drake_log_level
 from emrm_drake.runtime.files import OutputError
 
 MAX_ERROR_CHARACTERS = 280  # an error is one line a person reads
@@ -47,11 +48,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     try:
         parser = build_parser()  # imports pydrake, which sets up its logger
-        # Drake's INFO lines (e.g. "Meshcat listening...") are noise in a headless run.
-        logging.getLogger("drake").setLevel(logging.WARNING)
         args = parser.parse_args(argv)
         args.emrm = main  # a command that runs others (emrm report) calls them so
-        return int(args.run(args) or 0)
+        # Drake's INFO lines (e.g. "Meshcat listening...") are noise in a headless run.
+        with drake_log_level(logging.WARNING):
+            return int(args.run(args) or 0)
     except (UsageError, ScenarioError, OutputError) as e:
         print(f"emrm: error: {_one_line(e)}", file=sys.stderr)
         return 2

@@ -1,3 +1,4 @@
 """Services every layer may use: whole-or-absent output files, chunked simulation with
-progress, and Meshcat recording to a self-contained HTML replay. Imports nothing of the
+progress, Meshcat recording to a self-contained HTML replay, and Drake's logger quieted
+for one block. Imports nothing of the
 package (the bottom layer)."""

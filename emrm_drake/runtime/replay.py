@@ -14,6 +14,7 @@ import numpy as np
 from pydrake.geometry import (Meshcat, MeshcatParams, MeshcatVisualizer,
                               MeshcatVisualizerParams, Rgba, Role)
 
+from emrm_drake.runtime.drake_log import drake_log_level
 from emrm_drake.runtime.files import write_text
 from emrm_drake.runtime.simulation import advance
 
@@ -30,14 +31,8 @@ def make_meshcat(*, quiet: bool = True) -> Meshcat:
     """A Meshcat server on 127.0.0.1 only. `quiet` drops Drake's INFO line
     "Meshcat listening for connections at ...": a run that only records a static replay
     has nothing to connect to; a live viewer passes quiet=False (or prints web_url())."""
-    logger = logging.getLogger("drake")
-    level = logger.level
-    if quiet:
-        logger.setLevel(max(level, logging.WARNING))
-    try:
+    with drake_log_level(logging.WARNING if quiet else logging.NOTSET):
         return Meshcat(MeshcatParams(host=LOCAL_HOST, show_stats_plot=False))
-    finally:
-        logger.setLevel(level)
 
 
 def add_visualizer(builder, scene_graph, meshcat: Meshcat,

@@ -48,6 +48,7 @@ from pydrake.systems.framework import BusValue, LeafSystem
 from pydrake.trajectories import BsplineTrajectory
 
 from emrm_drake.arm.plant import add_arm
+from emrm_drake.runtime.drake_log import drake_log_level
 from emrm_drake.mechanics.lie import so3_exp
 from emrm_drake.systems.obstacles import add_obstacles_to_plant
 from emrm_drake.systems.oca_ik import held_desired_state, pose_error
@@ -86,7 +87,10 @@ class DrakeMotionParams:
 
 @contextlib.contextmanager
 def _quiet_stdout():
-    """Drake's QP solver prints a line per solve to the C stdout; keep it off ours."""
+    """The C stdout pointed at /dev/null for the block. Drake's differential IK solves its
+    QP with OSQP, whose polish step printf's "Polishing not needed - no active set detected
+    at optimal point" to the C stdout (not Drake's logger, and the system takes no solver
+    options to turn polishing off), up to once a period; this keeps it off ours."""
     try:
         fd = os.dup(1)
     except OSError:  # no stdout to protect
@@ -100,18 +104,6 @@ def _quiet_stdout():
         os.dup2(fd, 1)
         os.close(fd)
         os.close(devnull)
-
-
-@contextlib.contextmanager
-def _drake_log_level(level: int):
-    """Drake's logger (pydrake keeps its C++ level in step with Python's "drake" logger)."""
-    logger = logging.getLogger("drake")
-    previous = logger.level
-    logger.setLevel(level)
-    try:
-        yield
-    finally:
-        logger.setLevel(previous)
 
 
 class CollisionModel:
@@ -128,7 +120,7 @@ class CollisionModel:
         self.context = self.diagram.CreateDefaultContext()
         self.plant_context = self.plant.GetMyMutableContextFromRoot(self.context)
         self.tip = self.plant.GetFrameByName("ee_tip")
-        with _drake_log_level(logging.WARNING):  # not its INFO line on threads
+        with drake_log_level(logging.WARNING):  # not its INFO line on threads
             self.checker = SceneGraphCollisionChecker(
                 model=self.diagram, robot_model_instances=[self.instance],
                 edge_step_size=0.005, env_collision_padding=0.0, self_collision_padding=0.0)
@@ -264,8 +256,9 @@ class DiffIkServo:
         bus = BusValue()
         bus.Set(self._frame, Value(X_target))
         self._ports["desired_cartesian_poses"].FixValue(self.context, bus)
-        with _quiet_stdout(), _drake_log_level(logging.ERROR):
-            # a QP that fails returns zero velocity and logs why, every period it fails
+        with _quiet_stdout(), drake_log_level(logging.ERROR):
+            # a QP that fails returns zero velocity and logs a WARNING why (Drake's
+            # logger), every period it fails
             return np.array(self._out.Eval(self.context))
 
 
