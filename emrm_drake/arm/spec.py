@@ -433,6 +433,3 @@ def as_chain(spec) -> Chain:
         return spec.chain()
     except AttributeError:
         raise TypeError(f"expected ArmSpec, SerpentineSpec or Chain, got {type(spec).__name__}")
-
-
-MODELS = {"emrm": ArmSpec, "jpl": SerpentineSpec}

@@ -364,16 +364,3 @@ def write_suite_files(directory: Path, files: dict, modules, count: int, seed: i
     write_json(Path(directory) / "suite.json", {
         "modules": list(modules), "count": count, "seed": seed,
         "params": dataclasses.asdict(params or SuiteParams()), "files": sorted(files)})
-
-
-def write_suite(out: str | Path, modules=SUITE_MODULES, count: int = 30, seed: int = 0,
-                params: SuiteParams | None = None, progress=False) -> list[Path]:
-    """Generate the suite and write it into `out` as one unit
-    (`runtime.files.run_directory`); returns the scenario files' paths."""
-    from emrm_drake.runtime.files import run_directory
-
-    files = suite_files(modules, count, seed, params, progress)
-    out = Path(out)
-    with run_directory(out) as work:
-        write_suite_files(work, files, modules, count, seed, params)
-    return [out / name for name in sorted(files)]

@@ -312,11 +312,6 @@ class DrakeMotion(LeafSystem):
         for name in ("desired_position", "clearance", "active_tasks"):
             self.DeclareStateOutputPort(name, self._group[name])
 
-    # the OCA-IK's interface for `add_desired_state_hold`
-    @property
-    def period(self) -> float:
-        return self.params.period
-
     def _v(self, context, name):
         if name in ("q_d", "v_d"):
             sample = context.get_discrete_state(self._group["sample"]).value()
@@ -393,10 +388,6 @@ def make_drake_motion(planning: str, spec, obstacles, goal: RigidTransform, q0,
     return system, {"planning_time_s": elapsed, "planning_success": bool(success),
                     "planned_duration_s": (float(trajectory.end_time()) if trajectory is not None
                                            else None)}
-
-
-def path_length(points: np.ndarray) -> float:
-    return float(np.sum(np.linalg.norm(np.diff(np.asarray(points, float), axis=0), axis=1)))
 
 
 class TrajectoryGuide(LeafSystem):
