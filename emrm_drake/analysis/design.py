@@ -14,9 +14,8 @@ import math
 import numpy as np
 
 from emrm_drake.mechanics.kinematics import joint_frame_poses
-from emrm_drake.arm.spec import ArmSpec, as_chain
+from emrm_drake.arm.spec import GRAVITY, ArmSpec, as_chain
 
-GRAVITY = 9.81
 K1_SEED, K2_SEED = 0.65, 0.35
 SWEEP_DEG = (0.0, 30.0)
 JOINT3 = 2  # zero-based index of module1_bend

@@ -20,6 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+
+GRAVITY = 9.81  # m/s^2, the magnitude of Drake's default gravity (along -z)
+
 MAX_MODULES = 10
 
 # Cross-section of a link (seed: "each link is rectangular parallelepiped type").

@@ -25,7 +25,7 @@ import yaml
 from pydrake.common.yaml import yaml_dump, yaml_load_typed
 
 from emrm_drake.arm.sdf import MODELS_DIR
-from emrm_drake.arm.spec import KNUCKLE_RADIUS, LINK_WIDTH, MAX_MODULES, ArmSpec
+from emrm_drake.arm.spec import GRAVITY, KNUCKLE_RADIUS, LINK_WIDTH, MAX_MODULES, ArmSpec
 from emrm_drake.systems.controllers import (DEFAULT_COMPUTED_TORQUE_BANDWIDTH,
                                             DEFAULT_CONTROL_PERIOD, BelbicGains)
 from emrm_drake.systems.disturbances import PROFILES, check_profile
@@ -44,7 +44,6 @@ MAX_EE_EFFORT = 100.0  # N m: fifty times the arm's own, far past any load here
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 MAX_SCENARIO_BYTES = 1 << 20  # 1 MiB: a scenario file, or a text given to load_scenario
 MAX_YAML_NODES = 100_000  # nodes with YAML aliases expanded: refuses an alias bomb cheaply
-GRAVITY = 9.81  # m/s^2
 BASE_TOP = KNUCKLE_RADIUS  # m: the base block spans z in [-15, 15] mm
 
 

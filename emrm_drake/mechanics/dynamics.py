@@ -16,9 +16,9 @@ from functools import lru_cache
 import numpy as np
 
 from emrm_drake.mechanics.lie import adjoint, inverse_pose, skew
-from emrm_drake.arm.spec import as_chain
+from emrm_drake.arm.spec import GRAVITY as SPEC_GRAVITY, as_chain
 
-GRAVITY = (0.0, 0.0, -9.81)  # m/s^2, Drake's default
+GRAVITY = (0.0, 0.0, -SPEC_GRAVITY)  # m/s^2, Drake's default
 
 
 # --------------------------------------------------------------------------- model
