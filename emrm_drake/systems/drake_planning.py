@@ -54,6 +54,8 @@ from emrm_drake.systems.obstacles import add_obstacles_to_plant
 from emrm_drake.systems.oca_ik import held_desired_state, pose_error
 
 PLANNINGS = ("potential-field", "drake-diffik", "drake-trajopt", "trajopt-guided")
+# s, the duration a planned trajectory may take (plan_trajectory's duration constraint)
+MIN_PLAN_DURATION, MAX_PLAN_DURATION = 0.1, 30.0
 
 
 @dataclass(frozen=True)
@@ -200,7 +202,7 @@ def plan_trajectory(model: CollisionModel, q0, q_goal, params: DrakeMotionParams
     trajopt.AddVelocityBounds(-v, v)
     a = np.full(n, params.max_acceleration)
     trajopt.AddAccelerationBounds(-a, a)
-    trajopt.AddDurationConstraint(0.1, 30.0)
+    trajopt.AddDurationConstraint(MIN_PLAN_DURATION, MAX_PLAN_DURATION)
     trajopt.AddPathPositionConstraint(q0, q0, 0.0)
     trajopt.AddPathPositionConstraint(q_goal, q_goal, 1.0)
     zero = np.zeros(n)
@@ -462,7 +464,6 @@ def tip_time_scale(model: CollisionModel, trajectory, max_speed: float,
     return float(peak)
 
 
-MIN_PLAN_DURATION = 0.1  # s, plan_trajectory's duration constraint
 
 
 def guide_can_plan(duration: float, params: DrakeMotionParams | None = None) -> bool:
