@@ -316,3 +316,14 @@ def test_the_clear_path_test_sees_an_obstacle_between_far_samples():
     for points in (0, 1):  # a tool of fewer than two points is the tip alone
         assert not _path_clear(ob, p, goal, np.array([0.0, 0.0, -0.04]),
                                dataclasses.replace(params, tool_points=points))
+
+
+def test_the_motion_layers_share_one_period():
+    from emrm_drake.experiments import case_study, control_design
+    from emrm_drake.systems.drake_planning import DrakeMotionParams
+    from emrm_drake.systems.oca_ik import OcaIkParams
+    from emrm_drake.systems.planner import MOTION_PERIOD, PlannerParams
+
+    assert (PlannerParams().period == OcaIkParams().period == DrakeMotionParams().period
+            == case_study.DIAGNOSTIC_LOG_PERIOD == control_design.DESIGN_SAMPLE_PERIOD
+            == MOTION_PERIOD == 0.01)

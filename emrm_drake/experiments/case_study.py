@@ -36,10 +36,10 @@ from emrm_drake.runtime.files import (check_run_directory, run_directory, save_n
                                       write_json)
 from emrm_drake.runtime.simulation import advance, make_simulator, release_diagram
 from emrm_drake.systems.oca_ik import OcaIk, add_desired_state_hold
-from emrm_drake.systems.planner import PotentialFieldPlanner
+from emrm_drake.systems.planner import MOTION_PERIOD, PotentialFieldPlanner
 from emrm_drake.systems.sensors import clearance_trace
 
-DIAGNOSTIC_LOG_PERIOD = 0.01  # s: the planner's and the IK's own outputs
+DIAGNOSTIC_LOG_PERIOD = MOTION_PERIOD  # s: the planner's and the IK's own outputs
 CLEARANCE_RANGE = 0.05  # m: true clearances beyond this are reported as this
 
 

@@ -35,8 +35,9 @@ from emrm_drake.systems.controllers import (BelbicSmcController, BoundaryLayerSm
                                             make_computed_torque_diagram,
                                             make_sliding_mode_controller)
 from emrm_drake.systems.disturbances import disturbance_bound
+from emrm_drake.systems.planner import MOTION_PERIOD
 
-DESIGN_SAMPLE_PERIOD = 0.01  # s
+DESIGN_SAMPLE_PERIOD = MOTION_PERIOD  # s
 
 
 @dataclass

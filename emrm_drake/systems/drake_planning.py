@@ -52,6 +52,7 @@ from emrm_drake.runtime.drake_log import drake_log_level
 from emrm_drake.mechanics.lie import so3_exp
 from emrm_drake.systems.obstacles import add_obstacles_to_plant
 from emrm_drake.systems.oca_ik import held_desired_state, pose_error
+from emrm_drake.systems.planner import MOTION_PERIOD
 
 PLANNINGS = ("potential-field", "drake-diffik", "drake-trajopt", "trajopt-guided")
 # s, the duration a planned trajectory may take (plan_trajectory's duration constraint)
@@ -60,7 +61,7 @@ MIN_PLAN_DURATION, MAX_PLAN_DURATION = 0.1, 30.0
 
 @dataclass(frozen=True)
 class DrakeMotionParams:
-    period: float = 0.01  # s, the servo's rate (the OCA-IK's)
+    period: float = MOTION_PERIOD  # s, the servo's rate (the OCA-IK's)
     max_speed: float = 0.04  # m/s, the tip (the seed planner's)
     max_angular_speed: float = 0.4  # rad/s
     gain: float = 0.1  # K_VX: the fraction of the pose error asked for in one period

@@ -21,6 +21,7 @@ from scipy.linalg.lapack import dgesv as _dgesv
 from emrm_drake.arm.plant import make_plant
 from emrm_drake.arm.spec import as_chain
 from emrm_drake.mechanics.lie import so3_exp, so3_log
+from emrm_drake.systems.planner import MOTION_PERIOD
 
 
 CALIBRATIONS = ("desired", "measured")
@@ -28,7 +29,7 @@ CALIBRATIONS = ("desired", "measured")
 
 @dataclass
 class OcaIkParams:
-    period: float = 0.01  # s
+    period: float = MOTION_PERIOD  # s
     position_gain: float = 10.0  # 1/s, task-space error feedback
     orientation_gain: float = 10.0  # 1/s
     rotation_weight: float = 0.05 ** 2  # m^2/rad^2: 1 rad of error weighs like 50 mm

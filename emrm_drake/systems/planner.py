@@ -19,6 +19,10 @@ from pydrake.systems.framework import LeafSystem
 from emrm_drake.mechanics.lie import so3_exp, so3_log
 from emrm_drake.systems.obstacles import Obstacle
 
+# s: the motion layer's rate (the planner, the OCA-IK, Drake's servo and the guide's
+# samples), the rate the case study logs their outputs at and samples its gain design
+MOTION_PERIOD = 0.01
+
 DEFAULT_GOAL_TOLERANCE = 0.004  # m: the seed's goal surface
 
 
@@ -41,7 +45,7 @@ class PlannerParams:
     replan_lag: float = 0.025  # m: farther than this behind, the reference restarts at the tool
     stall_speed: float = 2e-4  # m/s
     stall_time: float = 0.3  # s
-    period: float = 0.01  # s
+    period: float = MOTION_PERIOD  # s
     # "goal-aware" (the default: the scenario suite reaches and holds more often with it,
     # docs/planning.md): Khatib's potential times sigma = rho_g^2 / (rho_g^2 +
     # goal_distance^2), rho_g the distance to the goal, which vanishes at the goal with
