@@ -15,7 +15,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from emrm_drake.mechanics.kinematics import _check_q
+from emrm_drake.mechanics.kinematics import check_q
 from emrm_drake.arm.spec import ArmSpec, EndEffectorSpec, ModuleSpec, SerpentineSpec, as_chain
 
 ROTATION_STEP_DEG = 30
@@ -106,7 +106,7 @@ def tip_positions_T(spec, qT: np.ndarray) -> np.ndarray:
 def tip_positions(spec, q) -> np.ndarray:
     """`ee_tip` positions (..., 3) for q (..., n); equal to forward_kinematics(...)[..., :3, 3]."""
     chain = as_chain(spec)
-    q = _check_q(chain, q)
+    q = check_q(chain, q)
     flat = q.reshape(-1, chain.num_dof)
     return tip_positions_T(chain, flat.T).T.reshape(q.shape[:-1] + (3,))
 

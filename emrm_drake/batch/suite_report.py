@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from emrm_drake.batch.sweep import SUITE_FIELD, _number, read_results
+from emrm_drake.batch.sweep import SUITE_FIELD, cell_number, read_results
 from emrm_drake.systems.planner import PlannerParams
 
 OUTCOMES = ("reach-and-hold", "collision", "unreachable", "drift", "stall", "out-of-time")
@@ -91,7 +91,7 @@ def planning_table(rows: list[dict]) -> str:
         ok = [r for r in group if r["status"] == "ok"]
         classes = Counter(r.get("outcome") or "?" for r in ok)
         held = classes.get("reach-and-hold", 0)
-        free = sum(1 for r in ok if _number(r.get("collision_steps") or "") == 0)
+        free = sum(1 for r in ok if cell_number(r.get("collision_steps") or "") == 0)
         failures = ", ".join(f"{c} {classes[c]}" for c in OUTCOMES[1:] if classes.get(c))
         errors = len(group) - len(ok)
         if errors:
@@ -100,12 +100,12 @@ def planning_table(rows: list[dict]) -> str:
         lines.append("| " + " | ".join([
             name, str(modules), str(n), f"{held}/{n} ({100 * held / n:.0f} %)",
             f"{free}/{n}",
-            _median([_number(r.get("time_to_goal_s") or "") for r in ok], fmt="{:.2f}"),
-            _median([_number(r.get("min_obstacle_distance_m") or "") for r in ok], 1e3),
-            _median([_number(r.get("path_length_ratio") or "") for r in ok], fmt="{:.2f}"),
-            _median_max([_number(r.get("final_orientation_error_rad") or "") for r in ok
+            _median([cell_number(r.get("time_to_goal_s") or "") for r in ok], fmt="{:.2f}"),
+            _median([cell_number(r.get("min_obstacle_distance_m") or "") for r in ok], 1e3),
+            _median([cell_number(r.get("path_length_ratio") or "") for r in ok], fmt="{:.2f}"),
+            _median_max([cell_number(r.get("final_orientation_error_rad") or "") for r in ok
                          if r.get("outcome") == "reach-and-hold"], 180.0 / np.pi),
-            _median([_number(r.get("planning_time_s") or "") for r in ok], fmt="{:.2f}"),
+            _median([cell_number(r.get("planning_time_s") or "") for r in ok], fmt="{:.2f}"),
             failures or "-"]) + " |")
     return "\n".join(lines)
 
@@ -117,7 +117,7 @@ def _rates(rows: list[dict]) -> dict:
     for (name, modules), group in _groups(rows).items():
         ok = [r for r in group if r["status"] == "ok"]
         held = sum(1 for r in ok if r.get("outcome") == "reach-and-hold")
-        hits = sum(1 for r in ok if (_number(r.get("collision_steps") or "") or 0) > 0)
+        hits = sum(1 for r in ok if (cell_number(r.get("collision_steps") or "") or 0) > 0)
         rates[name][modules] = (held / len(group), hits)
     return rates
 
@@ -164,9 +164,9 @@ def failures_markdown(rows: list[dict], suite_dir: str) -> str:
     for r in sorted(rows, key=lambda r: (method(r), r[SUITE_FIELD], r["seed"])):
         if r["status"] == "ok" and r.get("outcome") == "reach-and-hold":
             continue
-        final = _number(r.get("final_position_error_m") or "")
-        frac = _number(r.get("in_goal_fraction_after_reaching") or "")
-        clr = _number(r.get("min_obstacle_distance_m") or "")
+        final = cell_number(r.get("final_position_error_m") or "")
+        frac = cell_number(r.get("in_goal_fraction_after_reaching") or "")
+        clr = cell_number(r.get("min_obstacle_distance_m") or "")
         cls = r.get("outcome") if r["status"] == "ok" else f"error: {r['error'][:60]}"
         lines.append("| " + " | ".join([
             method(r), r[SUITE_FIELD], r["seed"], cls or "?",

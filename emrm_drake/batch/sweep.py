@@ -524,7 +524,8 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
         yield client
 
 
-def _git_commit() -> str | None:
+def git_commit() -> str | None:
+    """The package checkout's short commit, or None outside a git checkout."""
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                              text=True, timeout=5, cwd=Path(__file__).resolve().parent)
@@ -563,7 +564,7 @@ def _check_manifest(out: Path, grid: Grid, command: str | None) -> None:
         "scenario_sha256": digest, "scenario": grid.scenario_text,
         "fields": grid.fields, "values": [[canonical(v) for v in vs] for vs in grid.values],
         "seeds": grid.seeds, "base_overrides": grid.base_overrides, "command": command,
-        "git_commit": _git_commit()})
+        "git_commit": git_commit()})
 
 
 def pending_runs(grid: Grid, out: str | Path, retry_failed: bool = False) -> int:
@@ -675,7 +676,8 @@ def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_re
 # ------------------------------------------------------------------ summary
 
 
-def _number(text: str) -> float | None:
+def cell_number(text: str) -> float | None:
+    """A results.csv cell as a number (True/False as 1/0); None for an empty or non-numeric cell."""
     if text in ("", None):
         return None
     if text in ("true", "True"):
@@ -699,7 +701,7 @@ def group_stats(rows: list[dict], fields: list[str]) -> list[dict]:
         ok = [r for r in members if r["status"] == "ok"]
         stats = {}
         for name, _, _ in SUMMARY_METRICS:
-            x = np.array([v for v in (_number(r.get(name) or "") for r in ok) if v is not None
+            x = np.array([v for v in (cell_number(r.get(name) or "") for r in ok) if v is not None
                           and math.isfinite(v)])
             stats[name] = {"mean": float(x.mean()) if x.size else None,
                            "std": float(x.std(ddof=1)) if x.size > 1 else (0.0 if x.size else None),
@@ -710,7 +712,7 @@ def group_stats(rows: list[dict], fields: list[str]) -> list[dict]:
 
 
 def _sort_key(v: str):
-    n = _number(v)
+    n = cell_number(v)
     return (0, n, "") if n is not None else (1, 0.0, v)
 
 
@@ -777,7 +779,7 @@ def box_plots(results_csv: str | Path, png: str | Path, *, x: str, hue: str | No
         for h, hv in enumerate(hues):
             data, pos = [], []
             for i, xv in enumerate(xs):
-                vals = [_number(r[name]) for r in ok if r[x] == xv and (hue is None or r[hue] == hv)]
+                vals = [cell_number(r[name]) for r in ok if r[x] == xv and (hue is None or r[hue] == hv)]
                 data.append([v * scale for v in vals if v is not None])
                 pos.append(i + (h - (len(hues) - 1) / 2) * width)
             bp = ax.boxplot(data, positions=pos, widths=width * 0.9, patch_artist=True,
@@ -828,7 +830,7 @@ def medians_markdown(results_csv: str | Path, *, x: str, hue: str | None = None)
         ok = [r for r in group if r["status"] == "ok"]
 
         def col(name):
-            return [v for v in (_number(r.get(name) or "") for r in ok) if v is not None]
+            return [v for v in (cell_number(r.get(name) or "") for r in ok) if v is not None]
 
         def count(name):  # "-" for a column this table does not have
             vals = col(name)
@@ -919,8 +921,8 @@ def paired_markdown(dirs, *, x: str = "controller", by: str | None = "uncertaint
                 continue
             cells = [a, b] + ([level] if by else []) + [str(len(common))]
             for name, _, _ in metrics:
-                va = [_number(arms[a][level, s].get(name) or "") for s in common]
-                vb = [_number(arms[b][level, s].get(name) or "") for s in common]
+                va = [cell_number(arms[a][level, s].get(name) or "") for s in common]
+                vb = [cell_number(arms[b][level, s].get(name) or "") for s in common]
                 keep = [(u, v) for u, v in zip(va, vb) if u is not None and v is not None]
                 if not keep:
                     cells.append("-")

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from emrm_drake.runtime.files import save_figure, write_json, write_text
-from emrm_drake.batch.sweep import (SweepError, _git_commit, case_study_metrics, execute,
+from emrm_drake.batch.sweep import (SweepError, case_study_metrics, execute, git_commit,
                               parse_seeds, resolve_field)
 
 # field -> (lo, hi): the value's range, or the multiplier's for a per-joint list field
@@ -347,7 +347,7 @@ def tune(problem: Problem, out, client=None, *, generations: int = 4, popsize: i
         "popsize": popsize, "search_seed": search_seed, "evaluations": len(problem.history),
         "runs": len(problem.history) * len(problem.seeds),
         "wall_time_s": time.perf_counter() - start, "command": command,
-        "git_commit": _git_commit(),
+        "git_commit": git_commit(),
     }
     header = (f"emrm tune: {problem.controller} on {problem.scenario_name}, seeds "
               f"{problem.seeds[0]}-{problem.seeds[-1]}; J = {best['objective']:.4f} "

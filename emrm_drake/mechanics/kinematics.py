@@ -60,7 +60,8 @@ def home_tip_pose(spec) -> np.ndarray:
     return _twists_cached(as_chain(spec))[2]
 
 
-def _check_q(chain, q) -> np.ndarray:
+def check_q(chain, q) -> np.ndarray:
+    """q as a float array of shape (..., the chain's dof), or a ValueError saying so."""
     q = np.asarray(q, dtype=float)
     if q.ndim == 0 or q.shape[-1] != chain.num_dof:
         raise ValueError(f"q must have shape (..., {chain.num_dof}) for {chain.name} "
@@ -71,7 +72,7 @@ def _check_q(chain, q) -> np.ndarray:
 def _prefix_products(spec, q):
     """exp(xi_1 q_1) ... exp(xi_i q_i) for i = 1..n, shape (..., n, 4, 4)."""
     chain = as_chain(spec)
-    q = _check_q(chain, q)
+    q = check_q(chain, q)
     S = _twists_cached(chain)[0]
     E = exp_twist(S, q)  # (..., n, 4, 4)
     out = np.empty_like(E)
