@@ -135,3 +135,12 @@ def test_set_takes_the_fields_that_have_a_flag_too(tmp_path, capsys):
     assert m["controller"] == "smc" and m["sim_time_s"] == pytest.approx(0.04)
     assert main(["simulate", "case_study", "--out", str(out), "--set", "controller=nope"]) == 2
     assert "controller must be one of" in capsys.readouterr().err
+
+
+def test_simulate_a_joint_sine_scenario_prints_its_tracking_errors(tmp_path, capsys):
+    out = tmp_path / "link"
+    assert main(["simulate", "link_example", "--duration", "0.2", "--no-replay",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "steady RMS joint error" in printed and "goal" not in printed
+    assert (out / "metrics.json").is_file()

@@ -21,14 +21,15 @@ import numpy as np
 
 from emrm_drake.runtime.files import save_figure, write_json, write_text
 from emrm_drake.systems.controllers import controllers
-from emrm_drake.batch.sweep import (SweepError, _git_commit, case_study_metrics, execute,
+from emrm_drake.batch.sweep import (SweepError, case_study_metrics, execute, git_commit,
                               parse_seeds, resolve_field)
 
 # controller -> {field -> (lo, hi)}: the value's range, or the multiplier's for a per-joint
 # list field; the controllers that declare tunable gains (`Controller.tunable`)
 DEFAULT_PARAMS = {name: dict(c.tunable) for name, c in controllers().items() if c.tunable}
 SCALED_FIELDS = ("control.switching_gain", "control.boundary_layer")
-ERROR_METRIC = "rms_joint_error_rad"
+# the joint tracking error per kind of joint (one unit each); E / E0 is their mean ratio
+ERROR_METRICS = ("rms_error_extensions_m", "rms_error_revolutes_rad")
 CHATTER_METRIC = "chattering_tv_per_s"
 FAILED_SCORE = 1e6
 
@@ -74,15 +75,14 @@ class Problem:
                "objective": FAILED_SCORE, "failed_runs": failed,
                "errors": sorted({r["error"] for r in results if r["status"] != "ok"})}
         if ok:
-            for key in (ERROR_METRIC, CHATTER_METRIC, "final_position_error_m",
+            for key in (*ERROR_METRICS, CHATTER_METRIC, "final_position_error_m",
                         "collision_steps"):
                 vals = [r["metrics"].get(key) for r in ok]
                 row[f"mean_{key}"] = float(np.mean([v for v in vals if v is not None])) \
                     if any(v is not None for v in vals) else None
         if not failed and self.scales:
-            row["objective"] = objective_value(row[f"mean_{ERROR_METRIC}"],
-                                               row[f"mean_{CHATTER_METRIC}"], self.scales,
-                                               self.chattering_weight)
+            row["objective"] = objective_value(mean_errors(row), row[f"mean_{CHATTER_METRIC}"],
+                                               self.scales, self.chattering_weight)
         return row
 
     def evaluate_batch(self, xs, client=None, generation: int = 0) -> list[float]:
@@ -118,10 +118,19 @@ class Problem:
         return self.evaluate_batch([x])[0]
 
 
-def objective_value(mean_error: float, mean_chatter: float, scales: dict,
+def mean_errors(row: dict) -> dict:
+    """{error metric: its mean over the seeds} of a scored row, for the kinds of joint the
+    arm has (a kind it has none of is None in every run)."""
+    return {key: row[f"mean_{key}"] for key in ERROR_METRICS
+            if row.get(f"mean_{key}") is not None}
+
+
+def objective_value(mean_error: dict, mean_chatter: float, scales: dict,
                     chattering_weight: float) -> float:
-    """J = E / E0 + w C / C0 (docs/sweeps.md, "Gain tuning")."""
-    return float(mean_error / scales["E0"] + chattering_weight * mean_chatter / scales["C0"])
+    """J = E / E0 + w C / C0 (docs/sweeps.md, "Gain tuning"), E / E0 the mean over the
+    kinds of joint of each kind's error over its own E0 (`scales["E0"]`, by metric)."""
+    ratio = float(np.mean([mean_error[key] / scales["E0"][key] for key in scales["E0"]]))
+    return float(ratio + chattering_weight * mean_chatter / scales["C0"])
 
 
 def parse_params(texts: list[str], controller: str) -> dict[str, tuple[float, float]]:
@@ -239,7 +248,7 @@ def gains_snippet(gains: dict, header: str) -> str:
 
 def _history_csv(problem: Problem) -> str:
     cols = ["index", "generation", *problem.params, "objective", "failed_runs",
-            f"mean_{ERROR_METRIC}", f"mean_{CHATTER_METRIC}", "mean_final_position_error_m",
+            *(f"mean_{key}" for key in ERROR_METRICS), f"mean_{CHATTER_METRIC}", "mean_final_position_error_m",
             "mean_collision_steps", "errors"]
     buf = io.StringIO()
     w = csv.DictWriter(buf, cols, extrasaction="ignore", lineterminator="\n")
@@ -283,9 +292,9 @@ def tune(problem: Problem, out, client=None, *, generations: int = 4, popsize: i
     base_row = problem.history[-1]
     if base_row["failed_runs"]:
         raise SweepError(f"the scenario's own gains fail: {'; '.join(base_row['errors'])}")
-    problem.scales = {"E0": base_row[f"mean_{ERROR_METRIC}"],
-                      "C0": base_row[f"mean_{CHATTER_METRIC}"]}
-    if not (problem.scales["E0"] > 0 and problem.scales["C0"] > 0):
+    problem.scales = {"E0": mean_errors(base_row), "C0": base_row[f"mean_{CHATTER_METRIC}"]}
+    if not (problem.scales["E0"] and all(e > 0 for e in problem.scales["E0"].values())
+            and problem.scales["C0"] > 0):
         raise SweepError(f"the baseline's error or chattering is zero: {problem.scales}")
     base_row["objective"] = objective_value(problem.scales["E0"], problem.scales["C0"],
                                             problem.scales, problem.chattering_weight)
@@ -320,8 +329,9 @@ def tune(problem: Problem, out, client=None, *, generations: int = 4, popsize: i
         "scenario": problem.scenario_name, "controller": problem.controller,
         "seeds": problem.seeds, "params": {k: list(v) for k, v in problem.params.items()},
         "base_overrides": problem.base_overrides,
-        "objective": "J = mean_seeds(rms_joint_error_rad) / E0 + w * "
-                     "mean_seeds(chattering_tv_per_s) / C0, (E0, C0) of the scenario's gains",
+        "objective": "J = mean_kinds(mean_seeds(rms_error_<kind>) / E0_<kind>) + w * "
+                     "mean_seeds(chattering_tv_per_s) / C0, kind = extensions (m), revolutes "
+                     "(rad); (E0, C0) of the scenario's gains",
         "chattering_weight": problem.chattering_weight, "scales": problem.scales,
         "reference_vectors": problem.references,
         "baseline": {"variables": problem.baseline, "gains": problem.gains(problem.baseline),
@@ -332,7 +342,7 @@ def tune(problem: Problem, out, client=None, *, generations: int = 4, popsize: i
         "popsize": popsize, "search_seed": search_seed, "evaluations": len(problem.history),
         "runs": len(problem.history) * len(problem.seeds),
         "wall_time_s": time.perf_counter() - start, "command": command,
-        "git_commit": _git_commit(),
+        "git_commit": git_commit(),
     }
     header = (f"emrm tune: {problem.controller} on {problem.scenario_name}, seeds "
               f"{problem.seeds[0]}-{problem.seeds[-1]}; J = {best['objective']:.4f} "

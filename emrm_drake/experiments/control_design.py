@@ -31,8 +31,9 @@ from emrm_drake.experiments.scenario import Scenario, ScenarioError
 from emrm_drake.systems.controllers import (ControllerError, DesignInputs, build_checked,
                                             effort_limits_in_velocity_order, get_controller)
 from emrm_drake.systems.disturbances import disturbance_bound
+from emrm_drake.systems.planner import MOTION_PERIOD
 
-DESIGN_SAMPLE_PERIOD = 0.01  # s
+DESIGN_SAMPLE_PERIOD = MOTION_PERIOD  # s
 
 
 @dataclass

@@ -48,16 +48,20 @@ from pydrake.systems.framework import BusValue, LeafSystem
 from pydrake.trajectories import BsplineTrajectory
 
 from emrm_drake.arm.plant import add_arm
+from emrm_drake.runtime.drake_log import drake_log_level
 from emrm_drake.mechanics.lie import so3_exp
 from emrm_drake.systems.obstacles import add_obstacles_to_plant
 from emrm_drake.systems.oca_ik import held_desired_state, pose_error
+from emrm_drake.systems.planner import MOTION_PERIOD
 
 PLANNINGS = ("potential-field", "drake-diffik", "drake-trajopt", "trajopt-guided")
+# s, the duration a planned trajectory may take (plan_trajectory's duration constraint)
+MIN_PLAN_DURATION, MAX_PLAN_DURATION = 0.1, 30.0
 
 
 @dataclass(frozen=True)
 class DrakeMotionParams:
-    period: float = 0.01  # s, the servo's rate (the OCA-IK's)
+    period: float = MOTION_PERIOD  # s, the servo's rate (the OCA-IK's)
     max_speed: float = 0.04  # m/s, the tip (the seed planner's)
     max_angular_speed: float = 0.4  # rad/s
     gain: float = 0.1  # K_VX: the fraction of the pose error asked for in one period
@@ -86,7 +90,10 @@ class DrakeMotionParams:
 
 @contextlib.contextmanager
 def _quiet_stdout():
-    """Drake's QP solver prints a line per solve to the C stdout; keep it off ours."""
+    """The C stdout pointed at /dev/null for the block. Drake's differential IK solves its
+    QP with OSQP, whose polish step printf's "Polishing not needed - no active set detected
+    at optimal point" to the C stdout (not Drake's logger, and the system takes no solver
+    options to turn polishing off), up to once a period; this keeps it off ours."""
     try:
         fd = os.dup(1)
     except OSError:  # no stdout to protect
@@ -100,18 +107,6 @@ def _quiet_stdout():
         os.dup2(fd, 1)
         os.close(fd)
         os.close(devnull)
-
-
-@contextlib.contextmanager
-def _drake_log_level(level: int):
-    """Drake's logger (pydrake keeps its C++ level in step with Python's "drake" logger)."""
-    logger = logging.getLogger("drake")
-    previous = logger.level
-    logger.setLevel(level)
-    try:
-        yield
-    finally:
-        logger.setLevel(previous)
 
 
 class CollisionModel:
@@ -128,7 +123,7 @@ class CollisionModel:
         self.context = self.diagram.CreateDefaultContext()
         self.plant_context = self.plant.GetMyMutableContextFromRoot(self.context)
         self.tip = self.plant.GetFrameByName("ee_tip")
-        with _drake_log_level(logging.WARNING):  # not its INFO line on threads
+        with drake_log_level(logging.WARNING):  # not its INFO line on threads
             self.checker = SceneGraphCollisionChecker(
                 model=self.diagram, robot_model_instances=[self.instance],
                 edge_step_size=0.005, env_collision_padding=0.0, self_collision_padding=0.0)
@@ -208,7 +203,7 @@ def plan_trajectory(model: CollisionModel, q0, q_goal, params: DrakeMotionParams
     trajopt.AddVelocityBounds(-v, v)
     a = np.full(n, params.max_acceleration)
     trajopt.AddAccelerationBounds(-a, a)
-    trajopt.AddDurationConstraint(0.1, 30.0)
+    trajopt.AddDurationConstraint(MIN_PLAN_DURATION, MAX_PLAN_DURATION)
     trajopt.AddPathPositionConstraint(q0, q0, 0.0)
     trajopt.AddPathPositionConstraint(q_goal, q_goal, 1.0)
     zero = np.zeros(n)
@@ -264,8 +259,9 @@ class DiffIkServo:
         bus = BusValue()
         bus.Set(self._frame, Value(X_target))
         self._ports["desired_cartesian_poses"].FixValue(self.context, bus)
-        with _quiet_stdout(), _drake_log_level(logging.ERROR):
-            # a QP that fails returns zero velocity and logs why, every period it fails
+        with _quiet_stdout(), drake_log_level(logging.ERROR):
+            # a QP that fails returns zero velocity and logs a WARNING why (Drake's
+            # logger), every period it fails
             return np.array(self._out.Eval(self.context))
 
 
@@ -318,11 +314,6 @@ class DrakeMotion(LeafSystem):
         self.DeclareStateOutputPort("desired_sample", self._group["sample"])
         for name in ("desired_position", "clearance", "active_tasks"):
             self.DeclareStateOutputPort(name, self._group[name])
-
-    # the OCA-IK's interface for `add_desired_state_hold`
-    @property
-    def period(self) -> float:
-        return self.params.period
 
     def _v(self, context, name):
         if name in ("q_d", "v_d"):
@@ -402,10 +393,6 @@ def make_drake_motion(planning: str, spec, obstacles, goal: RigidTransform, q0,
                                            else None)}
 
 
-def path_length(points: np.ndarray) -> float:
-    return float(np.sum(np.linalg.norm(np.diff(np.asarray(points, float), axis=0), axis=1)))
-
-
 class TrajectoryGuide(LeafSystem):
     """Drake's planned joint path as the OCA-IK's reference (`planning: trajopt-guided`):
     the planner's ports (`desired_pose`, `desired_spatial_velocity` [omega; v],
@@ -478,7 +465,6 @@ def tip_time_scale(model: CollisionModel, trajectory, max_speed: float,
     return float(peak)
 
 
-MIN_PLAN_DURATION = 0.1  # s, plan_trajectory's duration constraint
 
 
 def guide_can_plan(duration: float, params: DrakeMotionParams | None = None) -> bool:
