@@ -1,28 +1,21 @@
-"""Scenarios: typed dataclasses loaded from YAML by Drake's `yaml_load_typed` (strict:
-an unknown key is refused), in the style of the MIT manipulation course's scenario files.
+"""The scenario: one typed description of every experiment, in the style of the MIT
+manipulation course's scenario files. The case study gives a goal, reached through the
+planner and the OCA-IK; the single-link benchmark a joint-space sinusoid (`joint_sine`).
+The nested blocks are the systems' own parameter dataclasses (the planner's, the IK's,
+each obstacle shape's, each controller's under `control`).
 
-Every error is a `ScenarioError` whose one-line message names the field
-(`goal.position`, `obstacles.rock1.radius`, `planner.max_speed`). Drake's loader does the
-conversion; when it refuses, `_locate` reloads the pieces to name the field it refused.
-Range checks live in `Scenario.validate`; checks that need the built arm (an obstacle
-overlapping it at the start) in `case_study.check_geometry`.
-
-One scenario describes every experiment: the case study (a goal, reached through the
-potential-field planner and the OCA-IK) and the single-link benchmark (`joint_sine`: a
-joint-space sinusoid instead of the planner). This module holds no Drake systems; the
-schema's nested parameter blocks are the systems' own dataclasses.
+`load_scenario` reads a file through `scenario_file` (bounded YAML, strict typed loading,
+one-line errors naming the field) and `Scenario.validate` checks every range; checks that
+need the built arm (an obstacle overlapping it at the start) are in
+`case_study.check_geometry`. This module holds no Drake systems.
 """
-
 import dataclasses
 import math
 import re
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
-from pydrake.common.yaml import yaml_dump, yaml_load_typed
 
 from emrm_drake.arm.sdf import MODELS_DIR
 from emrm_drake.arm.spec import GRAVITY, KNUCKLE_RADIUS, LINK_WIDTH, MAX_MODULES, ArmSpec
@@ -34,19 +27,16 @@ from emrm_drake.systems.drake_planning import PLANNINGS
 from emrm_drake.systems.obstacles import DEFAULT_SHAPE, Obstacle, obstacle_class
 from emrm_drake.systems.oca_ik import DEFAULT_SENSOR_RANGE, OcaIkParams
 from emrm_drake.systems.planner import DEFAULT_GOAL_TOLERANCE, PlannerParams
+from emrm_drake.experiments.scenario_file import (ScenarioError, load_typed, locate,
+                                                  parse_yaml_mapping, read_scenario_text,
+                                                  set_field, short)
 
 SCENARIOS_DIR = MODELS_DIR / "scenarios"
 MAX_DURATION = 600.0  # s: the longest run any scenario, flag or sweep may ask for
 MAX_SEED = 2 ** 31 - 1  # numpy's seeds, as every command takes them
 MAX_EE_EFFORT = 100.0  # N m: fifty times the arm's own, far past any load here
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_.-]{1,64}")
-MAX_SCENARIO_BYTES = 1 << 20  # 1 MiB: a scenario file, or a text given to load_scenario
-MAX_YAML_NODES = 100_000  # nodes with YAML aliases expanded: refuses an alias bomb cheaply
 BASE_TOP = KNUCKLE_RADIUS  # m: the base block spans z in [-15, 15] mm
-
-
-class ScenarioError(ValueError):
-    """A scenario that cannot run; the message is one line naming the field."""
 
 
 @dataclass
@@ -298,12 +288,7 @@ def _finite(v) -> bool:
 
 def _check(ok, name, allowed, value):
     if not ok:
-        raise ScenarioError(f"{name} must be {allowed} (got {_short(value)})")
-
-
-def _short(value, limit: int = 80) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+        raise ScenarioError(f"{name} must be {allowed} (got {short(value)})")
 
 
 def _wrap(validate, where):
@@ -321,174 +306,6 @@ def _per_joint(name, values, n, lo, closed=False):
                f"a number {'>=' if closed else '>'} {lo:g}", v)
 
 
-# ------------------------------------------------------------------ loading
-
-
-def _kind(tp) -> str:
-    """What a value of schema type `tp` must be, in words."""
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if origin is list:
-        return "a list of mappings" if dataclasses.is_dataclass(args[0]) else \
-            f"a list of {_kind(args[0]).split(' ', 1)[1]}s"
-    if args and type(None) in args:
-        return _kind(next(a for a in args if a is not type(None))) + " or null"
-    return {int: "an integer", float: "a number", str: "a string", bool: "true or false"}.get(
-        tp, "a mapping")
-
-
-def _load_typed(schema, data: dict):
-    return yaml_load_typed(schema=schema, data=yaml_dump(data))
-
-
-def _locate(schema, data, where: str) -> str:
-    """The one-line message naming the field of `data` that Drake's loader refuses."""
-    if not isinstance(data, dict):
-        return f"{where or 'a scenario'} must be a mapping (got {_short(data)})"
-    types = {f.name: f.type for f in dataclasses.fields(schema)}
-    for key, value in data.items():
-        label = f"{where}.{key}" if where else str(key)
-        if key not in types:
-            return f"unknown field {label!r} (allowed: {', '.join(types)})"
-        try:
-            _load_typed(schema, {key: value})
-            continue
-        except (RuntimeError, ValueError, TypeError, AttributeError):
-            pass
-        tp = types[key]
-        inner = next((a for a in typing.get_args(tp) if a is not type(None)), tp) \
-            if typing.get_origin(tp) is not list else tp
-        if dataclasses.is_dataclass(inner) and isinstance(value, dict):
-            return _locate(inner, value, label)
-        item = typing.get_args(tp)[0] if typing.get_origin(tp) is list else None
-        if item is not None and dataclasses.is_dataclass(item) and isinstance(value, list):
-            for k, v in enumerate(value):
-                name = v.get("name") if isinstance(v, dict) else None
-                sub = f"{label}.{name}" if isinstance(name, str) and name else f"{label}[{k}]"
-                try:
-                    _load_typed(item, v if isinstance(v, dict) else {"": v})
-                except (RuntimeError, ValueError, TypeError, AttributeError):
-                    return _locate(item, v, sub)
-        return f"{label} must be {_kind(tp)} (got {_short(value)})"
-    return f"{where or 'scenario'}: not loadable"
-
-
-class _Loader(yaml.SafeLoader):
-    """PyYAML's safe loader with YAML 1.2 floats (`5e-2`, `1e308`: YAML 1.1 reads them as
-    text) and duplicate keys refused (YAML 1.1 keeps the last one silently)."""
-
-    def construct_mapping(self, node, deep=False):
-        seen = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=True)
-            if isinstance(key, typing.Hashable) and key in seen:
-                raise ScenarioError(f"the key {_short(key)} appears twice in one mapping "
-                                    f"(line {key_node.start_mark.line + 1})")
-            seen.add(key)
-        return super().construct_mapping(node, deep)
-
-
-_FLOAT_12 = re.compile(r"""^(?:[-+]?(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?
-                             |[-+]?[0-9]+[eE][-+]?[0-9]+
-                             |[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$""", re.X)
-_Loader.yaml_implicit_resolvers = {
-    first: [(tag, _FLOAT_12 if tag == "tag:yaml.org,2002:float" else regexp)
-            for tag, regexp in resolvers]
-    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
-for _first in "0123456789-+.":
-    if not any(tag == "tag:yaml.org,2002:float"
-               for tag, _ in _Loader.yaml_implicit_resolvers.get(_first, [])):
-        _Loader.yaml_implicit_resolvers.setdefault(_first, []).insert(
-            0, ("tag:yaml.org,2002:float", _FLOAT_12))
-
-
-def _expanded_size(node, limit: int) -> int:
-    """Nodes of `node` with every alias expanded (what constructing and re-dumping it
-    costs), counted without expanding anything; stops counting past `limit`."""
-    memo, stack, order = {}, [node], []
-    while stack:  # post-order without recursion: a deep document cannot overflow it
-        n = stack.pop()
-        if id(n) in memo:
-            continue
-        memo[id(n)] = None
-        order.append(n)
-        if isinstance(n, yaml.SequenceNode):
-            stack.extend(n.value)
-        elif isinstance(n, yaml.MappingNode):
-            stack.extend(x for pair in n.value for x in pair)
-    for n in reversed(order):
-        if isinstance(n, yaml.SequenceNode):
-            children = n.value
-        elif isinstance(n, yaml.MappingNode):
-            children = [x for pair in n.value for x in pair]
-        else:
-            children = []
-        memo[id(n)] = min(limit + 1, 1 + sum(memo[id(c)] or 0 for c in children))
-    return memo[id(node)]
-
-
-def parse_yaml_mapping(text: str) -> dict:
-    """The YAML mapping of `text`, parsed within the bounds of the module constants."""
-    if len(text.encode()) > MAX_SCENARIO_BYTES:
-        raise ScenarioError(f"a scenario is at most {MAX_SCENARIO_BYTES} bytes (got "
-                            f"{len(text.encode())})")
-    loader = None
-    try:
-        loader = _Loader(text)
-        node = loader.get_single_node()
-        if node is None:
-            return {}
-        size = _expanded_size(node, MAX_YAML_NODES)
-        if size > MAX_YAML_NODES:
-            raise ScenarioError(f"a scenario holds at most {MAX_YAML_NODES} YAML nodes with "
-                                f"its aliases expanded (this one more)")
-        data = loader.construct_document(node)
-    except ScenarioError:
-        raise
-    except RecursionError:
-        raise ScenarioError("not valid YAML: nested too deeply") from None
-    except yaml.YAMLError as e:
-        raise ScenarioError(f"not valid YAML: {' '.join(str(e).split())[:200]}") from None
-    finally:
-        if loader is not None:
-            loader.dispose()
-    if not isinstance(data, dict):
-        raise ScenarioError("a scenario must be a YAML mapping of fields")
-    private = sorted(str(k) for k in data if isinstance(k, str) and k.startswith("_"))
-    if private:
-        raise ScenarioError(f"unknown field {private[0]!r} (keys starting with '_' are not "
-                            f"scenario fields)")
-    return data
-
-
-def read_scenario_text(path: str | Path) -> str:
-    """A scenario file's text: a file (not a directory) of at most MAX_SCENARIO_BYTES of
-    UTF-8. The errors do not repeat the path: callers name it once."""
-    path = Path(path)
-    if path.is_dir():
-        raise ScenarioError("is a directory, not a scenario file")
-    if not path.is_file():
-        raise ScenarioError("scenario file not found")
-    size = path.stat().st_size
-    if size > MAX_SCENARIO_BYTES:
-        raise ScenarioError(f"a scenario is at most {MAX_SCENARIO_BYTES} bytes (got {size})")
-    try:
-        return path.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise ScenarioError(f"not UTF-8 text (byte {e.start})") from None
-    except OSError as e:
-        raise ScenarioError(f"cannot be read ({e.strerror})") from None
-
-
-def _set(data: dict, dotted: str, value) -> None:
-    *path, leaf = dotted.replace("__", ".").split(".")
-    node = data
-    for part in path:
-        node = node.setdefault(part, {})
-        if not isinstance(node, dict):
-            raise ScenarioError(f"{'.'.join(path)} is not a mapping; cannot set {dotted}")
-    node[leaf] = value
-
-
 def load_scenario(path: str | Path | None = None, *, text: str | None = None,
                   **overrides) -> Scenario:
     """Load and validate a scenario from a YAML file (or `text`); `overrides` replace
@@ -499,13 +316,13 @@ def load_scenario(path: str | Path | None = None, *, text: str | None = None,
     data = parse_yaml_mapping(text)
     for key, value in overrides.items():
         if value is not None:
-            _set(data, key, value)
+            set_field(data, key, value)
     _check_renamed(data)
     obstacles = data.pop("obstacles", [])
     try:
-        scenario = _load_typed(Scenario, data)
+        scenario = load_typed(Scenario, data)
     except (RuntimeError, ValueError, TypeError, AttributeError):
-        raise ScenarioError(_locate(Scenario, data, "")) from None
+        raise ScenarioError(locate(Scenario, data, "")) from None
     scenario.obstacles = _load_obstacles(obstacles)
     return scenario.validate()
 
@@ -524,22 +341,22 @@ def _load_obstacles(entries) -> list[Obstacle]:
     """Each entry into the class its `shape` names (DEFAULT_SHAPE if none), strictly
     as Drake loads the rest: an unknown key, or another shape's, is refused."""
     if not isinstance(entries, list):
-        raise ScenarioError(f"obstacles must be a list of mappings (got {_short(entries)})")
+        raise ScenarioError(f"obstacles must be a list of mappings (got {short(entries)})")
     out = []
     for k, entry in enumerate(entries):
         name = entry.get("name") if isinstance(entry, dict) else None
         label = f"obstacles.{name}" if isinstance(name, str) and name else f"obstacles[{k}]"
         if not isinstance(entry, dict):
-            raise ScenarioError(f"{label} must be a mapping (got {_short(entry)})")
+            raise ScenarioError(f"{label} must be a mapping (got {short(entry)})")
         fields = dict(entry)
         try:
             cls = obstacle_class(fields.pop("shape", DEFAULT_SHAPE))
         except ValueError as e:
             raise ScenarioError(f"{label}.{e}") from None
         try:
-            out.append(_load_typed(cls, fields))
+            out.append(load_typed(cls, fields))
         except (RuntimeError, ValueError, TypeError, AttributeError):
-            raise ScenarioError(_locate(cls, fields, label)) from None
+            raise ScenarioError(locate(cls, fields, label)) from None
     return out
 
 
