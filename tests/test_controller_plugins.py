@@ -2,6 +2,8 @@
 ports, everything that lists controllers reads the registry, a continuous state is refused
 at build time, and old scenario fields point to their new place."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -118,13 +120,13 @@ def test_registration_errors_are_one_line():
      "control.computed_torque_bandwidth has moved to control.computed_torque.bandwidth"),
     ("control: {computed_torque_anti_windup: false}\n",
      "control.computed_torque_anti_windup has moved to control.computed_torque.anti_windup"),
-    ("control: {pd: {bandwidth: -1}}\n", "control.pd.bandwidth must be a number > 0"),
+    ("control: {pd: {bandwidth: -1}}\n", "control.pd.bandwidth must be a number in (0, 10000] rad/s"),
     ("control: {computed_torque: {bandwidth: 0}}\n",
-     "control.computed_torque.bandwidth must be a number > 0"),
+     "control.computed_torque.bandwidth must be a number in (0, 10000] rad/s"),
     ("control: {smc: {}}\n", "unknown field 'control.smc'"),
 ])
 def test_old_and_bad_control_fields_are_one_line(text, needle):
-    with pytest.raises(ScenarioError, match=needle.replace(".", r"\.")) as e:
+    with pytest.raises(ScenarioError, match=re.escape(needle)) as e:
         load_scenario(text=text)
     assert "\n" not in str(e.value)
 

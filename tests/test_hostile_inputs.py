@@ -129,9 +129,11 @@ def test_yaml_1_2_numbers_are_numbers():
     s = load_scenario(text="name: x\nduration: 5e-2\nuncertainty: 1e-2\n"
                            "planner: {max_speed: 4E-2}\n")
     assert (s.duration, s.uncertainty, s.planner.max_speed) == (0.05, 0.01, 0.04)
-    assert load_scenario(text="name: x\ndisturbance_bound: [1e308]\n").disturbance_bound == [1e308]
-    with pytest.raises(ScenarioError, match="disturbance_bound.0. must be"):
-        load_scenario(text="name: x\ndisturbance_bound: [1e309]\n")  # inf
+    assert load_scenario(text="name: x\ndisturbance_bound: [1e3]\n").disturbance_bound == [1e3]
+    for big in ("1e308", "1e309"):  # in range as YAML, beyond the field's; inf
+        with pytest.raises(ScenarioError, match=r"disturbance_bound.0. must be a number in "
+                                                r"\[0, 10000\] N or N m"):
+            load_scenario(text=f"name: x\ndisturbance_bound: [{big}]\n")
 
 
 @pytest.mark.parametrize("modules", [3, 6, 10])

@@ -57,7 +57,7 @@ def test_vary_parsing_types_aliases_and_canonical_values():
     ("modules=two", "1", "--vary modules: 'two' is not an integer"),
     ("modules=2.5", "1", "--vary modules: '2.5' is not an integer"),
     ("uncertainty=high", "1", "--vary uncertainty: 'high' is not a number"),
-    ("uncertainty=0.05,0.9", "1", "uncertainty=0.9: uncertainty must be a fraction in [0, 0.5]"),
+    ("uncertainty=0.05,0.9", "1", "uncertainty=0.9: uncertainty must be a number in [0, 0.5]"),
     ("controller=pid", "1", "controller=pid: controller must be one of"),
     ("seed=1,2", "1", "--vary seed: not a sweep field (use --seeds)"),
     ("control=1", "1", "--vary control: a group of fields"),

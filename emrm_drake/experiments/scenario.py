@@ -24,19 +24,39 @@ from emrm_drake.systems.controllers import (DEFAULT_CONTROL_PERIOD, DISSERTATION
                                             controllers)
 from emrm_drake.systems.disturbances import PROFILES, check_profile
 from emrm_drake.systems.drake_planning import PLANNINGS
-from emrm_drake.systems.obstacles import DEFAULT_SHAPE, Obstacle, obstacle_class
+from emrm_drake.systems.obstacles import DEFAULT_SHAPE, MAX_OBSTACLES, Obstacle, obstacle_class
 from emrm_drake.systems.oca_ik import DEFAULT_SENSOR_RANGE, OcaIkParams
 from emrm_drake.systems.planner import DEFAULT_GOAL_TOLERANCE, PlannerParams
-from emrm_drake.experiments.scenario_file import (ScenarioError, load_typed, locate,
+from emrm_drake.runtime.checks import (MAX_TEXT_LENGTH, Range, check_name, is_number,
+                                       short)
+from emrm_drake.experiments.scenario_file import (ScenarioError, check_types, load_typed,
+                                                  locate,
                                                   parse_yaml_mapping, read_scenario_text,
-                                                  set_field, short)
+                                                  set_field)
 
 SCENARIOS_DIR = MODELS_DIR / "scenarios"
 MAX_DURATION = 600.0  # s: the longest run any scenario, flag or sweep may ask for
 MAX_SEED = 2 ** 31 - 1  # numpy's seeds, as every command takes them
 MAX_EE_EFFORT = 100.0  # N m: fifty times the arm's own, far past any load here
-NAME_PATTERN = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 BASE_TOP = KNUCKLE_RADIUS  # m: the base block spans z in [-15, 15] mm
+MIN_STEP = 5e-5  # s: the shortest plant step, control period or disturbance hold (20 kHz)
+MAX_STEPS = 1_000_000  # plant steps, control ticks or disturbance draws a run may take
+EFFORT_BOUND = Range(0.0, 1e4, "N or N m")  # a declared force bound or switching gain
+GOAL_POSITION = Range(-10.0, 10.0, "m")
+GOAL_ANGLE = Range(-10.0, 10.0, "rad")
+SINE_PERIOD = Range(0.1, MAX_DURATION, "s")
+# every scalar top-level number and its range
+SCENARIO_RANGES = {
+    "lift_margin": Range(0.0, 10.0), "ee_effort": Range(0.0, MAX_EE_EFFORT, "N m"),
+    "uncertainty": Range(0.0, 0.5), "seed": Range(0, MAX_SEED, integer=True),
+    "disturbance_hold": Range(MIN_STEP, 1.0, "s"), "disturbance_scale": Range(0.0, 100.0),
+    "duration": Range(0.0, MAX_DURATION, "s", open_lo=True),
+    "sensor_range": Range(0.0, 1.0, "m", open_lo=True),
+    "goal_tolerance": Range(1e-4, 0.1, "m"), "time_step": Range(MIN_STEP, 0.01, "s"),
+    "sliding_slope": Range(0.0, 1e5, "1/s", open_lo=True)}
+CONTROL_RANGES = {
+    "period": Range(MIN_STEP, 0.01, "s"), "gain_margin": Range(1.0, 100.0),
+    "boundary_layer_factor": Range(1.0, 100.0)}
 
 
 @dataclass
@@ -165,21 +185,18 @@ class Scenario:
         return np.zeros(self.spec().num_dof)
 
     def validate(self) -> "Scenario":
-        _check(isinstance(self.name, str) and NAME_PATTERN.fullmatch(self.name) is not None
-               and self.name not in (".", ".."), "name",
-               "1-64 characters of A-Z a-z 0-9 _ . - (it names the output directory)",
-               self.name)
+        """Every field in its range (one ScenarioError naming the field and the range),
+        and what they cost together bounded: at most MAX_STEPS plant steps or control
+        ticks, at most MAX_OBSTACLES obstacles (docs/case_study.md, "Scenarios")."""
+        _wrap(lambda: check_name("name", self.name), None)
+        _check(isinstance(self.description, str) and len(self.description) <= MAX_TEXT_LENGTH,
+               "description", f"a string of at most {MAX_TEXT_LENGTH} characters",
+               self.description)
         _check(1 <= self.modules <= MAX_MODULES, "modules", f"an integer in 1..{MAX_MODULES}",
                self.modules)
-        _check(_finite(self.lift_margin) and self.lift_margin >= 0, "lift_margin",
-               "a number >= 0", self.lift_margin)
-        _check(_finite(self.ee_effort) and 0 <= self.ee_effort <= MAX_EE_EFFORT, "ee_effort",
-               f"a number in [0, {MAX_EE_EFFORT:g}] N m (0: the arm's own)", self.ee_effort)
+        _ranges(self, SCENARIO_RANGES, "")
         _check(self.ee_effort == 0 or self.end_effector, "ee_effort",
                "0 on an arm without an end-effector", self.ee_effort)
-        _check(_finite(self.uncertainty) and 0 <= self.uncertainty <= 0.5, "uncertainty",
-               "a fraction in [0, 0.5]", self.uncertainty)
-        _check(0 <= self.seed <= MAX_SEED, "seed", f"an integer in 0..{MAX_SEED}", self.seed)
         spec = self.spec()
         chain = spec.chain()
         n = chain.num_dof
@@ -187,20 +204,22 @@ class Scenario:
             _check(len(self.start_q) == n, "start_q", f"a list of {n} joint values",
                    self.start_q)
             for k, (v, j) in enumerate(zip(self.start_q, chain.joints)):
-                _check(_finite(v) and j.lower <= v <= j.upper, f"start_q[{k}]",
+                _check(is_number(v) and j.lower <= v <= j.upper, f"start_q[{k}]",
                        f"within {j.name}'s range [{j.lower:g}, {j.upper:g}]", v)
-        for name in ("position", "rpy"):
+        for name, allowed in (("position", GOAL_POSITION), ("rpy", GOAL_ANGLE)):
             value = getattr(self.goal, name)
-            _check(len(value) == 3 and all(_finite(v) for v in value), f"goal.{name}",
-                   "a list of 3 finite numbers", value)
+            _check(len(value) == 3, f"goal.{name}", "a list of 3 numbers", value)
+            _wrap(lambda: allowed.check_list(f"goal.{name}", value), None)
         if self.joint_sine is not None:
-            _check(_finite(self.joint_sine.period) and self.joint_sine.period > 0,
-                   "joint_sine.period", "a number > 0 s", self.joint_sine.period)
-        names = [o.name for o in self.obstacles]
+            _wrap(lambda: SINE_PERIOD.check("joint_sine.period", self.joint_sine.period), None)
+        _check(len(self.obstacles) <= MAX_OBSTACLES, "obstacles",
+               f"a list of at most {MAX_OBSTACLES} obstacles", f"{len(self.obstacles)}")
+        names = set()
         for k, ob in enumerate(self.obstacles):
             _wrap(ob.validate, "obstacles")
-            if names.count(ob.name) > 1:
+            if ob.name in names:
                 raise ScenarioError(f"obstacles[{k}].name {ob.name!r} is used twice")
+            names.add(ob.name)
         if self.joint_sine is None:
             self._check_goal(spec)
         _check(self.disturbance in PROFILES, "disturbance", f"one of {', '.join(PROFILES)}",
@@ -213,33 +232,27 @@ class Scenario:
                f"one of {', '.join(controller_names())}", self.controller)
         _check(self.planning in PLANNINGS, "planning", f"one of {', '.join(PLANNINGS)}",
                self.planning)
-        for name in ("sensor_range", "goal_tolerance", "disturbance_hold", "time_step",
-                     "sliding_slope"):
-            value = getattr(self, name)
-            _check(_finite(value) and value > 0, name, "a number > 0", value)
-        _check(_finite(self.duration) and 0 < self.duration <= MAX_DURATION, "duration",
-               f"a number in (0, {MAX_DURATION:g}] s", self.duration)
-        _check(_finite(self.disturbance_scale) and self.disturbance_scale >= 0,
-               "disturbance_scale", "a number >= 0", self.disturbance_scale)
-        _check(self.time_step <= 0.01, "time_step", "at most 0.01 s", self.time_step)
-        _per_joint("disturbance_bound", self.disturbance_bound, n, 0.0, closed=True)
+        _per_joint("disturbance_bound", self.disturbance_bound, n, EFFORT_BOUND)
         _wrap(self.planner.validate, "planner")
         _wrap(self.ik.validate, "ik")
         _check(self.ik.surface_of_influence <= self.sensor_range, "ik.surface_of_influence",
                f"at most sensor_range = {self.sensor_range:g} m (the sensors see no farther)",
                self.ik.surface_of_influence)
         c = self.control
-        _check(_finite(c.period) and 0 < c.period <= 0.01, "control.period",
-               "a number in (0, 0.01] s", c.period)
+        _ranges(c, CONTROL_RANGES, "control.")
         # e_{k+1} ~ (1 - slope h) e_k on the sampled surface: past 1 / h it overshoots
         _check(self.sliding_slope * c.period <= 1.0, "sliding_slope",
                f"a number in (0, {1.0 / c.period:g}] 1/s (at most 1 / control.period)",
                self.sliding_slope)
-        _per_joint("control.switching_gain", c.switching_gain, n, 0.0)
-        _per_joint("control.boundary_layer", c.boundary_layer, n, 0.0)
-        for name in ("gain_margin", "boundary_layer_factor"):
-            _check(_finite(getattr(c, name)) and getattr(c, name) >= 1, f"control.{name}",
-                   "a number >= 1", getattr(c, name))
+        for name, period in (("time_step", self.time_step), ("control.period", c.period),
+                             ("disturbance_hold", self.disturbance_hold)):
+            steps = self.duration / period
+            _check(steps <= MAX_STEPS, name, f"at least duration / {MAX_STEPS} = "
+                   f"{self.duration / MAX_STEPS:g} s for this duration (at most {MAX_STEPS} "
+                   "steps a run)", period)
+        _per_joint("control.switching_gain", c.switching_gain, n, EFFORT_BOUND, open_lo=True)
+        _per_joint("control.boundary_layer", c.boundary_layer, n,
+                   Range(0.0, 1e3, "m/s or rad/s", open_lo=True))
         for plugin in controllers().values():
             params = getattr(c, plugin.key(), None)
             if hasattr(params, "validate"):
@@ -282,10 +295,6 @@ def static_loads(arm: ArmSpec) -> tuple[float, float]:
     return weight, torque
 
 
-def _finite(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _check(ok, name, allowed, value):
     if not ok:
         raise ScenarioError(f"{name} must be {allowed} (got {short(value)})")
@@ -298,12 +307,18 @@ def _wrap(validate, where):
         raise ScenarioError(str(e)) from None
 
 
-def _per_joint(name, values, n, lo, closed=False):
+def _ranges(obj, ranges: dict, prefix: str) -> None:
+    for name, allowed in ranges.items():
+        _wrap(lambda: allowed.check(prefix + name, getattr(obj, name)), None)
+
+
+def _per_joint(name, values, n, allowed: Range, open_lo: bool = False):
+    """Empty, one value for every joint, or one per joint, each in `allowed`."""
+    if open_lo:
+        allowed = Range(allowed.lo, allowed.hi, allowed.unit, open_lo=True)
     _check(len(values) in (0, 1, n), name, f"empty, one value or {n} values",
            f"{len(values)} values")
-    for k, v in enumerate(values):
-        _check(_finite(v) and (v >= lo if closed else v > lo), f"{name}[{k}]",
-               f"a number {'>=' if closed else '>'} {lo:g}", v)
+    _wrap(lambda: allowed.check_list(name, values), None)
 
 
 def load_scenario(path: str | Path | None = None, *, text: str | None = None,
@@ -319,9 +334,10 @@ def load_scenario(path: str | Path | None = None, *, text: str | None = None,
             set_field(data, key, value)
     _check_renamed(data)
     obstacles = data.pop("obstacles", [])
+    check_types(Scenario, data)
     try:
         scenario = load_typed(Scenario, data)
-    except (RuntimeError, ValueError, TypeError, AttributeError):
+    except (RuntimeError, ValueError, TypeError, AttributeError, AssertionError):
         raise ScenarioError(locate(Scenario, data, "")) from None
     scenario.obstacles = _load_obstacles(obstacles)
     return scenario.validate()
@@ -353,9 +369,10 @@ def _load_obstacles(entries) -> list[Obstacle]:
             cls = obstacle_class(fields.pop("shape", DEFAULT_SHAPE))
         except ValueError as e:
             raise ScenarioError(f"{label}.{e}") from None
+        check_types(cls, fields, label)
         try:
             out.append(load_typed(cls, fields))
-        except (RuntimeError, ValueError, TypeError, AttributeError):
+        except (RuntimeError, ValueError, TypeError, AttributeError, AssertionError):
             raise ScenarioError(locate(cls, fields, label)) from None
     return out
 

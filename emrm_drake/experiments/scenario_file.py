@@ -44,6 +44,52 @@ def load_typed(schema, data: dict):
     return yaml_load_typed(schema=schema, data=yaml_dump(data))
 
 
+def _hints(schema) -> dict:
+    try:
+        return typing.get_type_hints(schema)
+    except (NameError, TypeError):
+        return {f.name: f.type for f in dataclasses.fields(schema)}
+
+
+def check_types(schema, data, where: str = "") -> None:
+    """Refuse, in one line naming the field, a value whose YAML type is not the schema's:
+    what Drake's loader would coerce (`modules: '2'`, `2.0`, `end_effector: "false"`) or
+    fail an assertion on (`goal: null`, a list for a mapping). Unknown keys are left to
+    `locate`."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{where or 'a scenario'} must be a mapping (got {short(data)})")
+    types = _hints(schema)
+    for key, value in data.items():
+        if key in types:
+            _check_value(types[key], value, f"{where}.{key}" if where else str(key))
+
+
+def _check_value(tp, value, label: str) -> None:
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if args and type(None) in args and origin is not list:  # Optional
+        if value is None:
+            return
+        tp = next(a for a in args if a is not type(None))
+        origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is list:
+        if not isinstance(value, (list, tuple)):
+            raise ScenarioError(f"{label} must be {_kind(tp)} (got {short(value)})")
+        for k, v in enumerate(value):
+            name = v.get("name") if isinstance(v, dict) else None
+            sub = f"{label}.{name}" if isinstance(name, str) and name else f"{label}[{k}]"
+            _check_value(args[0], v, sub)
+        return
+    if dataclasses.is_dataclass(tp):
+        check_types(tp, value, label)
+        return
+    ok = {bool: lambda v: isinstance(v, bool),
+          int: lambda v: isinstance(v, int) and not isinstance(v, bool),
+          float: lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+          str: lambda v: isinstance(v, str)}.get(tp)
+    if ok is not None and not ok(value):
+        raise ScenarioError(f"{label} must be {_kind(tp)} (got {short(value)})")
+
+
 def locate(schema, data, where: str) -> str:
     """The one-line message naming the field of `data` that Drake's loader refuses."""
     if not isinstance(data, dict):
@@ -94,9 +140,14 @@ class _Loader(yaml.SafeLoader):
 _FLOAT_12 = re.compile(r"""^(?:[-+]?(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?
                              |[-+]?[0-9]+[eE][-+]?[0-9]+
                              |[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$""", re.X)
+# YAML 1.2's core schema for integers and booleans too: decimal integers only (no 0x2,
+# 0o7, 1_000 or 1:30) and true/false only (no yes, no, on, off), so nothing is coerced
+_INT_12 = re.compile(r"^[-+]?(?:0|[1-9][0-9]*)$")
+_BOOL_12 = re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$")
+_RESOLVERS_12 = {"tag:yaml.org,2002:float": _FLOAT_12, "tag:yaml.org,2002:int": _INT_12,
+                 "tag:yaml.org,2002:bool": _BOOL_12}
 _Loader.yaml_implicit_resolvers = {
-    first: [(tag, _FLOAT_12 if tag == "tag:yaml.org,2002:float" else regexp)
-            for tag, regexp in resolvers]
+    first: [(tag, _RESOLVERS_12.get(tag, regexp)) for tag, regexp in resolvers]
     for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
 for _first in "0123456789-+.":
     if not any(tag == "tag:yaml.org,2002:float"

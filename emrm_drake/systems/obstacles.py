@@ -18,7 +18,14 @@ from pydrake.geometry import Box, Capsule, Cylinder, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import CoulombFriction
 
+from emrm_drake.runtime.checks import Range, check_name, short
+
 OBSTACLE_RGBA = np.array([0.55, 0.35, 0.25, 1.0])
+MAX_OBSTACLES = 200  # per scenario: the planner evaluates every one each period
+# where an obstacle may be and how big: within 10 m of the base, 0.1 mm to 10 m
+POSITION = Range(-10.0, 10.0, "m")
+ANGLE = Range(-10.0, 10.0, "rad")
+SIZE = Range(1e-4, 10.0, "m")
 SHAPES: dict[str, type["Obstacle"]] = {}  # name -> class, in the order registered
 DEFAULT_SHAPE = "sphere"  # of an entry that names none
 
@@ -34,7 +41,7 @@ def register_shape(name: str):
 
 def obstacle_class(shape) -> type["Obstacle"]:
     if not isinstance(shape, str) or shape not in SHAPES:
-        raise ValueError(f"shape must be one of {', '.join(SHAPES)} (got {shape!r})")
+        raise ValueError(f"shape must be one of {', '.join(SHAPES)} (got {short(shape)})")
     return SHAPES[shape]
 
 
@@ -52,11 +59,10 @@ class Obstacle:
 
     def validate(self, where: str = "obstacles") -> None:
         """Raise ValueError naming the field (e.g. `obstacles.rock1.radius`) if invalid."""
-        label = f"{where}.{self.name}" if self.name else where
-        if not self.name:
-            raise ValueError(f"{where}.name must be a non-empty string")
-        _vector(f"{label}.position", self.position, 3)
-        _vector(f"{label}.rpy", self.rpy, 3)
+        check_name(f"{where}.name", self.name)
+        label = f"{where}.{self.name}"
+        POSITION.check_list(f"{label}.position", self.position, (3,))
+        ANGLE.check_list(f"{label}.rpy", self.rpy, (3,))
         self.check(label)
 
     @property
@@ -158,9 +164,7 @@ class BoxObstacle(Obstacle):
     size: list[float] = field(default_factory=list)  # x, y, z edge lengths
 
     def check(self, label):
-        _vector(f"{label}.size", self.size, 3)
-        for k, s in enumerate(self.size):
-            _positive(f"{label}.size[{k}]", s)
+        SIZE.check_list(f"{label}.size", self.size, (3,))
 
     def local_distance(self, p):
         """Few whole-array operations (the planner calls this every period on a handful
@@ -301,15 +305,9 @@ def _frame(rpy: tuple, position: tuple):
     return (None if np.array_equal(R, np.eye(3)) else R), X.translation()
 
 
-def _vector(name, value, n):
-    if (not isinstance(value, (list, tuple, np.ndarray)) or len(value) != n
-            or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in value)):
-        raise ValueError(f"{name} must be a list of {n} finite numbers (got {value!r})")
-
-
 def _positive(name, value):
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a number > 0 (got {value!r})")
+    """A size (a radius, a length, an edge) in SIZE's range."""
+    SIZE.check(name, value)
 
 
 def _numbers(value, digits):

@@ -8,6 +8,7 @@ silent or wrong: docs/case_study.md, "OCA inverse kinematics (ch. III, eq. 17-22
 """
 
 import math
+import typing
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,7 @@ from scipy.linalg.lapack import dgesv as _dgesv
 from emrm_drake.arm.plant import make_plant
 from emrm_drake.arm.spec import as_chain
 from emrm_drake.mechanics.lie import so3_exp, so3_log
+from emrm_drake.runtime.checks import Range, check_ranges, short
 from emrm_drake.systems.planner import MOTION_PERIOD
 
 
@@ -49,18 +51,23 @@ class OcaIkParams:
     # joints (the model error alone: the tip then ends J e away, e the tracking error).
     calibration: str = "desired"
 
+    # every number's range: the damping's floor keeps the WDLS matrix positive definite,
+    # the limit margin's ceiling below half the shortest joint range (30 mm)
+    RANGES: typing.ClassVar[dict] = {
+        "period": Range(1e-3, 0.1, "s"), "position_gain": Range(0.0, 1e3, "1/s"),
+        "orientation_gain": Range(0.0, 1e3, "1/s"), "rotation_weight": Range(0.0, 1e3, "m^2"),
+        "surface_of_influence": Range(0.0, 1.0, "m", open_lo=True),
+        "obstacle_weight": Range(0.0, 1e6), "obstacle_gain": Range(0.0, 1e3, "1/s"),
+        "damping": Range(1e-6, 1.0, "m"), "posture_gain": Range(0.0, 1e3, "1/s"),
+        "limit_margin": Range(0.0, 0.01, "m or rad"),
+        "max_acceleration": Range(0.0, 1e3, "m/s^2 or rad/s^2", open_lo=True),
+        "offset_time": Range(0.0, 60.0, "s")}
+
     def validate(self, where: str = "ik") -> None:
         if self.calibration not in CALIBRATIONS:
             raise ValueError(f"{where}.calibration must be one of {', '.join(CALIBRATIONS)} "
-                             f"(got {self.calibration!r})")
-        for name, value in vars(self).items():
-            if name == "calibration":
-                continue
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
-                raise ValueError(f"{where}.{name} must be a number >= 0 (got {value!r})")
-        for name in ("period", "surface_of_influence"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{where}.{name} must be > 0 (got {getattr(self, name)!r})")
+                             f"(got {short(self.calibration)})")
+        check_ranges(self, self.RANGES, where)
 
 
 def smoothstep(x):

@@ -9,6 +9,7 @@ docs/case_study.md, "Potential-field planner (ch. V)".
 
 import functools
 import math
+import typing
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +18,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from emrm_drake.mechanics.lie import so3_exp, so3_log
+from emrm_drake.runtime.checks import Range, check_ranges, short
 from emrm_drake.systems.obstacles import Obstacle
 
 # s: the motion layer's rate (the planner, the OCA-IK, Drake's servo and the guide's
@@ -24,6 +26,7 @@ from emrm_drake.systems.obstacles import Obstacle
 MOTION_PERIOD = 0.01
 
 DEFAULT_GOAL_TOLERANCE = 0.004  # m: the seed's goal surface
+MAX_TOOL_POINTS = 64  # the field's points on the tool: each costs every obstacle's SDF
 
 
 REPULSIONS = ("khatib", "goal-aware")
@@ -61,19 +64,25 @@ class PlannerParams:
     # (the scenario suite writes "clear-path", docs/planning.md section 3)
     tangent_release: str = "half-space"
 
+    # every number's range: each bounds what a period costs and keeps the field finite
+    RANGES: typing.ClassVar[dict] = {
+        "attractive_gain": Range(0.0, 1e3, "1/s"), "repulsive_speed": Range(0.0, 10.0, "m/s"),
+        "influence_distance": Range(0.0, 1.0, "m", open_lo=True),
+        "clearance_margin": Range(0.0, 0.1, "m"),
+        "tool_points": Range(1, MAX_TOOL_POINTS, integer=True),
+        "tangential_gain": Range(0.0, 100.0), "max_speed": Range(0.0, 1.0, "m/s", open_lo=True),
+        "orientation_gain": Range(0.0, 1e3, "1/s"),
+        "max_angular_speed": Range(0.0, 10.0, "rad/s"), "max_lag": Range(0.0, 1.0, "m"),
+        "replan_lag": Range(0.0, 1.0, "m"), "stall_speed": Range(0.0, 1.0, "m/s"),
+        "stall_time": Range(0.0, 600.0, "s"), "period": Range(1e-3, 0.1, "s"),
+        "goal_distance": Range(0.0, 1.0, "m")}
+
     def validate(self, where: str = "planner") -> None:
         for name, allowed in (("repulsion", REPULSIONS), ("tangent_release", TANGENT_RELEASES)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{where}.{name} must be one of {', '.join(allowed)} "
-                                 f"(got {getattr(self, name)!r})")
-        for name, value in vars(self).items():
-            if name in ("repulsion", "tangent_release"):
-                continue
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
-                raise ValueError(f"{where}.{name} must be a number >= 0 (got {value!r})")
-        for name in ("influence_distance", "max_speed", "period"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{where}.{name} must be > 0 (got {getattr(self, name)!r})")
+                                 f"(got {short(getattr(self, name))})")
+        check_ranges(self, self.RANGES, where)
 
     @property
     def eta(self) -> float:

@@ -18,6 +18,15 @@ from emrm_drake.systems.controllers.blocks import (DEFAULT_CONTROL_PERIOD, NUMPY
                                                    effort_limits_in_velocity_order,
                                                    saturate)
 from emrm_drake.systems.controllers.registry import Controller, register
+from emrm_drake.runtime.checks import Range
+
+# every number's range (scalars, or per joint): bounded, so no product of them overflows
+BELBIC_RANGES = {
+    "mu": Range(0.0, 1e9, open_lo=True), "gamma": Range(0.0, 1e9), "delta": Range(0.0, 1e9),
+    "amygdala_rate": Range(0.0, 1e6), "orbitofrontal_rate": Range(0.0, 1e6),
+    "weight_bound": Range(0.0, 1e6, open_lo=True),
+    "orbitofrontal_bound": Range(0.0, 1e6, open_lo=True),
+    "initial_amygdala_weight": Range(0.0, 1e6), "reference_period": Range(5e-5, 0.1, "s")}
 
 
 @dataclass
@@ -73,20 +82,12 @@ class BelbicGains:
 
     def validate(self, where: str = "BelbicGains") -> None:
         """ValueError naming the field (`where.mu`) for a value outside its range."""
-        checks = {"mu": (self.mu, 0.0, False), "gamma": (self.gamma, 0.0, True),
-                  "delta": (self.delta, 0.0, True),
-                  "amygdala_rate": (self.amygdala_rate, 0.0, True),
-                  "orbitofrontal_rate": (self.orbitofrontal_rate, 0.0, True),
-                  "weight_bound": (self.weight_bound, 0.0, False),
-                  "orbitofrontal_bound": (self.orbitofrontal_bound, 0.0, False),
-                  "initial_amygdala_weight": (self.initial_amygdala_weight, 0.0, True),
-                  "reference_period": (self.reference_period, 0.0, False)}
-        for name, (value, lo, closed) in checks.items():
-            v = np.asarray(value, dtype=float)
-            ok = np.all(np.isfinite(v)) and (np.all(v >= lo) if closed else np.all(v > lo))
-            if not ok:
-                raise ValueError(f"{where}.{name} must be {'>=' if closed else '>'} {lo:g} "
-                                 f"(got {value!r})")
+        for name, allowed in BELBIC_RANGES.items():
+            value = getattr(self, name)
+            if np.ndim(value):  # per joint
+                allowed.check_list(f"{where}.{name}", np.asarray(value, float).ravel().tolist())
+            else:
+                allowed.check(f"{where}.{name}", value)
         if self.integrand not in ("si_mo", "mo", "none"):
             raise ValueError(f"{where}.integrand must be 'si_mo', 'mo' or 'none' "
                              f"(got {self.integrand!r})")

@@ -15,7 +15,10 @@ import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.primitives import Multiplexer, ZeroOrderHold
 
+from emrm_drake.runtime.checks import Range
+
 DEFAULT_CONTROL_PERIOD = 1e-3  # s
+BANDWIDTH = Range(0.0, 1e4, "rad/s", open_lo=True)  # a design bandwidth (capped at 0.1 / h)
 
 
 def _clip(x, lo, hi):

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emrm_drake.systems.controllers.blocks import (DEFAULT_CONTROL_PERIOD, NUMPY,
+from emrm_drake.systems.controllers.blocks import (BANDWIDTH, DEFAULT_CONTROL_PERIOD, NUMPY,
                                                    add_error_and_inverse_dynamics,
                                                    add_held_output,
                                                    check_period,
@@ -27,10 +27,7 @@ class ComputedTorqueParams:
     anti_windup: bool = True
 
     def validate(self, where: str = "computed_torque") -> None:
-        if not (isinstance(self.bandwidth, (int, float)) and np.isfinite(self.bandwidth)
-                and self.bandwidth > 0):
-            raise ValueError(f"{where}.bandwidth must be a number > 0 rad/s "
-                             f"(got {self.bandwidth!r})")
+        BANDWIDTH.check(f"{where}.bandwidth", self.bandwidth)
 
 
 def computed_torque_gains(control_period: float = DEFAULT_CONTROL_PERIOD,

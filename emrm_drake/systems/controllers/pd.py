@@ -6,12 +6,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emrm_drake.systems.controllers.blocks import (add_gain, add_held_output,
+from emrm_drake.systems.controllers.blocks import (BANDWIDTH, add_gain, add_held_output,
                                                    add_tracking_error,
                                                    check_period,
                                                    effort_limits_in_velocity_order,
                                                    per_joint, saturate)
 from emrm_drake.systems.controllers.registry import Controller, register
+from emrm_drake.runtime.checks import Range
 
 
 @dataclass
@@ -24,10 +25,8 @@ class PdParams:
     damping_ratio: float = 1.0  # zeta: critically damped
 
     def validate(self, where: str = "pd") -> None:
-        for name in ("bandwidth", "damping_ratio"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-                raise ValueError(f"{where}.{name} must be a number > 0 (got {v!r})")
+        BANDWIDTH.check(f"{where}.bandwidth", self.bandwidth)
+        Range(0.0, 100.0, open_lo=True).check(f"{where}.damping_ratio", self.damping_ratio)
 
 
 @register
