@@ -6,20 +6,23 @@ from emrm_drake import ArmSpec
 from emrm_drake.mechanics.kinematics import forward_kinematics, joint_frame_poses, tip_point_jacobian
 from emrm_drake.systems.obstacles import SphereObstacle, add_obstacles_to_plant
 from emrm_drake.arm.plant import add_plant_and_scene_graph, arm_collision_geometries
-from emrm_drake.systems.oca_ik import (OcaIk, OcaIkParams, box_qp, obstacle_weight,
-                                      solve_wdls)
+from emrm_drake.systems.oca_ik import (OcaIk, OcaIkParams, WdlsParams, box_qp,
+                                      obstacle_weight, solve_wdls)
 
 SPEC = ArmSpec()
 CHAIN = SPEC.chain()
 Q = np.array([0.01, 0.6, 0.3, 0.02, -0.4, 0.35, 0.2])  # away from the straight singularity
+W = np.array([0.05 ** 2] * 3 + [1.0] * 3)
 
 
-def _solve(xdot, q=Q, damping=1e-4, **kw):
+def _wdls(damping=1e-4, vmax=np.full(7, 10.0), **kw):
+    return WdlsParams(lower=CHAIN.lower_limits, upper=CHAIN.upper_limits, vmax=vmax,
+                      task_weight=W, damping=damping, dt=1e-3, **kw)
+
+
+def _solve(xdot, q=Q, damping=1e-4):
     J = tip_point_jacobian(SPEC, q)
-    W = np.array([0.05 ** 2] * 3 + [1.0] * 3)
-    return J, solve_wdls(J, W, xdot, np.zeros((0, 7)), np.zeros(0), np.zeros(0), damping, q,
-                         1e-3, CHAIN.lower_limits, CHAIN.upper_limits,
-                         np.full(7, 10.0), **kw)
+    return J, solve_wdls(_wdls(damping), q, J, xdot)
 
 
 def test_wdls_tracks_a_feasible_task_velocity():
@@ -43,18 +46,15 @@ def test_wdls_respects_position_velocity_and_acceleration_limits():
     J = tip_point_jacobian(SPEC, q)
     up = J[3:, 3] / np.linalg.norm(J[3:, 3])  # direction the extension would move the tip
     xdot = np.concatenate([np.zeros(3), 0.02 * up])
-    W = np.array([0.05 ** 2] * 3 + [1.0] * 3)
     vmax = CHAIN.velocity_limits
-    qdot = solve_wdls(J, W, xdot, np.zeros((0, 7)), np.zeros(0), np.zeros(0), 1e-4, q, 1e-3,
-                      CHAIN.lower_limits, CHAIN.upper_limits, vmax)
+    params = _wdls(vmax=vmax)
+    qdot = solve_wdls(params, q, J, xdot)
     assert qdot[3] <= 1e-12  # the saturated joint does not move past its limit
     np.testing.assert_allclose(J @ qdot, xdot, atol=2e-3)  # the others take over
-    big = solve_wdls(J, W, 100 * xdot, np.zeros((0, 7)), np.zeros(0), np.zeros(0), 1e-4, q,
-                     1e-3, CHAIN.lower_limits, CHAIN.upper_limits, vmax)
+    big = solve_wdls(params, q, J, 100 * xdot)
     assert np.all(np.abs(big) <= vmax + 1e-12)
     v_prev = np.zeros(7)
-    slow = solve_wdls(J, W, 100 * xdot, np.zeros((0, 7)), np.zeros(0), np.zeros(0), 1e-4, q,
-                      1e-3, CHAIN.lower_limits, CHAIN.upper_limits, vmax, v_prev, 8.0)
+    slow = solve_wdls(_wdls(vmax=vmax, amax=8.0), q, J, 100 * xdot, v_prev=v_prev)
     assert np.all(np.abs(slow - v_prev) <= 8.0 * 1e-3 + 1e-12)
 
 
@@ -225,9 +225,7 @@ def test_a_posture_steers_the_null_space_only():
     base = np.array([0.1, -0.2, 0.05, 0.01, 0.3, -0.1, 0.2])
     r = base + 0.8 * null
     xdot = J @ r  # r meets the task exactly
-    W = np.array([0.05 ** 2] * 3 + [1.0] * 3)
-    args = (J, W, xdot, np.zeros((0, 7)), np.zeros(0), np.zeros(0), 1e-3, Q, 1e-3,
-            CHAIN.lower_limits, CHAIN.upper_limits, np.full(7, 10.0))
+    args = (_wdls(damping=1e-3), Q, J, xdot)
     free = box_qp(*wdls_problem(*args))[0]
     steered = box_qp(*wdls_problem(*args, rest_rate=r))[0]
     np.testing.assert_allclose(J @ free, xdot, atol=1e-3)
@@ -253,3 +251,21 @@ def test_the_ik_projects_a_posture_on_the_tip_tasks_null_space():
     steered = ik.step(*common, posture=posture)["v_d"]
     assert np.linalg.norm(steered - free) > 0.05  # the posture moves the joints
     np.testing.assert_allclose(J @ steered, J @ free, atol=1e-9)  # and not the tip
+
+
+def test_wdls_params_are_checked_once_and_read_only():
+    params = _wdls()
+    assert not params.lower.flags.writeable and not params.task_weight.flags.writeable
+    with pytest.raises(ValueError):
+        params.vmax[0] = 1.0
+    with pytest.raises(ValueError, match="dt must be > 0"):
+        WdlsParams(lower=CHAIN.lower_limits, upper=CHAIN.upper_limits, vmax=np.ones(7),
+                   task_weight=W, damping=0.0, dt=0.0)
+    with pytest.raises(ValueError, match="one length"):
+        _wdls(vmax=np.ones(6))
+    with pytest.raises(TypeError):  # keyword-only: no long positional lists
+        WdlsParams(CHAIN.lower_limits, CHAIN.upper_limits, np.ones(7), W, 0.0, 1e-3)
+    ik = OcaIk(SPEC, {}, OcaIkParams(damping=0.02, max_acceleration=3.0, limit_margin=1e-3))
+    assert (ik.wdls.damping, ik.wdls.dt, ik.wdls.amax) == (0.02, ik.params.period, 3.0)
+    np.testing.assert_array_equal(ik.wdls.lower, CHAIN.lower_limits + 1e-3)
+    np.testing.assert_array_equal(ik.wdls.upper, CHAIN.upper_limits - 1e-3)

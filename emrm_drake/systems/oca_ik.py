@@ -155,39 +155,79 @@ def _bvls(A, b, lo, hi):
     return x, np.where(x >= hi, 1.0, np.where(x <= lo, -1.0, 0.0))
 
 
-def wdls_problem(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
-                 v_prev=None, amax=np.inf, rest_rate=None):
-    """Eq. 19 as the QP min 1/2 qdot' A qdot - b' qdot over lo <= qdot <= hi: (A, b, lo,
-    hi). The box bounds each joint's rate so its step stays in [lower, upper], under
-    vmax and within amax dt of v_prev. With `rest_rate` the damping term is
-    damping^2 |qdot - rest_rate|^2 instead of damping^2 |qdot|^2."""
+@dataclass(frozen=True, kw_only=True)
+class WdlsParams:
+    """What eq. 19 holds fixed for one arm and one IK: the joint bounds, the end-effector
+    task's weight, the damping and the period. Built once (`OcaIk` builds its own from the
+    chain and `OcaIkParams`), read every period by `wdls_problem`; the arrays are
+    read-only copies, so the per-period call checks nothing."""
+
+    lower: np.ndarray  # joint positions the step must stay above, m or rad
+    upper: np.ndarray  # ... and below
+    vmax: np.ndarray  # joint rate bound, m/s or rad/s
+    task_weight: np.ndarray  # W_x, the diagonal weight of the end-effector task's rows
+    damping: float  # sqrt of W_v
+    dt: float  # s, the step the rates are held for
+    amax: float = math.inf  # joint acceleration bound (with v_prev), m/s^2 or rad/s^2
+
+    def __post_init__(self):
+        for name in ("lower", "upper", "vmax", "task_weight"):
+            value = np.array(getattr(self, name), dtype=float)
+            if value.ndim != 1:
+                raise ValueError(f"WdlsParams.{name} must be a vector (got shape {value.shape})")
+            value.flags.writeable = False
+            object.__setattr__(self, name, value)
+        if not (self.lower.shape == self.upper.shape == self.vmax.shape):
+            raise ValueError(f"WdlsParams: lower, upper and vmax must have one length (got "
+                             f"{len(self.lower)}, {len(self.upper)}, {len(self.vmax)})")
+        for name in ("damping", "dt", "amax"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"WdlsParams.dt must be > 0 s (got {self.dt!r})")
+        if not (math.isfinite(self.damping) and self.damping >= 0):
+            raise ValueError(f"WdlsParams.damping must be >= 0 (got {self.damping!r})")
+        if not self.amax >= 0:
+            raise ValueError(f"WdlsParams.amax must be >= 0 (got {self.amax!r})")
+
+
+def wdls_problem(params: WdlsParams, q, Jx, xdot, obstacles=None, v_prev=None,
+                 rest_rate=None):
+    """Eq. 19 at joints q as the QP min 1/2 qdot' A qdot - b' qdot over lo <= qdot <= hi:
+    (A, b, lo, hi). The step's tasks: the end-effector's rows Jx and rates xdot (weighted
+    by `params.task_weight`) and `obstacles`, None or (Jz, wz, zdot): one row, weight and
+    rate per obstacle task. The box bounds each joint's rate so its step of `params.dt`
+    stays in [lower, upper], under vmax and, given v_prev, within amax dt of it. With
+    `rest_rate` the damping term is damping^2 |qdot - rest_rate|^2 instead of damping^2
+    |qdot|^2."""
     n = Jx.shape[1]
+    Wx, damping, dt, vmax = params.task_weight, params.damping, params.dt, params.vmax
     A = Jx.T @ (Wx[:, None] * Jx)
     A.flat[::n + 1] += damping ** 2
     b = Jx.T @ (Wx * xdot)
     if rest_rate is not None:
         b += damping ** 2 * rest_rate
-    if len(wz):
-        A += Jz.T @ (wz[:, None] * Jz)
-        b += Jz.T @ (wz * zdot)
-    lo = np.maximum(-vmax, (lower - q) / dt)
-    hi = np.minimum(vmax, (upper - q) / dt)
+    if obstacles is not None:
+        Jz, wz, zdot = obstacles
+        if len(wz):
+            A += Jz.T @ (wz[:, None] * Jz)
+            b += Jz.T @ (wz * zdot)
+    lo = np.maximum(-vmax, (params.lower - q) / dt)
+    hi = np.minimum(vmax, (params.upper - q) / dt)
+    amax = params.amax
     if v_prev is not None and np.isfinite(amax):
         lo = np.maximum(lo, np.minimum(v_prev - amax * dt, hi))
         hi = np.minimum(hi, np.maximum(v_prev + amax * dt, lo))
     return A, b, lo, hi
 
 
-def solve_wdls(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper, vmax,
-               v_prev=None, amax=np.inf) -> np.ndarray:
+def solve_wdls(params: WdlsParams, q, Jx, xdot, obstacles=None, v_prev=None) -> np.ndarray:
     """Eq. 19 with joint position, velocity and acceleration limits: the weighted damped
-    least squares as a box-constrained QP (`wdls_problem`), solved exactly (`box_qp`).
-    Clamping the joints that leave their bounds and re-solving the rest, which we did
-    first, is not the minimum: it kept a saturated joint moving where the end-effector
-    task sent it even when the obstacle tasks wanted it back, and let a lagging
-    end-effector cut into a rock (reach_right)."""
-    return box_qp(*wdls_problem(Jx, Wx, xdot, Jz, wz, zdot, damping, q, dt, lower, upper,
-                                vmax, v_prev, amax))[0]
+    least squares as a box-constrained QP (`wdls_problem`, the same arguments), solved
+    exactly (`box_qp`). Clamping the joints that leave their bounds and re-solving the
+    rest, which we did first, is not the minimum: it kept a saturated joint moving where
+    the end-effector task sent it even when the obstacle tasks wanted it back, and let a
+    lagging end-effector cut into a rock (reach_right)."""
+    return box_qp(*wdls_problem(params, q, Jx, xdot, obstacles, v_prev))[0]
 
 
 _ORIGIN = np.zeros(3)
@@ -222,9 +262,6 @@ class OcaIk(LeafSystem):
         self.spec = nominal_spec
         chain = as_chain(nominal_spec)
         self.n = n = chain.num_dof
-        self.lower = chain.lower_limits + self.params.limit_margin
-        self.upper = chain.upper_limits - self.params.limit_margin
-        self.vmax = chain.velocity_limits
         self.body_names = [b.name for b in chain.bodies]
         self._nominal = make_plant(nominal_spec)
         self._nominal_context = self._nominal.CreateDefaultContext()
@@ -238,7 +275,14 @@ class OcaIk(LeafSystem):
         self._nb = nb = len(self.body_names)
         P = self.params
         self._task_gain = np.array([P.orientation_gain] * 3 + [P.position_gain] * 3)
-        self._task_weight = np.array([P.rotation_weight] * 3 + [1.0] * 3)
+        # eq. 19's fixed part, once: `step` reads it every period (so damping, period and
+        # max_acceleration are read from `params` here, as the limits and gains are)
+        self.wdls = WdlsParams(lower=chain.lower_limits + P.limit_margin,
+                               upper=chain.upper_limits - P.limit_margin,
+                               vmax=chain.velocity_limits,
+                               task_weight=[P.rotation_weight] * 3 + [1.0] * 3,
+                               damping=P.damping, dt=P.period, amax=P.max_acceleration)
+        self.lower, self.upper = self.wdls.lower, self.wdls.upper
 
         self._desired_pose = self.DeclareAbstractInputPort("desired_pose", Value(RigidTransform()))
         self._desired_velocity = self.DeclareVectorInputPort("desired_spatial_velocity", 6)
@@ -392,10 +436,9 @@ class OcaIk(LeafSystem):
         if posture is not None:  # projected on the tip task's null space: the tip is the task's
             rest = posture[self.n:] + P.posture_gain * (posture[:self.n] - q_d)
             rest = rest - np.linalg.pinv(Jx, rcond=1e-6) @ (Jx @ rest)
-        qdot, bounds_active = box_qp(*wdls_problem(
-            Jx, self._task_weight, xdot, Jz, np.array(wz), np.array(zdot), P.damping, q_d, P.period,
-            self.lower, self.upper, self.vmax, v_d, P.max_acceleration, rest),
-            bounds_active)
+        obstacles = (Jz, np.array(wz), np.array(zdot)) if wz else None
+        qdot, bounds_active = box_qp(*wdls_problem(self.wdls, q_d, Jx, xdot, obstacles, v_d,
+                                                   rest), bounds_active)
         return {"q_d": q_d + qdot * P.period, "v_d": qdot, "a_d": (qdot - v_d) / P.period,
                 "offset": offset, "clearance": clearance, "active": len(wz),
                 "bounds_active": bounds_active,
