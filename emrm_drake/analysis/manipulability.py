@@ -26,9 +26,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pydrake.math import RollPitchYaw
 
 from emrm_drake.arm.spec import as_chain
 from emrm_drake.mechanics.kinematics import forward_kinematics, tip_point_jacobian
+from emrm_drake.mechanics.lie import so3_log
 
 # The case study's goal pose (seed ch. VII; models/scenarios/case_study.yaml holds the same,
 # tests/test_manipulability.py checks), rpy read as Drake's RollPitchYaw.
@@ -107,19 +109,8 @@ def seed_eq30_candidates(spec, q) -> dict:
 
 
 def rpy_matrix(rpy) -> np.ndarray:
-    """Drake's RollPitchYaw(r, p, y) rotation: Rz(y) Ry(p) Rx(r)."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = (math.cos(r), math.sin(r), math.cos(p), math.sin(p),
-                              math.cos(y), math.sin(y))
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
-def _rotvec(R: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_matrix(R).as_rotvec()
+    """The rotation matrix of Drake's RollPitchYaw(r, p, y): Rz(y) Ry(p) Rx(r)."""
+    return RollPitchYaw(*rpy).ToRotationMatrix().matrix()
 
 
 def solve_pose(spec, position, rpy, q0=None, length_scale: float | None = None):
@@ -138,12 +129,12 @@ def solve_pose(spec, position, rpy, q0=None, length_scale: float | None = None):
 
     def residual(q):
         g = forward_kinematics(chain, q)
-        return np.concatenate([(g[:3, 3] - target_p) / L, _rotvec(target_R.T @ g[:3, :3])])
+        return np.concatenate([(g[:3, 3] - target_p) / L, so3_log(target_R.T @ g[:3, :3])])
 
     sol = least_squares(residual, q0, bounds=(lo, hi), xtol=1e-14, ftol=1e-14, gtol=1e-14)
     g = forward_kinematics(chain, sol.x)
     return sol.x, (float(np.linalg.norm(g[:3, 3] - target_p)),
-                   float(np.linalg.norm(_rotvec(target_R.T @ g[:3, :3]))))
+                   float(np.linalg.norm(so3_log(target_R.T @ g[:3, :3]))))
 
 
 # --------------------------------------------------------------------------- maps
