@@ -7,7 +7,7 @@ from emrm_drake import ArmSpec
 from emrm_drake.mechanics.kinematics import (body_jacobian, forward_kinematics,
                                              joint_frame_poses, space_jacobian,
                                              tip_point_jacobian, twists)
-from emrm_drake.mechanics.lie import exp_twist, inverse_pose
+from emrm_drake.mechanics.lie import exp_twist, inverse_pose, so3_exp, so3_log
 from emrm_drake.arm.plant import make_plant, tip_frame
 
 
@@ -85,3 +85,27 @@ def test_exp_twist_pure_translation_and_rotation():
     np.testing.assert_allclose(T[:3, 3], [0, 0, 0.02])
     T = exp_twist(np.array([0, 0, 1.0, 0, 0, 0]), np.pi / 2)
     np.testing.assert_allclose(T[:3, :3] @ [1, 0, 0], [0, 1, 0], atol=1e-15)
+
+
+@pytest.mark.parametrize("angles", [(0.0, 1e-6), (1e-6, 3.0), (3.0, np.pi - 1e-6),
+                                    (np.pi - 1e-6, np.pi - 1e-12)], ids=str)
+def test_so3_log_is_drakes_angle_axis(angles, rng):
+    """The log map against Drake's RotationMatrix.ToAngleAxis to 1e-12 rad, near pi too
+    (where the antisymmetric part vanishes and the axis comes from the symmetric part)."""
+    from pydrake.common.eigen_geometry import AngleAxis
+    from pydrake.math import RotationMatrix
+
+    for _ in range(300):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        R = RotationMatrix(AngleAxis(rng.uniform(*angles), axis)).matrix()
+        drake = RotationMatrix(R).ToAngleAxis()
+        np.testing.assert_allclose(so3_log(R), drake.angle() * drake.axis(), rtol=0, atol=1e-12)
+
+
+def test_so3_log_at_pi():
+    for axis in (*np.eye(3), np.array([1.0, -2.0, 2.0]) / 3.0):
+        R = so3_exp(np.pi * axis)
+        w = so3_log(R)
+        assert np.linalg.norm(w) == pytest.approx(np.pi, abs=1e-12)
+        np.testing.assert_allclose(so3_exp(w), R, atol=1e-12)  # either sign is the rotation

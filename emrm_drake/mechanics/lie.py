@@ -19,6 +19,9 @@ def skew(w: np.ndarray) -> np.ndarray:
     return out
 
 
+_NEAR_PI = 3.0  # rad: above it `so3_log` reads the axis from R's symmetric part
+
+
 def so3_log(R: np.ndarray) -> np.ndarray:
     """Rotation vector of R (|angle| <= pi): the log map of SO(3). Plain float arithmetic:
     the planner and the IK call it every period on one matrix."""
@@ -30,12 +33,18 @@ def so3_log(R: np.ndarray) -> np.ndarray:
     wx, wy, wz = R21 - R12, R02 - R20, R10 - R01
     if angle < 1e-9:
         return np.array([0.5 * wx, 0.5 * wy, 0.5 * wz])
-    if math.pi - angle < 1e-6:  # near pi: axis from the symmetric part
-        B = (np.asarray(R, float) + np.eye(3)) / 2.0
-        axis = np.sqrt(np.clip(np.diag(B), 0.0, None))
-        k = int(np.argmax(axis))
-        axis = B[:, k] / max(axis[k], 1e-12)
-        return angle * axis / np.linalg.norm(axis)
+    if angle > _NEAR_PI:
+        # The antisymmetric part (2 sin(angle) axis) vanishes at pi, and the acos angle and
+        # angle / sin(angle) lose digits on the way (1e-4 rad at pi - 1e-6): the axis from
+        # the symmetric part, (R + R')/2 - c I = (1 - c) axis axis', its sign from the
+        # antisymmetric part, the angle from atan2(sin, cos).
+        S = 0.5 * (np.asarray(R, float) + np.asarray(R, float).T)
+        S.flat[::4] -= c
+        k = int(np.argmax(S.flat[::4]))
+        axis = S[:, k] / math.sqrt((1.0 - c) * S[k, k])
+        if axis[0] * wx + axis[1] * wy + axis[2] * wz < 0.0:
+            axis = -axis
+        return math.atan2(0.5 * math.sqrt(wx * wx + wy * wy + wz * wz), c) * axis
     f = angle / (2.0 * math.sin(angle))
     return np.array([f * wx, f * wy, f * wz])
 
