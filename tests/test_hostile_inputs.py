@@ -82,7 +82,74 @@ CASES = {
                      "at most 1048576 bytes"),
     "tune_not_utf8": (b"name: caf\xe9\n", ["tune", "{s}", "--controller", "smc"], "not UTF-8"),
     "compare_alias_bomb": (alias_bomb(), ["compare", "{s}"], "YAML nodes"),
+    # an obstacle's name of 60 000 characters made Drake crash with SIGSEGV
+    "obstacle_name_long": ("name: x\nobstacles: [{name: " + "n" * 60_000 + ", radius: 0.01, "
+                           "position: [0.3, 0.3, 0.1]}]\n", [], "obstacles.name must be 1-64"),
+    "set_tiny_time_step": (None, ["simulate", "case_study", "--set", "time_step=1e-9"],
+                           "time_step must be a number in [5e-05, 0.01] s"),
 }
+
+# Values that were accepted and then hung, exhausted memory, or crashed late (NaN, an
+# overflow, LinAlgError, QhullError, an AssertionError from Drake's loader): each is
+# refused at load time with one line naming the field and its range.
+LOADER_CASES = {
+    "time_step: 1.0e-9": "time_step must be a number in [5e-05, 0.01] s",
+    "time_step: 1.0e-4\nduration: 600": "time_step must be at least duration / 1000000",
+    "planner: {period: 1.0e-9}": "planner.period must be a number in [0.001, 0.1] s",
+    "ik: {period: 1.0e-9}": "ik.period must be a number in [0.001, 0.1] s",
+    "control: {period: 1.0e-12}": "control.period must be a number in [5e-05, 0.01] s",
+    "planner: {tool_points: 1000000000}": "planner.tool_points must be an integer in [1, 64]",
+    "disturbance_scale: 1.0e300": "disturbance_scale must be a number in [0, 100]",
+    "ik: {damping: 0}": "ik.damping must be a number in [1e-06, 1] m",
+    "planner: {influence_distance: 1.0e300}": "planner.influence_distance must be a number",
+    "ik: {limit_margin: 1.0e308}": "ik.limit_margin must be a number in [0, 0.01]",
+    "joint_sine: {period: 1.0e-300}": "joint_sine.period must be a number in [0.1, 600] s",
+    "obstacles: [{name: r, radius: 1.0e-308, position: [0.3, 0.3, 0.1]}]":
+        "obstacles.r.radius must be a number in [0.0001, 10] m",
+    "obstacles: [{name: r, shape: box, size: [1.0e300, 1, 1], position: [0.3, 0.3, 0.1]}]":
+        "obstacles.r.size[0] must be a number in [0.0001, 10] m",
+    "obstacles: [{name: r, radius: 0.01, position: [1.0e24, 0.3, 0.1]}]":
+        "obstacles.r.position[0] must be a number in [-10, 10] m",
+    "goal: null": "goal must be a mapping (got None)",
+    "planner: null": "planner must be a mapping (got None)",
+    "control: null": "control must be a mapping (got None)",
+    "goal: [0.0, 0.0, 0.3]": "goal must be a mapping (got [0.0, 0.0, 0.3])",
+    "obstacles: {a: 1}": "obstacles must be a list of mappings",
+    "modules: '2'": "modules must be an integer (got '2')",
+    "modules: 0x2": "modules must be an integer (got '0x2')",
+    "modules: 2.0": "modules must be an integer (got 2.0)",
+    "end_effector: 'false'": "end_effector must be true or false (got 'false')",
+    "end_effector: no": "end_effector must be true or false (got 'no')",
+    "description: " + "d" * 501: "description must be a string of at most 500 characters",
+    "obstacles: [" + ", ".join(f"{{name: s{k}, radius: 0.001, position: [0.3, 0.3, "
+                               f"{0.01 * k + 0.02:.2f}]}}" for k in range(201)) + "]":
+        "obstacles must be a list of at most 200 obstacles",
+}
+
+
+@pytest.mark.parametrize("text", sorted(LOADER_CASES))
+def test_values_that_cost_unbounded_or_crash_later_are_refused_at_load(text):
+    from emrm_drake.experiments.scenario import ScenarioError, load_scenario
+
+    with pytest.raises(ScenarioError) as e:
+        load_scenario(text=f"name: x\n{text}\n")
+    assert LOADER_CASES[text] in str(e.value) and "\n" not in str(e.value), str(e.value)
+
+
+def test_the_geometry_check_pairs_the_arm_with_each_obstacle_only():
+    """Obstacles may touch each other (no pair of them is queried, so the check is linear
+    in their number); one that touches the arm is refused."""
+    from emrm_drake.experiments.case_study import build_case_study, check_geometry
+    from emrm_drake.experiments.scenario import ScenarioError, load_scenario, scenario_path
+
+    touching = [{"name": f"s{k}", "radius": 0.005, "position": [0.3 + 0.004 * k, 0.3, 0.1]}
+                for k in range(200)]
+    check_geometry(build_case_study(load_scenario(scenario_path("case_study"),
+                                                  obstacles=touching)))
+    touching[-1] = {"name": "hit", "radius": 0.02, "position": [0.0, 0.0, 0.1]}
+    with pytest.raises(ScenarioError, match="obstacles.hit overlaps the arm"):
+        check_geometry(build_case_study(load_scenario(scenario_path("case_study"),
+                                                      obstacles=touching)))
 
 
 @pytest.mark.parametrize("case", sorted(CASES))

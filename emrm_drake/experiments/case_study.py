@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pydrake.geometry import Cylinder, Rgba, Sphere
+from pydrake.geometry import Cylinder, Rgba, Role, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, Multiplexer, Sine,
@@ -277,12 +277,16 @@ def check_geometry(case: CaseStudy) -> None:
     context = case.diagram.CreateDefaultContext()
     query = case.station.scene_graph.get_query_output_port().Eval(
         case.station.scene_graph.GetMyContextFromRoot(context))
-    names = {gid: ob.name for gid, ob in zip(case.station.obstacle_ids, s.obstacles)}
-    for pair in query.ComputeSignedDistancePairwiseClosestPoints(0.0):
-        hit = [names[g] for g in (pair.id_A, pair.id_B) if g in names]
-        if len(hit) == 1 and pair.distance <= 0.0:
-            raise ScenarioError(f"obstacles.{hit[0]} overlaps the arm at the start "
-                                f"(penetration {-pair.distance * 1e3:.1f} mm)")
+    obstacles = set(case.station.obstacle_ids)
+    arm = [g for g in query.inspector().GetAllGeometryIds(Role.kProximity)
+           if g not in obstacles]
+    # arm-obstacle pairs only: linear in the obstacles (obstacles may touch each other)
+    for gid, ob in zip(case.station.obstacle_ids, s.obstacles):
+        for g in arm:
+            pair = query.ComputeSignedDistancePairClosestPoints(g, gid)
+            if pair.distance <= 0.0:
+                raise ScenarioError(f"obstacles.{ob.name} overlaps the arm at the start "
+                                    f"(penetration {-pair.distance * 1e3:.1f} mm)")
 
 
 def _log(case: CaseStudy, context, name):
