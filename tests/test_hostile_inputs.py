@@ -98,7 +98,7 @@ LOADER_CASES = {
     "planner: {period: 1.0e-9}": "planner.period must be a number in [0.001, 0.1] s",
     "ik: {period: 1.0e-9}": "ik.period must be a number in [0.001, 0.1] s",
     "control: {period: 1.0e-12}": "control.period must be a number in [5e-05, 0.01] s",
-    "planner: {tool_points: 1000000000}": "planner.tool_points must be an integer in [1, 64]",
+    "planner: {tool_points: 1000000000}": "planner.tool_points must be an integer in 1..64",
     "disturbance_scale: 1.0e300": "disturbance_scale must be a number in [0, 100]",
     "ik: {damping: 0}": "ik.damping must be a number in [1e-06, 1] m",
     "planner: {influence_distance: 1.0e300}": "planner.influence_distance must be a number",
@@ -299,3 +299,13 @@ def test_a_directory_of_other_files_is_not_replaced(tmp_path):
                      "--out", precious)
     assert result.returncode == 2 and "not an emrm run" in result.stderr
     assert (precious / "thesis.tex").read_text() == "years of work"
+
+
+def test_the_documented_bounds_are_the_codes():
+    from pathlib import Path
+
+    from emrm_drake.experiments.scenario import scenario_bounds
+
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "case_study.md").read_text()
+    for name, allowed in scenario_bounds():
+        assert f"| `{name}` | {allowed} |" in doc, name

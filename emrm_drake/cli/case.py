@@ -144,7 +144,13 @@ def _compare(args) -> int:
 
 
 def _scenarios(args) -> int:
-    from emrm_drake.experiments.scenario import committed_scenarios
+    from emrm_drake.experiments.scenario import committed_scenarios, scenario_bounds
+
+    if args.bounds:
+        print("| field | allowed |\n|---|---|")
+        for name, allowed in scenario_bounds():
+            print(f"| `{name}` | {allowed} |")
+        return 0
 
     for name, path in committed_scenarios().items():
         s = load_scenario(path)
@@ -155,6 +161,8 @@ def _scenarios(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("scenarios", help="list the committed scenarios")
+    p.add_argument("--bounds", action="store_true",
+                   help="print every scenario field's allowed range instead (Markdown)")
     p.set_defaults(run=_scenarios)
 
     for name, fn, help_text in (

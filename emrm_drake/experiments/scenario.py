@@ -24,7 +24,8 @@ from emrm_drake.systems.controllers import (DEFAULT_CONTROL_PERIOD, DISSERTATION
                                             controllers)
 from emrm_drake.systems.disturbances import PROFILES, check_profile
 from emrm_drake.systems.drake_planning import PLANNINGS
-from emrm_drake.systems.obstacles import DEFAULT_SHAPE, MAX_OBSTACLES, Obstacle, obstacle_class
+from emrm_drake.systems.obstacles import (ANGLE, DEFAULT_SHAPE, MAX_OBSTACLES, POSITION, SIZE,
+                                          Obstacle, obstacle_class)
 from emrm_drake.systems.oca_ik import DEFAULT_SENSOR_RANGE, OcaIkParams
 from emrm_drake.systems.planner import DEFAULT_GOAL_TOLERANCE, PlannerParams
 from emrm_drake.runtime.checks import (MAX_TEXT_LENGTH, Range, check_name, is_number,
@@ -276,6 +277,32 @@ class Scenario:
         for ob in self.obstacles:
             if float(ob.distance(p)[0]) <= 0.0:
                 raise ScenarioError(f"goal.position is inside obstacles.{ob.name}")
+
+
+def scenario_bounds() -> list[tuple[str, str]]:
+    """(field, its range) for every number a scenario can set, in the words of the
+    refusals (`emrm scenarios --bounds`, docs/case_study.md)."""
+    rows = [("name, obstacles.NAME.name", "1-64 characters of A-Z a-z 0-9 _ . -"),
+            ("description", f"at most {MAX_TEXT_LENGTH} characters"),
+            ("modules", f"an integer in 1..{MAX_MODULES}"),
+            ("obstacles", f"at most {MAX_OBSTACLES}"),
+            ("duration / time_step, / control.period, / disturbance_hold",
+             f"at most {MAX_STEPS} steps")]
+    rows += [(k, r.describe()) for k, r in SCENARIO_RANGES.items()]
+    rows += [("goal.position[i]", GOAL_POSITION.describe()),
+             ("goal.rpy[i]", GOAL_ANGLE.describe()),
+             ("joint_sine.period", SINE_PERIOD.describe()),
+             ("disturbance_bound[j], control.switching_gain[j]", EFFORT_BOUND.describe()),
+             ("obstacles.NAME.position[i]", POSITION.describe()),
+             ("obstacles.NAME.rpy[i]", ANGLE.describe()),
+             ("obstacles.NAME.radius, .length, .size[i]", SIZE.describe())]
+    rows += [(f"control.{k}", r.describe()) for k, r in CONTROL_RANGES.items()]
+    rows += [(f"planner.{k}", r.describe()) for k, r in PlannerParams.RANGES.items()]
+    rows += [(f"ik.{k}", r.describe()) for k, r in OcaIkParams.RANGES.items()]
+    for c in controllers().values():
+        rows += [(f"control.{c.key()}.{k}", r.describe())
+                 for k, r in getattr(c.Params, "RANGES", {}).items()]
+    return rows
 
 
 def static_loads(arm: ArmSpec) -> tuple[float, float]:

@@ -35,9 +35,10 @@ class Range:
     integer: bool = False
 
     def describe(self) -> str:
-        kind = "an integer" if self.integer else "a number"
         unit = f" {self.unit}" if self.unit else ""
-        return f"{kind} in {'(' if self.open_lo else '['}{self.lo:g}, {self.hi:g}]{unit}"
+        if self.integer:
+            return f"an integer in {int(self.lo)}..{int(self.hi)}{unit}"
+        return f"a number in {'(' if self.open_lo else '['}{self.lo:g}, {self.hi:g}]{unit}"
 
     def contains(self, v) -> bool:
         if not is_number(v) or (self.integer and not isinstance(v, int)):

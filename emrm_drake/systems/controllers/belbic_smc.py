@@ -9,7 +9,7 @@ discrete state, updated once per control period.
 """
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
@@ -67,6 +67,7 @@ class BelbicGains:
     # s_0, so the first tick only primes) or "zero" (s_{-1} = 0, so the first SI carries
     # s_0 itself and, under "mo", the anchor starts at s = 0). Unused under "surface".
     initial_previous_s: str = "first"
+    RANGES: ClassVar[dict] = BELBIC_RANGES
 
     @classmethod
     def as_printed(cls, **changes) -> "BelbicGains":
@@ -82,7 +83,7 @@ class BelbicGains:
 
     def validate(self, where: str = "BelbicGains") -> None:
         """ValueError naming the field (`where.mu`) for a value outside its range."""
-        for name, allowed in BELBIC_RANGES.items():
+        for name, allowed in self.RANGES.items():
             value = getattr(self, name)
             if np.ndim(value):  # per joint
                 allowed.check_list(f"{where}.{name}", np.asarray(value, float).ravel().tolist())

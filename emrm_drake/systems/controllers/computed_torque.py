@@ -4,6 +4,7 @@ conditional-integration anti-windup (`clamped_integral_step`), discrete at the c
 period like every controller here."""
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -14,6 +15,7 @@ from emrm_drake.systems.controllers.blocks import (BANDWIDTH, DEFAULT_CONTROL_PE
                                                    effort_limits_in_velocity_order,
                                                    expression, per_joint, saturate)
 from emrm_drake.systems.controllers.registry import Controller, register
+from emrm_drake.runtime.checks import check_ranges
 
 DEFAULT_COMPUTED_TORQUE_BANDWIDTH = 20.0  # rad/s (docs/controllers.md, reading 11)
 
@@ -26,8 +28,10 @@ class ComputedTorqueParams:
     # freeze the integral on a saturated joint pushed further out; false: z += h e always
     anti_windup: bool = True
 
+    RANGES: ClassVar[dict] = {"bandwidth": BANDWIDTH}
+
     def validate(self, where: str = "computed_torque") -> None:
-        BANDWIDTH.check(f"{where}.bandwidth", self.bandwidth)
+        check_ranges(self, self.RANGES, where)
 
 
 def computed_torque_gains(control_period: float = DEFAULT_CONTROL_PERIOD,

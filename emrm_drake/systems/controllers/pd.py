@@ -3,6 +3,7 @@ u = sat(g0(q) + kp e + kd edot), no model of the inertia or the velocity terms b
 gains' scaling, no use of the reference acceleration."""
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -12,7 +13,7 @@ from emrm_drake.systems.controllers.blocks import (BANDWIDTH, add_gain, add_held
                                                    effort_limits_in_velocity_order,
                                                    per_joint, saturate)
 from emrm_drake.systems.controllers.registry import Controller, register
-from emrm_drake.runtime.checks import Range
+from emrm_drake.runtime.checks import Range, check_ranges
 
 
 @dataclass
@@ -24,9 +25,11 @@ class PdParams:
     bandwidth: float = 20.0  # rad/s, as computed torque's triple pole
     damping_ratio: float = 1.0  # zeta: critically damped
 
+    RANGES: ClassVar[dict] = {"bandwidth": BANDWIDTH,
+                              "damping_ratio": Range(0.0, 100.0, open_lo=True)}
+
     def validate(self, where: str = "pd") -> None:
-        BANDWIDTH.check(f"{where}.bandwidth", self.bandwidth)
-        Range(0.0, 100.0, open_lo=True).check(f"{where}.damping_ratio", self.damping_ratio)
+        check_ranges(self, self.RANGES, where)
 
 
 @register
