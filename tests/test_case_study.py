@@ -199,7 +199,7 @@ def test_gains_are_the_same_for_every_seed():
 def test_the_committed_printed_belbic_fields_are_as_printed():
     from pydrake.common.yaml import yaml_load
 
-    from emrm_drake.batch.sweep import flatten_overrides
+    from emrm_drake.batch.sweep.grid import flatten_overrides
     from emrm_drake.systems.controllers.belbic_smc import BelbicGains
 
     path = SCENARIOS_DIR.parent / "belbic_as_printed.yaml"

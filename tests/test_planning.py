@@ -286,10 +286,10 @@ def test_confined_duct_is_out_of_a_two_module_arms_reach():
 
 
 def test_suite_report_counts_classes_and_gives_each_failure_its_command(tmp_path):
-    from emrm_drake.batch import sweep
+    from emrm_drake.batch.sweep.table import ResultsTable
     from emrm_drake.batch.suite_report import failures_markdown, load_rows, planning_table
 
-    table = sweep.ResultsTable(tmp_path / "results.csv", ["scenario", "planning"])
+    table = ResultsTable(tmp_path / "results.csv", ["scenario", "planning"])
     runs = [("suite_m2_000", "drake-diffik", "reach-and-hold", 0),
             ("suite_m2_001", "drake-diffik", "collision", 4),
             ("suite_m3_000", "drake-diffik", "drift", 0)]
@@ -313,10 +313,10 @@ def test_suite_report_counts_classes_and_gives_each_failure_its_command(tmp_path
 
 
 def test_suite_report_gives_each_value_of_another_varied_field_its_row(tmp_path):
-    from emrm_drake.batch import sweep
+    from emrm_drake.batch.sweep.table import ResultsTable
     from emrm_drake.batch.suite_report import load_rows, planning_table
 
-    table = sweep.ResultsTable(tmp_path / "results.csv", ["scenario", "sliding_slope"])
+    table = ResultsTable(tmp_path / "results.csv", ["scenario", "sliding_slope"])
     for name, slope, outcome in [("suite_m4_000", "10.0", "drift"),
                                  ("suite_m4_000", "160.0", "reach-and-hold")]:
         table.append((name, slope, "1"), {"status": "ok", "error": "", "metrics": {

@@ -19,6 +19,11 @@ from emrm_drake.experiments.scenario import hyper_redundant_scenario
 from emrm_drake.systems.controllers import controller_names
 from emrm_drake.cli import main
 from emrm_drake.batch.sweep import SweepError, make_grid, parse_seeds, parse_vary, run_sweep
+from emrm_drake.batch.sweep.grid import canonical
+from emrm_drake.batch.sweep.paired import paired_comparison, paired_markdown
+from emrm_drake.batch.sweep.run import sweep_lock
+from emrm_drake.batch.sweep.summary import group_stats, medians_markdown
+from emrm_drake.batch.sweep.table import ResultsTable
 
 SHORT = "duration=0.2"
 
@@ -45,7 +50,7 @@ def test_vary_parsing_types_aliases_and_canonical_values():
     assert grid["control.switching_gain"] == [[3.0], [4.5]]  # a bare number: every joint
     assert grid["modules"] == [2] and isinstance(grid["modules"][0], int)
     assert grid["goal.position"] == [[0.04, 0.05, 0.45], [0.0, 0.0, 0.5]]
-    assert sweep.canonical(0.1) == sweep.canonical(float("1e-1")) == "0.1"
+    assert canonical(0.1) == canonical(float("1e-1")) == "0.1"
     assert parse_seeds("1-3,7") == [1, 2, 3, 7]
     with pytest.raises(SweepError, match="given twice"):
         parse_vary(["uncertainty=0.05,5e-2"])
@@ -69,7 +74,7 @@ def test_bad_vary_is_one_line_before_any_run(vary, seeds, needle, tmp_path, caps
     def no_cluster(*a, **k):
         raise AssertionError("a cluster was started for a bad --vary")
 
-    monkeypatch.setattr(sweep, "dask_client", no_cluster)
+    monkeypatch.setattr("emrm_drake.batch.sweep.run.dask_client", no_cluster)
     out = tmp_path / "sweep"
     rc = main(["sweep", "case_study", "--vary", vary, "--seeds", seeds, "--out", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
@@ -80,22 +85,22 @@ def test_bad_vary_is_one_line_before_any_run(vary, seeds, needle, tmp_path, caps
 
 def test_partial_last_row_is_dropped_and_other_sweeps_refused(tmp_path):
     path = tmp_path / "results.csv"
-    table = sweep.ResultsTable(path, ["controller"])
+    table = ResultsTable(path, ["controller"])
     table.append(("smc", "1"), {"status": "ok", "error": "", "metrics": {"iae": 0.5}})
     with open(path, "a") as f:
         f.write("smc,2,ok,,tr")  # a hard kill in the middle of a row
-    again = sweep.ResultsTable(path, ["controller"])
+    again = ResultsTable(path, ["controller"])
     assert again.done() == {("smc", "1"): "ok"}
     assert path.read_text().endswith("\n") and len(rows_of(path)) == 1
     assert float(rows_of(path)[0]["iae"]) == 0.5
     with pytest.raises(SweepError, match=r"holds a sweep over \(controller\)"):
-        sweep.ResultsTable(path, ["uncertainty"])
+        ResultsTable(path, ["uncertainty"])
 
 
 def test_a_table_from_an_older_metric_list_keeps_its_columns(tmp_path):
     path = tmp_path / "results.csv"
     path.write_text("controller,seed,status,error,iae\nsmc,1,ok,,0.5\n")
-    table = sweep.ResultsTable(path, ["controller"])
+    table = ResultsTable(path, ["controller"])
     table.append(("smc", "2"), {"status": "ok", "error": "",
                                 "metrics": {"iae": 0.25, "rms_error_revolutes_rad": 1.0}})
     lines = path.read_text().splitlines()
@@ -106,7 +111,7 @@ def test_per_joint_metrics_split_into_one_unit_columns(tmp_path):
     """Extensions (m, N) and revolutes (rad, N m) never share a column: the run's errors
     per kind, totals of the control TV per kind from the run's per-joint metrics."""
     path = tmp_path / "results.csv"
-    table = sweep.ResultsTable(path, ["controller"])
+    table = ResultsTable(path, ["controller"])
     table.append(("smc", "1"), {"status": "ok", "error": "", "metrics": {
         "rms_error_extensions_m": 0.003, "rms_error_revolutes_rad": math.sqrt(0.125),
         "steady_rms_error_extensions_m": None,
@@ -118,7 +123,7 @@ def test_per_joint_metrics_split_into_one_unit_columns(tmp_path):
     assert float(row["control_tv_extensions_n_per_s"]) == pytest.approx(5.0)
     assert float(row["control_tv_revolutes_nm_per_s"]) == pytest.approx(3.0)
     assert row["steady_rms_error_extensions_m"] == ""  # absent per-joint metric: empty
-    md = sweep.medians_markdown(path, x="controller")
+    md = medians_markdown(path, x="controller")
     assert "RMS error, revolutes [deg]" in md and "rad, m" not in md
     assert f"{math.degrees(math.sqrt(0.125)):.3g} [" in md
 
@@ -126,7 +131,7 @@ def test_per_joint_metrics_split_into_one_unit_columns(tmp_path):
 def _fake_sweep(d, controller, values):
     """A results.csv of one arm: seed -> final error (m)."""
     d.mkdir()
-    table = sweep.ResultsTable(d / "results.csv", ["controller", "uncertainty"])
+    table = ResultsTable(d / "results.csv", ["controller", "uncertainty"])
     for seed, v in values.items():
         table.append((controller, "0.05", str(seed)), {"status": "ok", "error": "",
                                                        "metrics": {"final_position_error_m": v}})
@@ -135,14 +140,14 @@ def _fake_sweep(d, controller, values):
 def test_a_paired_comparison_counts_ratios_and_tests_seed_by_seed(tmp_path, capsys):
     """Half of b on every seed: a lower on n/n, ratio 0.5, and the exact two-sided
     Wilcoxon p of n same-sign pairs, 2 / 2^n; the held-out filter keeps only its seeds."""
-    c = sweep.paired_comparison([1.0, 2.0, 3.0], [2.0, 4.0, 6.0])
+    c = paired_comparison([1.0, 2.0, 3.0], [2.0, 4.0, 6.0])
     assert (c["a_lower"], c["a_higher"], c["median_ratio"]) == (3, 0, 0.5)
     assert c["p"] == pytest.approx(2 / 2 ** 3)
-    assert math.isnan(sweep.paired_comparison([1.0, 2.0], [1.0, 2.0])["p"])
+    assert math.isnan(paired_comparison([1.0, 2.0], [1.0, 2.0])["p"])
     b = {s: 0.002 * s for s in range(1, 11)}
     _fake_sweep(tmp_path / "base", "smc", b)
     _fake_sweep(tmp_path / "new", "smc", {s: 0.5 * v for s, v in b.items()})
-    md = sweep.paired_markdown([tmp_path / "new", tmp_path / "base"])
+    md = paired_markdown([tmp_path / "new", tmp_path / "base"])
     row = next(line for line in md.splitlines() if line.startswith("| new:smc | base:smc"))
     assert f"| 10 | 10/10, 0.5, {2 / 2 ** 10:.2g} |" in row
     assert main(["sweep-paired", str(tmp_path / "new"), str(tmp_path / "base"),
@@ -217,7 +222,7 @@ def test_a_raising_run_is_recorded_and_the_sweep_goes_on(client, tmp_path):
     assert float(rows["0.1", "3"]["final_position_error_m"]) == pytest.approx(4.0)
     assert rows["0.0", "1"]["reached_goal"] == "true"
     # medians over the successful seeds (1 and 3; 2 failed), in mm, with min and max
-    table = sweep.medians_markdown(tmp_path / "results.csv", x="uncertainty")
+    table = medians_markdown(tmp_path / "results.csv", x="uncertainty")
     assert "| 0.1 | 2/3 | - | 2 | - | 3000.0 [2000.0, 4000.0] | - | - | - | - | - |" in table  # 1 + seed
     # a rerun skips everything, failed runs included; --retry-failed reruns only those
     again = run_sweep(grid, tmp_path, client, run_fn=failing_on_seed_2, progress=False)
@@ -305,7 +310,7 @@ def test_a_local_cluster_listens_on_loopback_only(client):
 
 def test_a_second_sweep_into_the_same_directory_is_refused(tmp_path):
     grid = make_grid("case_study", ["controller=smc"], "1")
-    with sweep.sweep_lock(tmp_path):
+    with sweep_lock(tmp_path):
         with pytest.raises(SweepError, match="another sweep is writing"):
             run_sweep(grid, tmp_path, None)
         result = subprocess.run([sys.executable, "-m", "emrm_drake", "sweep", "case_study",
@@ -321,10 +326,10 @@ def test_duplicate_rows_count_once_and_are_removed(tmp_path):
     header = "controller,seed,status,error,final_position_error_m\n"
     (tmp_path / "results.csv").write_text(
         header + "smc,1,ok,,0.001\nsmc,1,ok,,0.001\nsmc,2,error,boom,\nsmc,2,ok,,0.003\n")
-    table = sweep.ResultsTable(tmp_path / "results.csv", ["controller"])
+    table = ResultsTable(tmp_path / "results.csv", ["controller"])
     assert [(r["seed"], r["status"]) for r in table.rows] == [("1", "ok"), ("2", "ok")]
     assert len(rows_of(tmp_path / "results.csv")) == 2
-    stats = sweep.group_stats(table.rows, ["controller"])
+    stats = group_stats(table.rows, ["controller"])
     assert stats[0]["runs"] == 2
 
 

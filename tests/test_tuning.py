@@ -99,7 +99,8 @@ def test_tiny_real_search_on_a_local_cluster(tmp_path):
     (["--controller", "smc", "--param", "mu=0:1"], "need 0 < LO < HI"),
 ])
 def test_bad_tune_arguments_are_one_line(args, needle, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(sweep, "dask_client", lambda *a, **k: pytest.fail("cluster started"))
+    monkeypatch.setattr("emrm_drake.batch.sweep.run.dask_client",
+                        lambda *a, **k: pytest.fail("cluster started"))
     rc = main(["tune", "case_study", *args, "--out", str(tmp_path / "t")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and needle in err[0], err

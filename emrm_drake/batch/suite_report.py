@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from emrm_drake.batch.sweep import SUITE_FIELD, cell_number, read_results
+from emrm_drake.batch.sweep.grid import SUITE_FIELD
+from emrm_drake.batch.sweep.table import cell_number, read_results
 from emrm_drake.systems.planner import PlannerParams
 
 OUTCOMES = ("reach-and-hold", "collision", "unreachable", "drift", "stall", "out-of-time")

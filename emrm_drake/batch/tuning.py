@@ -21,8 +21,8 @@ import numpy as np
 
 from emrm_drake.runtime.files import save_figure, write_json, write_text
 from emrm_drake.systems.controllers import controllers
-from emrm_drake.batch.sweep import (SweepError, case_study_metrics, execute, git_commit,
-                              parse_seeds, resolve_field)
+from emrm_drake.batch.sweep.grid import SweepError, parse_seeds, resolve_field
+from emrm_drake.batch.sweep.run import case_study_metrics, execute, git_commit
 
 # controller -> {field -> (lo, hi)}: the value's range, or the multiplier's for a per-joint
 # list field; the controllers that declare tunable gains (`Controller.tunable`)

@@ -51,7 +51,7 @@ def float_in_range(lo: float, hi: float = math.inf, unit: str = ""):
 def set_overrides(pairs) -> dict:
     """--set FIELD=VALUE pairs as scenario overrides (the fields and spelling of
     `emrm sweep --vary`, one value each)."""
-    from emrm_drake.batch.sweep import SweepError, parse_vary
+    from emrm_drake.batch.sweep.grid import SweepError, parse_vary
 
     try:
         grid = parse_vary(pairs or [])
@@ -80,7 +80,7 @@ def add_include_arg(p, what: str) -> None:
 
 def include_overrides(name_or_path) -> dict:
     """The scenario fields of an --include file (or committed snippet), flattened."""
-    from emrm_drake.batch.sweep import flatten_overrides
+    from emrm_drake.batch.sweep.grid import flatten_overrides
     from emrm_drake.experiments.scenario import (ScenarioError, parse_yaml_mapping,
                                                  read_scenario_text, snippet_path)
 

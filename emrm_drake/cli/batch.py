@@ -7,7 +7,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from emrm_drake.batch.sweep import DEFAULT_RUN_TIME_LIMIT
+from emrm_drake.batch.sweep.run import DEFAULT_RUN_TIME_LIMIT
 from emrm_drake.cli.args import (SEED_ARG, UsageError, add_include_arg, float_in_range,
                                  int_in_range)
 from emrm_drake.experiments.scenario import MAX_DURATION
@@ -31,7 +31,8 @@ def _add_cluster_args(p) -> None:
 
 
 def _check_cluster_args(args) -> None:
-    from emrm_drake.batch.sweep import SweepError, check_scheduler_address
+    from emrm_drake.batch.sweep.grid import SweepError
+    from emrm_drake.batch.sweep.run import check_scheduler_address
 
     if args.scheduler is not None and args.workers is not None:
         raise UsageError("--workers applies to the local cluster only; an existing cluster "
@@ -44,8 +45,8 @@ def _check_cluster_args(args) -> None:
 
 
 def _sweep(args) -> int:
-    from emrm_drake.batch.sweep import (SweepError, dask_client, make_grid, pending_runs,
-                                        run_sweep, sweep_lock)
+    from emrm_drake.batch.sweep.grid import SweepError, make_grid
+    from emrm_drake.batch.sweep.run import dask_client, pending_runs, run_sweep, sweep_lock
 
     _check_cluster_args(args)
     try:
@@ -73,7 +74,8 @@ def _sweep(args) -> int:
 
 def _sweep_plot(args) -> int:
     from emrm_drake.runtime.files import write_text
-    from emrm_drake.batch.sweep import SweepError, box_plots, medians_markdown
+    from emrm_drake.batch.sweep.grid import SweepError
+    from emrm_drake.batch.sweep.summary import box_plots, medians_markdown
 
     csv_path = args.dir / "results.csv"
     if not csv_path.is_file():
@@ -92,7 +94,8 @@ def _sweep_plot(args) -> int:
 
 
 def _sweep_paired(args) -> int:
-    from emrm_drake.batch.sweep import SweepError, paired_markdown, parse_seeds
+    from emrm_drake.batch.sweep.grid import SweepError, parse_seeds
+    from emrm_drake.batch.sweep.paired import paired_markdown
     from emrm_drake.runtime.files import write_text
 
     try:
@@ -114,7 +117,8 @@ def _sweep_paired(args) -> int:
 
 
 def _tune(args) -> int:
-    from emrm_drake.batch.sweep import SweepError, dask_client
+    from emrm_drake.batch.sweep.grid import SweepError
+    from emrm_drake.batch.sweep.run import dask_client
     from emrm_drake.batch.tuning import make_problem, tune
 
     _check_cluster_args(args)

@@ -1,0 +1,261 @@
+"""Running a sweep on Dask: the client (an existing scheduler or a local cluster), one
+run per task with its wall-time limit (`execute`), the directory's lock and manifest, and
+`run_sweep`, which skips what `DIR/results.csv` already holds (resume) and appends each
+finished run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import subprocess
+import time
+import traceback
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from emrm_drake.batch.sweep.grid import Grid, SweepError, canonical
+from emrm_drake.batch.sweep.summary import write_summary
+from emrm_drake.batch.sweep.table import ResultsTable
+from emrm_drake.runtime.files import write_json
+from emrm_drake.runtime.simulation import Progress, terminal_progress
+
+DEFAULT_RUN_TIME_LIMIT = 600.0  # s of wall time per run; a run past it is a failed row
+
+
+def case_study_metrics(scenario) -> dict:
+    """The default run: the case study without replay, plots or files."""
+    from emrm_drake.experiments.case_study import run_scenario
+
+    return run_scenario(scenario, None, replay=False, progress=False, plots=False)
+
+
+def _one_line(e: BaseException) -> str:
+    text = " ".join(str(e).split())
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+def execute(run_fn, scenario_text: str, overrides: dict,
+            time_limit_s: float | None = DEFAULT_RUN_TIME_LIMIT) -> dict:
+    """One run in a worker: never raises; a failure (a run past its wall-time limit
+    included) is returned as its one-line error."""
+    from emrm_drake.experiments.scenario import load_scenario
+    from emrm_drake.runtime.simulation import time_limit
+
+    start = time.perf_counter()
+    try:
+        scenario = load_scenario(text=scenario_text, **overrides)
+        with time_limit(time_limit_s):
+            metrics = run_fn(scenario)
+        return {"status": "ok", "error": "", "metrics": metrics,
+                "elapsed_s": time.perf_counter() - start}
+    except Exception as e:  # a failed run is a result (docs/sweeps.md)
+        return {"status": "error", "error": _one_line(e), "metrics": {},
+                "traceback": traceback.format_exc(limit=8),
+                "elapsed_s": time.perf_counter() - start}
+
+
+def run_file_name(fields: list[str], key: tuple[str, ...]) -> str:
+    label = "_".join(f"{f.split('.')[-1]}-{v}" for f, v in zip(fields + ["seed"], key))
+    label = re.sub(r"[^A-Za-z0-9.+-]+", "_", label)[:80]
+    digest = hashlib.sha1("\x1f".join(key).encode()).hexdigest()[:8]
+    return f"{label}-{digest}.json"
+
+
+# ------------------------------------------------------------------ Dask
+
+
+LOCAL_HOST = "127.0.0.1"  # every server a local cluster starts listens here by default
+_SCHEDULER_ADDRESS = re.compile(r"(?:(tcp|tls)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})")
+
+
+def check_scheduler_address(address: str) -> str:
+    """`tcp://host:port` (or `host:port`, `tls://...`): what --scheduler accepts."""
+    m = _SCHEDULER_ADDRESS.fullmatch(address or "")
+    if not m or not 0 < int(m.group(3)) < 65536:
+        raise SweepError(f"--scheduler must be an address like tcp://127.0.0.1:8786 "
+                         f"(got {address[:80]!r})")
+    return address if m.group(1) else f"tcp://{address}"
+
+
+@contextmanager
+def dask_client(scheduler: str | None = None, workers: int | None = None,
+                host: str = LOCAL_HOST):
+    """A Dask client: on `scheduler` (an existing cluster) or on a local cluster of
+    `workers` single-threaded processes (default: one per core) whose scheduler, workers
+    and dashboard listen on `host` only (default 127.0.0.1; unauthenticated servers)."""
+    import logging
+
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise SweepError("emrm sweep needs Dask: pip install 'emrm_drake[sweep]'") from None
+    if scheduler is not None:
+        address = check_scheduler_address(scheduler)
+        try:
+            client = Client(address, timeout="10s")
+        except Exception as e:  # OSError, TimeoutError, ValueError: one line
+            raise SweepError(f"--scheduler {scheduler}: cannot connect ({_one_line(e)})") \
+                from None
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    with LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                      processes=True, host=host,
+                      dashboard_address=f"{host}:0",  # no fixed port to clash on
+                      silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+        yield client
+
+
+def git_commit() -> str | None:
+    """The package checkout's short commit, or None outside a git checkout."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, timeout=5, cwd=Path(__file__).resolve().parent)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5,
+                               cwd=Path(__file__).resolve().parent)
+        if out.returncode == 0:
+            return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return None
+
+
+@dataclass
+class SweepReport:
+    total: int
+    skipped: int
+    ran: int
+    failed: int
+    results_csv: Path
+    summary_md: Path
+
+
+def _check_manifest(out: Path, grid: Grid, command: str | None) -> None:
+    manifest = out / "sweep.json"
+    digest = hashlib.sha256(grid.scenario_text.encode()).hexdigest()
+    if manifest.exists():
+        old = json.loads(manifest.read_text())
+        if old.get("scenario_sha256") != digest:
+            raise SweepError(f"{out}: the base scenario changed since this sweep started "
+                             f"(sweep.json); use another --out")
+        if old.get("base_overrides", {}) != json.loads(json.dumps(grid.base_overrides)):
+            raise SweepError(f"{out}: this sweep was started with other --include gains; "
+                             f"use another --out")
+    write_json(manifest, {
+        "scenario_sha256": digest, "scenario": grid.scenario_text,
+        "fields": grid.fields, "values": [[canonical(v) for v in vs] for vs in grid.values],
+        "seeds": grid.seeds, "base_overrides": grid.base_overrides, "command": command,
+        "git_commit": git_commit()})
+
+
+def pending_runs(grid: Grid, out: str | Path, retry_failed: bool = False) -> int:
+    """How many runs of `grid` are not yet in `out/results.csv` (no cluster needed)."""
+    path = Path(out) / "results.csv"
+    done = ResultsTable(path, grid.fields).done() if path.is_file() else {}
+    return sum(1 for r in grid.runs()
+               if done.get(r.key()) not in (("ok",) if retry_failed else ("ok", "error")))
+
+
+def run_sweep(grid: Grid, out: str | Path, client, *, run_fn=case_study_metrics,
+              retry_failed: bool = False, progress: bool | None = None,
+              command: str | None = None, on_result=None,
+              time_limit_s: float | None = DEFAULT_RUN_TIME_LIMIT,
+              lock: bool = True) -> SweepReport:
+    """Run every (combination, seed) of `grid` not yet in `out/results.csv` on `client`,
+    appending each row as it finishes; then write summary.md. One sweep at a time writes
+    to a directory (an exclusive lock on DIR/.sweep.lock; a second one is refused). Each
+    run stops after `time_limit_s` of wall time as a failed row. `on_result(row)` is called
+    after each row is written (tests use it to interrupt). With `lock=False` the caller
+    holds `sweep_lock(out)` already."""
+    out = Path(out)
+    if not lock:
+        return _run_sweep(grid, out, client, run_fn, retry_failed, progress, command,
+                          on_result, time_limit_s)
+    with sweep_lock(out):
+        return _run_sweep(grid, out, client, run_fn, retry_failed, progress, command,
+                          on_result, time_limit_s)
+
+
+LOCK_FILE = ".sweep.lock"
+
+
+@contextmanager
+def sweep_lock(out):
+    """The exclusive right to write to a sweep directory (created if missing, and removed
+    again if the sweep wrote nothing into it)."""
+    import fcntl
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise SweepError(f"--out must be a directory (got the file {out})")
+    created = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise SweepError(f"--out {out} cannot be created ({e.strerror})") from None
+    path = out / LOCK_FILE
+    with open(path, "a") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise SweepError(f"another sweep is writing to {path.parent} (it holds "
+                             f"{path.name}); wait for it or use another --out") from None
+        try:
+            yield
+        finally:
+            if created and [p.name for p in out.iterdir()] == [LOCK_FILE]:
+                path.unlink()
+                out.rmdir()
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_result,
+               time_limit_s) -> SweepReport:
+    from dask.distributed import as_completed
+
+    table = ResultsTable(out / "results.csv", grid.fields)
+    _check_manifest(out, grid, command)
+    if retry_failed:
+        table.drop_failed()
+    done = table.done()
+    runs = grid.runs()
+    todo = [r for r in runs if r.key() not in done]
+    skipped = len(runs) - len(todo)
+    if progress is None:
+        progress = terminal_progress()
+    futures = {}
+    if todo and client is None:
+        raise ValueError("run_sweep: runs to do need a Dask client")
+    for r in todo:
+        fut = client.submit(execute, run_fn, grid.text(r), grid.overrides(r),
+                            time_limit_s, pure=False)
+        futures[fut] = r
+    failed = 0
+    bar = Progress(len(todo), progress, "sweep", "runs")
+    try:
+        for fut in (as_completed(futures) if futures else ()):
+            r = futures.pop(fut)
+            try:
+                result = fut.result()
+            except Exception as e:  # the worker died (KilledWorker) or the task was lost
+                result = {"status": "error", "error": _one_line(e), "metrics": {}}
+            row = table.append(r.key(), result)
+            write_json(out / "runs" / run_file_name(grid.fields, r.key()),
+                       {"overrides": grid.overrides(r), **result})
+            failed += result["status"] != "ok"
+            bar.update(bar.done + 1, f"{failed} failed")
+            if on_result is not None:
+                on_result(row)
+    finally:
+        bar.close()
+        if futures:
+            client.cancel(list(futures))
+    summary = write_summary(out, table)
+    return SweepReport(len(runs), skipped, len(todo), failed, table.path, summary)
