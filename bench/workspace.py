@@ -6,7 +6,7 @@
 For the EMRM (2 and 6 modules) and the JPL arm, one "sample" is: draw joint values in
 the limits (uniform, a quarter of them at the bounds, as the workspace sampler draws) and
 compute the `ee_tip` position. Columns, all in this run:
-  * `position_path`: emrm_drake.analysis.workspace (sample_with_bounds + tip_positions_T
+  * `position_path`: emrm_drake.analysis.tip_sampling (sample_with_bounds + tip_positions_T
     in float32, as the sampler runs),
     chunks of 2^16 samples: the path `emrm workspace` uses;
   * `full_workspace`: reachable_workspace() itself, with voxel marking and the 13
@@ -34,8 +34,9 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from emrm_drake import ArmSpec, SerpentineSpec  # noqa: E402
-from emrm_drake.analysis.workspace import (reachable_workspace, sample_joints_T,  # noqa: E402
-                                           sample_with_bounds, tip_positions_T)
+from emrm_drake.analysis.tip_sampling import (sample_joints_T, sample_with_bounds,  # noqa: E402
+                                              tip_positions_T)
+from emrm_drake.analysis.workspace import reachable_workspace  # noqa: E402
 from emrm_drake.runtime.files import write_json  # noqa: E402
 from emrm_drake.mechanics.kinematics import forward_kinematics  # noqa: E402
 from emrm_drake.arm.plant import make_plant, tip_frame  # noqa: E402

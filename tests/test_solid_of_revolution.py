@@ -5,6 +5,7 @@ import pytest
 
 from emrm_drake import ArmSpec, SerpentineSpec
 from emrm_drake.analysis import solid_of_revolution as sr
+from emrm_drake.analysis import tip_sampling as ts
 from emrm_drake.analysis import workspace as ws
 from test_workspace import _box, _chain
 
@@ -122,7 +123,7 @@ def test_emrm_monte_carlo_voxels_approach_the_exact_count_from_below():
 
 def test_bound_sampling_puts_the_asked_share_on_the_bounds(rng):
     chain = ArmSpec().chain()
-    q = ws.sample_with_bounds(chain, rng, 100_000, bounds_fraction=0.5, dtype=np.float64)
+    q = ts.sample_with_bounds(chain, rng, 100_000, bounds_fraction=0.5, dtype=np.float64)
     lo, hi = chain.lower_limits[:, None], chain.upper_limits[:, None]
     assert np.all((q >= lo) & (q <= hi))
     at = lambda b: np.isclose(q, b, rtol=0.0, atol=1e-12)
@@ -133,7 +134,7 @@ def test_bound_sampling_puts_the_asked_share_on_the_bounds(rng):
         inner = row[(row > a + 1e-12) & (row < b - 1e-12)]
         assert kstest((inner - a) / (b - a), "uniform").pvalue > 1e-4
     with pytest.raises(ValueError, match="bounds_fraction"):
-        ws.sample_with_bounds(chain, rng, 10, bounds_fraction=1.0)
+        ts.sample_with_bounds(chain, rng, 10, bounds_fraction=1.0)
 
 
 def test_stopping_rule_stops_a_converged_record_early():
@@ -161,4 +162,4 @@ def test_cross_section_grid_is_bounded():
     long_arm = ArmSpec(modules=10)  # 2.3 m of reach: the grid's bound sets the cell
     c = sr.cell_for(long_arm, 0.005)
     assert c > sr.CELL_SIZE
-    assert int(math.ceil(ws.reach_bound(long_arm) * 1.001 / c)) + 2 <= sr.MAX_RADIAL_CELLS
+    assert int(math.ceil(ts.reach_bound(long_arm) * 1.001 / c)) + 2 <= sr.MAX_RADIAL_CELLS

@@ -6,6 +6,9 @@ import pytest
 
 from conftest import SPECS, random_q
 from emrm_drake import ArmSpec, SerpentineSpec
+from emrm_drake.analysis import link_study as ls
+from emrm_drake.analysis import tip_sampling as ts
+from emrm_drake.analysis import voxels as vx
 from emrm_drake.analysis import workspace as ws
 from emrm_drake.cli import main
 from emrm_drake.mechanics.kinematics import forward_kinematics
@@ -31,7 +34,7 @@ def _box(x=(0.0, 0.1), y=(0.0, 0.1), z=(0.0, 0.1)):
 def test_tip_positions_match_forward_kinematics(name, rng):
     spec = SPECS[name]
     q = random_q(spec, rng, 500)
-    np.testing.assert_allclose(ws.tip_positions(spec, q), forward_kinematics(spec, q)[:, :3, 3],
+    np.testing.assert_allclose(ts.tip_positions(spec, q), forward_kinematics(spec, q)[:, :3, 3],
                                atol=1e-14)
 
 
@@ -42,7 +45,7 @@ def test_tip_positions_general_axes_take_the_rodrigues_path(rng):
                     ("prismatic", (0.05, 0, 0.1), tuple(b), 0, 0.1),
                     ("revolute", (0, 0.02, 0.1), (0, 0, -1), -3, 3)], tip=(0.01, 0.0, 0.05))
     q = rng.uniform(chain.lower_limits, chain.upper_limits, size=(200, 3))
-    np.testing.assert_allclose(ws.tip_positions(chain, q), forward_kinematics(chain, q)[:, :3, 3],
+    np.testing.assert_allclose(ts.tip_positions(chain, q), forward_kinematics(chain, q)[:, :3, 3],
                                atol=1e-14)
 
 
@@ -51,7 +54,7 @@ def test_tip_positions_match_drake(spec, rng):
     plant = make_plant(spec)
     ctx = plant.CreateDefaultContext()
     q = random_q(spec, rng, 20)
-    p = ws.tip_positions(spec, q)
+    p = ts.tip_positions(spec, q)
     for qi, pi in zip(q, p):
         plant.SetPositions(ctx, qi)
         np.testing.assert_allclose(tip_frame(plant).CalcPoseInWorld(ctx).translation(), pi,
@@ -106,7 +109,7 @@ def test_emrm_is_rotationally_symmetric_and_jpl_less(rng):
     assert jpl.volume_m3 > 5 * emrm.volume_m3
     # the reach bound is honest: the straight, fully extended tip attains it, and no
     # sample lies beyond it
-    R = ws.reach_bound(ArmSpec())
+    R = ts.reach_bound(ArmSpec())
     assert R == pytest.approx(ArmSpec().max_length)
     assert np.all(np.abs(emrm.bbox_min_m) <= R) and np.all(np.abs(emrm.bbox_max_m) <= R)
 
@@ -121,11 +124,11 @@ def test_projection_depth_matches_the_occupancy():
 
 
 def test_link_study_dimensions():
-    study = ws.link_study(samples=20_000, voxel_size=0.01)
+    study = ls.link_study(samples=20_000, voxel_size=0.01)
     assert [d["dimension"] for d in study.values()] == [1, 2, 3]
     bend = study["bending"]["points"]
     np.testing.assert_allclose(bend[:, 1], 0, atol=1e-15)  # an arc in the x-z plane
-    length = ws.link_study_spec().end_effector.length
+    length = ls.link_study_spec().end_effector.length
     base = ArmSpec(modules=1).module_specs[0].length
     np.testing.assert_allclose(np.linalg.norm(bend - [0, 0, base], axis=1), length, atol=1e-12)
 
@@ -142,7 +145,7 @@ def test_bad_inputs():
     with pytest.raises(ValueError, match="voxel_size must be a positive length"):
         ws.reachable_workspace(ArmSpec(), 10_000, 0.0)
     with pytest.raises(ValueError, match="qT must have shape"):
-        ws.tip_positions_T(ArmSpec(), np.zeros((3, 4)))
+        ts.tip_positions_T(ArmSpec(), np.zeros((3, 4)))
 
 
 def test_cli_workspace_compare(tmp_path, capsys):
@@ -193,25 +196,25 @@ def test_samples_to_converge_extrapolates_a_geometric_record():
     first = next(k for k, c in enumerate(changes, start=1) if c < 0.01)
     # from the first four entries (changes still above 1 %), the ratio of the changes is
     # not exactly rho (relative changes), so allow the estimate one doubling either way
-    est = ws.samples_to_converge(record[:4])
+    est = vx.samples_to_converge(record[:4])
     assert est is not None and abs(math.log2(est / n0) - first) <= 1
-    assert ws.samples_to_converge(record[:first + 1]) == record[first][0]  # converged: now
-    assert ws.samples_to_converge([(1000, 1.0), (2000, 1.1), (4000, 1.3)]) is None
+    assert vx.samples_to_converge(record[:first + 1]) == record[first][0]  # converged: now
+    assert vx.samples_to_converge([(1000, 1.0), (2000, 1.1), (4000, 1.3)]) is None
     # per-doubling changes of 10 % then 5 %: three more doublings reach 1 %; changes of
     # 86 % then 85.8 % shrink too, but would need hundreds of doublings: no estimate
-    assert ws.samples_to_converge([(1000, 1.0), (2000, 1.1), (4000, 1.155)]) == 4000 << 3
-    assert ws.samples_to_converge([(1000, 1.0), (2000, 1.86), (4000, 3.4559)]) is None
-    assert ws.aitken_limit([1.0, 1.5, 1.5]) == 1.5  # the record has stopped growing
-    assert math.isnan(ws.aitken_limit([1.0, 1.1, 1.3]))  # growing changes: no limit
-    assert ws.aitken_limit([1.0, 1.5, 1.75]) == pytest.approx(2.0)  # a geometric series
+    assert vx.samples_to_converge([(1000, 1.0), (2000, 1.1), (4000, 1.155)]) == 4000 << 3
+    assert vx.samples_to_converge([(1000, 1.0), (2000, 1.86), (4000, 3.4559)]) is None
+    assert vx.aitken_limit([1.0, 1.5, 1.5]) == 1.5  # the record has stopped growing
+    assert math.isnan(vx.aitken_limit([1.0, 1.1, 1.3]))  # growing changes: no limit
+    assert vx.aitken_limit([1.0, 1.5, 1.75]) == pytest.approx(2.0)  # a geometric series
 
 
 def test_a_short_last_step_is_not_a_converged_doubling():
     """0.99 % over a 1.9x step is 1.07 % per doubling: not converged at a 1 % rule."""
     record = [(1000, 1.0), (134_217_728, 1.0), (256_000_000, 1.0099)]
-    assert ws.doubling_change(record) == pytest.approx(0.0099 / math.log2(256_000_000 / 134_217_728))
-    assert ws.doubling_change(record) > 0.01
-    assert ws.samples_to_converge(record) is None or ws.samples_to_converge(record) > 256_000_000
+    assert vx.doubling_change(record) == pytest.approx(0.0099 / math.log2(256_000_000 / 134_217_728))
+    assert vx.doubling_change(record) > 0.01
+    assert vx.samples_to_converge(record) is None or vx.samples_to_converge(record) > 256_000_000
 
 
 def test_an_unconverged_run_says_so(tmp_path, capsys):

@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from emrm_drake.arm.spec import as_chain
-from emrm_drake.analysis.workspace import (aitken_limit, coarsen, doubling_change,
-                                           reach_bound, sample_with_bounds, tip_positions_T)
+from emrm_drake.analysis.tip_sampling import reach_bound, sample_with_bounds, tip_positions_T
+from emrm_drake.analysis.voxels import aitken_limit, coarsen, doubling_change
 
 BOUNDS_FRACTION = 0.5  # per joint; more than the 3-D sampler's: long arms fill C's rim faster
 CELL_SIZE = 0.0005  # m: cross-section cells, a tenth of the 5 mm voxel
@@ -83,7 +83,7 @@ class RevolvedWorkspace:
 
     def voxel_volume(self, voxel_size: float) -> float:
         """Volume (m^3) of the voxels of edge `voxel_size` (a grid with 0 on a boundary of
-        every axis, like `workspace.VoxelGrid`) that the solid of revolution meets."""
+        every axis, like `voxels.VoxelGrid`) that the solid of revolution meets."""
         c = self.cell_size_m
         if not (math.isfinite(voxel_size) and voxel_size >= 2 * c):
             raise ValueError(f"voxel_size must be at least twice the cell size "
@@ -248,7 +248,8 @@ def measure_workspace(spec, voxel_size: float = 0.005, samples: int = 16_000_000
     `samples`; and, when the arm is a solid of revolution, its continuous volume and exact
     voxel volumes at voxel_size and twice it. `volume` says which number stands for the arm
     and whether it is a lower bound."""
-    from emrm_drake.analysis.workspace import reachable_workspace, samples_to_converge
+    from emrm_drake.analysis.voxels import samples_to_converge
+    from emrm_drake.analysis.workspace import reachable_workspace
 
     mc = reachable_workspace(spec, samples, voxel_size, seed=seed, progress=progress, tol=tol)
     out = {"monte_carlo": mc, "revolved": None}

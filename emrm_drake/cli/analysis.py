@@ -92,6 +92,7 @@ def _workspace_json(m: dict) -> dict:
 
 @writes_run_directory
 def _workspace(args) -> int:
+    from emrm_drake.analysis import link_study as ls
     from emrm_drake.analysis import solid_of_revolution as sr
     from emrm_drake.analysis import workspace as ws
 
@@ -124,8 +125,8 @@ def _workspace(args) -> int:
         _compare(spec, m, args, out)
     if args.link_study:
         h = args.voxel * 1e-3
-        study = ws.link_study(samples=min(args.samples, 2_000_000), voxel_size=h, seed=args.seed)
-        files.save_figure(ws.plot_link_study(study), out / "link_study.png")
+        study = ls.link_study(samples=min(args.samples, 2_000_000), voxel_size=h, seed=args.seed)
+        files.save_figure(ls.plot_link_study(study), out / "link_study.png")
         files.write_json(out / "link_study.json", {
             case: {"dimension": d["dimension"], "volume_m3": d["result"].volume_m3,
                    "voxel_size_m": d["result"].voxel_size_m, "samples": d["result"].samples,
