@@ -256,7 +256,7 @@ def test_the_clear_path_test_sees_an_obstacle_between_far_samples():
 
 def test_the_motion_layers_share_one_period():
     from emrm_drake.experiments import case_study, control_design
-    from emrm_drake.systems.drake_planning import DrakeMotionParams
+    from emrm_drake.systems.drake_planning.params import DrakeMotionParams
     from emrm_drake.systems.oca_ik import OcaIkParams
     from emrm_drake.systems.planner import MOTION_PERIOD, PlannerParams
 

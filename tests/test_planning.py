@@ -112,7 +112,7 @@ def test_the_suite_command_writes_files_that_load(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def model():
-    from emrm_drake.systems.drake_planning import CollisionModel
+    from emrm_drake.systems.drake_planning.collision import CollisionModel
 
     rock = SphereObstacle(name="rock", radius=0.01, position=[0.05, 0.0, 0.30])
     return CollisionModel(ArmSpec(), [rock])
@@ -128,8 +128,8 @@ def test_collision_model_clearance_is_the_distance_to_the_rock(model):
 def plan(model):
     """Drake's goal configuration and trajectory for a pose behind the rock: (goal, q_goal,
     goal IK ok, trajectory, trajectory ok)."""
-    from emrm_drake.systems.drake_planning import (DrakeMotionParams, plan_trajectory,
-                                                   solve_goal_configuration)
+    from emrm_drake.systems.drake_planning.params import DrakeMotionParams
+    from emrm_drake.systems.drake_planning.trajopt import plan_trajectory, solve_goal_configuration
 
     spec = ArmSpec()
     q_true = np.array([0.01, 2.5, 0.3, 0.01, 0.3, 0.3, 0.1])  # zeros is a poor seed here
@@ -141,7 +141,7 @@ def plan(model):
 
 
 def test_goal_configuration_and_trajectory_are_collision_free_and_exact(model, plan):
-    from emrm_drake.systems.drake_planning import DrakeMotionParams
+    from emrm_drake.systems.drake_planning.params import DrakeMotionParams
 
     goal, q_goal, ok, traj, ok_traj = plan
     assert ok
@@ -160,7 +160,8 @@ def test_goal_configuration_and_trajectory_are_collision_free_and_exact(model, p
 def test_drakes_servo_moves_toward_the_pose_and_keeps_its_safety_distance(model):
     """Rolled out on the nominal model: the tip closes on a reachable pose behind the rock
     and the arm's clearance never drops below the collision constraint's safety distance."""
-    from emrm_drake.systems.drake_planning import DiffIkServo, DrakeMotionParams
+    from emrm_drake.systems.drake_planning.diffik import DiffIkServo
+    from emrm_drake.systems.drake_planning.params import DrakeMotionParams
 
     p = DrakeMotionParams()
     servo = DiffIkServo(model, p)
@@ -195,7 +196,7 @@ def test_a_closed_loop_runs_on_drakes_motion(planning):
 def test_the_guide_plays_the_plans_tip_path_and_posture_one_period_ahead(model, plan):
     """What the OCA-IK reads at t is the plan at t + h: the nominal tip pose, its twist
     J qdot, and [q; qdot]; past the plan's end, the goal at rest."""
-    from emrm_drake.systems.drake_planning import TrajectoryGuide
+    from emrm_drake.systems.drake_planning.guide import TrajectoryGuide
 
     spec = ArmSpec()
     goal, q_goal, ok, traj, ok_traj = plan
@@ -258,7 +259,7 @@ def test_a_local_minimum_of_the_field_is_left_along_drakes_plan():
 
 
 def test_a_plan_is_played_no_faster_than_the_guides_tip_speeds(model, plan):
-    from emrm_drake.systems.drake_planning import tip_time_scale
+    from emrm_drake.systems.drake_planning.guide import tip_time_scale
 
     spec = ArmSpec()
     traj = plan[3]
@@ -370,7 +371,9 @@ def test_drakes_servo_keeps_the_qp_solvers_output_and_its_failures_quiet(model, 
     import ctypes
     import logging
 
-    from emrm_drake.systems.drake_planning import CollisionModel, DiffIkServo, DrakeMotionParams
+    from emrm_drake.systems.drake_planning.collision import CollisionModel
+    from emrm_drake.systems.drake_planning.diffik import DiffIkServo
+    from emrm_drake.systems.drake_planning.params import DrakeMotionParams
 
     servo = DiffIkServo(model, DrakeMotionParams())
     target = RigidTransform(forward_kinematics(ArmSpec(), np.zeros(7)))  # straight up

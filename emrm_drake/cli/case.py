@@ -60,7 +60,7 @@ def _simulate(args) -> int:
                               **{k: v for k, v in flags.items() if v is not None}})
     out = _out_dir(args, scenario)
     if scenario.joint_sine is None and scenario.planning in ("drake-trajopt", "trajopt-guided"):
-        from emrm_drake.systems.drake_planning import guide_can_plan
+        from emrm_drake.systems.drake_planning.guide import guide_can_plan
 
         if scenario.planning == "drake-trajopt" or guide_can_plan(scenario.duration):
             print("planning with Drake's trajectory optimisation (seconds, up to about half "

@@ -104,7 +104,7 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
     if scenario.joint_sine is not None:
         desired_state, desired_acceleration, sine = _add_joint_sine(builder, scenario, n)
     elif scenario.planning not in ("potential-field", "trajopt-guided"):
-        from emrm_drake.systems.drake_planning import make_drake_motion
+        from emrm_drake.systems.drake_planning.motion import make_drake_motion
 
         motion, planning_info = make_drake_motion(
             scenario.planning, arm.nominal_spec, scenario.obstacles, goal_pose(scenario),
@@ -117,7 +117,7 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
     else:
         guide = None
         if scenario.planning == "trajopt-guided":
-            from emrm_drake.systems.drake_planning import plan_guide
+            from emrm_drake.systems.drake_planning.guide import plan_guide
 
             guide, planning_info = plan_guide(
                 arm.nominal_spec, scenario.obstacles, goal_pose(scenario), scenario.q0(),
