@@ -156,7 +156,7 @@ def workspace_map(spec, samples: int = 40_000, bins: int = 40, seed: int = 0,
     bin (r = distance from the z axis): for a redundant arm the best is what a planner can
     choose there. Returns the bin edges (m) and, per measure, a (bins, bins) array (NaN =
     no sample)."""
-    from emrm_drake.analysis.workspace import sample_joints_T, tip_positions_T
+    from emrm_drake.analysis.tip_sampling import sample_joints_T, tip_positions_T
 
     chain = as_chain(spec)
     rng = np.random.default_rng(seed)
