@@ -207,6 +207,7 @@ def summary_markdown(report: dict, spec) -> str:
     units = joint_units(spec)
     cfg = report["scenario"]
     ctl = cfg["control"]
+    learning = ctl[get_controller(DISSERTATION).key()]  # the dissertation's controller's block
     lines = ["# Single-link benchmark (seed ch. VI, eq. 77-78)", "",
              f"Arm: {spec.modules} module, {len(joints)} joints ({', '.join(joints)}), "
              f"{cfg['uncertainty'] * 100:g} % length/mass uncertainty (seed {cfg['seed']}), "
@@ -280,7 +281,7 @@ def summary_markdown(report: dict, spec) -> str:
             lines.append("  Why it fails: " + "; ".join(parts) + ".")
     b = report["controllers"].get(DISSERTATION)
     if b is not None and v.get("belbic_chatters_less_than_smc") and \
-            ctl["belbic_smc"]["integrand"] != "none" and \
+            learning["integrand"] != "none" and \
             not all(conv[DISSERTATION]["converges_per_joint"]):
         peaks = b["robust_max_over_gain_per_joint"]
         lines.append("  But this is no merit where BELBIC-SMC does not track: its u_p peaks at "
@@ -304,11 +305,11 @@ def summary_markdown(report: dict, spec) -> str:
         pinned = sum(abs(x) > 0.999 for x in b["belbic_final_integral"])
         rel = np.asarray(b["steady_rms_joint_error_per_joint"]) / np.asarray(
             report["reference_amplitude"])
-        held = "u_p / K_m" if ctl["belbic_smc"]["integrand"] == "none" else "integrals"
+        held = "u_p / K_m" if learning["integrand"] == "none" else "integrals"
         tail = (f" Final {held}: " + ", ".join(f"{x:.3g}" for x in b["belbic_final_integral"])
                 + f" ({pinned} of {len(joints)} pinned at the +-1 clip); steady RMS error = "
                 + ", ".join(f"{100 * x:.0f} %" for x in rel) + " of the start error A.")
-        if ctl["belbic_smc"]["integrand"] == "none":
+        if learning["integrand"] == "none":
             net = np.asarray(b["belbic_final_amygdala_weight"]) - np.asarray(
                 b["belbic_final_orbitofrontal_weight"])
             lines.append(
@@ -316,7 +317,7 @@ def summary_markdown(report: dict, spec) -> str:
                 "layer of width phi / G, G = G_A - G_OC; final G " + ", ".join(
                     f"{x:.3g}" for x in net) + ", so s settles where the layer's slope holds "
                 "the disturbance, as with the boundary-layer SMC, only nearer s = 0." + tail)
-        elif ctl["belbic_smc"]["integrand"] == "mo":
+        elif learning["integrand"] == "mo":
             lines.append(
                 "- Reason BELBIC-SMC (reading \"mo\") does not converge: SI is a difference of "
                 "s, so int(MO) dt telescopes to (G_A - G_OC) mu h_ref (s - s_anchor), clipped: "
