@@ -2,8 +2,9 @@
 mutated (types, nulls, containers, extremes, unicode, long strings, enum values, unknown
 and duplicate keys, nesting), either loads or is refused with one ScenarioError line;
 accepted ones run to the end or are refused before simulating; a sample goes through the
-command line. Derandomized, so CI sees the same cases every run; a larger run:
-`EMRM_FUZZ_EXAMPLES=5000 .venv/bin/python -m pytest tests/test_fuzz_scenarios.py`."""
+command line. Derandomized, so CI sees the same cases every run; a larger run, opt-in
+behind the `fuzz` marker (one to four minutes): `.venv/bin/python -m pytest -m fuzz
+tests/test_fuzz_scenarios.py` (EMRM_FUZZ_EXAMPLES sets its size, default 5000)."""
 
 import json
 import math
@@ -20,7 +21,8 @@ from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E
 from emrm_drake.experiments.scenario import (ScenarioError, committed_scenarios,  # noqa: E402
                                              load_scenario)
 
-EXAMPLES = int(os.environ.get("EMRM_FUZZ_EXAMPLES", "300"))
+EXAMPLES = 300
+LARGE = int(os.environ.get("EMRM_FUZZ_EXAMPLES", "5000"))
 COMMITTED = {name: yaml.safe_load(path.read_text()) for name, path in
              committed_scenarios().items()}
 NAMES = sorted(COMMITTED)
@@ -118,7 +120,15 @@ def test_a_mutated_scenario_loads_or_is_refused_in_one_line(text):
     _load(text)
 
 
-@settings(max_examples=max(12, EXAMPLES // 25), derandomize=True, deadline=None,
+@pytest.mark.fuzz
+@settings(max_examples=LARGE, derandomize=True, deadline=None,
+          suppress_health_check=list(HealthCheck))
+@given(mutated_texts())
+def test_many_mutated_scenarios_load_or_are_refused_in_one_line(text):
+    _load(text)
+
+
+@settings(max_examples=12, derandomize=True, deadline=None,
           suppress_health_check=list(HealthCheck))
 @given(mutated_texts())
 def test_an_accepted_mutation_runs_or_is_refused_before_simulating(text):
