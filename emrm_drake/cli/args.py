@@ -129,10 +129,11 @@ def add_out_arg(parser, default: str | None, required: bool = False) -> None:
                              + ("" if default is None else f" (default {default})"))
 
 
-def check_out_dir(out) -> None:
-    """Refuse an --out a run could not write or must not replace, before any work."""
+def check_out_dir(out, kind: str = "run") -> None:
+    """Refuse an --out a run (or output of another `kind`: runtime.files.MARKERS) could
+    not write or must not replace, before any work."""
     try:
-        check_run_directory(out)
+        check_run_directory(out, kind)
     except OutputError as e:
         raise UsageError(f"--out: {e}") from None
 

@@ -32,8 +32,8 @@ from emrm_drake.experiments.scenario import Scenario, ScenarioError
 from emrm_drake.experiments.station import Station, make_station
 from emrm_drake.mechanics.kinematics import forward_kinematics
 from emrm_drake.mechanics.lie import so3_log
-from emrm_drake.runtime.files import (check_run_directory, run_directory, save_npz,
-                                      write_json)
+from emrm_drake.runtime.files import (TEMPORARY_MARK, check_run_directory, run_directory,
+                                      save_npz, write_json)
 from emrm_drake.runtime.simulation import advance, make_simulator, release_diagram
 from emrm_drake.systems.oca_ik import OcaIk, add_desired_state_hold
 from emrm_drake.systems.planner import MOTION_PERIOD, PotentialFieldPlanner
@@ -346,7 +346,8 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *, repla
             from emrm_drake.experiments.case_study_plots import write_plots
 
             write_plots(tmp, scenario, arrays)
-        metrics["files"] = sorted([p.name for p in tmp.iterdir()] + ["metrics.json"])
+        metrics["files"] = sorted([p.name for p in tmp.iterdir() if p.name != TEMPORARY_MARK]
+                                  + ["metrics.json"])
         write_json(tmp / "metrics.json", metrics)
     return metrics
 
