@@ -87,6 +87,9 @@ CASES = {
                            "position: [0.3, 0.3, 0.1]}]\n", [], "obstacles.name must be 1-64"),
     "set_tiny_time_step": (None, ["simulate", "case_study", "--set", "time_step=1e-9"],
                            "time_step must be a number in [5e-05, 0.01] s"),
+    # output paths (the in-process cases: tests/test_outputs.py)
+    "sweep_out_under_a_file": (None, ["sweep", "case_study", "--out", "{tmp}/a.yaml/sub"],
+                               "cannot be written"),
 }
 
 # Values that were accepted and then hung, exhausted memory, or crashed late (NaN, an

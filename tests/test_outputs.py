@@ -1,12 +1,24 @@
-"""Output directories as a user's disk: a temporary is deleted only when it is ours, and
-an --out that is a link stands for its target."""
+"""Output directories as a user's disk: `simulate` and `sweep` write only into a new or
+empty directory or their own earlier output (each kind marked by its own file), no output
+follows a symbolic link planted in --out, the sweep's lock is exclusive and never left
+behind, a temporary is deleted only when it is ours, an --out that is a link stands for its
+target, and --out is checked before any work. In this process (the refusals come before a
+cluster or a simulation starts)."""
 
+import json
 import os
 from pathlib import Path
 
 import pytest
 
+from emrm_drake.batch.sweep import SweepError, make_grid, run_sweep
+from emrm_drake.batch.sweep.run import LOCK_FILE, check_sweep_directory, sweep_lock
+from emrm_drake.batch.sweep.table import ResultsTable
+from emrm_drake.cli import main
 from emrm_drake.runtime import files
+
+SWEEP = ["sweep", "case_study", "--vary", "controller=smc", "--duration", "0.01"]
+SIMULATE = ["simulate", "case_study", "--duration", "0.01", "--no-replay"]
 
 
 @pytest.fixture(autouse=True)
@@ -25,9 +37,134 @@ def tree(root: Path) -> dict:
     return out
 
 
+def refused(capsys, argv, needle=""):
+    rc = main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and needle in err[0], (rc, err)
+    return err[0]
+
+
+def user_dir(tmp_path) -> Path:
+    d = tmp_path / "mine"
+    d.mkdir()
+    for name in ("summary.md", "summary.json", "history.csv", "tuning.json", "results.csv",
+                 "notes.txt"):
+        (d / name).write_text(f"the user's {name}\n")
+    return d
+
+
+# ------------------------------------------------------------------ kinds
+
+
+def test_a_users_directory_is_left_byte_for_byte_by_sweep_and_simulate(tmp_path, capsys):
+    d = user_dir(tmp_path)
+    before = tree(tmp_path)
+    for argv, kind in ((SWEEP, "sweep"), (SIMULATE, "run")):
+        refused(capsys, argv + ["--out", str(d)], f"holds files that are not an emrm {kind}")
+        assert tree(tmp_path) == before
+
+
 def make_run_directory(path: Path) -> None:
     with files.run_directory(path) as work:
         files.write_text(work / "metrics.json", "{}\n")
+
+
+def make_sweep_directory(path: Path) -> None:
+    """A sweep of one run (its row written here), then its manifest and summary."""
+    grid = make_grid("case_study", ["controller=smc"], "1")
+    with sweep_lock(path):
+        real = check_sweep_directory(path)
+        if not (real / "results.csv").exists():
+            ResultsTable(real / "results.csv", grid.fields).append(
+                ("smc", "1"), {"status": "ok", "error": "", "metrics": {}})
+        run_sweep(grid, path, None, progress=False, lock=False)  # nothing left to run
+
+
+def test_a_sweep_directory_and_a_run_directory_do_not_replace_each_other(tmp_path, capsys):
+    run, swept = tmp_path / "run", tmp_path / "sweep"
+    make_run_directory(run)
+    grid = make_grid("case_study", ["controller=smc"], "1")
+    sweep_table = ResultsTable(swept / "results.csv", grid.fields)
+    sweep_table.append(("smc", "1"), {"status": "ok", "error": "", "metrics": {}})
+    with pytest.raises(SweepError, match="holds files that are not an emrm sweep"):
+        check_sweep_directory(swept)  # a results.csv alone is not a sweep's directory
+    (swept / "results.csv").unlink()
+    swept.rmdir()
+    make_sweep_directory(swept)
+    assert json.loads((swept / ".emrm-sweep.json").read_text())["kind"] == "sweep"
+    assert json.loads((run / ".emrm-run.json").read_text())["kind"] == "run"
+    before = tree(tmp_path)
+    refused(capsys, SWEEP + ["--out", str(run)], "is an emrm run directory")
+    refused(capsys, SIMULATE + ["--out", str(swept)], "is an emrm sweep directory")
+    assert tree(tmp_path) == before
+    # each takes its own kind again
+    make_sweep_directory(swept)
+    make_run_directory(run)
+
+
+def test_a_sweep_started_before_the_marker_is_still_resumed(tmp_path):
+    grid = make_grid("case_study", ["controller=smc"], "1")
+    make_sweep_directory(tmp_path / "s")
+    (tmp_path / "s" / ".emrm-sweep.json").unlink()  # as an older version wrote it
+    assert check_sweep_directory(tmp_path / "s") == tmp_path / "s"
+    report = run_sweep(grid, tmp_path / "s", None, progress=False)
+    assert report.skipped == 1 and (tmp_path / "s" / ".emrm-sweep.json").is_file()
+
+
+# ------------------------------------------------------------------ links and the lock
+
+
+@pytest.mark.parametrize("name", ["results.csv", "runs", "summary.md", "sweep.json",
+                                  LOCK_FILE])
+def test_a_link_planted_in_a_sweep_directory_is_never_followed(tmp_path, capsys, name):
+    out = tmp_path / "s"
+    make_sweep_directory(out)
+    (out / name).unlink() if (out / name).exists() else None
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    target = outside / ("dir" if name == "runs" else "victim")
+    if name == "runs":
+        target.mkdir()
+    elif name != LOCK_FILE:  # the lock's link dangles: its target must not be created
+        target.write_text("precious\n")
+    os.symlink(target, out / name)
+    before = tree(outside)
+    refused(capsys, SWEEP + ["--out", str(out)], "is a symbolic link")
+    assert tree(outside) == before
+    assert os.path.islink(out / name)
+
+
+def test_the_results_table_never_appends_through_a_link(tmp_path):
+    victim = tmp_path / "victim.csv"
+    victim.write_text("precious\n")
+    (tmp_path / "s").mkdir()
+    os.symlink(victim, tmp_path / "s" / "results.csv")
+    table = ResultsTable(tmp_path / "s" / "absent.csv", ["controller"])
+    table.path = tmp_path / "s" / "results.csv"
+    with pytest.raises(OSError):
+        table.append(("smc", "1"), {"status": "ok", "error": "", "metrics": {}})
+    assert victim.read_text() == "precious\n"
+
+
+def test_a_refused_sweep_leaves_no_lock_and_a_killed_ones_lock_is_taken_over(tmp_path):
+    out = tmp_path / "s"
+    make_sweep_directory(out)
+    assert not (out / LOCK_FILE).exists()
+    changed = make_grid("case_study", ["controller=smc"], "1")
+    changed.scenario_text += "\n# edited\n"
+    with pytest.raises(SweepError, match="base scenario changed"):
+        run_sweep(changed, out, None, progress=False)
+    assert not (out / LOCK_FILE).exists()
+    (out / LOCK_FILE).write_text("4000003\n")  # a sweep killed with SIGKILL: no flock
+    with sweep_lock(out):
+        with pytest.raises(SweepError, match="another sweep is writing"):
+            with sweep_lock(out):
+                pass
+        assert (out / LOCK_FILE).read_text() == f"{os.getpid()}\n"
+    assert not (out / LOCK_FILE).exists()
+    with sweep_lock(tmp_path / "new"):  # a sweep that wrote nothing leaves no directory
+        pass
+    assert not (tmp_path / "new").exists()
 
 
 # ------------------------------------------------------------------ temporaries
@@ -63,5 +200,32 @@ def test_an_out_that_is_a_link_is_written_at_its_target_and_nothing_is_left(tmp_
     make_run_directory(link)  # replacing the earlier run at the target
     assert os.readlink(link) == "target" and (target / "metrics.json").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["latest", "target"]
+
+
+def test_a_sweeps_out_that_is_a_link_is_written_at_its_target(tmp_path):
+    os.symlink("target", tmp_path / "swept")
+    make_sweep_directory(tmp_path / "swept")
+    make_sweep_directory(tmp_path / "swept")  # resumed through the link
+    assert (tmp_path / "target" / "sweep.json").is_file()
+    assert os.readlink(tmp_path / "swept") == "target"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["swept", "target"]
+
+
+# ------------------------------------------------------------------ writability
+
+
+def test_sweep_refuses_an_unwritable_out_before_any_work(tmp_path, capsys):
+    (tmp_path / "file").write_text("x\n")
+    for argv in (SWEEP,):
+        refused(capsys, argv + ["--out", str(tmp_path / "file" / "sub")], "cannot be written")
+        refused(capsys, argv + ["--out", str(tmp_path / "file")], "is a file")
+    if os.geteuid() != 0:  # root writes a read-only directory
+        ro = tmp_path / "ro"
+        ro.mkdir(mode=0o500)
+        try:
+            refused(capsys, SWEEP + ["--out", str(ro)], "cannot be written")
+        finally:
+            ro.chmod(0o700)
+    assert sorted(p.name for p in tmp_path.iterdir()) in (["file"], ["file", "ro"])
 
 

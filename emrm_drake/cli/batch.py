@@ -46,29 +46,30 @@ def _check_cluster_args(args) -> None:
 
 def _sweep(args) -> int:
     from emrm_drake.batch.sweep.grid import SweepError, make_grid
-    from emrm_drake.batch.sweep.run import dask_client, pending_runs, run_sweep, sweep_lock
+    from emrm_drake.batch.sweep.run import (check_sweep_directory, dask_client, pending_runs,
+                                            run_sweep, sweep_lock)
 
     _check_cluster_args(args)
     try:
+        out = check_sweep_directory(args.out)  # where it is written; args.out is printed
         grid = make_grid(args.scenario, args.vary or [], args.seeds, args.include,
                          {"duration": args.duration})
-        if args.out.exists() and not args.out.is_dir():
-            raise SweepError(f"--out must be a directory (got the file {args.out})")
         total = len(grid.runs())
         options = dict(retry_failed=args.retry_failed, command=_command_line(),
                        time_limit_s=args.run_time_limit, lock=False)
-        with sweep_lock(args.out):  # before a cluster starts: a second writer is refused
+        with sweep_lock(out):  # before a cluster starts: a second writer is refused
             print(f"sweep: {total} runs ({total // len(grid.seeds)} combinations x "
                   f"{len(grid.seeds)} seeds) -> {args.out / 'results.csv'}", file=sys.stderr)
-            if pending_runs(grid, args.out, args.retry_failed) == 0:  # no cluster to start
-                report = run_sweep(grid, args.out, None, **options)
+            if pending_runs(grid, out, args.retry_failed) == 0:  # no cluster to start
+                report = run_sweep(grid, out, None, **options)
             else:
                 with dask_client(args.scheduler, args.workers, args.host) as client:
-                    report = run_sweep(grid, args.out, client, **options)
+                    report = run_sweep(grid, out, client, **options)
     except SweepError as e:
         raise UsageError(str(e)) from None
     print(f"{report.ran} runs done ({report.failed} failed), {report.skipped} already in "
-          f"the table; results: {report.results_csv}; summary: {report.summary_md}")
+          f"the table; results: {args.out / 'results.csv'}; summary: "
+          f"{args.out / 'summary.md'}")
     return 0
 
 

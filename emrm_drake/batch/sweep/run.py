@@ -10,6 +10,7 @@ import hashlib
 import json
 import os
 import re
+import stat
 import subprocess
 import time
 import traceback
@@ -20,7 +21,8 @@ from pathlib import Path
 from emrm_drake.batch.sweep.grid import Grid, SweepError, canonical
 from emrm_drake.batch.sweep.summary import write_summary
 from emrm_drake.batch.sweep.table import ResultsTable
-from emrm_drake.runtime.files import write_json
+from emrm_drake.runtime.files import (MARKERS, OutputError, check_output_directory, shown,
+                                      write_json)
 from emrm_drake.runtime.simulation import Progress, terminal_progress
 
 DEFAULT_RUN_TIME_LIMIT = 600.0  # s of wall time per run; a run past it is a failed row
@@ -137,6 +139,45 @@ class SweepReport:
     summary_md: Path
 
 
+SWEEP_MARKER = MARKERS["sweep"]
+LOCK_FILE = ".sweep.lock"
+# what a sweep writes into its directory (and `emrm sweep-plot` beside them)
+SWEEP_FILES = ("results.csv", "sweep.json", "summary.md", "summary.json", "runs",
+               "medians.md", "box_plots.png", LOCK_FILE, SWEEP_MARKER)
+
+
+def _started_before_markers(path: Path) -> bool:
+    """A sweep directory written before sweep directories had their marker: its
+    sweep.json (a regular file) records the base scenario's digest."""
+    manifest = path / "sweep.json"
+    try:
+        if not stat.S_ISREG(os.lstat(manifest).st_mode):
+            return False
+        return "scenario_sha256" in json.loads(manifest.read_text())
+    except (OSError, ValueError, TypeError):
+        return False
+
+
+def check_sweep_directory(out) -> Path:
+    """Refuse, before any work, an --out a sweep must not write to: a file, a directory
+    holding anything but an earlier sweep (its marker .emrm-sweep.json, or sweep.json of
+    a sweep started before the marker), one this user cannot write, or one where a file
+    the sweep writes is a symbolic link (never followed). Returns the directory."""
+    try:
+        out = check_output_directory(out, "sweep", in_place=True,
+                                     earlier=_started_before_markers)
+    except OutputError as e:
+        raise SweepError(f"--out: {e}") from None
+    for name in SWEEP_FILES:
+        path = out / name
+        if os.path.islink(path):
+            raise SweepError(f"--out: {path} is a symbolic link; a sweep writes its own "
+                             "files only: remove it or choose another --out")
+    if (out / "runs").exists() and not (out / "runs").is_dir():
+        raise SweepError(f"--out: {out / 'runs'} is not a directory")
+    return out
+
+
 def _check_manifest(out: Path, grid: Grid, command: str | None) -> None:
     manifest = out / "sweep.json"
     digest = hashlib.sha256(grid.scenario_text.encode()).hexdigest()
@@ -169,12 +210,13 @@ def run_sweep(grid: Grid, out: str | Path, client, *, run_fn=case_study_metrics,
               time_limit_s: float | None = DEFAULT_RUN_TIME_LIMIT,
               lock: bool = True) -> SweepReport:
     """Run every (combination, seed) of `grid` not yet in `out/results.csv` on `client`,
-    appending each row as it finishes; then write summary.md. One sweep at a time writes
-    to a directory (an exclusive lock on DIR/.sweep.lock; a second one is refused). Each
+    appending each row as it finishes; then write summary.md. `out` is new, empty or an
+    earlier sweep's (`check_sweep_directory`). One sweep at a time writes to a directory
+    (DIR/.sweep.lock, created exclusively; a second one is refused). Each
     run stops after `time_limit_s` of wall time as a failed row. `on_result(row)` is called
     after each row is written (tests use it to interrupt). With `lock=False` the caller
     holds `sweep_lock(out)` already."""
-    out = Path(out)
+    out = check_sweep_directory(out)
     if not lock:
         return _run_sweep(grid, out, client, run_fn, retry_failed, progress, command,
                           on_result, time_limit_s)
@@ -183,37 +225,76 @@ def run_sweep(grid: Grid, out: str | Path, client, *, run_fn=case_study_metrics,
                           on_result, time_limit_s)
 
 
-LOCK_FILE = ".sweep.lock"
+def _take_lock(path: Path) -> int:
+    """Create `path` exclusively (never through a link) and hold an flock on it; one left
+    by a sweep that was killed (no process holds its flock) is removed first."""
+    import fcntl
+
+    for attempt in range(2):
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+        except FileExistsError:
+            if attempt == 0 and _remove_stale_lock(path):
+                continue
+            raise SweepError(f"another sweep is writing to {shown(path.parent)} (it holds "
+                             f"{path.name}); wait for it or use another --out") from None
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        return fd
+    raise AssertionError("unreachable")
+
+
+def _remove_stale_lock(path: Path) -> bool:
+    import fcntl
+
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+    except FileNotFoundError:
+        return True  # gone meanwhile
+    except OSError:  # a link (ELOOP): not ours to remove
+        raise SweepError(f"--out: {shown(path)} is not a lock file this sweep can take; "
+                         "remove it or choose another --out") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return False  # a live sweep holds it
+    try:
+        if os.lstat(path).st_ino == os.fstat(fd).st_ino:
+            os.unlink(path)
+    except FileNotFoundError:
+        pass
+    finally:
+        os.close(fd)
+    return True
 
 
 @contextmanager
 def sweep_lock(out):
-    """The exclusive right to write to a sweep directory (created if missing, and removed
-    again if the sweep wrote nothing into it)."""
-    import fcntl
-
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise SweepError(f"--out must be a directory (got the file {out})")
+    """The exclusive right to write to a sweep directory: DIR/.sweep.lock, created
+    exclusively and removed on every way out (the directory too if the sweep wrote
+    nothing into it). The directory is checked first (`check_sweep_directory`) and gets
+    its marker."""
+    out = check_sweep_directory(out)
     created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise SweepError(f"--out {out} cannot be created ({e.strerror})") from None
+        raise SweepError(f"--out {shown(out)} cannot be created ({e.strerror})") from None
     path = out / LOCK_FILE
-    with open(path, "a") as f:
+    fd = _take_lock(path)
+    try:
+        if not (out / SWEEP_MARKER).exists():
+            write_json(out / SWEEP_MARKER, {"kind": "sweep"})
+        yield
+    finally:
         try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise SweepError(f"another sweep is writing to {path.parent} (it holds "
-                             f"{path.name}); wait for it or use another --out") from None
-        try:
-            yield
+            os.unlink(path)
         finally:
-            if created and [p.name for p in out.iterdir()] == [LOCK_FILE]:
-                path.unlink()
-                out.rmdir()
-            fcntl.flock(f, fcntl.LOCK_UN)
+            os.close(fd)
+        if created and sorted(os.listdir(out)) == [SWEEP_MARKER]:
+            os.unlink(out / SWEEP_MARKER)
+            out.rmdir()
 
 
 def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_result,

@@ -124,10 +124,20 @@ class ResultsTable:
             w.writeheader()
         w.writerow(row)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.path, "a", newline="") as f:
-            f.write(buf.getvalue())
-            f.flush()
-            os.fsync(f.fileno())
+        # never through a link planted in the directory; a row that cannot be written
+        # whole (a full disk, a size limit) is cut off again
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+        size = os.fstat(fd).st_size
+        try:
+            data = buf.getvalue().encode()
+            while data:
+                data = data[os.write(fd, data):]
+            os.fsync(fd)
+        except OSError as e:
+            os.ftruncate(fd, size)
+            raise OSError(e.errno, e.strerror, str(self.path)) from None
+        finally:
+            os.close(fd)
         self.rows.append(row)
         return row
 
