@@ -90,6 +90,10 @@ CASES = {
     # output paths (the in-process cases: tests/test_outputs.py)
     "sweep_out_under_a_file": (None, ["sweep", "case_study", "--out", "{tmp}/a.yaml/sub"],
                                "cannot be written"),
+    "tune_out_under_a_file": (None, ["tune", "case_study", "--controller", "smc", "--out",
+                                     "{tmp}/a.yaml/sub"], "cannot be written"),
+    "tune_out_a_users_directory": (None, ["tune", "case_study", "--controller", "smc",
+                                          "--out", "{tmp}"], "not an emrm tune"),
 }
 
 # Values that were accepted and then hung, exhausted memory, or crashed late (NaN, an

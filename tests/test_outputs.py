@@ -1,9 +1,9 @@
-"""Output directories as a user's disk: `simulate` and `sweep` write only into a new or
-empty directory or their own earlier output (each kind marked by its own file), no output
-follows a symbolic link planted in --out, the sweep's lock is exclusive and never left
-behind, a temporary is deleted only when it is ours, an --out that is a link stands for its
-target, and --out is checked before any work. In this process (the refusals come before a
-cluster or a simulation starts)."""
+"""Output directories as a user's disk: `simulate`, `sweep` and `tune` write only into a
+new or empty directory or their own earlier output (each kind marked by its own file), no
+output follows a symbolic link planted in --out, the sweep's lock is exclusive and never
+left behind, a temporary is deleted only when it is ours, an --out that is a link stands
+for its target, and --out is checked before any work. In this process (the refusals come
+before a cluster, a search or a simulation starts)."""
 
 import json
 import os
@@ -18,6 +18,7 @@ from emrm_drake.cli import main
 from emrm_drake.runtime import files
 
 SWEEP = ["sweep", "case_study", "--vary", "controller=smc", "--duration", "0.01"]
+TUNE = ["tune", "case_study", "--controller", "smc", "--duration", "0.01"]
 SIMULATE = ["simulate", "case_study", "--duration", "0.01", "--no-replay"]
 
 
@@ -56,10 +57,10 @@ def user_dir(tmp_path) -> Path:
 # ------------------------------------------------------------------ kinds
 
 
-def test_a_users_directory_is_left_byte_for_byte_by_sweep_and_simulate(tmp_path, capsys):
+def test_a_users_directory_is_left_byte_for_byte_by_sweep_tune_and_simulate(tmp_path, capsys):
     d = user_dir(tmp_path)
     before = tree(tmp_path)
-    for argv, kind in ((SWEEP, "sweep"), (SIMULATE, "run")):
+    for argv, kind in ((SWEEP, "sweep"), (TUNE, "tune"), (SIMULATE, "run")):
         refused(capsys, argv + ["--out", str(d)], f"holds files that are not an emrm {kind}")
         assert tree(tmp_path) == before
 
@@ -95,11 +96,14 @@ def test_a_sweep_directory_and_a_run_directory_do_not_replace_each_other(tmp_pat
     assert json.loads((run / ".emrm-run.json").read_text())["kind"] == "run"
     before = tree(tmp_path)
     refused(capsys, SWEEP + ["--out", str(run)], "is an emrm run directory")
+    refused(capsys, TUNE + ["--out", str(run)], "is an emrm run directory")
     refused(capsys, SIMULATE + ["--out", str(swept)], "is an emrm sweep directory")
+    refused(capsys, TUNE + ["--out", str(swept)], "is an emrm sweep directory")
     assert tree(tmp_path) == before
     # each takes its own kind again
     make_sweep_directory(swept)
     make_run_directory(run)
+    files.check_run_directory(tmp_path / "tune", "tune")
 
 
 def test_a_sweep_started_before_the_marker_is_still_resumed(tmp_path):
@@ -214,9 +218,12 @@ def test_a_sweeps_out_that_is_a_link_is_written_at_its_target(tmp_path):
 # ------------------------------------------------------------------ writability
 
 
-def test_sweep_refuses_an_unwritable_out_before_any_work(tmp_path, capsys):
+def test_sweep_and_tune_refuse_an_unwritable_out_before_any_work(tmp_path, capsys,
+                                                                   monkeypatch):
+    monkeypatch.setattr("emrm_drake.batch.tuning.make_problem",
+                        lambda *a, **k: pytest.fail("the search was set up"))
     (tmp_path / "file").write_text("x\n")
-    for argv in (SWEEP,):
+    for argv in (SWEEP, TUNE):
         refused(capsys, argv + ["--out", str(tmp_path / "file" / "sub")], "cannot be written")
         refused(capsys, argv + ["--out", str(tmp_path / "file")], "is a file")
     if os.geteuid() != 0:  # root writes a read-only directory
@@ -224,6 +231,7 @@ def test_sweep_refuses_an_unwritable_out_before_any_work(tmp_path, capsys):
         ro.mkdir(mode=0o500)
         try:
             refused(capsys, SWEEP + ["--out", str(ro)], "cannot be written")
+            refused(capsys, TUNE + ["--out", str(ro / "t")], "cannot be written")
         finally:
             ro.chmod(0o700)
     assert sorted(p.name for p in tmp_path.iterdir()) in (["file"], ["file", "ro"])

@@ -67,6 +67,11 @@ def test_search_finds_a_known_optimum_and_writes_an_includable_snippet(tmp_path)
     assert tuned.controller == "smc-boundary" and tuned.duration == 0.5
     assert tuned.control.switching_gain == pytest.approx(gains)
     assert (tmp_path / "history.png").stat().st_size > 0
+    # the directory is a search's (its marker), which a later search may replace whole
+    assert json.loads((tmp_path / ".emrm-tune.json").read_text())["kind"] == "tune"
+    from emrm_drake.runtime.files import check_output_directory
+
+    check_output_directory(tmp_path, "tune")
 
 
 def test_tiny_real_search_on_a_local_cluster(tmp_path):

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from emrm_drake.runtime.files import save_figure, write_json, write_text
+from emrm_drake.runtime.files import (OutputError, check_output_directory, run_directory,
+                                      save_figure, write_json, write_text)
 from emrm_drake.systems.controllers import controllers
 from emrm_drake.batch.sweep.grid import SweepError, parse_seeds, resolve_field
 from emrm_drake.batch.sweep.run import case_study_metrics, execute, git_commit
@@ -281,11 +282,16 @@ def _plot_history(problem: Problem, png: Path, baseline: float) -> None:
 def tune(problem: Problem, out, client=None, *, generations: int = 4, popsize: int = 2,
          search_seed: int = 0, command: str | None = None) -> dict:
     """Run the search; write best_gains.yaml, scenario_tuned.yaml, history.csv/json,
-    tuning.json and history.png to `out`. Returns tuning.json's content."""
+    tuning.json and history.png to `out`, a directory replaced whole (new, empty or an
+    earlier search's, marked by .emrm-tune.json; checked before the search). Returns
+    tuning.json's content."""
     from pydrake.common.yaml import yaml_dump, yaml_load
     from scipy.optimize import differential_evolution
 
-    out = Path(out)
+    try:
+        check_output_directory(out, "tune")
+    except OutputError as e:
+        raise SweepError(f"--out: {e}") from None
     start = time.perf_counter()
     x_base = [math.log10(problem.baseline[n]) for n in problem.params]
     problem.evaluate_batch([x_base], client, generation=0)  # the references E0, C0
@@ -349,7 +355,6 @@ def tune(problem: Problem, out, client=None, *, generations: int = 4, popsize: i
               f"(scenario's gains: {base_row['objective']:.4f}, w = "
               f"{problem.chattering_weight:g})\n"
               f"use: emrm sweep SCENARIO --include best_gains.yaml ..., or paste into a scenario")
-    write_text(out / "best_gains.yaml", gains_snippet(best_gains, header))
     data = yaml_load(data=problem.scenario_text)
     merged = dict(data)
     for key, value in {**problem.base_overrides, **best_gains}.items():
@@ -360,10 +365,12 @@ def tune(problem: Problem, out, client=None, *, generations: int = 4, popsize: i
             node = node[p]
         node[leaf] = value
     merged["name"] = f"{data.get('name', problem.scenario_name)}_{problem.controller}_tuned"
-    write_text(out / "scenario_tuned.yaml", "".join(f"# {h}\n" for h in header.splitlines())
-               + yaml_dump(merged))
-    write_text(out / "history.csv", _history_csv(problem))
-    write_json(out / "history.json", problem.history)
-    write_json(out / "tuning.json", summary)
-    _plot_history(problem, out / "history.png", base_row["objective"])
+    with run_directory(out, "tune") as work:  # every file or none
+        write_text(work / "best_gains.yaml", gains_snippet(best_gains, header))
+        write_text(work / "scenario_tuned.yaml", "".join(f"# {h}\n" for h in header.splitlines())
+                   + yaml_dump(merged))
+        write_text(work / "history.csv", _history_csv(problem))
+        write_json(work / "history.json", problem.history)
+        write_json(work / "tuning.json", summary)
+        _plot_history(problem, work / "history.png", base_row["objective"])
     return json.loads(json.dumps(summary, default=float))

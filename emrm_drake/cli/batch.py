@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 from emrm_drake.batch.sweep.run import DEFAULT_RUN_TIME_LIMIT
-from emrm_drake.cli.args import (SEED_ARG, UsageError, add_include_arg, float_in_range,
-                                 int_in_range)
+from emrm_drake.cli.args import (SEED_ARG, UsageError, add_include_arg, check_out_dir,
+                                 float_in_range, int_in_range)
 from emrm_drake.experiments.scenario import MAX_DURATION
 
 
@@ -123,12 +123,11 @@ def _tune(args) -> int:
     from emrm_drake.batch.tuning import make_problem, tune
 
     _check_cluster_args(args)
+    check_out_dir(args.out, "tune")  # before the search: its results are written at the end
     try:
         problem = make_problem(args.scenario, args.controller, args.seeds,
                                params=args.param or [], duration=args.duration,
                                chattering_weight=args.chattering_weight)
-        if args.out.exists() and not args.out.is_dir():
-            raise SweepError(f"--out must be a directory (got the file {args.out})")
         with dask_client(args.scheduler, args.workers, args.host) as client:
             result = tune(problem, args.out, client, generations=args.generations,
                           popsize=args.popsize, search_seed=args.search_seed,
