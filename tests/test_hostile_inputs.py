@@ -308,6 +308,27 @@ def test_a_directory_of_other_files_is_not_replaced(tmp_path):
     assert (precious / "thesis.tex").read_text() == "years of work"
 
 
+def _limit_file_size(limit: int):
+    def preexec():
+        _limit_memory()
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit: EFBIG
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    return preexec
+
+
+def test_a_file_size_limit_is_one_line_and_leaves_nothing_half_written(tmp_path):
+    """As a full disk would: the write fails (EFBIG), the error names the file, exit 2."""
+    out = tmp_path / "suite"
+    result = subprocess.run([sys.executable, "-m", "emrm_drake", "suite", "--count", "1",
+                             "--modules", "2", "--out", str(out)], capture_output=True,
+                            text=True, timeout=TIME_LIMIT, cwd=tmp_path,
+                            preexec_fn=_limit_file_size(700))
+    err = result.stderr.strip()
+    assert result.returncode == 2 and err.count("\n") == 0, (result.returncode, err[-800:])
+    assert err == f"emrm: error: {out / 'suite_m2_000.yaml'}: File too large", err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_the_documented_bounds_are_the_codes():
     from pathlib import Path
 

@@ -2,8 +2,9 @@
 new or empty directory or their own earlier output (each kind marked by its own file), no
 output follows a symbolic link planted in --out, the sweep's lock is exclusive and never
 left behind, a temporary is deleted only when it is ours, an --out that is a link stands
-for its target, and --out is checked before any work. In this process (the refusals come
-before a cluster, a search or a simulation starts)."""
+for its target, --out is checked before any work, and an error from the outside world (a
+full disk) is one line. In this process (the refusals come before a cluster, a search or a
+simulation starts)."""
 
 import json
 import os
@@ -235,5 +236,21 @@ def test_sweep_and_tune_refuse_an_unwritable_out_before_any_work(tmp_path, capsy
         finally:
             ro.chmod(0o700)
     assert sorted(p.name for p in tmp_path.iterdir()) in (["file"], ["file", "ro"])
+
+
+# ------------------------------------------------------------------ the outside world
+
+
+def test_an_os_error_is_one_line_naming_the_final_path(tmp_path, capsys, monkeypatch):
+    import errno
+
+    def full_disk(work, *a, **k):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(work / "suite.json"))
+
+    monkeypatch.setattr("emrm_drake.experiments.suite.write_suite_files", full_disk)
+    out = tmp_path / "suite"
+    line = refused(capsys, ["suite", "--count", "1", "--modules", "2", "--out", str(out)])
+    assert line == f"emrm: error: {out / 'suite.json'}: No space left on device"
+    assert list(tmp_path.iterdir()) == []
 
 

@@ -2,7 +2,8 @@
 
 Each subcommand family lives in its own module of this package and registers itself
 through a `register(subparsers)` function; this file holds only the parser and `main`,
-which turns a `UsageError` into one line on stderr and exit code 2.
+which turns a `UsageError` (or an `OSError`: a full disk, a size limit) into one line on
+stderr and exit code 2.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from emrm_drake.cli import analysis, arm, batch, case, link, planning, report
 from emrm_drake.cli.args import HelpFormatter, UsageError
 from emrm_drake.experiments.scenario import ScenarioError
 from emrm_drake.runtime.drake_log import drake_log_level
-from emrm_drake.runtime.files import OutputError
+from emrm_drake.runtime.files import OutputError, os_error_text
 
 MAX_ERROR_CHARACTERS = 280  # an error is one line a person reads
 
@@ -58,6 +59,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except BrokenPipeError:  # e.g. `emrm info | head`
         return 0
+    except OSError as e:  # the outside world: a full disk, a size limit, a permission
+        print(f"emrm: error: {_one_line(os_error_text(e))}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("emrm: interrupted", file=sys.stderr)
         return 130
