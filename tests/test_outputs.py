@@ -2,9 +2,8 @@
 new or empty directory or their own earlier output (each kind marked by its own file), no
 output follows a symbolic link planted in --out, the sweep's lock is exclusive and never
 left behind, a temporary is deleted only when it is ours, an --out that is a link stands
-for its target, --out is checked before any work, and an error from the outside world (a
-full disk) is one line. In this process (the refusals come before a cluster, a search or a
-simulation starts)."""
+for its target, and --out is checked before any work. In this process (the refusals come
+before a cluster, a search or a simulation starts)."""
 
 import json
 import os
@@ -252,5 +251,41 @@ def test_an_os_error_is_one_line_naming_the_final_path(tmp_path, capsys, monkeyp
     line = refused(capsys, ["suite", "--count", "1", "--modules", "2", "--out", str(out)])
     assert line == f"emrm: error: {out / 'suite.json'}: No space left on device"
     assert list(tmp_path.iterdir()) == []
+
+
+def suite_sweep(tmp_path) -> Path:
+    d = tmp_path / "sweep"
+    table = ResultsTable(d / "results.csv", ["scenario", "planning"])
+    table.append(("suite_m2_000", "drake-diffik", "1"), {"status": "ok", "error": "",
+                                                          "metrics": {"outcome": "collision"}})
+    return d
+
+
+@pytest.mark.parametrize("flags, needle", [
+    (["--md", "{tmp}"], "--md must name a .md file"),
+    (["--md", "{tmp}/d.md"], "--md: "),  # a directory named .md
+    (["--md", "{tmp}/file/x.md"], "not a file this user can write"),
+    (["--md", "{tmp}/missing/x.md"], "in an existing directory"),
+    (["--md", "{tmp}/r.md", "--plot", "{tmp}/x.txt"], "--plot must name a .png or .pdf or .svg"),
+    (["--plot", "{tmp}/file/p.png"], "not a file this user can write"),
+    (["--md", "{tmp}/r.md", "--plot", "{tmp}/same.png"], "--md and --plot must name different"),
+])
+def test_suite_report_checks_its_files_before_any_work(tmp_path, capsys, flags, needle):
+    d = suite_sweep(tmp_path)
+    (tmp_path / "file").write_text("x\n")
+    (tmp_path / "d.md").mkdir()
+    os.symlink("r.md", tmp_path / "same.png")
+    before = tree(tmp_path)
+    argv = ["suite-report", str(d), *(f.replace("{tmp}", str(tmp_path)) for f in flags)]
+    refused(capsys, argv, needle)
+    assert tree(tmp_path) == before
+
+
+def test_suite_report_writes_both_files(tmp_path, capsys):
+    d = suite_sweep(tmp_path)
+    assert main(["suite-report", str(d), "--md", str(tmp_path / "r.md"), "--plot",
+                 str(tmp_path / "r.svg")]) == 0
+    assert "suite_m2_000" in (tmp_path / "r.md").read_text()
+    assert (tmp_path / "r.svg").read_text().lstrip().startswith("<?xml")
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import functools
 import math
+import os
 from pathlib import Path
 
 from emrm_drake.arm.spec import MAX_MODULES
@@ -136,6 +137,20 @@ def check_out_dir(out, kind: str = "run") -> None:
         check_run_directory(out, kind)
     except OutputError as e:
         raise UsageError(f"--out: {e}") from None
+
+
+def check_out_file(path, flag: str, suffixes: tuple[str, ...]) -> Path:
+    """Refuse, before any work, an output file flag's `path` without one of `suffixes`
+    (its format) or not a file this user can write in an existing directory."""
+    path = Path(path)
+    if path.suffix.lower() not in suffixes:
+        raise UsageError(f"{flag} must name a {' or '.join(suffixes)} file (got "
+                         f"{str(path)[:120]})")
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir() or not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag}: {str(path)[:120]} is not a file this user can write "
+                         "in an existing directory")
+    return path
 
 
 def writes_run_directory(command):

@@ -3,10 +3,14 @@ say, per way of planning and module count): docs/planning.md."""
 
 from __future__ import annotations
 
+import os
+
 from emrm_drake.arm.spec import MAX_MODULES
-from emrm_drake.cli.args import (UsageError, add_out_arg, add_seed_arg, int_in_range,
-                                 writes_run_directory)
+from emrm_drake.cli.args import (UsageError, add_out_arg, add_seed_arg, check_out_file,
+                                 int_in_range, writes_run_directory)
 from emrm_drake.runtime.simulation import terminal_progress
+
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")  # the formats of suite-report --plot
 
 
 def _module_list(text: str) -> list[int]:
@@ -39,6 +43,10 @@ def _suite_report(args) -> int:
     from emrm_drake.batch.suite_report import failures_markdown, load_rows, planning_table
     from emrm_drake.runtime.files import write_text
 
+    md = None if args.md is None else check_out_file(args.md, "--md", (".md",))
+    plot = None if args.plot is None else check_out_file(args.plot, "--plot", PLOT_SUFFIXES)
+    if md is not None and plot is not None and os.path.realpath(md) == os.path.realpath(plot):
+        raise UsageError("--md and --plot must name different files")
     for d in args.dirs:
         if not (Path(d) / "results.csv").is_file():
             raise UsageError(f"{d}/results.csv: not found (run emrm sweep SUITE --out {d} first)")
@@ -79,7 +87,9 @@ def register(sub) -> None:
     p.add_argument("--suite", default="runs/suite", metavar="DIR",
                    help="the suite directory, for the failures' commands (default runs/suite)")
     p.add_argument("--md", default=None, metavar="FILE",
-                   help="also write the table and every failure with its command here")
+                   help="also write the table and every failure with its command here (a "
+                        ".md file)")
     p.add_argument("--plot", default=None, metavar="FILE",
-                   help="also draw the reach-and-hold shares as a bar chart (PNG) here")
+                   help="also draw the reach-and-hold shares as a bar chart here (.png, "
+                        ".pdf or .svg; a file other than --md)")
     p.set_defaults(run=_suite_report)

@@ -22,7 +22,7 @@ from typing import Callable
 
 import numpy as np
 
-from emrm_drake.cli.args import UsageError, add_out_arg, writes_run_directory
+from emrm_drake.cli.args import UsageError, add_out_arg, check_out_file, writes_run_directory
 from emrm_drake.runtime import files
 from emrm_drake.systems.controllers import (BOUNDARY_LAYER, CONVENTIONAL, DISSERTATION,
                                             label)
@@ -385,14 +385,7 @@ def findings_table(findings: list[dict]) -> str:
 
 def _check_findings_path(path: Path) -> None:
     """Before any experiment: a .json file in an existing, writable directory."""
-    import os
-
-    if path.suffix != ".json":
-        raise UsageError(f"--findings must name a .json file (got {str(path)[:120]})")
-    parent = path.parent if str(path.parent) else Path(".")
-    if path.is_dir() or not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
-        raise UsageError(f"--findings: {str(path)[:120]} is not a file this user can write "
-                         "in an existing directory")
+    check_out_file(path, "--findings", (".json",))
 
 
 @writes_run_directory
