@@ -2,8 +2,10 @@
 new or empty directory or their own earlier output (each kind marked by its own file), no
 output follows a symbolic link planted in --out, the sweep's lock is exclusive and never
 left behind, a temporary is deleted only when it is ours, an --out that is a link stands
-for its target, and --out is checked before any work. In this process (the refusals come
-before a cluster, a search or a simulation starts)."""
+for its target, --out (and suite-report's --md and --plot) is checked before any work, an
+error from the outside world (a full disk) is one line, and `emrm report` names final
+locations only. In this process (the refusals come before a cluster, a search or a
+simulation starts)."""
 
 import json
 import os
@@ -289,3 +291,20 @@ def test_suite_report_writes_both_files(tmp_path, capsys):
     assert (tmp_path / "r.svg").read_text().lstrip().startswith("<?xml")
 
 
+def test_report_prints_and_writes_final_paths_only(tmp_path, capsys, monkeypatch):
+    from emrm_drake.cli import report
+
+    suite = report.Experiment("suite", "a suite", "s", ("suite", "--count", "1", "--modules",
+                                                        "2"),
+                              ("suite", "--count", "1", "--modules", "2"), (), None,
+                              lambda d: [report.Finding("k", "c", "holds",
+                                                        (d / "suite.json").read_text()[:1])])
+    monkeypatch.setattr(report, "EXPERIMENTS", (suite,))
+    out = tmp_path / "r"
+    assert main(["report", "--quick", "--out", str(out)]) == 0
+    printed = capsys.readouterr()
+    assert f"in {out / 'suite'}; run them with: emrm sweep {out / 'suite'} " in printed.out
+    written = [p.read_text() for p in out.rglob("*") if p.suffix in (".html", ".json", ".md")]
+    for text in [printed.out, printed.err, *written]:
+        assert "emrm~" not in text and "partial" not in text
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]

@@ -403,11 +403,13 @@ def _report(args) -> int:
     results, findings = [], []
     for i, ex in enumerate(EXPERIMENTS, start=1):
         argv = list(ex.quick if args.quick else ex.full)
-        target = out / ex.key
+        target = out / ex.key  # where it is written; the command is given (and prints) the
+        # final location, which stands for this one while the report is written
+        # (runtime.files.location)
         shown = f"emrm {shlex.join(argv)} --out {args.out / ex.key}"
         print(f"[{i}/{len(EXPERIMENTS)}] {ex.key}: {shown}", flush=True)
         t0 = time.monotonic()
-        code = args.emrm(argv + ["--out", str(target)])
+        code = args.emrm(argv + ["--out", str(args.out / ex.key)])
         if code != 0:
             raise UsageError(f"{ex.key}: `{shown}` exited with {code}; no report written")
         found = [f.__dict__ for f in ex.findings(target)]
