@@ -171,10 +171,10 @@ def check_sweep_directory(out) -> Path:
     for name in SWEEP_FILES:
         path = out / name
         if os.path.islink(path):
-            raise SweepError(f"--out: {path} is a symbolic link; a sweep writes its own "
+            raise SweepError(f"--out: {shown(path)} is a symbolic link; a sweep writes its own "
                              "files only: remove it or choose another --out")
     if (out / "runs").exists() and not (out / "runs").is_dir():
-        raise SweepError(f"--out: {out / 'runs'} is not a directory")
+        raise SweepError(f"--out: {shown(out / 'runs')} is not a directory")
     return out
 
 
