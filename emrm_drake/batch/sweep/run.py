@@ -10,10 +10,11 @@ import hashlib
 import json
 import os
 import re
+import signal
 import subprocess
 import time
 import traceback
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -103,13 +104,40 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
         try:
             yield client
         finally:
-            client.close()
+            with sigint_held():
+                client.close()
         return
-    with LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                      processes=True, host=host,
-                      dashboard_address=f"{host}:0",  # no fixed port to clash on
-                      silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+    stack = ExitStack()
+    try:
+        with sigint_held():  # a cluster stopped half-way is not closed cleanly
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                processes=True, host=host,
+                dashboard_address=f"{host}:0",  # no fixed port to clash on
+                silence_logs=logging.CRITICAL))
+            client = stack.enter_context(Client(cluster))
         yield client
+    finally:
+        with sigint_held():
+            stack.close()
+
+
+@contextmanager
+def sigint_held():
+    """Block SIGINT while the body runs; one that came meanwhile interrupts after it.
+
+    Starting or closing a local cluster must not stop half-way: Dask's atexit hook
+    (close_clusters) then fails on the half-started workers with a traceback. The worker
+    processes started meanwhile inherit the blocked signal, so a terminal's Ctrl-C (sent
+    to the whole process group) stops this process only, which closes them."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)  # a pending SIGINT fires now
 
 
 def git_commit() -> str | None:
