@@ -399,3 +399,54 @@ def test_a_sweep_through_a_separate_scheduler_and_workers(tmp_path):
                 p.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_a_sweep_whose_cluster_lost_every_worker_stops_after_the_worker_timeout(tmp_path):
+    """`dask scheduler` and one `dask worker --no-nanny` on 127.0.0.1; the worker is killed
+    after the first row: the sweep stops after --worker-timeout with one line, exit 2, and
+    keeps the rows done."""
+    dask = os.path.join(os.path.dirname(sys.executable), "dask")
+    port = 19786 + os.getpid() % 1000
+    address = f"tcp://127.0.0.1:{port}"
+    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard"], **quiet)]
+    try:
+        procs.append(subprocess.Popen([dask, "worker", address, "--no-nanny", "--nthreads",
+                                       "1", "--host", "127.0.0.1", "--no-dashboard"],
+                                      **quiet))
+        sweep_cmd = subprocess.Popen(
+            [sys.executable, "-m", "emrm_drake", "sweep", "case_study", "--vary",
+             "controller=smc", "--duration", "0.1", "--seeds", "1-30", "--scheduler", address,
+             "--worker-timeout", "2", "--out", str(tmp_path)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        procs.append(sweep_cmd)
+        csv_path = tmp_path / "results.csv"
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and sweep_cmd.poll() is None:
+            if csv_path.exists() and len(csv_path.read_text().splitlines()) >= 2:
+                break
+            time.sleep(0.02)
+        assert sweep_cmd.poll() is None, sweep_cmd.stderr.read()
+        procs[1].kill()
+        killed = time.monotonic()
+        _, err = sweep_cmd.communicate(timeout=60)
+        waited = time.monotonic() - killed
+        lines = err.splitlines()
+        assert sweep_cmd.returncode == 2, err[-2000:]
+        assert all(line.startswith("sweep: ") for line in lines[:-1]), err[-2000:]  # progress
+        assert lines[-1].startswith("emrm: error: no Dask worker for 2 s (--worker-timeout)")
+        assert 2 <= waited < 20
+        rows = rows_of(csv_path)
+        assert 1 <= len(rows) < 30 and all(r["status"] == "ok" for r in rows)
+    finally:
+        for p in procs[::-1]:
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=20)
+
+
+def test_the_worker_timeout_is_bounded(tmp_path, capsys):
+    code = main(["sweep", "case_study", "--worker-timeout", "0", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and "--worker-timeout" in err

@@ -7,7 +7,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from emrm_drake.batch.sweep.run import DEFAULT_RUN_TIME_LIMIT
+from emrm_drake.batch.sweep.run import DEFAULT_RUN_TIME_LIMIT, DEFAULT_WORKER_TIMEOUT
 from emrm_drake.cli.args import (SEED_ARG, UsageError, add_include_arg, float_in_range,
                                  int_in_range)
 from emrm_drake.experiments.scenario import MAX_DURATION
@@ -56,7 +56,8 @@ def _sweep(args) -> int:
             raise SweepError(f"--out must be a directory (got the file {args.out})")
         total = len(grid.runs())
         options = dict(retry_failed=args.retry_failed, command=_command_line(),
-                       time_limit_s=args.run_time_limit, lock=False)
+                       time_limit_s=args.run_time_limit, lock=False,
+                       worker_timeout_s=args.worker_timeout)
         with sweep_lock(args.out):  # before a cluster starts: a second writer is refused
             print(f"sweep: {total} runs ({total // len(grid.seeds)} combinations x "
                   f"{len(grid.seeds)} seeds) -> {args.out / 'results.csv'}", file=sys.stderr)
@@ -160,6 +161,11 @@ def register(sub) -> None:
                    default=DEFAULT_RUN_TIME_LIMIT, metavar="S",
                    help="wall time after which a run stops and is recorded as failed, s "
                         f"(default {DEFAULT_RUN_TIME_LIMIT:g})")
+    p.add_argument("--worker-timeout", type=float_in_range(1.0, 86400.0, "s"),
+                   default=DEFAULT_WORKER_TIMEOUT, metavar="S",
+                   help="how long the sweep waits on a cluster that has lost every worker "
+                        f"before it stops (the rows done are kept), s (default "
+                        f"{DEFAULT_WORKER_TIMEOUT:g})")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     add_include_arg(p, "applied to every run")
     p.add_argument("--retry-failed", action="store_true",

@@ -25,6 +25,7 @@ from emrm_drake.runtime.files import write_json
 from emrm_drake.runtime.simulation import Progress, terminal_progress
 
 DEFAULT_RUN_TIME_LIMIT = 600.0  # s of wall time per run; a run past it is a failed row
+DEFAULT_WORKER_TIMEOUT = 60.0  # s a sweep waits on a cluster that has no worker left
 
 
 def case_study_metrics(scenario) -> dict:
@@ -195,20 +196,22 @@ def run_sweep(grid: Grid, out: str | Path, client, *, run_fn=case_study_metrics,
               retry_failed: bool = False, progress: bool | None = None,
               command: str | None = None, on_result=None,
               time_limit_s: float | None = DEFAULT_RUN_TIME_LIMIT,
-              lock: bool = True) -> SweepReport:
+              lock: bool = True,
+              worker_timeout_s: float | None = DEFAULT_WORKER_TIMEOUT) -> SweepReport:
     """Run every (combination, seed) of `grid` not yet in `out/results.csv` on `client`,
     appending each row as it finishes; then write summary.md. One sweep at a time writes
     to a directory (an exclusive lock on DIR/.sweep.lock; a second one is refused). Each
     run stops after `time_limit_s` of wall time as a failed row. `on_result(row)` is called
     after each row is written (tests use it to interrupt). With `lock=False` the caller
-    holds `sweep_lock(out)` already."""
+    holds `sweep_lock(out)` already. A cluster that has had no worker for
+    `worker_timeout_s` ends the sweep with a SweepError (the rows done are kept)."""
     out = Path(out)
     if not lock:
         return _run_sweep(grid, out, client, run_fn, retry_failed, progress, command,
-                          on_result, time_limit_s)
+                          on_result, time_limit_s, worker_timeout_s)
     with sweep_lock(out):
         return _run_sweep(grid, out, client, run_fn, retry_failed, progress, command,
-                          on_result, time_limit_s)
+                          on_result, time_limit_s, worker_timeout_s)
 
 
 LOCK_FILE = ".sweep.lock"
@@ -244,10 +247,43 @@ def sweep_lock(out):
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_result,
-               time_limit_s) -> SweepReport:
+def _workers(client) -> int:
+    try:
+        return len(client.nthreads())
+    except (OSError, TimeoutError):  # the scheduler itself is unreachable: none either
+        return 0
+
+
+def _finished(futures, client, worker_timeout_s: float | None, results_csv: Path,
+              poll_s: float = 0.05):
+    """The futures as they finish (Dask's as_completed); a SweepError once the cluster has
+    had no worker for `worker_timeout_s` (its tasks would otherwise wait forever)."""
     from dask.distributed import as_completed
 
+    pending = as_completed(futures)
+    check_every = min(1.0, worker_timeout_s / 4) if worker_timeout_s else None
+    checked = without_since = None
+    while not pending.is_empty():
+        if pending.has_ready():
+            yield next(pending)
+            continue
+        now = time.monotonic()
+        if check_every is not None and (checked is None or now - checked >= check_every):
+            checked = now
+            if _workers(client):
+                without_since = None
+            elif without_since is None:
+                without_since = now
+            elif now - without_since >= worker_timeout_s:
+                raise SweepError(f"no Dask worker for {worker_timeout_s:g} s "
+                                 f"(--worker-timeout): the cluster lost every worker; the "
+                                 f"runs done are kept in {results_csv} (run the same "
+                                 f"command again to resume)")
+        time.sleep(poll_s)
+
+
+def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_result,
+               time_limit_s, worker_timeout_s) -> SweepReport:
     table = ResultsTable(out / "results.csv", grid.fields)
     _check_manifest(out, grid, command)
     if retry_failed:
@@ -268,7 +304,8 @@ def _run_sweep(grid, out, client, run_fn, retry_failed, progress, command, on_re
     failed = 0
     bar = Progress(len(todo), progress, "sweep", "runs")
     try:
-        for fut in (as_completed(futures) if futures else ()):
+        for fut in (_finished(futures, client, worker_timeout_s, table.path)
+                    if futures else ()):
             r = futures.pop(fut)
             try:
                 result = fut.result()
