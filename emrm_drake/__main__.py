@@ -37,7 +37,10 @@ def entry() -> int:
         from emrm_drake.cli import main
     finally:
         signal.signal(signal.SIGINT, previous)
-    return main()
+    try:
+        return main()
+    finally:  # the command is done: a Ctrl-C while the interpreter shuts down changes nothing
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 if __name__ == "__main__":

@@ -16,9 +16,10 @@ import pytest
 WAIT = 60.0  # s: the longest a command may take to start, or to stop after SIGINT
 
 COMMANDS = {
-    "sweep": ["sweep", "case_study", "--vary", "controller=smc", "--seeds", "1-8",
+    "sweep": ["sweep", "case_study", "--vary", "controller=smc", "--seeds", "1-30",
               "--workers", "1", "--duration", "0.2"],
-    "simulate": ["simulate", "case_study", "--duration", "4", "--no-replay"],
+    # long enough that the last SIGINT (4 s) lands while it runs on a fast, idle machine
+    "simulate": ["simulate", "case_study", "--duration", "60", "--no-replay"],
 }
 OWN_PROGRESS = ("sweep: ",)  # the lines a command prints before its work starts
 
