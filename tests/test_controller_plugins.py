@@ -142,3 +142,12 @@ def test_the_cli_and_the_gain_search_list_what_the_registry_holds(capsys):
     assert all(f"'{n}'" in err for n in NAMES)
     assert main(["tune", "case_study", "--controller", "pd", "--out", "x"]) == 2
     assert "invalid choice: 'pd'" in capsys.readouterr().err
+
+
+def test_an_old_field_on_the_command_line_names_its_new_place(capsys):
+    from emrm_drake.cli import main
+
+    assert main(["simulate", "case_study", "--set", "control.belbic.mu=2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("emrm: error: --set control.belbic.mu: control.belbic has moved to "
+                   "control.belbic_smc"), err

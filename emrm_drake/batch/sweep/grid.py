@@ -14,7 +14,7 @@ import re
 import typing
 from dataclasses import dataclass, field
 
-from emrm_drake.experiments.scenario import Scenario
+from emrm_drake.experiments.scenario import RENAMED, Scenario
 from emrm_drake.systems.controllers import controllers
 
 # Aliases for the dissertation's symbols (chapter VI): K_m = K_r, phi, the slope lambda,
@@ -63,6 +63,9 @@ def resolve_field(name: str) -> tuple[str, object]:
     path = ALIASES.get(name, name).replace("__", ".")
     if path in NOT_VARIED:
         raise SweepError(f"--vary {name}: not a sweep field ({NOT_VARIED[path]})")
+    for old, new in RENAMED.items():  # an old field names its new place
+        if path == old or path.startswith(old + "."):
+            raise SweepError(f"--vary {name}: {old} has moved to {new}")
     tp = _field_type(path)
     origin = typing.get_origin(tp)
     if tp not in (int, float, str, bool) and not (origin is list and
