@@ -409,30 +409,27 @@ def committed_scenarios() -> dict[str, Path]:
     return {p.stem: p for p in sorted(SCENARIOS_DIR.glob("*.yaml"))}
 
 
-def scenario_path(name_or_path: str | Path) -> Path:
-    """A path as given, or the name of a committed scenario (`case_study`); a name that is
-    neither is a ScenarioError listing the committed ones."""
+def _path_or_committed(name_or_path, committed: dict[str, Path], kind: str) -> Path:
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml") or p.exists():
         return p
-    committed = committed_scenarios()
     if str(name_or_path) not in committed:
-        raise ScenarioError(f"{name_or_path!s:.80} is neither a file nor a committed scenario "
+        raise ScenarioError(f"{name_or_path!s:.80} is neither a file nor a committed {kind} "
                             f"({', '.join(committed)})")
     return committed[str(name_or_path)]
+
+
+def scenario_path(name_or_path: str | Path) -> Path:
+    """A path as given, or the name of a committed scenario (`case_study`); a name that is
+    neither is a ScenarioError listing the committed ones."""
+    return _path_or_committed(name_or_path, committed_scenarios(), "scenario")
 
 
 def snippet_path(name_or_path: str | Path) -> Path:
     """A path as given, or the name of a committed snippet of scenario fields in models/
     (`belbic_as_printed`: BELBIC-SMC's eq. 65-68 as printed), for `--include`."""
-    p = Path(name_or_path)
-    if p.suffix in (".yaml", ".yml") or p.exists():
-        return p
-    committed = {q.stem: q for q in sorted(MODELS_DIR.glob("*.yaml"))}
-    if str(name_or_path) not in committed:
-        raise ScenarioError(f"{name_or_path!s:.80} is neither a file nor a committed snippet "
-                            f"({', '.join(committed)})")
-    return committed[str(name_or_path)]
+    return _path_or_committed(name_or_path, {q.stem: q for q in sorted(MODELS_DIR.glob("*.yaml"))},
+                              "snippet")
 
 
 def hyper_redundant_scenario(modules: int, *, base: str = "case_study", **overrides):

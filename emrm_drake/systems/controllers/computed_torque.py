@@ -44,8 +44,7 @@ def computed_torque_gains(control_period: float = DEFAULT_CONTROL_PERIOD,
     continuous design.
     """
     h = check_period(control_period)
-    if not (isinstance(bandwidth, (int, float)) and np.isfinite(bandwidth) and bandwidth > 0):
-        raise ValueError(f"bandwidth must be > 0 rad/s (got {bandwidth!r})")
+    BANDWIDTH.check("bandwidth", bandwidth)
     w = min(float(bandwidth), 0.1 / h)
     return 3.0 * w * w, w ** 3, 3.0 * w
 
