@@ -151,3 +151,13 @@ def test_an_old_field_on_the_command_line_names_its_new_place(capsys):
     err = capsys.readouterr().err.strip()
     assert err == ("emrm: error: --set control.belbic.mu: control.belbic has moved to "
                    "control.belbic_smc"), err
+
+
+def test_a_plugin_without_a_law_is_refused_when_registered():
+    class NoLaw(Controller):
+        name = "no-law"
+        label = "no law"
+
+    with pytest.raises(ControllerError, match="no-law.*abstract method.*build"):
+        register(NoLaw)
+    assert "no-law" not in controller_names()

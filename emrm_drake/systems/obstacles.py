@@ -7,6 +7,7 @@ One obstacle object serves the scenario YAML, the potential field and the SceneG
 the planner's map and the simulated world cannot drift apart.
 """
 
+import abc
 import dataclasses
 import functools
 import math
@@ -46,9 +47,9 @@ def obstacle_class(shape) -> type["Obstacle"]:
 
 
 @dataclass
-class Obstacle:
+class Obstacle(abc.ABC):
     """What every shape has: a name and a pose, position (m) and roll-pitch-yaw (rad) in
-    the world. A shape adds its fields and the methods that raise NotImplementedError."""
+    the world. A shape adds its fields and the abstract methods below."""
 
     shape: ClassVar[str] = ""
     oriented: ClassVar[bool] = True  # whether the YAML form carries rpy
@@ -100,30 +101,31 @@ class Obstacle:
         return d
 
     # ---- what a shape defines
+    @abc.abstractmethod
     def check(self, label: str) -> None:
         """Raise ValueError naming the shape's field that is invalid (`label.radius`)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def local_distance(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """`distance` of points (..., 3) in the obstacle's frame."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def drake_shape(self):
-        raise NotImplementedError
+        """The pydrake.geometry shape, in the obstacle frame."""
 
+    @abc.abstractmethod
     def local_surface(self, resolution: int) -> np.ndarray:
         """Points (..., 3) on the surface in the obstacle frame, a grid of rows (for a
         wireframe) or stacked faces."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def bounding_radius(self) -> float:
         """The radius of the smallest ball about `position` holding the obstacle."""
-        raise NotImplementedError
 
     @classmethod
+    @abc.abstractmethod
     def random(cls, name: str, rng: np.random.Generator) -> "Obstacle":
         """A random one at the origin, of the generated suite's sizes (a few mm to cm)."""
-        raise NotImplementedError
 
 
 @register_shape("sphere")

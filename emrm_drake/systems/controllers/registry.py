@@ -7,6 +7,7 @@ suites' legends) reads this registry, so adding one is one module and one test.
 
 from __future__ import annotations
 
+import abc
 import importlib
 import pkgutil
 import re
@@ -46,7 +47,7 @@ class DesignInputs:
     boundary_layer: np.ndarray  # phi = boundary_layer_factor h K / M0_jj, or the scenario's
 
 
-class Controller:
+class Controller(abc.ABC):
     """A joint-space controller: its names, its parameter block, its gain design and its
     law as a Drake diagram with the ports `estimated_state`, `desired_state`,
     `desired_acceleration` in and `generalized_force` out, discrete at the control period.
@@ -76,12 +77,12 @@ class Controller:
         """The gains `build` takes, from the a-priori `inputs` and the parameter block."""
         return None
 
+    @abc.abstractmethod
     def build(self, nominal_plant, gains, params, inputs: DesignInputs,
               diagnostics: bool = True):
         """The law as a Diagram on `nominal_plant`. With `diagnostics`, optional outputs
         (`robust_force`, a learning state) for the metrics; without, nothing evaluates
         them at every tick."""
-        raise NotImplementedError
 
     def describe(self, gains, params) -> str:
         """One line on the design for a run's summary."""
@@ -102,7 +103,10 @@ def register(cls):
         raise ControllerError(f"controller {cls.name!r} is registered twice")
     if not cls.label:
         raise ControllerError(f"controller {cls.name!r} needs a label")
-    _REGISTRY[cls.name] = cls()
+    try:
+        _REGISTRY[cls.name] = cls()
+    except TypeError as e:  # an abstract method left out (`build`)
+        raise ControllerError(f"controller {cls.name!r}: {e}") from None
     return cls
 
 
