@@ -57,7 +57,8 @@ def test_suite_scenarios_are_valid_reachable_and_clear(suite):
     assert shapes == set(SUITE_SHAPES)
 
 
-# sha256 of suite_files(modules=(2, 3), count=4, seed=0) as first written: a change to the
+# sha256 of suite_files(modules=(2, 3), count=4, seed=0, fixed_run_seed=1) as first
+# written (the development suite's form): a change to the
 # obstacle code, or a shape added, must leave every generated file as it was
 SUITE_SHA256 = {
     "suite_m2_000.yaml": "2963e3cec50315faccaa628fa9b6a31965be85081d957860377ad43a3c78c7cb",
@@ -76,8 +77,17 @@ def test_a_generated_suite_is_the_same_file_for_file():
 
     from emrm_drake.experiments.suite import suite_files
 
-    files = suite_files(modules=(2, 3), count=4, seed=0)
+    files = suite_files(modules=(2, 3), count=4, seed=0, fixed_run_seed=1)
     assert {n: hashlib.sha256(t.encode()).hexdigest() for n, t in files.items()} == SUITE_SHA256
+
+
+def test_each_file_of_a_suite_draws_its_own_run_seed_and_the_same_again():
+    from emrm_drake.experiments.suite import run_seed
+
+    seeds = {(m, k): run_seed(m, k, 2027) for m in (2, 3, 4, 6) for k in range(60)}
+    assert len(set(seeds.values())) == len(seeds)  # 240 files, 240 arms and disturbances
+    assert seeds == {(m, k): run_seed(m, k, 2027) for m in (2, 3, 4, 6) for k in range(60)}
+    assert run_seed(2, 0, 2027) != run_seed(2, 0, 0)
 
 
 def test_a_suite_directory_sweeps_like_one_scenario(tmp_path, suite):

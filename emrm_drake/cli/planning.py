@@ -6,8 +6,8 @@ from __future__ import annotations
 import os
 
 from emrm_drake.arm.spec import MAX_MODULES
-from emrm_drake.cli.args import (UsageError, add_out_arg, add_seed_arg, check_out_file,
-                                 int_in_range, writes_run_directory)
+from emrm_drake.cli.args import (SEED_ARG, UsageError, add_out_arg, add_seed_arg,
+                                 check_out_file, int_in_range, writes_run_directory)
 from emrm_drake.runtime.simulation import terminal_progress
 
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")  # the formats of suite-report --plot
@@ -30,8 +30,10 @@ def _suite(args) -> int:
     from emrm_drake.experiments.suite import suite_files, write_suite_files
 
     modules = _module_list(args.modules)
-    files = suite_files(modules, args.count, args.seed, progress=terminal_progress())
-    write_suite_files(args.work, files, modules, args.count, args.seed)
+    files = suite_files(modules, args.count, args.seed, progress=terminal_progress(),
+                        fixed_run_seed=args.run_seed)
+    write_suite_files(args.work, files, modules, args.count, args.seed,
+                      fixed_run_seed=args.run_seed)
     print(f"{len(files)} scenarios ({', '.join(map(str, modules))} modules x {args.count}) "
           f"in {args.out}; run them with: emrm sweep {args.out} --seeds 1-3 --out DIR")
     return 0
@@ -78,6 +80,9 @@ def register(sub) -> None:
     p.add_argument("--count", type=int_in_range(1, 1000), default=30, metavar="N",
                    help="scenarios per module count (default 30)")
     add_seed_arg(p, 0, "the suite's draws")
+    p.add_argument("--run-seed", type=SEED_ARG, default=None, metavar="S",
+                   help="one seed for every file's perturbed arm and disturbance "
+                        "(default: each file its own, drawn from the suite's seed)")
     add_out_arg(p, "runs/suite")
     p.set_defaults(run=_suite)
 

@@ -37,7 +37,7 @@ from emrm_drake.runtime.files import (TEMPORARY_MARK, check_run_directory, run_d
 from emrm_drake.runtime.simulation import advance, make_simulator, release_diagram
 from emrm_drake.systems.oca_ik import OcaIk, add_desired_state_hold
 from emrm_drake.systems.planner import MOTION_PERIOD, PotentialFieldPlanner
-from emrm_drake.systems.sensors import clearance_trace
+from emrm_drake.systems.sensors import add_model_geometry, clearance_trace
 
 DIAGNOSTIC_LOG_PERIOD = MOTION_PERIOD  # s: the planner's and the IK's own outputs
 CLEARANCE_RANGE = 0.05  # m: true clearances beyond this are reported as this
@@ -83,6 +83,20 @@ def _add_joint_sine(builder, scenario: Scenario, n: int):
                                                               "amplitude": amplitude}
 
 
+def planning_spec(scenario: Scenario, arm):
+    """The arm Drake's planners plan on: the true arm under `information: sensed` (its
+    distances are the station's; a Drake distance query is tied to one plant, so its
+    kinematics come with them, more than the OCA-IK's nominal kinematics and measured tip
+    pose), the nominal arm under `nominal`."""
+    return arm.true_spec if scenario.information == "sensed" else arm.nominal_spec
+
+
+def _field_planner(scenario: Scenario, arm) -> PotentialFieldPlanner:
+    tool_length = float(np.linalg.norm(arm.nominal_spec.chain().tip_offset))
+    return PotentialFieldPlanner(goal_pose(scenario), scenario.obstacles, scenario.planner,
+                                 tool_length, scenario.goal_tolerance)
+
+
 def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
     """Wire the closed loop of `scenario` (validated) around its station. Everything that
     runs at the control rate is a C++ block (the disturbance table, the IK's hold, the
@@ -107,9 +121,15 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
         from emrm_drake.systems.drake_planning.motion import make_drake_motion
 
         motion, planning_info = make_drake_motion(
-            scenario.planning, arm.nominal_spec, scenario.obstacles, goal_pose(scenario),
-            scenario.q0(), arm.nominal_spec.chain().velocity_limits)
+            scenario.planning, planning_spec(scenario, arm), scenario.obstacles,
+            goal_pose(scenario), scenario.q0(), arm.nominal_spec.chain().velocity_limits,
+            duration=scenario.duration)
         ik = builder.AddNamedSystem("drake_motion", motion)
+        if scenario.planning == "drake-diffik":  # Drake's servo on the field's reference
+            planner = builder.AddNamedSystem("planner", _field_planner(scenario, arm))
+            builder.Connect(pose, planner.GetInputPort("end_effector_pose"))
+            builder.Connect(planner.GetOutputPort("desired_pose"),
+                            ik.GetInputPort("desired_pose"))
         builder.Connect(pose, ik.GetInputPort("end_effector_pose"))
         builder.Connect(state, ik.GetInputPort("estimated_state"))
         desired_state = add_desired_state_hold(builder, ik)
@@ -120,18 +140,22 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
             from emrm_drake.systems.drake_planning.guide import plan_guide
 
             guide, planning_info = plan_guide(
-                arm.nominal_spec, scenario.obstacles, goal_pose(scenario), scenario.q0(),
+                planning_spec(scenario, arm), scenario.obstacles, goal_pose(scenario),
+                scenario.q0(),
                 arm.nominal_spec.chain().velocity_limits, scenario.ik.period,
                 duration=scenario.duration)
         if guide is not None:
             planner = builder.AddNamedSystem("guide", guide)
-        else:  # the seed's field (also where Drake's plan failed)
-            tool_length = float(np.linalg.norm(arm.nominal_spec.chain().tip_offset))
-            planner = builder.AddNamedSystem("planner", PotentialFieldPlanner(
-                goal_pose(scenario), scenario.obstacles, scenario.planner, tool_length,
-                scenario.goal_tolerance))
+        else:  # the dissertation's field (also where Drake's plan failed)
+            planner = builder.AddNamedSystem("planner", _field_planner(scenario, arm))
             builder.Connect(pose, planner.GetInputPort("end_effector_pose"))
-        ik = builder.AddNamedSystem("oca_ik", OcaIk(arm.nominal_spec, station.arm_geometries,
+        if scenario.information == "sensed":  # the IR sensors on the true arm
+            query, arm_geometries = (station.diagram.GetOutputPort("query_object"),
+                                     station.arm_geometries)
+        else:  # the nominal arm and the obstacle map, posed at the measured joints
+            query, arm_geometries = add_model_geometry(builder, arm.nominal_spec,
+                                                       scenario.obstacles, state)
+        ik = builder.AddNamedSystem("oca_ik", OcaIk(arm.nominal_spec, arm_geometries,
                                                      scenario.ik, scenario.sensor_range,
                                                      posture_input=guide is not None))
         if guide is not None:
@@ -141,8 +165,7 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
                         ik.GetInputPort("desired_spatial_velocity"))
         builder.Connect(pose, ik.GetInputPort("end_effector_pose"))
         builder.Connect(state, ik.GetInputPort("estimated_state"))
-        builder.Connect(station.diagram.GetOutputPort("query_object"),
-                        ik.GetInputPort("geometry_query"))
+        builder.Connect(query, ik.GetInputPort("geometry_query"))
         desired_state = add_desired_state_hold(builder, ik)
         desired_acceleration = ik.GetOutputPort("desired_acceleration")
     builder.Connect(desired_state, controller.GetInputPort("desired_state"))
@@ -427,6 +450,8 @@ def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None
     metrics["planning_time_s"] = case.planning.get("planning_time_s", 0.0)
     metrics["planning_success"] = case.planning.get("planning_success", True)
     metrics["planned_duration_s"] = case.planning.get("planned_duration_s")
+    metrics["planning_failure"] = case.planning.get("planning_failure")
+    metrics["information"] = s.information
     metrics["planning"] = s.planning
     metrics["repulsion"] = s.planner.repulsion
     metrics["modules"] = s.modules

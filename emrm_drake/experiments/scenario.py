@@ -37,6 +37,7 @@ from emrm_drake.experiments.scenario_file import (ScenarioError, check_types, lo
 
 SCENARIOS_DIR = MODELS_DIR / "scenarios"
 MAX_DURATION = 600.0  # s: the longest run any scenario, flag or sweep may ask for
+INFORMATION = ("sensed", "nominal")  # what the planners know (Scenario.information)
 MAX_SEED = 2 ** 31 - 1  # numpy's seeds, as every command takes them
 MAX_EE_EFFORT = 100.0  # N m: fifty times the arm's own, far past any load here
 BASE_TOP = KNUCKLE_RADIUS  # m: the base block spans z in [-15, 15] mm
@@ -154,6 +155,12 @@ class Scenario:
     # how the joint reference is made: the seed's potential-field planner + OCA-IK, or
     # Drake's tools as the yardstick (systems/drake_planning.py, docs/planning.md)
     planning: str = "potential-field"
+    # what every way of planning knows of the world (docs/planning.md, "Equal
+    # information"): "sensed", the distances the station's query object gives on the true
+    # arm (the IR sensors; Drake's planners get the true arm as their model); "nominal",
+    # the nominal arm and the obstacle map (the OCA-IK's distances computed on the nominal
+    # arm at the measured joints)
+    information: str = "sensed"
     duration: float = 2.0  # s
     sensor_range: float = DEFAULT_SENSOR_RANGE  # m, the IR sensors
     goal_tolerance: float = DEFAULT_GOAL_TOLERANCE  # m, the goal surface
@@ -233,6 +240,8 @@ class Scenario:
                f"one of {', '.join(controller_names())}", self.controller)
         _check(self.planning in PLANNINGS, "planning", f"one of {', '.join(PLANNINGS)}",
                self.planning)
+        _check(self.information in INFORMATION, "information",
+               f"one of {', '.join(INFORMATION)}", self.information)
         _per_joint("disturbance_bound", self.disturbance_bound, n, EFFORT_BOUND)
         _wrap(self.planner.validate, "planner")
         _wrap(self.ik.validate, "ik")

@@ -196,9 +196,19 @@ def _arm_points(station, context, q) -> np.ndarray:
     return np.vstack(out)
 
 
+def run_seed(modules: int, index: int, seed: int) -> int:
+    """A file's own seed for its perturbed arm and its disturbance: drawn from a stream of
+    its own, so it leaves the file's geometry as the suite's seed draws it."""
+    from emrm_drake.experiments.scenario import MAX_SEED
+
+    return int(np.random.default_rng([seed, modules, index, 1]).integers(1, MAX_SEED))
+
+
 def suite_scenario(modules: int, index: int, seed: int,
-                   params: SuiteParams | None = None) -> dict:
-    """The scenario fields of suite member (modules, index) for `seed` (module doc)."""
+                   params: SuiteParams | None = None, fixed_run_seed: int | None = None) -> dict:
+    """The scenario fields of suite member (modules, index) for `seed` (module doc). Each
+    file's `seed` (its perturbed arm and disturbance) is its own (`run_seed`), or
+    `fixed_run_seed` for every file."""
     from emrm_drake.experiments.scenario import load_scenario, scenario_path
 
     p = params or SuiteParams()
@@ -268,7 +278,9 @@ def suite_scenario(modules: int, index: int, seed: int,
                                f"{np.linalg.norm(goal - start_tip) * 1e3:.0f} mm away "
                                f"(seed {seed}, index {index})",
                 "modules": modules, "lift_margin": p.lift_margin if modules > 2 else 0.0,
-                "uncertainty": p.uncertainty, "seed": 1,
+                "uncertainty": p.uncertainty,
+                "seed": (run_seed(modules, index, seed) if fixed_run_seed is None
+                         else fixed_run_seed),
                 "goal": {"position": [round(float(v), 6) for v in goal],
                          "rpy": [round(float(v), 6) for v in rpy]},
                 "obstacles": [o.as_dict(digits=6) for o in placed],
@@ -307,9 +319,11 @@ def scenario_yaml(fields: dict, header: str) -> str:
 
 
 def suite_files(modules=SUITE_MODULES, count: int = 30, seed: int = 0,
-                params: SuiteParams | None = None, progress=False) -> dict[str, str]:
+                params: SuiteParams | None = None, progress=False,
+                fixed_run_seed: int | None = None) -> dict[str, str]:
     """{file name: YAML text} of the suite. Each loads (`load_scenario`) and starts clear
-    of its obstacles (`case_study.check_geometry`), whatever lengths a seed draws."""
+    of its obstacles (`case_study.check_geometry`), whatever lengths a seed draws; each
+    has its own run seed unless `fixed_run_seed` gives one for all."""
     from emrm_drake.experiments.scenario import load_scenario
     from emrm_drake.runtime.simulation import Progress
 
@@ -319,7 +333,7 @@ def suite_files(modules=SUITE_MODULES, count: int = 30, seed: int = 0,
     bar = Progress(len(modules) * count, progress, "suite", "scenarios")
     for m in modules:
         for k in range(count):
-            fields = suite_scenario(m, k, seed, params)
+            fields = suite_scenario(m, k, seed, params, fixed_run_seed)
             text = scenario_yaml(fields, f"emrm suite: {m} modules, index {k}, seed {seed}\n"
                                          f"{fields['description']}")
             load_scenario(text=text)  # loads as written (suite_scenario checked it starts clear)
@@ -330,11 +344,13 @@ def suite_files(modules=SUITE_MODULES, count: int = 30, seed: int = 0,
 
 
 def write_suite_files(directory: Path, files: dict, modules, count: int, seed: int,
-                      params: SuiteParams | None = None) -> None:
+                      params: SuiteParams | None = None,
+                      fixed_run_seed: int | None = None) -> None:
     from emrm_drake.runtime.files import write_json, write_text
 
     for name, text in files.items():
         write_text(Path(directory) / name, text)
     write_json(Path(directory) / "suite.json", {
         "modules": list(modules), "count": count, "seed": seed,
+        "run_seeds": "per file" if fixed_run_seed is None else fixed_run_seed,
         "params": dataclasses.asdict(params or SuiteParams()), "files": sorted(files)})

@@ -54,3 +54,31 @@ def clearance_trace(diagram, plant, scene_graph, q, obstacle_ids, max_distance: 
         plant.SetPositions(plant_context, q_k)
         out[k] = min_obstacle_clearance(port.Eval(sg_context), obstacle_ids, max_distance)
     return out
+
+
+def add_model_geometry(builder, spec, obstacles, state_port):
+    """The arm `spec` and the obstacle map in a SceneGraph of their own, posed at the
+    joints of `state_port` ([q; v]): distances on a model instead of the simulated arm
+    (`information: nominal`, the OCA-IK fed the nominal arm at the measured joints).
+    Drake's `MultibodyPositionToGeometryPose` poses a plant that is never simulated.
+    Returns (the SceneGraph's query output port, {GeometryId: body name})."""
+    from pydrake.geometry import SceneGraph
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+
+    from emrm_drake.arm.plant import add_arm, arm_collision_geometries
+    from emrm_drake.systems.obstacles import add_obstacles_to_plant
+
+    scene_graph = builder.AddNamedSystem("model_scene_graph", SceneGraph())
+    plant = MultibodyPlant(0.0)
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    add_arm(plant, spec)
+    add_obstacles_to_plant(plant, obstacles)
+    plant.Finalize()
+    geometries = arm_collision_geometries(plant)
+    to_pose = builder.AddNamedSystem(
+        "model_geometry_pose", MultibodyPositionToGeometryPose(plant, input_multibody_state=True))
+    builder.Connect(state_port, to_pose.get_input_port())
+    builder.Connect(to_pose.get_output_port(),
+                    scene_graph.get_source_pose_port(plant.get_source_id()))
+    return scene_graph.get_query_output_port(), geometries

@@ -44,9 +44,11 @@ def _quiet_stdout():
 
 class DiffIkServo:
     """Drake's DifferentialInverseKinematicsSystem as a function: the joint velocity that
-    moves the tip toward a pose (its own context, evaluated on demand)."""
+    moves the tip toward a pose (its own context, evaluated on demand). `safety_distance`
+    replaces the params' where the start is closer than it (`start_margin`)."""
 
-    def __init__(self, model: CollisionModel, params: DrakeMotionParams):
+    def __init__(self, model: CollisionModel, params: DrakeMotionParams,
+                 safety_distance: float | None = None):
         D = DifferentialInverseKinematicsSystem
         recipe = D.Recipe()
         least_squares = D.LeastSquaresCost.Config()
@@ -56,7 +58,8 @@ class DiffIkServo:
         centering.posture_gain = params.posture_gain
         recipe.AddIngredient(D.JointCenteringCost(centering))
         collision = D.CollisionConstraint.Config()
-        collision.safety_distance = params.safety_distance
+        collision.safety_distance = (params.safety_distance if safety_distance is None
+                                     else safety_distance)
         collision.influence_distance = params.influence_distance
         recipe.AddIngredient(D.CollisionConstraint(collision))
         recipe.AddIngredient(D.JointVelocityLimitConstraint(

@@ -106,13 +106,14 @@ def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, perio
     deadline = duration - p.guide_hold
     if not guide_can_plan(duration, p):
         return None, {"planning_time_s": 0.0, "planning_success": False,
-                      "planned_duration_s": None}
+                      "planned_duration_s": None, "planning_failure": "plan-too-long"}
     model = CollisionModel(spec, obstacles)
-    best, best_end = None, np.inf
+    best, best_end, any_goal = None, np.inf, False
     for clearance in (p.trajectory_clearance, p.guide_clearance):
         q_goal, ok_ik = solve_goal_configuration(model, goal, q0, clearance)
         if not ok_ik:
             continue
+        any_goal = True
         for fraction in (p.guide_speed_fraction, p.speed_fraction):
             trajectory, ok = plan_trajectory(
                 model, q0, q_goal, dataclasses.replace(p, trajectory_clearance=clearance,
@@ -129,5 +130,8 @@ def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, perio
     used = best is not None and best_end <= deadline
     guide = TrajectoryGuide(model, best[0], goal, period, best[1]) if used else None
     elapsed = time.perf_counter() - start
+    failure = (None if used else "plan-too-long" if best is not None
+               else "no-plan" if any_goal else "no-goal-configuration")
     return guide, {"planning_time_s": elapsed, "planning_success": bool(used),
-                   "planned_duration_s": float(best_end) if best is not None else None}
+                   "planned_duration_s": float(best_end) if best is not None else None,
+                   "planning_failure": failure}

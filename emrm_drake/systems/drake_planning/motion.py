@@ -15,7 +15,7 @@ from emrm_drake.mechanics.lie import so3_exp
 from emrm_drake.systems.oca_ik import held_desired_state, pose_error
 from emrm_drake.systems.drake_planning.collision import CollisionModel
 from emrm_drake.systems.drake_planning.diffik import DiffIkServo
-from emrm_drake.systems.drake_planning.params import DrakeMotionParams
+from emrm_drake.systems.drake_planning.params import DrakeMotionParams, start_margin
 from emrm_drake.systems.drake_planning.trajopt import plan_trajectory, solve_goal_configuration
 
 def _offset_pose(X: np.ndarray, offset: np.ndarray) -> np.ndarray:
@@ -34,25 +34,36 @@ class DrakeMotion(LeafSystem):
     calibration), `clearance` (the nominal arm's smallest distance at q_d, one number) and
     `active_tasks` (1 while Drake's collision constraint sees an obstacle, else 0).
 
-    With `trajectory` the reference follows it (shifted by its start time) until it
-    ends, then the servo finishes and holds; without it, the servo runs from the start."""
+    `mode` says what the reference does: "servo", Drake's differential IK toward the pose
+    on the `desired_pose` input (a planner's reference; the goal when the input is not
+    connected); "trajectory", follow `trajectory` (shifted by its start time) until it
+    ends, then the servo finishes and holds the goal; "hold", stay at the start (a plan
+    that failed is not executed)."""
+
+    MODES = ("servo", "trajectory", "hold")
 
     def __init__(self, model: CollisionModel, goal: RigidTransform, q0, velocity_limits,
                  params: DrakeMotionParams | None = None, trajectory=None,
-                 planning_time: float = 0.0):
+                 planning_time: float = 0.0, mode: str | None = None):
         super().__init__()
         self.params = p = params or DrakeMotionParams()
+        self.mode = mode or ("servo" if trajectory is None else "trajectory")
+        if self.mode not in self.MODES or (self.mode == "trajectory") != (trajectory is not None):
+            raise ValueError(f"mode must be one of {', '.join(self.MODES)}, 'trajectory' "
+                             f"exactly when a trajectory is given (got {self.mode!r})")
         self.model = model
         self.n = n = model.n
         self.goal = goal.GetAsMatrix4()
         self.posture = np.asarray(q0, float).copy()
-        self.servo = DiffIkServo(model, p)
+        self.safety_distance = start_margin(p.safety_distance, model.clearance(q0))
+        self.servo = DiffIkServo(model, p, self.safety_distance)
         self.trajectory = trajectory
         self.planning_time = float(planning_time)
         self.lower = model.plant.GetPositionLowerLimits()
         self.upper = model.plant.GetPositionUpperLimits()
         self._pose = self.DeclareAbstractInputPort("end_effector_pose", Value(RigidTransform()))
         self._state = self.DeclareVectorInputPort("estimated_state", 2 * n)
+        self._desired = self.DeclareAbstractInputPort("desired_pose", Value(RigidTransform()))
         # `sample` is [q_d; v_d; t_k], the OCA-IK's layout (`oca_ik.held_desired_state`)
         sizes = {"sample": 2 * n + 1, "a_d": n, "offset": 6, "desired_position": 3,
                  "clearance": 1, "active_tasks": 1}
@@ -100,14 +111,18 @@ class DrakeMotion(LeafSystem):
         offset = self._v(context, "offset") + alpha * (self._measured_offset(X_m, q_d)
                                                        - self._v(context, "offset"))
         traj = self.trajectory
-        if traj is not None and t + h <= traj.end_time():
+        if self.mode == "hold":
+            q_next, v = q_d, np.zeros(self.n)
+        elif traj is not None and t + h <= traj.end_time():
             q_next = traj.value(t + h).ravel()
             v = (q_next - q_d) / h
         else:
-            # the pose the nominal arm must reach for the true tip to be at the goal
-            X_target = self.goal.copy()
-            X_target[:3, :3] = so3_exp(-offset[:3]) @ self.goal[:3, :3]
-            X_target[:3, 3] = self.goal[:3, 3] - offset[3:]
+            X_goal = (self._desired.Eval(context).GetAsMatrix4()
+                      if self.mode == "servo" and self._desired.HasValue(context) else self.goal)
+            # the pose the model's arm must reach for the measured tip to be at X_goal
+            X_target = X_goal.copy()
+            X_target[:3, :3] = so3_exp(-offset[:3]) @ X_goal[:3, :3]
+            X_target[:3, 3] = X_goal[:3, 3] - offset[3:]
             v = self.servo.velocity(q_d, RigidTransform(X_target), self.posture)
             dv = np.clip(v - v_prev, -p.max_acceleration * h, p.max_acceleration * h)
             v = v_prev + dv
@@ -126,21 +141,35 @@ class DrakeMotion(LeafSystem):
 
 
 def make_drake_motion(planning: str, spec, obstacles, goal: RigidTransform, q0,
-                      velocity_limits, params: DrakeMotionParams | None = None):
-    """The `DrakeMotion` system of `planning` ("drake-diffik" or "drake-trajopt"), and
-    what planning it cost: {"planning_time_s", "planning_success", "planned_duration_s"}."""
+                      velocity_limits, params: DrakeMotionParams | None = None,
+                      duration: float = np.inf):
+    """The `DrakeMotion` system of `planning` ("drake-diffik", a servo on the caller's
+    reference, or "drake-trajopt") on the arm `spec` (what the planner knows), and what
+    planning cost: {"planning_time_s", "planning_success", "planned_duration_s",
+    "planning_failure"}. A trajectory that failed, or would end less than `guide_hold`
+    before the run's `duration`, is not executed: the motion holds the start, and
+    `planning_failure` says why ("no-goal-configuration", "no-plan", "plan-too-long")."""
     if planning not in ("drake-diffik", "drake-trajopt"):
         raise ValueError(f"planning must be drake-diffik or drake-trajopt (got {planning!r})")
     p = params or DrakeMotionParams()
     start = time.perf_counter()
     model = CollisionModel(spec, obstacles)
-    trajectory, success = None, True
+    trajectory, failure, mode = None, None, "servo"
     if planning == "drake-trajopt":
         q_goal, ok_ik = solve_goal_configuration(model, goal, q0, p.trajectory_clearance)
-        trajectory, ok_traj = plan_trajectory(model, q0, q_goal, p, velocity_limits)
-        success = ok_ik and ok_traj
+        if not ok_ik:
+            failure = "no-goal-configuration"
+        else:
+            trajectory, ok_traj = plan_trajectory(model, q0, q_goal, p, velocity_limits)
+            if not ok_traj:
+                failure = "no-plan"
+            elif trajectory.end_time() > duration - p.guide_hold:
+                failure = "plan-too-long"
+        mode = "hold" if failure else "trajectory"
     elapsed = time.perf_counter() - start
-    system = DrakeMotion(model, goal, q0, velocity_limits, p, trajectory, elapsed)
-    return system, {"planning_time_s": elapsed, "planning_success": bool(success),
+    system = DrakeMotion(model, goal, q0, velocity_limits, p,
+                         trajectory if mode == "trajectory" else None, elapsed, mode)
+    return system, {"planning_time_s": elapsed, "planning_success": failure is None,
                     "planned_duration_s": (float(trajectory.end_time()) if trajectory is not None
-                                           else None)}
+                                           else None),
+                    "planning_failure": failure}

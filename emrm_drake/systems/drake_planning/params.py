@@ -11,6 +11,16 @@ from emrm_drake.systems.planner import MOTION_PERIOD
 PLANNINGS = ("potential-field", "drake-diffik", "drake-trajopt", "trajopt-guided")
 # s, the duration a planned trajectory may take (plan_trajectory's duration constraint)
 MIN_PLAN_DURATION, MAX_PLAN_DURATION = 0.1, 30.0
+# m: a margin a method cannot hold at the start is lowered to the start's clearance less
+# this (a constraint the start violates makes Drake's QP infeasible, and DiffIK then
+# commands zero velocity), never below START_FLOOR
+START_SLACK, START_FLOOR = 0.001, 0.0005
+
+
+def start_margin(margin: float, start_clearance: float) -> float:
+    """The clearance margin a method keeps when the start is closer than `margin` to an
+    obstacle (on the model the method knows): the start's clearance less START_SLACK."""
+    return float(max(min(margin, start_clearance - START_SLACK), START_FLOOR))
 
 
 @dataclass(frozen=True)
@@ -24,8 +34,14 @@ class DrakeMotionParams:
     posture_gain: float = 1.0  # 1/s, JointCenteringCost toward the start posture
     offset_time: float = 0.05  # s, the calibration filter (the OCA-IK's)
     max_acceleration: float = 8.0  # per joint, as the OCA-IK's
-    trajectory_clearance: float = 0.008  # m, along the planned path (nominal arm)
+    # m, along the planned path and at the goal: the OCA-IK's surface of influence, where
+    # its obstacle tasks start (the field's own margin)
+    trajectory_clearance: float = 0.008
     trajectory_samples: int = 25
+    # B-spline control points of the optimised path, and how many more times SNOPT
+    # starts from a perturbed guess when the collision-constrained solve fails
+    control_points: int = 16
+    trajectory_retries: int = 3
     speed_fraction: float = 0.5  # of each joint's velocity limit, along the planned path
     # `trajopt-guided` plans at trajectory_clearance and at guide_clearance (SNOPT stops
     # at local optima of the duration, and the two differ, at times by several times),

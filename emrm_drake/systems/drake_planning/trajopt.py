@@ -14,7 +14,8 @@ from pydrake.solvers import Solve
 from pydrake.trajectories import BsplineTrajectory
 
 from emrm_drake.systems.drake_planning.collision import CollisionModel
-from emrm_drake.systems.drake_planning.params import MAX_PLAN_DURATION, MIN_PLAN_DURATION, DrakeMotionParams
+from emrm_drake.systems.drake_planning.params import (MAX_PLAN_DURATION, MIN_PLAN_DURATION,
+                                                     DrakeMotionParams, start_margin)
 
 def solve_goal_configuration(model: CollisionModel, goal: RigidTransform, q_seed,
                              clearance: float, position_tolerance: float = 5e-4,
@@ -53,20 +54,24 @@ def _goal_ik(model, goal, q_seed, guess, clearance, position_tolerance, angle_to
 
 
 def plan_trajectory(model: CollisionModel, q0, q_goal, params: DrakeMotionParams,
-                    velocity_limits, control_points: int = 10):
+                    velocity_limits, seed: int = 0):
     """(trajectory, success): KinematicTrajectoryOptimization from q0 to q_goal at rest,
     minimum duration and path length, within the joint limits, `speed_fraction` of the
-    velocity limits and the acceleration bound, and `trajectory_clearance` from every
-    obstacle at `trajectory_samples` points along the path (solved once without the
-    distance constraints, then again from that path with them, as Drake's examples do)."""
-    n = model.n
+    velocity limits and the acceleration bound, with `control_points` control points.
+    Solved first without the distance constraints from the straight joint-space guess
+    (as Drake's examples do), then from that path with `trajectory_clearance` from every
+    obstacle at `trajectory_samples` points past the start (the start is given, and a
+    margin it does not keep is lowered to its clearance, `start_margin`); where that
+    fails, again from `trajectory_retries` guesses whose inner control points are
+    perturbed by up to a fifth of each joint's range."""
+    n, k = model.n, params.control_points
     q0, q_goal = np.asarray(q0, float), np.asarray(q_goal, float)
-    trajopt = KinematicTrajectoryOptimization(n, control_points)
+    lo, hi = model.plant.GetPositionLowerLimits(), model.plant.GetPositionUpperLimits()
+    trajopt = KinematicTrajectoryOptimization(n, k)
     prog = trajopt.get_mutable_prog()
     trajopt.AddDurationCost(1.0)
     trajopt.AddPathLengthCost(1.0)
-    trajopt.AddPositionBounds(model.plant.GetPositionLowerLimits(),
-                              model.plant.GetPositionUpperLimits())
+    trajopt.AddPositionBounds(lo, hi)
     v = params.speed_fraction * np.asarray(velocity_limits, float)
     trajopt.AddVelocityBounds(-v, v)
     a = np.full(n, params.max_acceleration)
@@ -77,16 +82,28 @@ def plan_trajectory(model: CollisionModel, q0, q_goal, params: DrakeMotionParams
     zero = np.zeros(n)
     trajopt.AddPathVelocityConstraint(zero, zero, 0.0)
     trajopt.AddPathVelocityConstraint(zero, zero, 1.0)
-    guess = np.linspace(q0, q_goal, control_points).T
-    trajopt.SetInitialGuess(BsplineTrajectory(trajopt.basis(),
-                                              [guess[:, i:i + 1] for i in range(control_points)]))
+
+    def guess(points):
+        return BsplineTrajectory(trajopt.basis(), [points[:, i:i + 1] for i in range(k)])
+
+    straight = np.linspace(q0, q_goal, k).T
+    trajopt.SetInitialGuess(guess(straight))
     first = Solve(prog)
-    if first.is_success():
-        trajopt.SetInitialGuess(trajopt.ReconstructTrajectory(first))
-    distance = MinimumDistanceLowerBoundConstraint(model.plant, params.trajectory_clearance,
-                                                   model.plant_context, None,
-                                                   5 * params.trajectory_clearance)
-    for s in np.linspace(0.0, 1.0, params.trajectory_samples):
+    start = trajopt.ReconstructTrajectory(first) if first.is_success() else None
+    if start is not None:
+        trajopt.SetInitialGuess(start)
+    bound = start_margin(params.trajectory_clearance, model.clearance(q0))
+    distance = MinimumDistanceLowerBoundConstraint(model.plant, bound, model.plant_context,
+                                                   None, 5 * bound)
+    for s in np.linspace(0.0, 1.0, params.trajectory_samples)[1:]:
         trajopt.AddPathPositionConstraint(distance, s)
     result = Solve(prog)
+    rng = np.random.default_rng(seed)
+    for _ in range(params.trajectory_retries if not result.is_success() else 0):
+        points = straight.copy()
+        points[:, 1:-1] += (0.2 * (hi - lo))[:, None] * rng.uniform(-1, 1, (n, k - 2))
+        trajopt.SetInitialGuess(guess(np.clip(points, lo[:, None], hi[:, None])))
+        result = Solve(prog)
+        if result.is_success():
+            break
     return trajopt.ReconstructTrajectory(result), bool(result.is_success())
