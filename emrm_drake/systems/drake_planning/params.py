@@ -38,10 +38,11 @@ class DrakeMotionParams:
     # its obstacle tasks start (the field's own margin)
     trajectory_clearance: float = 0.008
     trajectory_samples: int = 25
-    # B-spline control points of the optimised path, and how many more times SNOPT
-    # starts from a perturbed guess when the collision-constrained solve fails
-    control_points: int = 16
-    trajectory_retries: int = 3
+    # B-spline control points of the optimised path, tried in turn until one solves: on
+    # the development suite SNOPT fails at one count where it solves at another, and a
+    # failing solve costs up to 15 s unless its major iterations are capped
+    control_points: tuple = (10, 8, 12, 16)
+    major_iterations: int = 300  # SNOPT's, each trajectory solve
     speed_fraction: float = 0.5  # of each joint's velocity limit, along the planned path
     # `trajopt-guided` plans at trajectory_clearance and at guide_clearance (SNOPT stops
     # at local optima of the duration, and the two differ, at times by several times),

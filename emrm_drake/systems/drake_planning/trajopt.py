@@ -10,7 +10,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import (InverseKinematics,
                                                   MinimumDistanceLowerBoundConstraint)
 from pydrake.planning import KinematicTrajectoryOptimization
-from pydrake.solvers import Solve
+from pydrake.solvers import SnoptSolver, SolverOptions, Solve
 from pydrake.trajectories import BsplineTrajectory
 
 from emrm_drake.systems.drake_planning.collision import CollisionModel
@@ -54,24 +54,36 @@ def _goal_ik(model, goal, q_seed, guess, clearance, position_tolerance, angle_to
 
 
 def plan_trajectory(model: CollisionModel, q0, q_goal, params: DrakeMotionParams,
-                    velocity_limits, seed: int = 0):
+                    velocity_limits):
     """(trajectory, success): KinematicTrajectoryOptimization from q0 to q_goal at rest,
     minimum duration and path length, within the joint limits, `speed_fraction` of the
-    velocity limits and the acceleration bound, with `control_points` control points.
-    Solved first without the distance constraints from the straight joint-space guess
-    (as Drake's examples do), then from that path with `trajectory_clearance` from every
-    obstacle at `trajectory_samples` points past the start (the start is given, and a
-    margin it does not keep is lowered to its clearance, `start_margin`); where that
-    fails, again from `trajectory_retries` guesses whose inner control points are
-    perturbed by up to a fifth of each joint's range."""
-    n, k = model.n, params.control_points
-    q0, q_goal = np.asarray(q0, float), np.asarray(q_goal, float)
-    lo, hi = model.plant.GetPositionLowerLimits(), model.plant.GetPositionUpperLimits()
+    velocity limits and the acceleration bound. Solved first without the distance
+    constraints from the straight joint-space guess (as Drake's examples do), then from
+    that path with `trajectory_clearance` from every obstacle at `trajectory_samples`
+    points past the start (the start is given, and a margin it does not keep is lowered
+    to its clearance, `start_margin`); with each count of `control_points` in turn until
+    one solves, SNOPT capped at `major_iterations`. The last attempt when none does."""
+    bound = start_margin(params.trajectory_clearance, model.clearance(q0))
+    options = SolverOptions()
+    options.SetOption(SnoptSolver().solver_id(), "Major iterations limit",
+                      int(params.major_iterations))
+    for k in params.control_points:
+        trajectory, ok = _solve_trajectory(model, np.asarray(q0, float),
+                                           np.asarray(q_goal, float), params, velocity_limits,
+                                           int(k), bound, options)
+        if ok:
+            break
+    return trajectory, ok
+
+
+def _solve_trajectory(model, q0, q_goal, params, velocity_limits, k, bound, options):
+    n = model.n
     trajopt = KinematicTrajectoryOptimization(n, k)
     prog = trajopt.get_mutable_prog()
     trajopt.AddDurationCost(1.0)
     trajopt.AddPathLengthCost(1.0)
-    trajopt.AddPositionBounds(lo, hi)
+    trajopt.AddPositionBounds(model.plant.GetPositionLowerLimits(),
+                              model.plant.GetPositionUpperLimits())
     v = params.speed_fraction * np.asarray(velocity_limits, float)
     trajopt.AddVelocityBounds(-v, v)
     a = np.full(n, params.max_acceleration)
@@ -82,28 +94,15 @@ def plan_trajectory(model: CollisionModel, q0, q_goal, params: DrakeMotionParams
     zero = np.zeros(n)
     trajopt.AddPathVelocityConstraint(zero, zero, 0.0)
     trajopt.AddPathVelocityConstraint(zero, zero, 1.0)
-
-    def guess(points):
-        return BsplineTrajectory(trajopt.basis(), [points[:, i:i + 1] for i in range(k)])
-
-    straight = np.linspace(q0, q_goal, k).T
-    trajopt.SetInitialGuess(guess(straight))
-    first = Solve(prog)
-    start = trajopt.ReconstructTrajectory(first) if first.is_success() else None
-    if start is not None:
-        trajopt.SetInitialGuess(start)
-    bound = start_margin(params.trajectory_clearance, model.clearance(q0))
+    guess = np.linspace(q0, q_goal, k).T
+    trajopt.SetInitialGuess(BsplineTrajectory(trajopt.basis(),
+                                              [guess[:, i:i + 1] for i in range(k)]))
+    first = Solve(prog, solver_options=options)
+    if first.is_success():
+        trajopt.SetInitialGuess(trajopt.ReconstructTrajectory(first))
     distance = MinimumDistanceLowerBoundConstraint(model.plant, bound, model.plant_context,
                                                    None, 5 * bound)
     for s in np.linspace(0.0, 1.0, params.trajectory_samples)[1:]:
         trajopt.AddPathPositionConstraint(distance, s)
-    result = Solve(prog)
-    rng = np.random.default_rng(seed)
-    for _ in range(params.trajectory_retries if not result.is_success() else 0):
-        points = straight.copy()
-        points[:, 1:-1] += (0.2 * (hi - lo))[:, None] * rng.uniform(-1, 1, (n, k - 2))
-        trajopt.SetInitialGuess(guess(np.clip(points, lo[:, None], hi[:, None])))
-        result = Solve(prog)
-        if result.is_success():
-            break
+    result = Solve(prog, solver_options=options)
     return trajopt.ReconstructTrajectory(result), bool(result.is_success())
