@@ -56,12 +56,29 @@ def test_case_study_is_the_seeds():
     ("name: x\ncontrol: {belbic_smc: {mu: 0}}\n", "control.belbic_smc.mu must be a number in (0, 1e+09]"),
     ("name: x\nik: {nope: 1}\n", "unknown field 'ik.nope'"),
     ("- a\n- b\n", "a scenario must be a YAML mapping"),
+    ("name: x\ngoal: {orientation_tolerance: 0}\n",
+     "goal.orientation_tolerance must be a number in (0, 180] deg (got 0.0)"),
+    ("name: x\ngoal: {orientation_tolerance: 190}\n",
+     "goal.orientation_tolerance must be a number in (0, 180] deg (got 190.0)"),
+    ("name: x\ngoal: {orientation_tolerance: five}\n",
+     "goal.orientation_tolerance must be a number (got 'five')"),
+    ("name: x\ngoal: {hold: -0.1}\n", "goal.hold must be a number in [0, 60] s (got -0.1)"),
+    ("name: x\ngoal: {hold: 61}\n", "goal.hold must be a number in [0, 60] s (got 61.0)"),
+    ("name: x\ngoal: {hold: .inf}\n", "goal.hold must be a number in [0, 60] s (got inf)"),
 ])
 def test_bad_scenarios_name_the_field(text, needle):
     with pytest.raises(ScenarioError) as e:
         load_scenario(text=text)
     assert needle in str(e.value)
     assert "\n" not in str(e.value)
+
+
+def test_the_goal_tolerance_is_read_in_degrees_and_kept_in_radians():
+    g = load_scenario(text="name: x\ngoal: {orientation_tolerance: 180, hold: 0}\n").goal
+    assert (g.orientation_tolerance, g.hold) == (180.0, 0.0)
+    assert g.orientation_tolerance_rad == pytest.approx(np.pi)
+    g = load_scenario(CASE).goal
+    assert (g.orientation_tolerance, g.orientation_tolerance_rad, g.hold) == (None, None, 0.5)
 
 
 def test_nested_overrides():

@@ -45,6 +45,9 @@ MAX_STEPS = 1_000_000  # plant steps, control ticks or disturbance draws a run m
 EFFORT_BOUND = Range(0.0, 1e4, "N or N m")  # a declared force bound or switching gain
 GOAL_POSITION = Range(-10.0, 10.0, "m")
 GOAL_ANGLE = Range(-10.0, 10.0, "rad")
+# the one input in degrees, not SI: a person writes it, and reads a tolerance in degrees
+GOAL_ORIENTATION_TOLERANCE = Range(0.0, 180.0, "deg", open_lo=True)
+GOAL_HOLD = Range(0.0, 60.0, "s")
 SINE_PERIOD = Range(0.1, MAX_DURATION, "s")
 # every scalar top-level number and its range
 SCENARIO_RANGES = {
@@ -62,8 +65,21 @@ CONTROL_RANGES = {
 
 @dataclass
 class Goal:
+    """Where the tip must go, and what counts as holding it there (`case_study.outcome`):
+    the position within `goal_tolerance` and, when `orientation_tolerance` is given, the
+    orientation within it, for at least the last `hold` seconds of the run."""
+
     position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.4])  # m
     rpy: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # rad, Drake's RollPitchYaw
+    # deg (the only input not in SI, as a person writes it); None: the position alone
+    orientation_tolerance: float | None = None
+    hold: float = 0.5  # s: the shortest hold at the end of the run that counts
+
+    @property
+    def orientation_tolerance_rad(self) -> float | None:
+        """`orientation_tolerance` in rad, the unit the code computes in."""
+        t = self.orientation_tolerance
+        return None if t is None else math.radians(t)
 
 
 @dataclass
@@ -211,6 +227,10 @@ class Scenario:
             value = getattr(self.goal, name)
             _check(len(value) == 3, f"goal.{name}", "a list of 3 numbers", value)
             _wrap(lambda: allowed.check_list(f"goal.{name}", value), None)
+        if self.goal.orientation_tolerance is not None:
+            _wrap(lambda: GOAL_ORIENTATION_TOLERANCE.check("goal.orientation_tolerance",
+                                                           self.goal.orientation_tolerance), None)
+        _wrap(lambda: GOAL_HOLD.check("goal.hold", self.goal.hold), None)
         if self.joint_sine is not None:
             _wrap(lambda: SINE_PERIOD.check("joint_sine.period", self.joint_sine.period), None)
         _check(len(self.obstacles) <= MAX_OBSTACLES, "obstacles",
@@ -291,6 +311,8 @@ def scenario_bounds() -> list[tuple[str, str]]:
     rows += [(k, r.describe()) for k, r in SCENARIO_RANGES.items()]
     rows += [("goal.position[i]", GOAL_POSITION.describe()),
              ("goal.rpy[i]", GOAL_ANGLE.describe()),
+             ("goal.orientation_tolerance", GOAL_ORIENTATION_TOLERANCE.describe()),
+             ("goal.hold", GOAL_HOLD.describe()),
              ("joint_sine.period", SINE_PERIOD.describe()),
              ("disturbance_bound[j], control.switching_gain[j]", EFFORT_BOUND.describe()),
              ("obstacles.NAME.position[i]", POSITION.describe()),
