@@ -133,7 +133,9 @@ def test_short_run_writes_every_output(tmp_path):
         assert (tmp_path / name).stat().st_size > 0, name
     saved = json.loads((tmp_path / "metrics.json").read_text())
     for key in ("reached_goal", "final_position_error_m", "final_orientation_error_rad",
-                "min_obstacle_distance_m", "collision_steps", "rms_error_extensions_m",
+                "min_obstacle_distance_m", "touch_steps", "collision_steps",
+                "reach_and_hold", "reach_and_hold_position", "time_to_goal_s",
+                "time_to_pose_s", "held_time_s", "outcome", "rms_error_extensions_m",
                 "rms_error_revolutes_rad", "max_error_extensions_m", "max_error_revolutes_rad",
                 "steady_rms_error_extensions_m", "steady_rms_error_revolutes_rad",
                 "rms_joint_error_per_joint", "joint_units", "control_effort",
@@ -141,6 +143,11 @@ def test_short_run_writes_every_output(tmp_path):
                 "real_time_factor"):
         assert key in saved, key
     assert saved["sim_time_s"] == pytest.approx(0.3, abs=2e-3)
+    # no orientation tolerance: the pose criterion is the position's
+    assert saved["reach_and_hold"] == saved["reach_and_hold_position"]
+    assert saved["time_to_pose_s"] == saved["time_to_goal_s"]
+    assert saved["pose_hold"] == saved["position_hold"]
+    assert saved["goal_orientation_tolerance_rad"] is None and saved["goal_hold_s"] == 0.5
     log = np.load(tmp_path / "log.npz")
     assert log["q"].shape == (len(log["t"]), 7) and log["ee_pose"].shape[1:] == (4, 4)
     assert np.all(np.isfinite(log["tau"]))
@@ -161,7 +168,7 @@ def test_belbic_smc_reaches_the_goal_surface_without_collision(name):
     m = run_scenario(load_scenario(scenario_path(name), controller="belbic-smc"), None, replay=False,
             plots=False)
     assert m["reached_goal"], m["final_position_error_m"]
-    assert m["collision_steps"] == 0
+    assert m["collision_steps"] == 0 and m["touch_steps"] == 0
     assert m["min_obstacle_distance_m"] > 0.0
     assert m["final_position_error_m"] < 0.004
 
@@ -300,22 +307,141 @@ def test_ee_effort_sets_the_end_effector_limit_the_plant_and_controller_see():
         build_case_study(base).station.plant)[:-1])
 
 
-def test_outcome_classes_a_run_by_the_first_failure_that_applies():
-    from emrm_drake.experiments.case_study import outcome
+HELD = {"pose_hold": "held", "position_hold": "held", "touch_steps": 0, "collision_steps": 0,
+        "goal_reach_shortfall_m": -0.01, "planner_stalled": False}
 
-    ok = {"reached_goal": True, "ends_in_goal": True, "collision_steps": 0,
-          "in_goal_fraction_after_reaching": 0.96, "goal_reach_shortfall_m": -0.01,
-          "planner_stalled": False}
-    assert outcome(ok) == "reach-and-hold"
-    assert outcome({**ok, "in_goal_fraction_after_reaching": 0.94}) == "drift"
-    assert outcome({**ok, "ends_in_goal": False}) == "drift"
-    assert outcome({**ok, "collision_steps": 3}) == "collision"
-    assert outcome({**ok, "collision_steps": 3, "goal_reach_shortfall_m": 0.002}) == "collision"
-    never = {**ok, "reached_goal": False, "ends_in_goal": False,
-             "in_goal_fraction_after_reaching": 0.0}
-    assert outcome({**never, "goal_reach_shortfall_m": 0.002}) == "unreachable"
-    assert outcome({**never, "planner_stalled": True}) == "stall"
-    assert outcome(never) == "out-of-time"
+
+def test_outcome_classes_a_run_by_the_first_failure_that_applies():
+    from emrm_drake.experiments.case_study import OUTCOMES, outcome
+
+    ok = HELD
+    assert outcome(ok) == outcome(ok, orientation=False) == "reach-and-hold"
+    cases = {
+        "collision": {**ok, "collision_steps": 3, "touch_steps": 5, "planning_failure": "no-plan",
+                      "goal_reach_shortfall_m": 0.002},
+        "touch": {**ok, "touch_steps": 1, "planning_failure": "no-plan"},
+        "no-goal-configuration": {**ok, "planning_failure": "no-goal-configuration",
+                                  "goal_reach_shortfall_m": 0.002},
+        "no-plan": {**ok, "planning_failure": "no-plan"},
+        "unreachable": {**ok, "pose_hold": "left", "goal_reach_shortfall_m": 0.002},
+        "orientation": {**ok, "pose_hold": "never"},
+        "drift": {**ok, "pose_hold": "left", "position_hold": "left"},
+        "trapped": {**ok, "pose_hold": "never", "position_hold": "never",
+                    "planner_stalled": True},
+        "timeout": {**ok, "pose_hold": "never", "position_hold": "never"},
+    }
+    assert set(cases) == set(OUTCOMES[1:])
+    for cls, m in cases.items():
+        assert outcome(m) == cls, cls
+    # a plan that came too long is a failure to plan, whatever the field did with the run
+    assert outcome({**ok, "planning_failure": "plan-too-long"}) == "no-plan"
+    assert outcome({**ok, "planning_failure": None}) == "reach-and-hold"
+    # entered and stayed, too late to hold: still on its way, not drifting
+    assert outcome({**ok, "pose_hold": "late", "position_hold": "late"}) == "timeout"
+    # a stall after entering is a drift, not a trap
+    assert outcome({**cases["drift"], "planner_stalled": True}) == "drift"
+    # position only: the orientation's failure is a success, the others stay what they are
+    assert outcome(cases["orientation"], orientation=False) == "reach-and-hold"
+    assert outcome(cases["touch"], orientation=False) == "touch"
+    assert outcome(cases["drift"], orientation=False) == "drift"
+
+
+def test_a_hold_counts_only_when_it_lasts_to_the_end():
+    """Inside only for the last 0.3 s of a 2 s run: held for a 0.2 s hold, not a 0.5 s one
+    (entered and never left: still on its way, not drift)."""
+    from emrm_drake.experiments.case_study import goal_hold
+
+    t = np.arange(0.0, 2.0005, 0.001)
+    late = t >= 1.7 - 1e-9
+    h = goal_hold(t, late, 0.5)
+    assert h["entered_s"] == pytest.approx(1.7) and h["fraction"] == 1.0
+    assert h["held_s"] == pytest.approx(0.3) and h["state"] == "late"
+    assert goal_hold(t, late, 0.2)["state"] == "held"
+    # a short excursion inside the 5 % allowance, then in for the last 0.5 s: held
+    back = (t >= 0.5) & ~((t > 1.0) & (t < 1.05))
+    h = goal_hold(t, back, 0.5)
+    assert h["held_s"] == pytest.approx(2.0 - 1.05, abs=1e-3) and h["state"] == "held"
+    # ... but the hold is the last interval: out at 1.6-1.7 s leaves 0.3 s < 0.5 s
+    h = goal_hold(t, (t >= 0.5) & ~((t > 1.6) & (t < 1.7)), 0.5)
+    assert h["state"] == "left" and h["held_s"] == pytest.approx(0.3, abs=1e-3)
+    # in, and out at the end: left, held for 0 s; never in: never
+    h = goal_hold(t, (t >= 0.5) & (t < 1.9), 0.0)
+    assert (h["state"], h["held_s"]) == ("left", 0.0)
+    assert goal_hold(t, t < 0, 0.0) == {"entered_s": None, "fraction": 0.0, "held_s": 0.0,
+                                        "state": "never"}
+    # more than 5 % of the time out after entering: not held, however it ends
+    assert goal_hold(t, (t >= 0.5) & ~((t > 0.6) & (t < 0.8)), 0.5)["state"] == "left"
+
+
+def test_an_orientation_tolerance_judges_the_pose_and_leaves_the_position_alone():
+    """The position held all along with a 10 deg orientation error: with a 5 deg tolerance
+    the pose is not held ("orientation"), the position-only criterion is."""
+    from emrm_drake.experiments.case_study import goal_hold, outcome
+
+    t = np.arange(0.0, 2.0005, 0.001)
+    pos_err, ang_err = np.full(t.shape, 0.002), np.full(t.shape, np.radians(10.0))
+    near = pos_err <= 0.004
+    m = {**HELD, "position_hold": goal_hold(t, near, 0.5)["state"]}
+    for tolerance, pose in ((5.0, "never"), (15.0, "held")):
+        m["pose_hold"] = goal_hold(t, near & (ang_err <= np.radians(tolerance)), 0.5)["state"]
+        assert m["pose_hold"] == pose
+        assert outcome(m) == ("orientation" if pose == "never" else "reach-and-hold")
+        assert outcome(m, orientation=False) == "reach-and-hold"
+
+
+def test_contact_is_a_touch_within_half_a_millimetre_and_a_collision_beyond():
+    from emrm_drake.experiments.case_study import TOUCH_DEPTH, contact_steps
+
+    assert TOUCH_DEPTH == 5e-4
+    assert contact_steps([0.003, -0.0003]) == (1, 0)
+    assert contact_steps([0.003, -0.0006]) == (0, 1)
+    assert contact_steps([0.0, -0.0005, 1e-9, -0.0004999, -0.02]) == (2, 2)
+    assert contact_steps([0.05, 0.001]) == (0, 0)
+
+
+@pytest.mark.parametrize("depth, steps", [(0.0003, (1, 0)), (0.0006, (0, 1))])
+def test_a_sphere_pressed_into_a_tube_is_a_touch_then_a_collision(depth, steps):
+    """Drake's signed distance, as the metrics compute it after a run, is negative in
+    penetration: a 5 mm sphere 0.3 mm into module 2's tube's +x face is a touch, 0.6 mm a
+    collision."""
+    from pydrake.systems.framework import DiagramBuilder
+
+    from emrm_drake import ArmSpec
+    from emrm_drake.arm.plant import add_plant_and_scene_graph
+    from emrm_drake.experiments.case_study import contact_steps
+    from emrm_drake.mechanics.kinematics import joint_frame_poses
+    from emrm_drake.systems.obstacles import SphereObstacle, add_obstacles_to_plant
+    from emrm_drake.systems.sensors import clearance_trace
+
+    spec = ArmSpec()
+    q = np.array([0.01, 0.6, 0.3, 0.02, -0.4, 0.35, 0.2])
+    tube = dict(zip([b.name for b in spec.chain().bodies[1:]],
+                    joint_frame_poses(spec, q)))["module2_tube"]
+    centre = tube[:3, :3] @ np.array([0.015 - depth + 0.005, 0.0, 0.04]) + tube[:3, 3]
+    builder = DiagramBuilder()
+    plant, scene_graph, _ = add_plant_and_scene_graph(builder, spec)
+    ids = add_obstacles_to_plant(plant, [SphereObstacle(name="r", radius=0.005,
+                                                        position=list(centre))])
+    plant.Finalize()
+    trace = clearance_trace(builder.Build(), plant, scene_graph, np.array([q]), ids, 0.05)
+    assert trace[0] == pytest.approx(-depth, abs=1e-6)
+    assert contact_steps(trace) == steps
+
+
+def test_a_tolerance_tighter_than_the_final_angle_error_fails_on_the_orientation():
+    """case_study holds its position with about 1.4 deg of orientation error at the end:
+    a 1 deg tolerance fails the pose ("orientation"), not the position; 5 deg holds."""
+    tight = run_scenario(load_scenario(CASE, **{"goal.orientation_tolerance": 1.0}), None,
+                         replay=False, plots=False)
+    assert np.degrees(tight["final_orientation_error_rad"]) > 1.0
+    assert tight["outcome"] == "orientation" and not tight["reach_and_hold"]
+    assert tight["reach_and_hold_position"] and tight["position_hold"] == "held"
+    assert tight["held_time_s"] < tight["held_time_position_s"]
+    loose = run_scenario(load_scenario(CASE, **{"goal.orientation_tolerance": 5.0}), None,
+                         replay=False, plots=False)
+    assert loose["reach_and_hold"] and loose["held_time_s"] >= 0.5
+    assert loose["time_to_pose_s"] >= loose["time_to_goal_s"]
+    assert loose["goal_orientation_tolerance_rad"] == pytest.approx(np.radians(5.0))
 
 
 def test_a_released_diagram_is_freed():

@@ -219,7 +219,7 @@ def test_every_module_count_runs_with_eq79(modules, tmp_path):
     s = hyper_redundant_scenario(modules, duration=0.05, disturbance="eq79")
     m = run_scenario(s, None, replay=False, plots=False)
     assert len(m["rms_joint_error_per_joint"]) == 3 * modules + 1
-    assert m["collision_steps"] == 0
+    assert m["collision_steps"] == m["touch_steps"] == 0
 
 
 # ------------------------------------------------------------------ crash safety

@@ -188,8 +188,10 @@ def test_a_closed_loop_runs_on_drakes_motion(planning):
         assert m["planning_time_s"] == 0.0
     else:
         assert m["planning"] == planning and m["planning_time_s"] > 0
+    # 0.3 s is shorter than the 0.5 s hold: on its way, or lost, never held
     assert m["min_obstacle_distance_m"] > 0 and m["outcome"] in (
-        "out-of-time", "reach-and-hold", "drift", "stall")
+        "timeout", "drift", "trapped", "no-plan")
+    assert m["touch_steps"] == m["collision_steps"] == 0
     assert 0 < m["path_length_ratio"] < 10
 
 
@@ -255,7 +257,8 @@ def test_a_local_minimum_of_the_field_is_left_along_drakes_plan():
                           replay=False, plots=False)
     assert field["final_position_error_m"] > 0.03 and not field["reached_goal"]
     assert guided["planning_success"] and guided["outcome"] == "reach-and-hold"
-    assert guided["collision_steps"] == 0 and guided["min_obstacle_distance_m"] > 0.003
+    assert guided["collision_steps"] == guided["touch_steps"] == 0
+    assert guided["min_obstacle_distance_m"] > 0.003
 
 
 def test_a_plan_is_played_no_faster_than_the_guides_tip_speeds(model, plan):

@@ -278,7 +278,7 @@ def test_planner_ik_and_controllers_work_for_more_modules(modules, controller):
     start_error = math.dist((0.0, 0.0, s.spec().nominal_length), s.goal.position)
     assert start_error == pytest.approx(math.dist((0, 0, 0), (0.040, 0.050, 0.050)))
     assert m["final_position_error_m"] < start_error - 0.005  # moved >= 5 mm toward it
-    assert m["collision_steps"] == 0
+    assert m["collision_steps"] == m["touch_steps"] == 0
     assert m["max_reference_tracking_error_m"] < 0.010
     assert len(m["rms_joint_error_per_joint"]) == 3 * modules + 1
 

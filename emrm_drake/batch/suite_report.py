@@ -13,9 +13,8 @@ import numpy as np
 
 from emrm_drake.batch.sweep.grid import SUITE_FIELD
 from emrm_drake.batch.sweep.table import cell_number, read_results
+from emrm_drake.experiments.case_study import OUTCOMES
 from emrm_drake.systems.planner import PlannerParams
-
-OUTCOMES = ("reach-and-hold", "collision", "unreachable", "drift", "stall", "out-of-time")
 
 
 def _modules(row: dict) -> int | None:

@@ -100,7 +100,8 @@ def _demo(args) -> int:
     verdict = (f"entered the {scenario.goal_tolerance * 1e3:g} mm goal surface at "
                f"{m['time_to_goal_s']:.2f} s" if m["reached_goal"] else "did NOT reach the goal")
     print(f"case study, {DEMO_CONTROLLER}, seed {scenario.seed}: {verdict}; final error "
-          f"{m['final_position_error_m'] * 1e3:.2f} mm, {m['collision_steps']} collision steps")
+          f"{m['final_position_error_m'] * 1e3:.2f} mm, {m['touch_steps']} touch and "
+          f"{m['collision_steps']} collision steps")
     print("every controller: emrm compare case_study --out DIR")
     print(f"replay: {args.out / 'replay.html'}")
     return 0

@@ -18,10 +18,13 @@ SUMMARY_KEYS = (  # (metric, label, format, scale to the label's unit)
     ("reached_goal", "reached the goal surface", "{}"),
     ("time_to_goal_s", "time to goal [s]", "{:.2f}"),
     ("in_goal_fraction_after_reaching", "time in goal after reaching [%]", "{:.0f}", 100.0),
+    ("held_time_s", "held at the end [s]", "{:.2f}"),
+    ("outcome", "outcome", "{}"),
     ("final_position_error_m", "final position error [mm]", "{:.2f}", 1e3),
     ("final_orientation_error_rad", "final orientation error [deg]", "{:.2f}", 57.29577951308232),
     ("min_obstacle_distance_m", "min obstacle distance [mm]", "{:.2f}", 1e3),
-    ("collision_steps", "collision steps", "{}"),
+    ("touch_steps", "touch steps (< 0.5 mm deep)", "{}"),
+    ("collision_steps", "collision steps (>= 0.5 mm deep)", "{}"),
     ("hf_power_fraction", "HF power fraction of u", "{:.3f}"),
     ("real_time_factor", "real-time factor (simulated / wall time)", "{:.2f}"),
 )
@@ -74,7 +77,8 @@ def _simulate(args) -> int:
     else:
         outcome = (f"{'reached' if metrics['reached_goal'] else 'did NOT reach'} the goal "
                    f"surface; final error {metrics['final_position_error_m'] * 1e3:.2f} mm, "
-                   f"{metrics['collision_steps']} collision steps")
+                   f"{metrics['touch_steps']} touch and {metrics['collision_steps']} "
+                   f"collision steps; {metrics['outcome']}")
     print(f"{scenario.name} with {scenario.controller}, seed {scenario.seed}: {outcome}")
     if scenario.planning == "trajopt-guided" and not metrics.get("planning_success", True):
         print("no plan ended a second before the run does: the potential field planned it")

@@ -197,13 +197,14 @@ def _printed_findings(d: Path) -> list[Finding]:
 def _case_findings(d: Path) -> list[Finding]:
     m = _json(d / DISSERTATION / "metrics.json")
     verdict = ("holds" if m["outcome"] == "reach-and-hold" else
-               "not resolved" if m["outcome"] == "out-of-time" else "refuted")
+               "not resolved" if m["outcome"] == "timeout" else "refuted")
     return [Finding("case_study", "with BELBIC-SMC the arm reaches the goal past the obstacle "
                     "without collision (ch. V, VII)", verdict,
                     f"outcome {m['outcome']}; final error {m['final_position_error_m'] * 1e3:.1f} mm"
                     + (f", entered the 4 mm surface at {m['time_to_goal_s']:.1f} s"
                        if m.get("time_to_goal_s") is not None else "")
-                    + f"; {m['collision_steps']} collision steps")]
+                    + f"; {m.get('touch_steps', 0)} touch and {m['collision_steps']} "
+                    "collision steps")]
 
 
 def _robustness_findings(d: Path) -> list[Finding]:

@@ -403,19 +403,30 @@ def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None
         status = np.zeros((len(t_diag), 2))
     _, sensed = _log(case, context, "sensed_clearance")
     _, active = _log(case, context, "active_tasks")
-    inside = np.flatnonzero(pos_err <= s.goal_tolerance)
+    near = pos_err <= s.goal_tolerance
+    tolerance = s.goal.orientation_tolerance_rad
+    at_pose = near if tolerance is None else near & (ang_err <= tolerance)
+    position, pose = goal_hold(t, near, s.goal.hold), goal_hold(t, at_pose, s.goal.hold)
+    touch, collision = contact_steps(clearance) if s.obstacles else (0, 0)
     metrics.update({
-        # the seed's "reaches the surface area (4 mm ...) of a goal": entering it; how well
-        # it then stays is the next two numbers
-        "reached_goal": bool(len(inside)),
-        "time_to_goal_s": float(t[inside[0]]) if len(inside) else None,
-        "in_goal_fraction_after_reaching": (float(np.mean(pos_err[inside[0]:] <= s.goal_tolerance))
-                                            if len(inside) else 0.0),
-        "ends_in_goal": bool(pos_err[-1] <= s.goal_tolerance),
+        # the dissertation's "reaches the surface area (4 mm ...) of a goal": entering it;
+        # how well it then stays is what the hold criteria below judge
+        "reached_goal": position["entered_s"] is not None,
+        "time_to_goal_s": position["entered_s"],
+        "in_goal_fraction_after_reaching": position["fraction"],
+        "ends_in_goal": bool(near[-1]),
+        "position_hold": position["state"],
+        "held_time_position_s": position["held_s"],
+        "time_to_pose_s": pose["entered_s"],
+        "pose_hold": pose["state"],
+        "held_time_s": pose["held_s"],
+        "goal_hold_s": s.goal.hold,
+        "goal_orientation_tolerance_rad": tolerance,
         "final_position_error_m": float(pos_err[-1]),
         "final_orientation_error_rad": float(ang_err[-1]),
         "min_obstacle_distance_m": float(clearance.min()) if s.obstacles else None,
-        "collision_steps": int(np.count_nonzero(clearance <= 0.0)) if s.obstacles else 0,
+        "touch_steps": touch,
+        "collision_steps": collision,
         "max_active_obstacle_tasks": int(active.max()),
         "planner_stalled": bool(status[:, 0].max() > 0.5),
         "max_reference_tracking_error_m": float(np.linalg.norm(X_ee[:, :3, 3] - ref, axis=1).max()),
@@ -432,33 +443,90 @@ def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None
     metrics["modules"] = s.modules
     metrics["outcome"] = outcome(metrics)
     metrics["reach_and_hold"] = metrics["outcome"] == "reach-and-hold"
+    metrics["reach_and_hold_position"] = outcome(metrics, orientation=False) == "reach-and-hold"
     arrays.update({"reference_position": ref, "position_error": pos_err, "angle_error": ang_err,
                    "clearance": clearance, "t_diagnostic": t_diag, "sensed_clearance": sensed,
                    "active_tasks": active[:, 0], "planner_status": status})
 
 
-HOLD_FRACTION = 0.95  # of the time after entering the goal surface, spent inside it
-OUTCOMES = ("reach-and-hold", "collision", "unreachable", "drift", "stall", "out-of-time")
+HOLD_FRACTION = 0.95  # of the time after entering the goal, spent inside it
+# m: a true clearance in (-TOUCH_DEPTH, 0] is a touch, at or below -TOUCH_DEPTH a collision:
+# grazing a surface and pushing half a millimetre or more into it are different failures
+TOUCH_DEPTH = 5e-4
+OUTCOMES = ("reach-and-hold", "collision", "touch", "no-goal-configuration", "no-plan",
+            "unreachable", "orientation", "drift", "trapped", "timeout")
+# a planned method's `planning_failure` (metrics.json) -> its class; other values are no class
+PLANNING_FAILURES = {"no-goal-configuration": "no-goal-configuration", "no-plan": "no-plan",
+                     "plan-too-long": "no-plan"}
 
 
-def outcome(m: dict) -> str:
-    """A run's class (docs/planning.md): "reach-and-hold" (entered the goal surface, ends
-    in it, inside for >= 95 % of the time after entering, no collision step); else the
-    first that applies of "collision" (a step at zero or negative clearance),
-    "unreachable" (the true, perturbed arm cannot reach the goal position at the goal
-    orientation: `goal_reach_shortfall_m` > 0), "drift" (entered, then left), "stall"
-    (never entered; the planner reported a stall) and "out-of-time" (never entered, still
-    on its way)."""
-    if (m["reached_goal"] and m["ends_in_goal"] and m["collision_steps"] == 0
-            and m["in_goal_fraction_after_reaching"] >= HOLD_FRACTION):
+def contact_steps(clearance) -> tuple[int, int]:
+    """(touch steps, collision steps) of a trace of true signed clearances (m, negative in
+    penetration, as `sensors.min_obstacle_clearance` gives them): a touch at a clearance
+    in (-TOUCH_DEPTH, 0], a collision at -TOUCH_DEPTH or deeper."""
+    c = np.asarray(clearance, float)
+    collision = c <= -TOUCH_DEPTH
+    return int(np.count_nonzero((c <= 0.0) & ~collision)), int(np.count_nonzero(collision))
+
+
+def goal_hold(t, inside, hold: float) -> dict:
+    """How a run kept one goal criterion (`inside`: a boolean per sample time in `t`, s):
+    `entered_s` (the first time inside, None if never), `fraction` (of the samples from
+    then on, inside), `held_s` (the length of the last continuous inside interval that
+    ends at the run's end, 0 if the run ends outside) and `state`: "held" (entered,
+    inside for at least the last `hold` s, and for >= HOLD_FRACTION of the time after
+    entering), "left" (entered, then left, not held), "late" (entered and never left,
+    but too late to be inside for `hold` s before the run ended) or "never"."""
+    t, inside = np.asarray(t, float), np.asarray(inside, bool)
+    k = np.flatnonzero(inside)
+    if not len(k):
+        return {"entered_s": None, "fraction": 0.0, "held_s": 0.0, "state": "never"}
+    after = inside[k[0]:]
+    outside = np.flatnonzero(~inside)
+    start = outside[-1] + 1 if len(outside) else 0
+    held = float(t[-1] - t[start]) if inside[-1] else 0.0
+    fraction = float(np.mean(after))
+    # 1e-9 s: sample times are sums of the log period, a hold of exactly `hold` counts
+    if inside[-1] and held >= hold - 1e-9 and fraction >= HOLD_FRACTION:
+        state = "held"
+    else:
+        state = "left" if not after.all() else "late"
+    return {"entered_s": float(t[k[0]]), "fraction": fraction, "held_s": held, "state": state}
+
+
+def outcome(m: dict, *, orientation: bool = True) -> str:
+    """A run's class (docs/planning.md, section 2): "reach-and-hold" when the goal is held
+    (`pose_hold`, or with `orientation` False `position_hold`, is "held": `goal_hold`),
+    with no touch and no collision step, and no planning failure; else the first that
+    applies of "collision" (a step at least TOUCH_DEPTH deep), "touch" (a step at a
+    clearance in (-TOUCH_DEPTH, 0]), "no-goal-configuration" or "no-plan" (a planned
+    method whose planning failed: `planning_failure`, "plan-too-long" counting as
+    "no-plan"), "unreachable" (the true, perturbed arm cannot reach the goal position at
+    the goal orientation: `goal_reach_shortfall_m` > 0), "orientation" (the position held
+    but not the orientation), "drift" (entered, then left), "trapped" (never entered; the
+    planner reported a stall) and "timeout" (never entered, still on its way; or entered
+    and stayed, but too late to hold). With `orientation` False the orientation is
+    ignored: the position-only class, never "orientation"."""
+    held = m["pose_hold"] if orientation else m["position_hold"]
+    touch, collision = m.get("touch_steps") or 0, m["collision_steps"]
+    planning = PLANNING_FAILURES.get(m.get("planning_failure"))
+    if held == "held" and not touch and not collision and planning is None:
         return "reach-and-hold"
-    if m["collision_steps"] > 0:
+    if collision > 0:
         return "collision"
+    if touch > 0:
+        return "touch"
+    if planning is not None:
+        return planning
     if (m.get("goal_reach_shortfall_m") or 0.0) > 0.0:
         return "unreachable"
-    if m["reached_goal"]:
+    if orientation and m["position_hold"] == "held":
+        return "orientation"
+    if held == "left":
         return "drift"
-    return "stall" if m["planner_stalled"] else "out-of-time"
+    if held == "never" and m["planner_stalled"]:
+        return "trapped"
+    return "timeout"
 
 
 def _benchmark_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None:

@@ -18,9 +18,11 @@ from emrm_drake.runtime.files import write_text
 
 # The table's metric columns (scalars of case_study.run; absent ones stay empty).
 METRICS = (
-    "reach_and_hold", "outcome", "reached_goal", "time_to_goal_s", "in_goal_fraction_after_reaching", "ends_in_goal",
+    "reach_and_hold", "reach_and_hold_position", "outcome", "reached_goal", "time_to_goal_s",
+    "time_to_pose_s", "held_time_s", "in_goal_fraction_after_reaching", "ends_in_goal",
     "final_position_error_m", "final_orientation_error_rad", "goal_reach_shortfall_m",
-    "min_obstacle_distance_m", "collision_steps", "max_active_obstacle_tasks", "planner_stalled",
+    "min_obstacle_distance_m", "touch_steps", "collision_steps", "max_active_obstacle_tasks",
+    "planner_stalled",
     "max_reference_tracking_error_m", "rms_error_extensions_m", "rms_error_revolutes_rad",
     "max_error_extensions_m", "max_error_revolutes_rad", "steady_rms_error_extensions_m",
     "steady_rms_error_revolutes_rad", "iae", "control_effort", "chattering_tv_per_s",
