@@ -289,31 +289,86 @@ def test_confined_duct_is_out_of_a_two_module_arms_reach():
         check_geometry(build_case_study(short))
 
 
-def test_suite_report_counts_classes_and_gives_each_failure_its_command(tmp_path):
+@pytest.mark.parametrize("k, n, interval", [(0, 10, (0.0, 0.2775)), (10, 10, (0.7225, 1.0)),
+                                             (5, 10, (0.2366, 0.7634)), (0, 0, (0.0, 1.0))])
+def test_wilson_interval_has_the_known_values(k, n, interval):
+    from emrm_drake.batch.suite_report import wilson_interval
+
+    assert wilson_interval(k, n) == pytest.approx(interval, abs=1e-4)
+
+
+def test_wilson_interval_narrows_with_the_runs_and_widens_with_z():
+    from emrm_drake.batch.suite_report import share_cell, wilson_interval
+
+    lo30, hi30 = wilson_interval(15, 30)
+    lo10, hi10 = wilson_interval(5, 10)
+    assert lo10 < lo30 < 0.5 < hi30 < hi10
+    lo, hi = wilson_interval(5, 10, z=2.576)  # 99 %
+    assert lo < lo10 and hi > hi10
+    assert share_cell(27, 30) == "27/30 (90 %) [74-97 %]"
+
+
+def _suite_table(tmp_path, runs):
+    """A results.csv of one sweep over (scenario, planning); `runs`: (scenario, planning,
+    metrics) with the reach-and-hold columns filled from the outcome."""
     from emrm_drake.batch.sweep.table import ResultsTable
-    from emrm_drake.batch.suite_report import failures_markdown, load_rows, planning_table
+    from emrm_drake.batch.suite_report import load_rows
 
     table = ResultsTable(tmp_path / "results.csv", ["scenario", "planning"])
-    runs = [("suite_m2_000", "drake-diffik", "reach-and-hold", 0),
-            ("suite_m2_001", "drake-diffik", "collision", 4),
-            ("suite_m3_000", "drake-diffik", "drift", 0)]
-    for name, planning, outcome, collisions in runs:
+    for name, planning, metrics in runs:
+        held = metrics["outcome"] == "reach-and-hold"
         table.append((name, planning, "1"), {"status": "ok", "error": "", "metrics": {
-            "outcome": outcome, "collision_steps": collisions, "time_to_goal_s": 2.0,
-            "final_position_error_m": 0.001, "min_obstacle_distance_m": 0.006}})
-    rows = load_rows([tmp_path])
+            "reach_and_hold": held, "touch_steps": 0, "collision_steps": 0,
+            "reach_and_hold_position": held or metrics["outcome"] == "orientation",
+            "time_to_goal_s": 2.0, "final_position_error_m": 0.001,
+            "min_obstacle_distance_m": 0.006, **metrics}})
+    return load_rows([tmp_path])
+
+
+def test_suite_report_counts_classes_and_gives_each_failure_its_command(tmp_path):
+    from emrm_drake.batch.suite_report import failures_markdown, planning_table
+
+    rows = _suite_table(tmp_path, [
+        ("suite_m2_000", "drake-diffik", {"outcome": "reach-and-hold"}),
+        ("suite_m2_001", "drake-diffik", {"outcome": "collision", "collision_steps": 4,
+                                          "touch_steps": 2}),
+        ("suite_m2_002", "drake-diffik", {"outcome": "touch", "touch_steps": 3}),
+        ("suite_m2_003", "drake-diffik", {"outcome": "orientation"}),
+        ("suite_m3_000", "drake-diffik", {"outcome": "drift"}),
+        # a planned method whose planning failed: its failure, whatever the field then did
+        ("suite_m3_001", "drake-diffik", {"outcome": "no-plan", "planning_failure": "no-plan"}),
+    ])
     md = planning_table(rows)
-    assert "| drake-diffik | 2 | 2 | 1/2 (50 %) | 1/2 |" in md and "collision 1" in md
-    assert "| drake-diffik | 3 | 1 | 0/1 (0 %) | 1/1 |" in md and "drift 1" in md
+    assert "| reach and hold (pose) | reach and hold (position) | touch-free / collision-free |" \
+        in md
+    assert ("| drake-diffik | 2 | 4 | 1/4 (25 %) [5-70 %] | 2/4 (50 %) [15-85 %] | 2/4 / 3/4 |"
+            in md)
+    assert "| collision 1, touch 1, orientation 1 |" in md
+    assert "| drake-diffik | 3 | 2 | 0/2 (0 %) [0-66 %] | 0/2 (0 %) [0-66 %] | 2/2 / 2/2 |" in md
+    assert "| no-plan 1, drift 1 |" in md
     fails = failures_markdown(rows, "runs/suite")
-    assert "suite_m2_000" not in fails
+    assert "suite_m2_000" not in fails and "suite_m2_003" in fails and "suite_m3_001" in fails
     assert ("`emrm simulate runs/suite/suite_m2_001.yaml --seed 1 --set planning=drake-diffik`"
             in fails)
-    from emrm_drake.batch.suite_report import planning_figure
 
-    bars = planning_figure(rows).axes[0].patches
-    assert [b.get_height() for b in bars] == [50.0, 0.0]  # 2 and 3 modules
-    assert [t.get_text() for t in planning_figure(rows).axes[0].texts] == ["1x"]
+
+def test_suite_plot_draws_the_pose_rate_with_its_wilson_interval(tmp_path):
+    from emrm_drake.batch.suite_report import planning_figure, wilson_interval
+
+    rows = _suite_table(tmp_path, [
+        ("suite_m2_000", "drake-diffik", {"outcome": "reach-and-hold"}),
+        ("suite_m2_001", "drake-diffik", {"outcome": "collision", "collision_steps": 4}),
+        ("suite_m3_000", "drake-diffik", {"outcome": "orientation"})])
+    ax = planning_figure(rows).axes[0]
+    assert [b.get_height() for b in ax.patches] == [50.0, 0.0]  # 2 and 3 modules
+    assert [t.get_text() for t in ax.texts] == ["1x"]
+    from matplotlib.container import BarContainer
+
+    (bars,) = [c for c in ax.containers if isinstance(c, BarContainer)]
+    segments = bars.errorbar.lines[2][0].get_segments()
+    for seg, (k, n) in zip(segments, [(1, 2), (0, 1)]):
+        lo, hi = wilson_interval(k, n)
+        assert sorted(seg[:, 1]) == pytest.approx([100 * lo, 100 * hi])
 
 
 def test_suite_report_gives_each_value_of_another_varied_field_its_row(tmp_path):

@@ -1,10 +1,11 @@
 """What a sweep over a scenario suite says, per way of planning and per module count:
-the reach-and-hold rate, collisions, time to goal, clearance, path length and planning
-time, and every failure with its class and the command that reproduces it
-(docs/planning.md)."""
+the reach-and-hold rates (pose and position only, with their 95 % Wilson intervals),
+contact, time to goal, clearance, path length and planning time, and every failure with
+its class and the command that reproduces it (docs/planning.md)."""
 
 from __future__ import annotations
 
+import math
 import re
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -15,6 +16,25 @@ from emrm_drake.batch.sweep.grid import SUITE_FIELD
 from emrm_drake.batch.sweep.table import cell_number, read_results
 from emrm_drake.experiments.case_study import OUTCOMES
 from emrm_drake.systems.planner import PlannerParams
+
+
+def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a success share k / n (z = 1.96: 95 %). Unlike
+    p +- z sqrt(p (1 - p) / n) it stays within [0, 1] and is not empty at k = 0 or k = n,
+    which is where a suite of 30 runs often is. (0, 1) for n = 0: nothing is known."""
+    if n <= 0:
+        return 0.0, 1.0
+    p, z2 = k / n, z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def share_cell(k: int, n: int) -> str:
+    """`k/n (p %) [lo-hi %]`, the interval Wilson's at 95 %."""
+    lo, hi = wilson_interval(k, n)
+    p = f"{100 * k / n:.0f} %" if n else "- %"
+    return f"{k}/{n} ({p}) [{100 * lo:.0f}-{100 * hi:.0f} %]"
 
 
 def _modules(row: dict) -> int | None:
@@ -78,10 +98,27 @@ def _groups(rows: list[dict]) -> dict:
     return groups
 
 
+def _held(row: dict, orientation: bool = True) -> bool:
+    """Reached and held (docs/planning.md, section 2); the position-only criterion of a
+    table written before it had its column is the one the run had then."""
+    if row["status"] != "ok":
+        return False
+    if orientation:
+        return row.get("outcome") == "reach-and-hold"
+    value = row.get("reach_and_hold_position") or row.get("reach_and_hold")
+    return value == "true"
+
+
+def _steps(row: dict, name: str) -> float:
+    return cell_number(row.get(name) or "") or 0
+
+
 def planning_table(rows: list[dict]) -> str:
-    """One row per (method, module count): counts over the runs that finished."""
+    """One row per (method, module count). The shares count over every run (one that
+    errored is not held); the medians over the runs that finished."""
     groups = _groups(rows)
-    head = ["method", "modules", "runs", "reach and hold", "collision-free",
+    head = ["method", "modules", "runs", "reach and hold (pose)", "reach and hold (position)",
+            "touch-free / collision-free",
             "time to goal [s] median", "min clearance [mm] median",
             "path / straight median", "held: final angle error [deg] median / max",
             "planning [s] median", "failures by class"]
@@ -90,16 +127,22 @@ def planning_table(rows: list[dict]) -> str:
                                          key=lambda kv: (_natural(kv[0][0]), kv[0][1] or 0)):
         ok = [r for r in group if r["status"] == "ok"]
         classes = Counter(r.get("outcome") or "?" for r in ok)
-        held = classes.get("reach-and-hold", 0)
-        free = sum(1 for r in ok if cell_number(r.get("collision_steps") or "") == 0)
-        failures = ", ".join(f"{c} {classes[c]}" for c in OUTCOMES[1:] if classes.get(c))
+        held = sum(_held(r) for r in group)
+        held_position = sum(_held(r, orientation=False) for r in group)
+        no_touch = sum(1 for r in ok if not _steps(r, "touch_steps")
+                       and not _steps(r, "collision_steps"))
+        no_collision = sum(1 for r in ok if not _steps(r, "collision_steps"))
+        # the classes in their order, then any this code does not know (an older table's)
+        known = [c for c in OUTCOMES[1:] if classes.get(c)]
+        other = sorted(c for c in classes if c not in OUTCOMES)
+        failures = ", ".join(f"{c} {classes[c]}" for c in known + other)
         errors = len(group) - len(ok)
         if errors:
             failures = (failures + ", " if failures else "") + f"error {errors}"
         n = len(group)
         lines.append("| " + " | ".join([
-            name, str(modules), str(n), f"{held}/{n} ({100 * held / n:.0f} %)",
-            f"{free}/{n}",
+            name, str(modules), str(n), share_cell(held, n), share_cell(held_position, n),
+            f"{no_touch}/{n} / {no_collision}/{n}",
             _median([cell_number(r.get("time_to_goal_s") or "") for r in ok], fmt="{:.2f}"),
             _median([cell_number(r.get("min_obstacle_distance_m") or "") for r in ok], 1e3),
             _median([cell_number(r.get("path_length_ratio") or "") for r in ok], fmt="{:.2f}"),
@@ -111,20 +154,20 @@ def planning_table(rows: list[dict]) -> str:
 
 
 def _rates(rows: list[dict]) -> dict:
-    """{method: {modules: (reach-and-hold share, collision runs)}}; a run that errored
-    counts as not held, as in `planning_table`."""
+    """{method: {modules: (pose reach-and-hold share, its Wilson interval, runs with a
+    collision step)}}; a run that errored counts as not held, as in `planning_table`."""
     rates = defaultdict(dict)
     for (name, modules), group in _groups(rows).items():
         ok = [r for r in group if r["status"] == "ok"]
-        held = sum(1 for r in ok if r.get("outcome") == "reach-and-hold")
-        hits = sum(1 for r in ok if (cell_number(r.get("collision_steps") or "") or 0) > 0)
-        rates[name][modules] = (held / len(group), hits)
+        held = sum(_held(r) for r in group)
+        hits = sum(1 for r in ok if _steps(r, "collision_steps") > 0)
+        rates[name][modules] = (held / len(group), wilson_interval(held, len(group)), hits)
     return rates
 
 
 def planning_figure(rows: list[dict]):
-    """Reach-and-hold share per module count, one bar per method, the runs with a
-    collision step written above each bar."""
+    """Pose reach-and-hold share per module count, one bar per method with its 95 %
+    Wilson interval as the error bar, the runs with a collision step written above."""
     from matplotlib.figure import Figure
 
     rates = _rates(rows)
@@ -133,20 +176,25 @@ def planning_figure(rows: list[dict]):
     fig = Figure(figsize=(8.5, 4.2), constrained_layout=True)
     ax = fig.add_subplot()
     width = 0.8 / max(len(names), 1)
+    missing = (np.nan, (np.nan, np.nan), 0)
     for k, name in enumerate(names):
         x = np.arange(len(modules)) + (k - (len(names) - 1) / 2) * width
-        share = [100 * rates[name].get(m, (np.nan, 0))[0] for m in modules]
-        bars = ax.bar(x, share, width, label=name)
-        for bar, m in zip(bars, modules):
-            hits = rates[name].get(m, (0, 0))[1]
-            if hits:
-                ax.annotate(f"{hits}x", (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+        cells = [rates[name].get(m, missing) for m in modules]
+        share = np.array([100 * c[0] for c in cells])
+        lo = np.array([100 * c[1][0] for c in cells])
+        hi = np.array([100 * c[1][1] for c in cells])
+        bars = ax.bar(x, share, width, label=name, yerr=[share - lo, hi - share], capsize=2,
+                      error_kw={"elinewidth": 0.8, "ecolor": "0.25"})
+        for bar, top, c in zip(bars, hi, cells):
+            if c[2]:
+                ax.annotate(f"{c[2]}x", (bar.get_x() + bar.get_width() / 2, top),
                             ha="center", va="bottom", fontsize=7, color="crimson")
     ax.set_xticks(np.arange(len(modules)), [f"{m} modules" for m in modules])
-    ax.set_ylabel("reach and hold [% of runs]")
+    ax.set_ylabel("reach and hold, pose [% of runs]")
     ax.set_ylim(0, 110)
     ax.grid(axis="y", alpha=0.3)
-    ax.set_title("Scenario suite (n x above a bar: n runs with a collision step)", fontsize=10)
+    ax.set_title("Scenario suite (error bars: 95 % Wilson intervals; n x: n runs with a collision "
+                 "step)", fontsize=10)
     fig.legend(fontsize=7, loc="outside lower center", ncols=2)
     return fig
 
@@ -158,20 +206,25 @@ def reproduce_command(row: dict, suite_dir: str) -> str:
 
 
 def failures_markdown(rows: list[dict], suite_dir: str) -> str:
-    """Every run that did not reach and hold: its class, numbers and the command."""
-    lines = ["| method | scenario | seed | class | final error [mm] | in goal after entering "
-             "| min clearance [mm] | command |", "|---|---|---|---|---|---|---|---|"]
+    """Every run that did not reach and hold the pose: its class, numbers and the command."""
+    lines = ["| method | scenario | seed | class | final error [mm] | final angle error [deg] "
+             "| in goal after entering | held [s] | min clearance [mm] | command |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: (method(r), r[SUITE_FIELD], r["seed"])):
-        if r["status"] == "ok" and r.get("outcome") == "reach-and-hold":
+        if _held(r):
             continue
         final = cell_number(r.get("final_position_error_m") or "")
+        angle = cell_number(r.get("final_orientation_error_rad") or "")
         frac = cell_number(r.get("in_goal_fraction_after_reaching") or "")
+        held = cell_number(r.get("held_time_s") or "")
         clr = cell_number(r.get("min_obstacle_distance_m") or "")
         cls = r.get("outcome") if r["status"] == "ok" else f"error: {r['error'][:60]}"
         lines.append("| " + " | ".join([
             method(r), r[SUITE_FIELD], r["seed"], cls or "?",
             "-" if final is None else f"{final * 1e3:.1f}",
+            "-" if angle is None else f"{math.degrees(angle):.1f}",
             "-" if frac is None else f"{100 * frac:.0f} %",
+            "-" if held is None else f"{held:.2f}",
             "-" if clr is None else f"{clr * 1e3:.1f}",
             f"`{reproduce_command(r, suite_dir)}`"]) + " |")
     return "\n".join(lines)

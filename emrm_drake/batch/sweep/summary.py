@@ -29,6 +29,7 @@ SUMMARY_METRICS = (
     ("control_tv_extensions_n_per_s", "control TV, extensions [N/s]", 1.0),
     ("control_tv_revolutes_nm_per_s", "control TV, revolutes [N m/s]", 1.0),
     ("hf_power_fraction", "HF power fraction", 1.0),
+    ("touch_steps", "touch steps", 1.0),
     ("collision_steps", "collision steps", 1.0),
     ("wall_time_s", "wall time [s]", 1.0),
 )
@@ -178,6 +179,12 @@ def medians_markdown(results_csv: str | Path, *, x: str, hue: str | None = None)
             vals = col(name)
             return str(sum(1 for v in vals if v > 0)) if vals else "-"
 
+        def contact():  # a touch or a collision step (an older table has collisions only)
+            if not (col("touch_steps") or col("collision_steps")):
+                return "-"
+            return str(sum(1 for r in ok if any((cell_number(r.get(k) or "") or 0) > 0
+                                                for k in ("touch_steps", "collision_steps"))))
+
         cells = [kx] + ([kh] if hue else []) + [
             f"{len(ok)}/{len(group)}", count("reach_and_hold"), count("reached_goal"),
             count("ends_in_goal"),
@@ -186,7 +193,7 @@ def medians_markdown(results_csv: str | Path, *, x: str, hue: str | None = None)
             spread(col("rms_error_revolutes_rad"), DEG, "{:.3g}"),
             spread(col("control_tv_extensions_n_per_s"), 1.0, "{:.0f}"),
             spread(col("control_tv_revolutes_nm_per_s"), 1.0, "{:.0f}"),
-            count("collision_steps")]
+            contact()]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
