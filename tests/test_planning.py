@@ -57,8 +57,8 @@ def test_suite_scenarios_are_valid_reachable_and_clear(suite):
     assert shapes == set(SUITE_SHAPES)
 
 
-# sha256 of suite_files(modules=(2, 3), count=4, seed=0, fixed_run_seed=1) as first
-# written (the development suite's form): a change to the
+# sha256 of suite_files(modules=(2, 3), count=4, seed=0, fixed_run_seed=1) without an
+# orientation tolerance, as first written (the development suite): a change to the
 # obstacle code, or a shape added, must leave every generated file as it was
 SUITE_SHA256 = {
     "suite_m2_000.yaml": "2963e3cec50315faccaa628fa9b6a31965be85081d957860377ad43a3c78c7cb",
@@ -77,7 +77,10 @@ def test_a_generated_suite_is_the_same_file_for_file():
 
     from emrm_drake.experiments.suite import suite_files
 
-    files = suite_files(modules=(2, 3), count=4, seed=0, fixed_run_seed=1)
+    from emrm_drake.experiments.suite import SuiteParams
+
+    files = suite_files(modules=(2, 3), count=4, seed=0, fixed_run_seed=1,
+                        params=SuiteParams(orientation_tolerance=None))
     assert {n: hashlib.sha256(t.encode()).hexdigest() for n, t in files.items()} == SUITE_SHA256
 
 

@@ -7,7 +7,8 @@ import os
 
 from emrm_drake.arm.spec import MAX_MODULES
 from emrm_drake.cli.args import (SEED_ARG, UsageError, add_out_arg, add_seed_arg,
-                                 check_out_file, int_in_range, writes_run_directory)
+                                 check_out_file, float_in_range, int_in_range,
+                                 writes_run_directory)
 from emrm_drake.runtime.simulation import terminal_progress
 
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")  # the formats of suite-report --plot
@@ -27,12 +28,13 @@ def _module_list(text: str) -> list[int]:
 
 @writes_run_directory
 def _suite(args) -> int:
-    from emrm_drake.experiments.suite import suite_files, write_suite_files
+    from emrm_drake.experiments.suite import SuiteParams, suite_files, write_suite_files
 
     modules = _module_list(args.modules)
-    files = suite_files(modules, args.count, args.seed, progress=terminal_progress(),
+    params = SuiteParams(orientation_tolerance=args.orientation_tolerance or None)
+    files = suite_files(modules, args.count, args.seed, params, progress=terminal_progress(),
                         fixed_run_seed=args.run_seed)
-    write_suite_files(args.work, files, modules, args.count, args.seed,
+    write_suite_files(args.work, files, modules, args.count, args.seed, params,
                       fixed_run_seed=args.run_seed)
     print(f"{len(files)} scenarios ({', '.join(map(str, modules))} modules x {args.count}) "
           f"in {args.out}; run them with: emrm sweep {args.out} --seeds 1-3 --out DIR")
@@ -83,6 +85,9 @@ def register(sub) -> None:
     p.add_argument("--run-seed", type=SEED_ARG, default=None, metavar="S",
                    help="one seed for every file's perturbed arm and disturbance "
                         "(default: each file its own, drawn from the suite's seed)")
+    p.add_argument("--orientation-tolerance", type=float_in_range(0.0, 180.0), default=5.0,
+                   metavar="DEG", help="the goal orientation tolerance every file gives, "
+                                       "in degrees; 0: position only (default 5)")
     add_out_arg(p, "runs/suite")
     p.set_defaults(run=_suite)
 

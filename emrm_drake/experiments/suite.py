@@ -69,6 +69,9 @@ class SuiteParams:
     # yields less (the goal surface is a position); docs/planning.md section 3
     rotation_weight: float = 1e-4
     tangent_release: str = "clear-path"  # the planner's rule (`PlannerParams`)
+    # deg, the goal's orientation tolerance every file gives (goal.orientation_tolerance),
+    # so every method is scored on the pose; None: position only (the development suite)
+    orientation_tolerance: float | None = 5.0
 
 
 def _short_arm(spec: ArmSpec, fraction: float) -> ArmSpec:
@@ -282,7 +285,9 @@ def suite_scenario(modules: int, index: int, seed: int,
                 "seed": (run_seed(modules, index, seed) if fixed_run_seed is None
                          else fixed_run_seed),
                 "goal": {"position": [round(float(v), 6) for v in goal],
-                         "rpy": [round(float(v), 6) for v in rpy]},
+                         "rpy": [round(float(v), 6) for v in rpy],
+                         **({} if p.orientation_tolerance is None
+                            else {"orientation_tolerance": p.orientation_tolerance})},
                 "obstacles": [o.as_dict(digits=6) for o in placed],
                 "disturbance": "eq79", "controller": DISSERTATION,
                 "sliding_slope": p.sliding_slope, "duration": duration,
