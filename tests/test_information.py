@@ -111,3 +111,20 @@ def test_drakes_planners_plan_on_the_true_arm_when_sensed_and_the_nominal_when_n
     assert planning_spec(s, arm) is arm.true_spec
     assert planning_spec(load_scenario(scenario_path("case_study"), information="nominal"),
                          arm) is arm.nominal_spec
+
+
+def test_a_sweep_over_a_suite_with_file_seeds_keeps_each_files_seed(tmp_path):
+    from emrm_drake.batch.sweep.grid import SweepError, make_grid, parse_seeds
+
+    for name, seed in (("a", 11), ("b", 12)):
+        text = scenario_path("case_study").read_text().replace("seed: 1\n", f"seed: {seed}\n")
+        assert f"seed: {seed}" in text
+        (tmp_path / f"{name}.yaml").write_text(text)
+    grid = make_grid(tmp_path, ["information=sensed,nominal"], "file")
+    runs = grid.runs()
+    assert len(runs) == 4 and {r.key()[-1] for r in runs} == {"file"}
+    seeds = {r.values[0]: load_scenario(text=grid.text(r), **grid.overrides(r)).seed
+             for r in runs}
+    assert seeds == {"a": 11, "b": 12}
+    with pytest.raises(SweepError, match="--seeds file is for emrm sweep"):
+        parse_seeds("file")

@@ -153,7 +153,8 @@ def register(sub) -> None:
     p.add_argument("--vary", action="append", metavar="FIELD=V1,V2,...", default=None,
                    help="a scenario field (dotted: control.switching_gain; aliases K_m, mu, "
                         "alpha, beta, phi, slope) and its values; repeat for a product")
-    p.add_argument("--seeds", default="1", metavar="A-B", help="seeds, e.g. 1-30 (default 1)")
+    p.add_argument("--seeds", default="1", metavar="A-B",
+                   help="seeds, e.g. 1-30, or 'file': each scenario file's own (default 1)")
     p.add_argument("--duration", type=float_in_range(1e-3, MAX_DURATION, "s"), default=None,
                    help=f"simulated time per run, s, at most {MAX_DURATION:g} (default: the "
                         "scenario's)")

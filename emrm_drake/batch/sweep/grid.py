@@ -156,8 +156,17 @@ def parse_vary(texts: list[str]) -> dict[str, list]:
     return grid
 
 
-def parse_seeds(text: str) -> list[int]:
-    """`A-B` (inclusive), `A`, or comma-separated pieces of those: `1-30`, `1,4,7-9`."""
+FILE_SEEDS = "file"  # --seeds file: every scenario keeps its own seed (a suite's files)
+
+
+def parse_seeds(text: str, file_seeds: bool = False) -> list[int | None]:
+    """`A-B` (inclusive), `A`, or comma-separated pieces of those: `1-30`, `1,4,7-9`; or,
+    with `file_seeds` (a sweep), `file`: one run per scenario with the seed its file gives
+    (None here)."""
+    if text.strip() == FILE_SEEDS:
+        if not file_seeds:
+            raise SweepError("--seeds file is for emrm sweep (each scenario file's own seed)")
+        return [None]
     seeds: list[int] = []
     for piece in text.split(","):
         piece = piece.strip()
@@ -192,10 +201,11 @@ def flatten_overrides(data: dict, prefix: str = "") -> dict:
 @dataclass(frozen=True)
 class Run:
     values: tuple  # typed values, in the grid's field order
-    seed: int
+    seed: int | None  # None: the scenario file's own
 
     def key(self) -> tuple[str, ...]:
-        return tuple(canonical(v) for v in self.values) + (str(self.seed),)
+        return tuple(canonical(v) for v in self.values) + (
+            FILE_SEEDS if self.seed is None else str(self.seed),)
 
 
 SUITE_FIELD = "scenario"  # the leading field of a sweep over a directory of scenarios
@@ -220,7 +230,8 @@ class Grid:
 
     def overrides(self, run: Run) -> dict:
         pairs = {f: v for f, v in zip(self.fields, run.values) if f != SUITE_FIELD}
-        return {**self.base_overrides, **pairs, "seed": run.seed}
+        seed = {} if run.seed is None else {"seed": run.seed}
+        return {**self.base_overrides, **pairs, **seed}
 
     def validate(self) -> None:
         """Load every combination (with the first seed): a ScenarioError becomes a
@@ -278,6 +289,6 @@ def make_grid(scenario_path, vary: list[str], seeds: str, include=None,
     fields, values = list(grid_map), list(grid_map.values())
     if suite:
         fields, values = [SUITE_FIELD] + fields, [list(suite)] + values
-    grid = Grid(text, fields, values, parse_seeds(seeds), base, suite)
+    grid = Grid(text, fields, values, parse_seeds(seeds, file_seeds=True), base, suite)
     grid.validate()
     return grid
