@@ -18,6 +18,7 @@ class CollisionModel:
 
     def __init__(self, spec, obstacles):
         builder = RobotDiagramBuilder(time_step=0.0)
+        self.spec = spec
         self.plant = builder.plant()
         self.instance = add_arm(self.plant, spec)
         add_obstacles_to_plant(self.plant, obstacles)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 from emrm_drake.systems.planner import MOTION_PERIOD
 
-PLANNINGS = ("potential-field", "drake-diffik", "drake-trajopt", "trajopt-guided")
+PLANNINGS = ("potential-field", "drake-diffik", "drake-trajopt", "trajopt-guided", "ompl-guided")
 # s, the duration a planned trajectory may take (plan_trajectory's duration constraint)
 MIN_PLAN_DURATION, MAX_PLAN_DURATION = 0.1, 30.0
 
@@ -40,3 +40,6 @@ class DrakeMotionParams:
     # faster than the OCA-IK's obstacle tasks answer; 2.5 times the field's speed limits
     guide_tip_speed: float = 0.1
     guide_angular_speed: float = 1.0
+    # s: `ompl-guided` gives RRT-Connect this long for each attempt (at trajectory_clearance,
+    # then at guide_clearance); a run plans before it starts, so this bounds its wait
+    ompl_time_budget: float = 5.0
