@@ -32,8 +32,8 @@ def method(row: dict) -> str:
     """The row's way of making the joint reference, as the tables name it, and any other
     field the sweep varied (`--vary sliding_slope=10,160` gives one row per value)."""
     planning = row.get("planning") or "potential-field"
-    if planning == "trajopt-guided":
-        name = "trajopt-guided OCA-IK"
+    if planning in ("trajopt-guided", "ompl-guided"):
+        name = f"{planning} OCA-IK"
     elif planning != "potential-field":
         name = planning
     else:

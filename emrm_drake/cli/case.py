@@ -52,6 +52,31 @@ def _out_dir(args, scenario) -> Path:
     return out
 
 
+# why a guided run fell back to the field, by its "planning_failure"
+FALLBACK_REASONS = {"no-goal-configuration": "no collision-free goal configuration was found",
+                    "no-plan": "no collision-free plan was found",
+                    "plan-too-long": "no plan ended a second before the run does"}
+
+
+def _say_planning(scenario) -> None:
+    """A line on stderr before a run that plans first (seconds of silence otherwise);
+    `ompl-guided` without the ompl package fails here, before the line."""
+    if scenario.joint_sine is not None or scenario.planning not in (
+            "drake-trajopt", "trajopt-guided", "ompl-guided"):
+        return
+    from emrm_drake.systems.drake_planning.guide import guide_can_plan
+
+    if scenario.planning == "ompl-guided":
+        from emrm_drake.systems.drake_planning.ompl_plan import import_ompl
+
+        import_ompl()
+        if guide_can_plan(scenario.duration):
+            print("planning with OMPL's RRT-Connect (seconds) ...", file=sys.stderr)
+    elif scenario.planning == "drake-trajopt" or guide_can_plan(scenario.duration):
+        print("planning with Drake's trajectory optimisation (seconds, up to about half "
+              "a minute) ...", file=sys.stderr)
+
+
 def _simulate(args) -> int:
     from emrm_drake.experiments.case_study import run_scenario
 
@@ -59,13 +84,8 @@ def _simulate(args) -> int:
     scenario = _load(args, **{**set_overrides(args.set),  # a given flag wins over --set
                               **{k: v for k, v in flags.items() if v is not None}})
     out = _out_dir(args, scenario)
-    if scenario.joint_sine is None and scenario.planning in ("drake-trajopt", "trajopt-guided"):
-        from emrm_drake.systems.drake_planning.guide import guide_can_plan
-
-        if scenario.planning == "drake-trajopt" or guide_can_plan(scenario.duration):
-            print("planning with Drake's trajectory optimisation (seconds, up to about half "
-                  "a minute) ...", file=sys.stderr)
     try:
+        _say_planning(scenario)
         metrics = run_scenario(scenario, out, replay=not args.no_replay, progress=terminal_progress())
     except ScenarioError as e:
         raise UsageError(f"{args.scenario}: {e}") from None
@@ -76,8 +96,10 @@ def _simulate(args) -> int:
                    f"surface; final error {metrics['final_position_error_m'] * 1e3:.2f} mm, "
                    f"{metrics['collision_steps']} collision steps")
     print(f"{scenario.name} with {scenario.controller}, seed {scenario.seed}: {outcome}")
-    if scenario.planning == "trajopt-guided" and not metrics.get("planning_success", True):
-        print("no plan ended a second before the run does: the potential field planned it")
+    if scenario.planning in ("trajopt-guided", "ompl-guided") and not metrics.get(
+            "planning_success", True):
+        why = FALLBACK_REASONS.get(metrics.get("planning_failure"), "no plan was used")
+        print(f"{why}: the potential field planned it")
     if not args.no_replay:
         print(f"replay: {out / 'replay.html'}")
     print(f"metrics: {out / 'metrics.json'}")

@@ -62,7 +62,7 @@ class CaseStudy:
     ik: OcaIk | None = None
     meshcat: object = None
     reference: dict = field(default_factory=dict)  # joint_sine: center, amplitude
-    planning: dict = field(default_factory=dict)  # Drake's planners: time, success
+    planning: dict = field(default_factory=dict)  # Drake's/OMPL's planners: time, success
 
 
 def _add_joint_sine(builder, scenario: Scenario, n: int):
@@ -103,7 +103,7 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
     sine = {}
     if scenario.joint_sine is not None:
         desired_state, desired_acceleration, sine = _add_joint_sine(builder, scenario, n)
-    elif scenario.planning not in ("potential-field", "trajopt-guided"):
+    elif scenario.planning not in ("potential-field", "trajopt-guided", "ompl-guided"):
         from emrm_drake.systems.drake_planning.motion import make_drake_motion
 
         motion, planning_info = make_drake_motion(
@@ -123,6 +123,13 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
                 arm.nominal_spec, scenario.obstacles, goal_pose(scenario), scenario.q0(),
                 arm.nominal_spec.chain().velocity_limits, scenario.ik.period,
                 duration=scenario.duration)
+        elif scenario.planning == "ompl-guided":
+            from emrm_drake.systems.drake_planning.ompl_plan import plan_ompl_guide
+
+            guide, planning_info = plan_ompl_guide(
+                arm.nominal_spec, scenario.obstacles, goal_pose(scenario), scenario.q0(),
+                arm.nominal_spec.chain().velocity_limits, scenario.ik.period,
+                duration=scenario.duration, seed=scenario.seed)
         if guide is not None:
             planner = builder.AddNamedSystem("guide", guide)
         else:  # the seed's field (also where Drake's plan failed)
@@ -427,6 +434,7 @@ def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None
     metrics["planning_time_s"] = case.planning.get("planning_time_s", 0.0)
     metrics["planning_success"] = case.planning.get("planning_success", True)
     metrics["planned_duration_s"] = case.planning.get("planned_duration_s")
+    metrics["planning_failure"] = case.planning.get("planning_failure")
     metrics["planning"] = s.planning
     metrics["repulsion"] = s.planner.repulsion
     metrics["modules"] = s.modules

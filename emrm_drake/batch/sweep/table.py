@@ -26,7 +26,8 @@ METRICS = (
     "steady_rms_error_revolutes_rad", "iae", "control_effort", "chattering_tv_per_s",
     "hf_power_fraction", "du_sign_changes_per_s", "sim_time_s", "wall_time_s",
     "real_time_factor", "true_arm_max_length_m", "path_length_ratio", "planning_time_s",
-    "planning_success", "planned_duration_s", "planning", "repulsion", "modules",
+    "planning_success", "planned_duration_s", "planning_failure", "planning", "repulsion",
+    "modules",
 )
 # Per-joint metrics over one kind of joint, so that each column has one unit (the joint
 # errors come so from the run): (column, metric, how the joints combine, prismatic)

@@ -100,19 +100,23 @@ def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, perio
     `drake-trajopt`, at two clearances and up to two speed fractions, each plan slowed to
     the guide's tip speeds (`DrakeMotionParams`, `tip_time_scale`); the plan that ends
     first, if it ends `guide_hold` before the run's `duration`. None when none does, and
-    without planning when no plan could (the caller falls back to the field)."""
+    without planning when no plan could (the caller falls back to the field). info's
+    "planning_failure" says why: "no-goal-configuration" (the goal IK failed at both
+    clearances), "no-plan" (the optimisation did), "plan-too-long" (also when the run
+    leaves no time for any plan), None on success."""
     p = params or DrakeMotionParams()
     start = time.perf_counter()
     deadline = duration - p.guide_hold
     if not guide_can_plan(duration, p):
         return None, {"planning_time_s": 0.0, "planning_success": False,
-                      "planned_duration_s": None}
+                      "planned_duration_s": None, "planning_failure": "plan-too-long"}
     model = CollisionModel(spec, obstacles)
-    best, best_end = None, np.inf
+    best, best_end, failure = None, np.inf, "no-goal-configuration"
     for clearance in (p.trajectory_clearance, p.guide_clearance):
         q_goal, ok_ik = solve_goal_configuration(model, goal, q0, clearance)
         if not ok_ik:
             continue
+        failure = "no-plan"
         for fraction in (p.guide_speed_fraction, p.speed_fraction):
             trajectory, ok = plan_trajectory(
                 model, q0, q_goal, dataclasses.replace(p, trajectory_clearance=clearance,
@@ -128,6 +132,9 @@ def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, perio
             best, best_end = (trajectory, scale), end
     used = best is not None and best_end <= deadline
     guide = TrajectoryGuide(model, best[0], goal, period, best[1]) if used else None
+    if best is not None:
+        failure = None if used else "plan-too-long"
     elapsed = time.perf_counter() - start
     return guide, {"planning_time_s": elapsed, "planning_success": bool(used),
-                   "planned_duration_s": float(best_end) if best is not None else None}
+                   "planned_duration_s": float(best_end) if best is not None else None,
+                   "planning_failure": failure}

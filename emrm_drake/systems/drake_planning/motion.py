@@ -128,19 +128,24 @@ class DrakeMotion(LeafSystem):
 def make_drake_motion(planning: str, spec, obstacles, goal: RigidTransform, q0,
                       velocity_limits, params: DrakeMotionParams | None = None):
     """The `DrakeMotion` system of `planning` ("drake-diffik" or "drake-trajopt"), and
-    what planning it cost: {"planning_time_s", "planning_success", "planned_duration_s"}."""
+    what planning it cost: {"planning_time_s", "planning_success", "planned_duration_s",
+    "planning_failure"} (None, or "no-goal-configuration" or "no-plan" for drake-trajopt,
+    whose servo finishes whatever the plan's length)."""
     if planning not in ("drake-diffik", "drake-trajopt"):
         raise ValueError(f"planning must be drake-diffik or drake-trajopt (got {planning!r})")
     p = params or DrakeMotionParams()
     start = time.perf_counter()
     model = CollisionModel(spec, obstacles)
-    trajectory, success = None, True
+    trajectory, success, failure = None, True, None
     if planning == "drake-trajopt":
         q_goal, ok_ik = solve_goal_configuration(model, goal, q0, p.trajectory_clearance)
         trajectory, ok_traj = plan_trajectory(model, q0, q_goal, p, velocity_limits)
         success = ok_ik and ok_traj
+        failure = ("no-goal-configuration" if not ok_ik else "no-plan" if not ok_traj
+                   else None)
     elapsed = time.perf_counter() - start
     system = DrakeMotion(model, goal, q0, velocity_limits, p, trajectory, elapsed)
     return system, {"planning_time_s": elapsed, "planning_success": bool(success),
                     "planned_duration_s": (float(trajectory.end_time()) if trajectory is not None
-                                           else None)}
+                                           else None),
+                    "planning_failure": failure}
