@@ -185,9 +185,10 @@ def test_a_closed_loop_runs_on_drakes_motion(planning):
     m = run_scenario(s, None, replay=False, plots=False)
     if planning == "trajopt-guided":  # no plan can end a second before a 0.3 s run: the field
         assert m["planning"] == planning and not m["planning_success"]
-        assert m["planning_time_s"] == 0.0
+        assert m["planning_time_s"] == 0.0 and m["planning_failure"] == "plan-too-long"
     else:
         assert m["planning"] == planning and m["planning_time_s"] > 0
+        assert m["planning_failure"] is None
     assert m["min_obstacle_distance_m"] > 0 and m["outcome"] in (
         "out-of-time", "reach-and-hold", "drift", "stall")
     assert 0 < m["path_length_ratio"] < 10
@@ -389,3 +390,120 @@ def test_drakes_servo_keeps_the_qp_solvers_output_and_its_failures_quiet(model, 
     assert "Polishing" not in out and out == ""
     assert not [r for r in caplog.records if r.name == "drake"]
     assert logging.getLogger("drake").level == logging.INFO
+
+
+# ------------------------------------------------------------------ OMPL's planner
+
+
+@pytest.fixture(scope="module")
+def ompl_case():
+    """A two-module arm bending toward q_goal, with a rock where the straight joint line
+    puts its tip halfway: (model, q0, q_goal, OMPL's waypoints at 8 mm, their info)."""
+    pytest.importorskip("ompl")
+    from emrm_drake.systems.drake_planning.collision import CollisionModel
+    from emrm_drake.systems.drake_planning.ompl_plan import plan_ompl_path
+
+    q0, q_goal = np.zeros(7), np.array([0.01, 0.3, 0.6, 0.01, 0.0, 0.3, 0.0])
+    halfway = forward_kinematics(ArmSpec(), 0.5 * (q0 + q_goal))[:3, 3]
+    rock = SphereObstacle(name="rock", radius=0.01, position=[float(x) for x in halfway])
+    model = CollisionModel(ArmSpec(), [rock])
+    waypoints, info = plan_ompl_path(model, q0, q_goal, 0.008, 5.0, seed=0)
+    return model, q0, q_goal, waypoints, info
+
+
+def _along(waypoints, per_segment=400):
+    """Points every 1/per_segment of each straight segment, both ends included."""
+    s = np.linspace(0.0, 1.0, per_segment + 1)[:, None]
+    return np.vstack([a + s * (b - a) for a, b in zip(waypoints[:-1], waypoints[1:])])
+
+
+def test_ompls_path_keeps_the_clearance_where_the_straight_line_hits_the_rock(ompl_case):
+    """Every point along the path's straight segments keeps the 8 mm margin on Drake's
+    checker, within the bound of the re-check's step (RECHECK_STEP of motion between
+    checked states: half of it from an obstacle, all of it from the arm itself); the
+    straight line from q0 to q_goal runs the tip through the rock."""
+    from emrm_drake.systems.drake_planning.ompl_plan import RECHECK_STEP
+
+    model, q0, q_goal, waypoints, info = ompl_case
+    assert waypoints is not None, info
+    np.testing.assert_array_equal(waypoints[0], q0)
+    np.testing.assert_array_equal(waypoints[-1], q_goal)
+    lo, hi = model.plant.GetPositionLowerLimits(), model.plant.GetPositionUpperLimits()
+    assert np.all(waypoints >= lo) and np.all(waypoints <= hi)
+    assert min(model.clearance(q) for q in _along(waypoints)) >= 0.008 - RECHECK_STEP
+    assert min(model.clearance(q) for q in _along([q0, q_goal])) < 0.0
+
+
+def test_the_timed_path_stays_on_its_segments_at_rest_at_each_knot_within_the_limits(ompl_case):
+    """Rest to rest along each segment: every sample lies on its segment, the velocity is
+    zero at every knot and at most the fraction of the speed limits, the acceleration at
+    most the bound, which a short segment reaches (stretched for it, not for speed)."""
+    from emrm_drake.systems.drake_planning.ompl_plan import rest_to_rest_trajectory
+
+    model, q0, q_goal, waypoints, _ = ompl_case
+    waypoints = np.vstack([waypoints[:1], waypoints[:1] + 0.004, waypoints[1:]])  # a short one
+    limits, fraction, a_max = ArmSpec().chain().velocity_limits, 0.8, 8.0
+    traj = rest_to_rest_trajectory(waypoints, limits, fraction, a_max)
+    dq, ddq = traj.MakeDerivative(), traj.MakeDerivative(2)
+    breaks = np.array(traj.get_segment_times())
+    assert len(breaks) == len(waypoints) and traj.start_time() == 0.0
+    for i, (a, b) in enumerate(zip(waypoints[:-1], waypoints[1:])):
+        np.testing.assert_allclose(traj.value(breaks[i]).ravel(), a, atol=1e-12)
+        d = (b - a) / np.linalg.norm(b - a)
+        for t in np.linspace(breaks[i], breaks[i + 1], 101):  # the midpoint: peak speed
+            off = traj.value(t).ravel() - a
+            np.testing.assert_allclose(off - (off @ d) * d, 0.0, atol=1e-9)
+            assert -1e-9 <= off @ d <= np.linalg.norm(b - a) + 1e-9
+    np.testing.assert_allclose(traj.value(traj.end_time()).ravel(), waypoints[-1], atol=1e-12)
+    for t in breaks:
+        np.testing.assert_allclose(dq.value(t).ravel(), 0.0, atol=1e-12)
+    times = np.linspace(traj.start_time(), traj.end_time(), 4001)
+    v = np.abs(np.array([dq.value(t).ravel() for t in times]))
+    assert np.all(v <= fraction * limits * (1 + 1e-9))
+    assert v.max(axis=0).max() / (fraction * limits.max()) > 0.95  # at the limit somewhere
+    a = np.abs(np.hstack([ddq.value(t) for t in breaks[:-1]]))  # the peaks: at the knots
+    assert a.max() <= a_max * (1 + 1e-9) and a[:, 0].max() == pytest.approx(a_max)
+
+
+def test_the_same_seed_plans_the_same_path_and_another_seed_another(ompl_case):
+    from emrm_drake.systems.drake_planning.ompl_plan import plan_ompl_path
+
+    model, q0, q_goal, waypoints, _ = ompl_case
+    again, _ = plan_ompl_path(model, q0, q_goal, 0.008, 5.0, seed=0)
+    np.testing.assert_array_equal(again, waypoints)
+    other, _ = plan_ompl_path(model, q0, q_goal, 0.008, 5.0, seed=1)
+    assert other.shape != waypoints.shape or np.abs(other - waypoints).max() > 1e-6
+
+
+def test_a_closed_loop_follows_ompls_plan_clear_of_the_obstacles():
+    """reach_left, whose straight joint line is blocked at 8 mm: RRT-Connect's plan ends a
+    second before the 4 s run and the OCA-IK plays it without a collision."""
+    pytest.importorskip("ompl")
+    from emrm_drake.experiments.case_study import run_scenario
+
+    s = load_scenario(scenario_path("reach_left"), planning="ompl-guided")
+    m = run_scenario(s, None, replay=False, plots=False)
+    assert m["planning"] == "ompl-guided" and m["planning_success"], m["planning_failure"]
+    assert m["planning_failure"] is None and m["planned_duration_s"] <= s.duration - 1.0
+    assert 0 < m["planning_time_s"] < 5.0
+    assert m["collision_steps"] == 0 and m["min_obstacle_distance_m"] > 0.003
+
+
+def test_ompl_guided_without_ompl_is_one_line_naming_the_package(monkeypatch, tmp_path,
+                                                                  capsys):
+    import sys
+
+    from emrm_drake.cli import main
+    from emrm_drake.experiments.scenario import ScenarioError
+    from emrm_drake.systems.drake_planning.collision import CollisionModel
+    from emrm_drake.systems.drake_planning.ompl_plan import plan_ompl_path
+
+    monkeypatch.setitem(sys.modules, "ompl", None)  # `import ompl` raises ImportError
+    with pytest.raises(ScenarioError, match=r"pip install 'emrm-drake\[ompl\]'"):
+        plan_ompl_path(CollisionModel(ArmSpec(), []), np.zeros(7), np.zeros(7), 0.008, 1.0)
+    out = tmp_path / "run"
+    assert main(["simulate", "reach_left", "--set", "planning=ompl-guided", "--no-replay",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "ompl-guided needs the ompl package" in err
+    assert "pip install 'emrm-drake[ompl]'" in err and not out.exists()
