@@ -494,13 +494,17 @@ def test_ompl_guided_without_ompl_is_one_line_naming_the_package(monkeypatch, tm
     import sys
 
     from emrm_drake.cli import main
+    from emrm_drake.experiments.case_study import build_case_study
     from emrm_drake.experiments.scenario import ScenarioError
     from emrm_drake.systems.drake_planning.collision import CollisionModel
-    from emrm_drake.systems.drake_planning.ompl_plan import plan_ompl_path
+    from emrm_drake.systems.drake_planning.ompl_plan import OmplMissing, plan_ompl_path
 
     monkeypatch.setitem(sys.modules, "ompl", None)  # `import ompl` raises ImportError
-    with pytest.raises(ScenarioError, match=r"pip install 'emrm-drake\[ompl\]'"):
+    with pytest.raises(OmplMissing, match=r"pip install 'emrm-drake\[ompl\]'"):
         plan_ompl_path(CollisionModel(ArmSpec(), []), np.zeros(7), np.zeros(7), 0.008, 1.0)
+    short = load_scenario(scenario_path("reach_left"), planning="ompl-guided", duration=0.3)
+    with pytest.raises(ScenarioError, match="needs the ompl package"):  # even with no time
+        build_case_study(short)
     out = tmp_path / "run"
     assert main(["simulate", "reach_left", "--set", "planning=ompl-guided", "--no-replay",
                  "--out", str(out)]) == 2

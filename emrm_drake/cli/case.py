@@ -67,9 +67,12 @@ def _say_planning(scenario) -> None:
     from emrm_drake.systems.drake_planning.guide import guide_can_plan
 
     if scenario.planning == "ompl-guided":
-        from emrm_drake.systems.drake_planning.ompl_plan import import_ompl
+        from emrm_drake.systems.drake_planning.ompl_plan import OmplMissing, import_ompl
 
-        import_ompl()
+        try:
+            import_ompl()
+        except OmplMissing as e:
+            raise ScenarioError(str(e)) from None
         if guide_can_plan(scenario.duration):
             print("planning with OMPL's RRT-Connect (seconds) ...", file=sys.stderr)
     elif scenario.planning == "drake-trajopt" or guide_can_plan(scenario.duration):

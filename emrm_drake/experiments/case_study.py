@@ -124,12 +124,15 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
                 arm.nominal_spec.chain().velocity_limits, scenario.ik.period,
                 duration=scenario.duration)
         elif scenario.planning == "ompl-guided":
-            from emrm_drake.systems.drake_planning.ompl_plan import plan_ompl_guide
+            from emrm_drake.systems.drake_planning.ompl_plan import OmplMissing, plan_ompl_guide
 
-            guide, planning_info = plan_ompl_guide(
-                arm.nominal_spec, scenario.obstacles, goal_pose(scenario), scenario.q0(),
-                arm.nominal_spec.chain().velocity_limits, scenario.ik.period,
-                duration=scenario.duration, seed=scenario.seed)
+            try:
+                guide, planning_info = plan_ompl_guide(
+                    arm.nominal_spec, scenario.obstacles, goal_pose(scenario), scenario.q0(),
+                    arm.nominal_spec.chain().velocity_limits, scenario.ik.period,
+                    duration=scenario.duration, seed=scenario.seed)
+            except OmplMissing as e:
+                raise ScenarioError(str(e)) from None
         if guide is not None:
             planner = builder.AddNamedSystem("guide", guide)
         else:  # the seed's field (also where Drake's plan failed)

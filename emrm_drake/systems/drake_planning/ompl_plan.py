@@ -19,7 +19,6 @@ from pydrake.multibody.tree import JointIndex
 from pydrake.trajectories import PiecewisePolynomial
 
 from emrm_drake.arm.spec import LINK_WIDTH
-from emrm_drake.experiments.scenario_file import ScenarioError
 from emrm_drake.systems.drake_planning.collision import CollisionModel
 from emrm_drake.systems.drake_planning.guide import (TrajectoryGuide, guide_can_plan,
                                                      tip_time_scale)
@@ -37,12 +36,17 @@ SIMPLIFY_ROUNDS = 5  # shortening rounds at most (`_shorten`)
 SHORTCUT_TRIES = 40  # a round: OMPL's default, as many as the path has states, is a few
 
 
+class OmplMissing(RuntimeError):
+    """`ompl-guided` asked for without the ompl package; the message is one line (the case
+    study makes it a ScenarioError, which the CLI prints)."""
+
+
 def import_ompl():
-    """OMPL's (base, geometric, util) modules, or the one-line error naming the package."""
+    """OMPL's (base, geometric, util) modules, or `OmplMissing` naming the package."""
     try:
         from ompl import base, geometric, util
     except ImportError:
-        raise ScenarioError(OMPL_MISSING) from None
+        raise OmplMissing(OMPL_MISSING) from None
     return base, geometric, util
 
 
@@ -213,7 +217,7 @@ def plan_ompl_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, 
     `guide_speed_fraction` of the joint speed limits, slowed to the guide's tip speeds, and
     used if it ends `guide_hold` before the run's `duration`. info adds "planning_failure":
     None, "no-goal-configuration", "no-plan" or "plan-too-long" (also when the run leaves
-    no time for any plan). A missing ompl package is an error whatever the run."""
+    no time for any plan). A missing ompl package is `OmplMissing` whatever the run."""
     import_ompl()
     p = params or DrakeMotionParams()
     start = time.perf_counter()
