@@ -150,7 +150,7 @@ def plan_ompl_path(model: CollisionModel, q0, q_goal, clearance: float, time_bud
     level = ou.getLogLevel()
     ou.setLogLevel(ou.LOG_NONE)
     try:
-        ou.RNG.setSeed(int(seed) + 1)  # OMPL refuses a seed of 0
+        ou.RNG.setSeed(int(seed) % (2 ** 32 - 1) + 1)  # OMPL's seeds: 32 bits, not 0
         space = ob.RealVectorStateSpace(n)
         bounds = ob.RealVectorBounds(n)
         for i in range(n):
