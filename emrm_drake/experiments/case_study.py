@@ -62,7 +62,7 @@ class CaseStudy:
     ik: OcaIk | None = None
     meshcat: object = None
     reference: dict = field(default_factory=dict)  # joint_sine: center, amplitude
-    planning: dict = field(default_factory=dict)  # Drake's planners: time, success
+    planning: dict = field(default_factory=dict)  # Drake's/OMPL's planners: time, success
 
 
 def _add_joint_sine(builder, scenario: Scenario, n: int):
@@ -117,7 +117,7 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
     sine = {}
     if scenario.joint_sine is not None:
         desired_state, desired_acceleration, sine = _add_joint_sine(builder, scenario, n)
-    elif scenario.planning not in ("potential-field", "trajopt-guided"):
+    elif scenario.planning not in ("potential-field", "trajopt-guided", "ompl-guided"):
         from emrm_drake.systems.drake_planning.motion import make_drake_motion
 
         motion, planning_info = make_drake_motion(
@@ -144,6 +144,17 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
                 scenario.q0(),
                 arm.nominal_spec.chain().velocity_limits, scenario.ik.period,
                 duration=scenario.duration)
+        elif scenario.planning == "ompl-guided":
+            from emrm_drake.systems.drake_planning.ompl_plan import OmplMissing, plan_ompl_guide
+
+            try:
+                guide, planning_info = plan_ompl_guide(
+                    planning_spec(scenario, arm), scenario.obstacles, goal_pose(scenario),
+                    scenario.q0(),
+                    arm.nominal_spec.chain().velocity_limits, scenario.ik.period,
+                    duration=scenario.duration, seed=scenario.seed)
+            except OmplMissing as e:
+                raise ScenarioError(str(e)) from None
         if guide is not None:
             planner = builder.AddNamedSystem("guide", guide)
         else:  # the dissertation's field (also where Drake's plan failed)

@@ -100,7 +100,10 @@ def plan_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, perio
     `drake-trajopt`, at two clearances and up to two speed fractions, each plan slowed to
     the guide's tip speeds (`DrakeMotionParams`, `tip_time_scale`); the plan that ends
     first, if it ends `guide_hold` before the run's `duration`. None when none does, and
-    without planning when no plan could (the caller falls back to the field)."""
+    without planning when no plan could (the caller falls back to the field). info's
+    "planning_failure" says why: "no-goal-configuration" (the goal IK failed at both
+    clearances), "no-plan" (the optimisation did), "plan-too-long" (also when the run
+    leaves no time for any plan), None on success."""
     p = params or DrakeMotionParams()
     start = time.perf_counter()
     deadline = duration - p.guide_hold
