@@ -37,7 +37,8 @@ def _suite(args) -> int:
     write_suite_files(args.work, files, modules, args.count, args.seed, params,
                       fixed_run_seed=args.run_seed)
     print(f"{len(files)} scenarios ({', '.join(map(str, modules))} modules x {args.count}) "
-          f"in {args.out}; run them with: emrm sweep {args.out} --seeds 1-3 --out DIR")
+          f"in {args.out}; run them with: emrm sweep {args.out} "
+          f"--seeds {'file' if args.run_seed is None else '1-3'} --out DIR")
     return 0
 
 
