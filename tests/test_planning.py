@@ -535,6 +535,36 @@ def test_the_timed_path_stays_on_its_segments_at_rest_at_each_knot_within_the_li
     assert a.max() <= a_max * (1 + 1e-9) and a[:, 0].max() == pytest.approx(a_max)
 
 
+def test_the_smooth_path_keeps_the_margin_and_toppra_keeps_every_limit(ompl_case):
+    """OMPL's waypoints as one spline timed by TOPP-RA: from q0 at rest to q_goal at rest,
+    the margin kept along it (within the re-check's step), joint speeds within the
+    fraction of their limits and the tip within its speed (TOPP-RA's grid: 2 %), and
+    shorter than stopping at every knot."""
+    from emrm_drake.systems.drake_planning.ompl_plan import (RECHECK_STEP, ClearanceValidity,
+                                                             rest_to_rest_trajectory,
+                                                             smooth_trajectory)
+
+    model, q0, q_goal, waypoints, _ = ompl_case
+    limits, fraction, a_max, tip_speed = ArmSpec().chain().velocity_limits, 0.8, 8.0, 0.1
+    traj = smooth_trajectory(model, waypoints, ClearanceValidity(model, 0.008), limits,
+                             fraction, a_max, tip_speed)
+    assert traj is not None
+    dq = traj.MakeDerivative()
+    np.testing.assert_allclose(traj.value(traj.start_time()).ravel(), q0, atol=1e-9)
+    np.testing.assert_allclose(traj.value(traj.end_time()).ravel(), q_goal, atol=1e-9)
+    for t in (traj.start_time(), traj.end_time()):
+        np.testing.assert_allclose(dq.value(t).ravel(), 0.0, atol=1e-6)
+    times = np.linspace(traj.start_time(), traj.end_time(), 1001)
+    assert min(model.clearance(traj.value(t).ravel()) for t in times) >= 0.008 - RECHECK_STEP
+    v = np.array([dq.value(t).ravel() for t in times])
+    assert np.all(np.abs(v) <= fraction * limits * 1.02)
+    tip = [np.linalg.norm((model.tip_pose_and_jacobian(traj.value(t).ravel())[1] @ vk)[3:])
+           for t, vk in zip(times, v)]
+    assert max(tip) <= tip_speed * 1.02
+    stops = rest_to_rest_trajectory(waypoints, limits, fraction, a_max)
+    assert traj.end_time() < stops.end_time()
+
+
 def test_the_same_seed_plans_the_same_path_and_another_seed_another(ompl_case):
     from emrm_drake.systems.drake_planning.ompl_plan import plan_ompl_path
 

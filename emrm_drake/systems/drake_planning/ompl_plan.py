@@ -16,7 +16,7 @@ import time
 import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JointIndex
-from pydrake.trajectories import PiecewisePolynomial
+from pydrake.trajectories import PathParameterizedTrajectory, PiecewisePolynomial
 
 from emrm_drake.arm.spec import LINK_WIDTH
 from emrm_drake.systems.drake_planning.collision import CollisionModel
@@ -210,12 +210,57 @@ def rest_to_rest_trajectory(waypoints, velocity_limits, fraction: float,
     return PiecewisePolynomial.CubicHermite(breaks, W.T, np.zeros_like(W.T))
 
 
+SMOOTH_REFINEMENTS = 3  # times the waypoints are doubled before the smooth path is dropped
+
+
+def smooth_trajectory(model: CollisionModel, waypoints, valid: ClearanceValidity,
+                      velocity_limits, fraction: float, max_acceleration: float,
+                      tip_speed: float):
+    """The waypoints as one smooth path, timed by Drake's TOPP-RA (`Toppra`) within
+    `fraction` of the joint speed limits, the acceleration bound and `tip_speed` (m/s) of
+    the tip; None when no smooth path keeps the margin. The path is a cubic spline through
+    the waypoints at rest at both ends, on their cumulative joint distance, checked at
+    every RECHECK_STEP of motion; where it leaves the margin (a spline rounds a corner,
+    and may cut it) every segment's midpoint is added, which draws the spline toward the
+    checked polyline, up to SMOOTH_REFINEMENTS times. A path with corners cannot be timed
+    without stopping at each; a smooth one can pass them."""
+    from pydrake.multibody.optimization import CalcGridPointsOptions, Toppra
+
+    W = np.asarray(waypoints, float)
+    if len(W) < 2:
+        return None
+    for _ in range(SMOOTH_REFINEMENTS + 1):
+        chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(W, axis=0), axis=1))])
+        breaks = chord / chord[-1]
+        zero = np.zeros((W.shape[1], 1))
+        path = PiecewisePolynomial.CubicWithContinuousSecondDerivatives(breaks, W.T, zero, zero)
+        k = max(2, int(np.ceil(valid.weights @ np.abs(np.diff(W, axis=0)).sum(axis=0)
+                               / RECHECK_STEP)))
+        if all(valid(path.value(s).ravel()) for s in np.linspace(0.0, 1.0, k + 1)):
+            break
+        W = np.insert(W, np.arange(1, len(W)), 0.5 * (W[:-1] + W[1:]), axis=0)
+    else:
+        return None
+    grid = Toppra.CalcGridPoints(path, CalcGridPointsOptions())
+    toppra = Toppra(path, model.plant, grid)
+    v = fraction * np.asarray(velocity_limits, float)
+    toppra.AddJointVelocityLimit(-v, v)
+    a = np.full(model.n, max_acceleration)
+    toppra.AddJointAccelerationLimit(-a, a)
+    toppra.AddFrameTranslationalSpeedLimit(model.tip, tip_speed)
+    timing = toppra.SolvePathParameterization()
+    if timing is None:
+        return None
+    return PathParameterizedTrajectory(path, timing)
+
+
 def plan_ompl_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, period: float,
                     duration: float = np.inf, params: DrakeMotionParams | None = None,
                     seed: int = 0):
     """(TrajectoryGuide or None, info) as `plan_guide`, the path from OMPL: the goal IK at
     `trajectory_clearance`, RRT-Connect at the same margin (`ompl_time_budget` s), and at
-    `guide_clearance` where either fails there; the path timed rest to rest at
+    `guide_clearance` where either fails there; the path smoothed and timed by TOPP-RA
+    (`smooth_trajectory`; rest to rest where no smooth path keeps the margin) at
     `guide_speed_fraction` of the joint speed limits, slowed to the guide's tip speeds, and
     used if it ends `guide_hold` before the run's `duration`. info adds "planning_failure":
     None, "no-goal-configuration", "no-plan" or "plan-too-long" (also when the run leaves
@@ -238,8 +283,13 @@ def plan_ompl_guide(spec, obstacles, goal: RigidTransform, q0, velocity_limits, 
         failure = "no-plan"
     guide, end = None, None
     if waypoints is not None:
-        trajectory = rest_to_rest_trajectory(waypoints, velocity_limits, p.guide_speed_fraction,
-                                             p.max_acceleration)
+        valid = ClearanceValidity(model, start_margin(clearance, model.clearance(q0)))
+        trajectory = smooth_trajectory(model, waypoints, valid, velocity_limits,
+                                       p.guide_speed_fraction, p.max_acceleration,
+                                       p.guide_tip_speed)
+        if trajectory is None:  # no smooth path keeps the margin: stop at every knot
+            trajectory = rest_to_rest_trajectory(waypoints, velocity_limits,
+                                                 p.guide_speed_fraction, p.max_acceleration)
         # the tip's peak speed is mid-segment: samples enough to see each segment's
         scale = tip_time_scale(model, trajectory, p.guide_tip_speed, p.guide_angular_speed,
                                samples=max(200, 40 * len(waypoints)))
