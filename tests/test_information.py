@@ -128,3 +128,78 @@ def test_a_sweep_over_a_suite_with_file_seeds_keeps_each_files_seed(tmp_path):
     assert seeds == {"a": 11, "b": 12}
     with pytest.raises(SweepError, match="--seeds file is for emrm sweep"):
         parse_seeds("file")
+
+
+def _two_mode_table(tmp_path):
+    """A results.csv of a sweep over (scenario, planning, information) with file seeds."""
+    from emrm_drake.batch.sweep.table import ResultsTable
+
+    table = ResultsTable(tmp_path / "results.csv", ["scenario", "planning", "information"])
+    runs = [("suite_m2_000", "potential-field", "sensed", "reach-and-hold"),
+            ("suite_m2_001", "potential-field", "sensed", "reach-and-hold"),
+            ("suite_m2_000", "potential-field", "nominal", "collision"),
+            ("suite_m2_001", "potential-field", "nominal", "reach-and-hold"),
+            ("suite_m2_000", "drake-diffik", "sensed", "trapped"),
+            ("suite_m2_001", "drake-diffik", "sensed", "reach-and-hold"),
+            ("suite_m2_000", "drake-diffik", "nominal", "reach-and-hold"),
+            ("suite_m2_001", "drake-diffik", "nominal", "reach-and-hold")]
+    for name, planning, information, outcome in runs:
+        held = outcome == "reach-and-hold"
+        table.append((name, planning, information, "file"), {"status": "ok", "error": "",
+                     "metrics": {"outcome": outcome, "reach_and_hold": held,
+                                 "reach_and_hold_position": held,
+                                 "collision_steps": 3 if outcome == "collision" else 0,
+                                 "touch_steps": 0}})
+    return tmp_path
+
+
+def test_suite_report_selects_one_information_mode_and_writes_its_rates(tmp_path, capsys):
+    import json
+
+    from emrm_drake.cli import main
+
+    d = _two_mode_table(tmp_path / "sweep")
+    out = tmp_path / "report"
+    assert main(["suite-report", str(d), "--suite", "runs/test_suite", "--only",
+                 "information=nominal", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "| potential-field + OCA-IK (goal-aware) | 2 | 2 | 1/2 (50 %)" in printed
+    assert "information=" not in printed.split("## ")[0]  # one mode: not in the names
+    rates = json.loads((out / "rates.json").read_text())["rates"]
+    assert rates["drake-diffik"]["2"]["held"] == 2
+    assert rates["potential-field + OCA-IK (goal-aware)"]["2"]["collisions"] == 1
+    md = (out / "suite_report.md").read_text()
+    # a run that kept its file's seed is reproduced without --seed, the selected mode set
+    assert ("`emrm simulate runs/test_suite/suite_m2_000.yaml --set planning=potential-field "
+            "--set information=nominal`") in md
+    assert (out / "planning_suite.png").stat().st_size > 0
+    assert main(["suite-report", str(d), "--only", "information=exact"]) == 2
+    assert "no run of these sweeps has information=exact" in capsys.readouterr().err
+    assert main(["suite-report", str(d), "--only", "information"]) == 2
+    assert "is not FIELD=VALUE" in capsys.readouterr().err
+
+
+def _rates_file(d, field, diffik):
+    import json
+
+    d.mkdir(parents=True, exist_ok=True)
+    cell = lambda held, lo, hi: {"runs": 60, "held": held, "held_position": held,
+                                 "interval": [lo, hi], "collisions": 0, "touches": 0}
+    rates = {}
+    for mode in ("sensed", "nominal"):
+        rates[f"potential-field + OCA-IK (goal-aware), information={mode}"] = {"2": cell(*field)}
+        rates[f"drake-diffik, information={mode}"] = {"2": cell(*diffik)}
+    (d / "rates.json").write_text(json.dumps({"rates": rates}))
+    return d
+
+
+@pytest.mark.parametrize("field, diffik, verdict", [
+    ((57, 0.86, 0.98), (40, 0.54, 0.77), "holds"),
+    ((50, 0.72, 0.91), (53, 0.77, 0.94), "holds within these conditions"),  # overlapping
+    ((30, 0.38, 0.62), (57, 0.86, 0.98), "refuted"),  # Drake's interval above the field's
+])
+def test_the_reports_planning_verdict_reads_the_intervals(tmp_path, field, diffik, verdict):
+    from emrm_drake.cli.report import _planning_findings
+
+    (finding,) = _planning_findings(_rates_file(tmp_path / "r", field, diffik))
+    assert finding.verdict == verdict and "sensed: potential-field + OCA-IK" in finding.evidence

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from emrm_drake.batch.sweep.grid import SUITE_FIELD
+from emrm_drake.batch.sweep.grid import FILE_SEEDS, SUITE_FIELD
 from emrm_drake.batch.sweep.table import cell_number, read_results
 from emrm_drake.experiments.case_study import OUTCOMES
 from emrm_drake.systems.planner import PlannerParams
@@ -78,6 +78,34 @@ def load_rows(dirs) -> list[dict]:
         for r in table:
             rows.append({**r, "_dir": str(d), "_fields": fields})
     return rows
+
+
+def select_rows(rows: list[dict], only: dict[str, str]) -> list[dict]:
+    """The rows whose varied `field` is `value` for every pair of `only` (a table of one
+    information mode, say); the field then leaves the method's name, being one value."""
+    out = []
+    for r in rows:
+        if all(r.get(f) == v for f, v in only.items()):
+            out.append({**r, "_fields": [f for f in r["_fields"] if f not in only]})
+    return out
+
+
+def rates(rows: list[dict]) -> dict:
+    """{method: {modules: {"runs", "held", "held_position", "interval", "collisions",
+    "touches"}}}: the pose and position-only reach-and-hold counts, the pose share's 95 %
+    Wilson interval and the runs with a collision or a touch step (what `emrm report`
+    reads)."""
+    out = defaultdict(dict)
+    for (name, modules), group in _groups(rows).items():
+        ok = [r for r in group if r["status"] == "ok"]
+        held = sum(_held(r) for r in group)
+        out[name][modules] = {
+            "runs": len(group), "held": held,
+            "held_position": sum(_held(r, orientation=False) for r in group),
+            "interval": list(wilson_interval(held, len(group))),
+            "collisions": sum(1 for r in ok if _steps(r, "collision_steps") > 0),
+            "touches": sum(1 for r in ok if _steps(r, "touch_steps") > 0)}
+    return dict(out)
 
 
 def _median(values, scale=1.0, fmt="{:.1f}"):
@@ -153,33 +181,22 @@ def planning_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _rates(rows: list[dict]) -> dict:
-    """{method: {modules: (pose reach-and-hold share, its Wilson interval, runs with a
-    collision step)}}; a run that errored counts as not held, as in `planning_table`."""
-    rates = defaultdict(dict)
-    for (name, modules), group in _groups(rows).items():
-        ok = [r for r in group if r["status"] == "ok"]
-        held = sum(_held(r) for r in group)
-        hits = sum(1 for r in ok if _steps(r, "collision_steps") > 0)
-        rates[name][modules] = (held / len(group), wilson_interval(held, len(group)), hits)
-    return rates
-
-
 def planning_figure(rows: list[dict]):
     """Pose reach-and-hold share per module count, one bar per method with its 95 %
     Wilson interval as the error bar, the runs with a collision step written above."""
     from matplotlib.figure import Figure
 
-    rates = _rates(rows)
-    names = sorted(rates, key=_natural)
-    modules = sorted({m for r in rates.values() for m in r if m is not None})
+    table = {name: {m: (c["held"] / c["runs"], c["interval"], c["collisions"])
+                    for m, c in cells.items()} for name, cells in rates(rows).items()}
+    names = sorted(table, key=_natural)
+    modules = sorted({m for r in table.values() for m in r if m is not None})
     fig = Figure(figsize=(8.5, 4.2), constrained_layout=True)
     ax = fig.add_subplot()
     width = 0.8 / max(len(names), 1)
     missing = (np.nan, (np.nan, np.nan), 0)
     for k, name in enumerate(names):
         x = np.arange(len(modules)) + (k - (len(names) - 1) / 2) * width
-        cells = [rates[name].get(m, missing) for m in modules]
+        cells = [table[name].get(m, missing) for m in modules]
         share = np.array([100 * c[0] for c in cells])
         lo = np.array([100 * c[1][0] for c in cells])
         hi = np.array([100 * c[1][1] for c in cells])
@@ -199,13 +216,16 @@ def planning_figure(rows: list[dict]):
     return fig
 
 
-def reproduce_command(row: dict, suite_dir: str) -> str:
-    sets = [f"--set {f}={row[f]}" for f in row["_fields"] if f not in (SUITE_FIELD,)]
-    return (f"emrm simulate {suite_dir}/{row[SUITE_FIELD]}.yaml --seed {row['seed']} "
-            + " ".join(sets)).strip()
+def reproduce_command(row: dict, suite_dir: str, only: dict | None = None) -> str:
+    """The `emrm simulate` of one run: the file, its seed (none where the run kept the
+    file's own, `--seeds file`) and every varied field, those `only` selected included."""
+    fields = {**{f: row[f] for f in row["_fields"] if f != SUITE_FIELD}, **(only or {})}
+    seed = "" if row["seed"] == FILE_SEEDS else f" --seed {row['seed']}"
+    sets = " ".join(f"--set {f}={v}" for f, v in fields.items())
+    return f"emrm simulate {suite_dir}/{row[SUITE_FIELD]}.yaml{seed} {sets}".strip()
 
 
-def failures_markdown(rows: list[dict], suite_dir: str) -> str:
+def failures_markdown(rows: list[dict], suite_dir: str, only: dict | None = None) -> str:
     """Every run that did not reach and hold the pose: its class, numbers and the command."""
     lines = ["| method | scenario | seed | class | final error [mm] | final angle error [deg] "
              "| in goal after entering | held [s] | min clearance [mm] | command |",
@@ -226,5 +246,5 @@ def failures_markdown(rows: list[dict], suite_dir: str) -> str:
             "-" if frac is None else f"{100 * frac:.0f} %",
             "-" if held is None else f"{held:.2f}",
             "-" if clr is None else f"{clr * 1e3:.1f}",
-            f"`{reproduce_command(r, suite_dir)}`"]) + " |")
+            f"`{reproduce_command(r, suite_dir, only)}`"]) + " |")
     return "\n".join(lines)

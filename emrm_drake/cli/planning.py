@@ -4,10 +4,11 @@ say, per way of planning and module count): docs/planning.md."""
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 from emrm_drake.arm.spec import MAX_MODULES
 from emrm_drake.cli.args import (SEED_ARG, UsageError, add_out_arg, add_seed_arg,
-                                 check_out_file, float_in_range, int_in_range,
+                                 check_out_dir, check_out_file, float_in_range, int_in_range,
                                  writes_run_directory)
 from emrm_drake.runtime.simulation import terminal_progress
 
@@ -42,36 +43,56 @@ def _suite(args) -> int:
     return 0
 
 
-def _suite_report(args) -> int:
-    from pathlib import Path
+def _parse_only(pairs) -> dict[str, str]:
+    only = {}
+    for pair in pairs or ():
+        field, sep, value = pair.partition("=")
+        if not sep or not field or not value:
+            raise UsageError(f"--only: {pair[:80]!r} is not FIELD=VALUE")
+        only[field] = value
+    return only
 
-    from emrm_drake.batch.suite_report import failures_markdown, load_rows, planning_table
-    from emrm_drake.runtime.files import write_text
+
+def _suite_report(args) -> int:
+    from emrm_drake.batch.suite_report import (failures_markdown, load_rows, planning_figure,
+                                               planning_table, rates, select_rows)
+    from emrm_drake.runtime.files import run_directory, save_figure, write_json, write_text
 
     md = None if args.md is None else check_out_file(args.md, "--md", (".md",))
     plot = None if args.plot is None else check_out_file(args.plot, "--plot", PLOT_SUFFIXES)
     if md is not None and plot is not None and os.path.realpath(md) == os.path.realpath(plot):
         raise UsageError("--md and --plot must name different files")
+    if args.out is not None:
+        check_out_dir(args.out)
+    only = _parse_only(args.only)
     for d in args.dirs:
         if not (Path(d) / "results.csv").is_file():
             raise UsageError(f"{d}/results.csv: not found (run emrm sweep SUITE --out {d} first)")
     try:
-        rows = load_rows(args.dirs)
+        rows = select_rows(load_rows(args.dirs), only)
     except ValueError as e:
         raise UsageError(str(e)) from None
+    if not rows:
+        raise UsageError("--only: no run of these sweeps has "
+                         + ", ".join(f"{f}={v}" for f, v in only.items()))
     table = planning_table(rows)
     print(table)
-    if args.md is not None:
-        text = (f"# Scenario suite: reach and hold per way of planning and module count\n\n"
-                f"From `emrm suite-report {' '.join(map(str, args.dirs))} --suite {args.suite}`"
-                f" (docs/planning.md).\n\n{table}\n\n## Every failure, its class and the "
-                f"command that reproduces it\n\n{failures_markdown(rows, args.suite)}\n")
-        print(f"table and failures: {write_text(args.md, text)}")
-    if args.plot is not None:
-        from emrm_drake.batch.suite_report import planning_figure
-        from emrm_drake.runtime.files import save_figure
-
-        print(f"figure: {save_figure(planning_figure(rows), args.plot, dpi=110)}")
+    where = "".join(f" --only {f}={v}" for f, v in only.items())
+    text = (f"# Scenario suite: reach and hold per way of planning and module count\n\n"
+            f"From `emrm suite-report {' '.join(map(str, args.dirs))} --suite {args.suite}"
+            f"{where}` (docs/planning.md).\n\n{table}\n\n## Every failure, its class and the "
+            f"command that reproduces it\n\n{failures_markdown(rows, args.suite, only)}\n")
+    if md is not None:
+        print(f"table and failures: {write_text(md, text)}")
+    if plot is not None:
+        print(f"figure: {save_figure(planning_figure(rows), plot, dpi=110)}")
+    if args.out is not None:
+        with run_directory(args.out) as work:
+            write_text(work / "suite_report.md", text)
+            save_figure(planning_figure(rows), work / "planning_suite.png", dpi=110)
+            write_json(work / "rates.json", {"dirs": [str(d) for d in args.dirs],
+                                             "only": only, "rates": rates(rows)})
+        print(f"table, figure and rates: {args.out}")
     return 0
 
 
@@ -103,4 +124,10 @@ def register(sub) -> None:
     p.add_argument("--plot", default=None, metavar="FILE",
                    help="also draw the reach-and-hold shares as a bar chart here (.png, "
                         ".pdf or .svg; a file other than --md)")
+    p.add_argument("--only", action="append", default=None, metavar="FIELD=VALUE",
+                   help="only the runs whose varied FIELD is VALUE, e.g. information=sensed; "
+                        "repeat for several")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="also write suite_report.md, planning_suite.png and rates.json "
+                        "into DIR, replaced whole")
     p.set_defaults(run=_suite_report)

@@ -53,6 +53,9 @@ class Experiment:
     figures: tuple[str, ...]  # files of its out dir, embedded when present
     table: str | None  # a markdown file of its out dir, embedded
     findings: Callable[[Path], list[Finding]]
+    # paths (from the working directory) the experiment reads: without them (an installed
+    # wheel, outside a clone) it is left out, and the page says so
+    needs: tuple[str, ...] = ()
 
 
 def _json(path: Path) -> dict:
@@ -230,6 +233,51 @@ def _robustness_findings(d: Path) -> list[Finding]:
                     f"{rev:.2f}x on the revolutes ({'better' if rev < 1 else 'worse'})")]
 
 
+# the held-out suite's sweeps, committed (docs/planning.md, "Measured fairly"): an hour of
+# runs, so the report rereads them instead of rerunning them
+PLANNING_RESULTS = ("docs/planning_results/field", "docs/planning_results/drake",
+                    "docs/planning_results/ompl")
+FIELD = "potential-field + OCA-IK (goal-aware)"
+BASELINES = ("drake-diffik", "drake-trajopt", "ompl-guided OCA-IK")
+GUIDED = "trajopt-guided OCA-IK"
+
+
+def _planning_findings(d: Path) -> list[Finding]:
+    """The field against Drake's and OMPL's planners on the held-out suite, per
+    information mode and module count: refuted where a baseline's 95 % Wilson interval lies
+    wholly above the field's, holds where the field's share is at least every baseline's,
+    within these conditions otherwise (the intervals overlap)."""
+    table = _json(d / "rates.json")["rates"]
+    worse, lower, parts = [], [], []
+    for mode in ("sensed", "nominal"):
+        cell = lambda name: table.get(f"{name}, information={mode}", {})
+        field = cell(FIELD)
+        share = lambda c: f"{100 * c['held'] / c['runs']:.0f}" if c else "-"
+        modules = sorted(field, key=int)
+        for m in modules:
+            f = field[m]
+            for name in BASELINES:
+                b = cell(name).get(m)
+                if b is None:
+                    continue
+                if b["interval"][0] > f["interval"][1]:
+                    worse.append(f"{name} at {m} modules ({mode})")
+                elif b["held"] / b["runs"] > f["held"] / f["runs"]:
+                    lower.append(f"{name} at {m} modules ({mode})")
+        rows = [(FIELD.split(" (")[0], field)] + [(n, cell(n)) for n in BASELINES + (GUIDED,)]
+        parts.append(f"{mode}: " + "; ".join(
+            f"{n} {'/'.join(share(c.get(m)) for m in modules)} %" for n, c in rows))
+        counts = sorted({field[m]["runs"] for m in modules})
+    verdict = ("refuted" if worse else "holds within these conditions" if lower else "holds")
+    note = (f"; a baseline's interval above the field's: {', '.join(worse)}" if worse else
+            f"; a baseline higher, intervals overlapping: {', '.join(lower)}" if lower else "")
+    return [Finding("planning_suite", "beyond the dissertation: with the same information the "
+                    "planner + OCA-IK reaches and holds at least as often as Drake's and "
+                    "OMPL's planners (docs/planning.md)", verdict,
+                    f"held-out suite, {'/'.join(map(str, counts))} runs per module count "
+                    f"(2/3/4/6 modules), pose reach and hold: " + " | ".join(parts) + note)]
+
+
 EXPERIMENTS = (
     Experiment("workspace", "Fig. 18-20: reachable workspace, EMRM against the JPL arm",
                "the EMRM's workspace is smaller than the JPL serpentine arm's and symmetric "
@@ -274,6 +322,13 @@ EXPERIMENTS = (
                ("sweep", "case_study", "--vary", f"controller={DISSERTATION},{CONVENTIONAL}", "--seeds", "1-2",
                 "--duration", "1", "--workers", "1"),
                (), "summary.md", _robustness_findings),
+    Experiment("planning_suite", "Beyond the dissertation: planning on a held-out suite",
+               "the planner + OCA-IK brings the tool to the goal past obstacles (ch. IV-V; "
+               "the dissertation compares it with no other planner)",
+               ("suite-report", *PLANNING_RESULTS, "--suite", "runs/test_suite"),
+               ("suite-report", *PLANNING_RESULTS, "--suite", "runs/test_suite"),
+               ("planning_suite.png",), "suite_report.md", _planning_findings,
+               needs=PLANNING_RESULTS),
 )
 
 
@@ -403,6 +458,11 @@ def _report(args) -> int:
                       + (f" --findings {args.findings}" if args.findings is not None else ""))
     results, findings = [], []
     for i, ex in enumerate(EXPERIMENTS, start=1):
+        missing = [p for p in ex.needs if not Path(p).exists()]
+        if missing:
+            print(f"[{i}/{len(EXPERIMENTS)}] {ex.key}: left out ({missing[0]} is not here: "
+                  "run the report from a clone of the repository)", flush=True)
+            continue
         argv = list(ex.quick if args.quick else ex.full)
         target = out / ex.key  # where it is written; the command is given (and prints) the
         # final location, which stands for this one while the report is written
