@@ -203,3 +203,19 @@ def test_the_reports_planning_verdict_reads_the_intervals(tmp_path, field, diffi
 
     (finding,) = _planning_findings(_rates_file(tmp_path / "r", field, diffik))
     assert finding.verdict == verdict and "sensed: potential-field + OCA-IK" in finding.evidence
+
+
+def test_the_suite_command_gives_each_file_its_seed_and_the_pose_tolerance(tmp_path, capsys):
+    from emrm_drake.cli import main
+    from emrm_drake.experiments.suite import run_seed
+
+    own, fixed = tmp_path / "own", tmp_path / "fixed"
+    assert main(["suite", "--modules", "2", "--count", "1", "--seed", "3", "--out",
+                 str(own)]) == 0
+    assert "--seeds file" in capsys.readouterr().out
+    s = load_scenario(own / "suite_m2_000.yaml")
+    assert s.seed == run_seed(2, 0, 3) and s.goal.orientation_tolerance == 5.0
+    assert main(["suite", "--modules", "2", "--count", "1", "--seed", "3", "--run-seed", "1",
+                 "--orientation-tolerance", "0", "--out", str(fixed)]) == 0
+    s = load_scenario(fixed / "suite_m2_000.yaml")
+    assert s.seed == 1 and s.goal.orientation_tolerance is None
