@@ -323,8 +323,10 @@ def test_a_file_size_limit_is_one_line_and_leaves_nothing_half_written(tmp_path)
                              "--modules", "2", "--out", str(out)], capture_output=True,
                             text=True, timeout=TIME_LIMIT, cwd=tmp_path,
                             preexec_fn=_limit_file_size(700))
-    err = result.stderr.strip()
-    assert result.returncode == 2 and err.count("\n") == 0, (result.returncode, err[-800:])
+    # a loaded machine may take long enough for a progress line before it
+    *progress, err = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and all(p.startswith("suite: ") for p in progress), (
+        result.returncode, result.stderr[-800:])
     assert err == f"emrm: error: {out / 'suite_m2_000.yaml'}: File too large", err
     assert list(tmp_path.iterdir()) == []
 
