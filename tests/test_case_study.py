@@ -164,7 +164,7 @@ def test_short_run_writes_every_output(tmp_path):
 @pytest.mark.parametrize("name", ["case_study", "reach_left", "reach_right"])
 def test_belbic_smc_reaches_the_goal_surface_without_collision(name):
     """Acceptance with the corrected BELBIC-SMC (reading 12, docs/controllers.md);
-    reach_forward does not reach its goal (docs/case_study.md)."""
+    reach_forward's goal lies in its rock's influence zone (docs/case_study.md)."""
     m = run_scenario(load_scenario(scenario_path(name), controller="belbic-smc"), None, replay=False,
             plots=False)
     assert m["reached_goal"], m["final_position_error_m"]
