@@ -275,7 +275,7 @@ def _planning_findings(d: Path) -> list[Finding]:
                     "planner + OCA-IK reaches and holds at least as often as Drake's and "
                     "OMPL's planners (docs/planning.md)", verdict,
                     f"held-out suite, {'/'.join(map(str, counts))} runs per module count "
-                    f"(2/3/4/6 modules), pose reach and hold: " + " | ".join(parts) + note)]
+                    f"(2/3/4/6 modules), pose reach and hold: " + ". ".join(parts) + note)]
 
 
 EXPERIMENTS = (
