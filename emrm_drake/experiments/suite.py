@@ -14,9 +14,11 @@ Each scenario (docs/planning.md, "The suite"):
   none within 4 mm of the arm at the start or at the goal configuration, of the goal's
   tolerance ball grown by the tool's half-width, or of another obstacle;
 * the standard 5 % uncertainty and eq. 79 disturbance, BELBIC-SMC with a sliding slope
-  of 160 /s (the seed's 10 /s leaves long arms' light axial joints a steady error that a
-  metre of arm turns into centimetres), and a duration from the distance and turn at the
-  planner's speed limits plus 2 s to hold.
+  of 160 /s (the dissertation's 10 /s leaves long arms' light axial joints a steady
+  error that a metre of arm turns into centimetres), and a duration from the distance
+  and turn at the planner's speed limits plus 2 s to hold;
+* the goal's orientation tolerance (5 deg by default), and a run seed of the file's own
+  for its perturbed arm and its disturbance (`run_seed`), unless one is given for all.
 
 The same (modules, index, seed) gives the same scenario on every machine: each draws from
 its own `numpy.random.default_rng([seed, modules, index])`.
@@ -61,7 +63,7 @@ class SuiteParams:
     lift_margin: float = 2.0  # extension effort >= this x the weight above (long arms)
     # 1/s. The 1 kHz sign law holds s one disturbance step off zero (s ~ -d h / J), so a
     # joint settles d h / (J lambda) off: 51 mrad on a 4-module arm's axial joints (J
-    # 0.0094 kg m^2) under eq. 79's 4.8 N m at the seed's 10 /s, 3 mrad at 160 /s
+    # 0.0094 kg m^2) under eq. 79's 4.8 N m at the dissertation's 10 /s, 3 mrad at 160 /s
     # (docs/planning.md, "Stiffer sliding surfaces for long arms")
     sliding_slope: float = 160.0
     # m^2/rad^2, the OCA-IK's orientation weight (1 rad weighs like 10 mm, the default 50):

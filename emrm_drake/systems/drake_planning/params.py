@@ -1,5 +1,6 @@
 """The ways of planning a scenario may name (`planning:`), the duration bounds of a planned
-trajectory, and `DrakeMotionParams`, the parameters of Drake's motion tools.
+trajectory, the start margin, and `DrakeMotionParams`, the parameters of Drake's and
+OMPL's planners.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ def start_margin(margin: float, start_clearance: float) -> float:
 @dataclass(frozen=True)
 class DrakeMotionParams:
     period: float = MOTION_PERIOD  # s, the servo's rate (the OCA-IK's)
-    max_speed: float = 0.04  # m/s, the tip (the seed planner's)
+    max_speed: float = 0.04  # m/s, the tip (the field planner's)
     max_angular_speed: float = 0.4  # rad/s
     gain: float = 0.1  # K_VX: the fraction of the pose error asked for in one period
     safety_distance: float = 0.006  # m, CollisionConstraint (a margin for the model error)
