@@ -154,7 +154,8 @@ def _compare(spec, m, args, out):
     files.write_json(out / "comparison.json", data)
     results = {k: r["monte_carlo"] for k, r in measured.items()}
     files.save_figure(ws.plot_projections(results.values(), list(results),
-                                       "EMRM and JPL serpentine workspaces (seed Fig. 20)"),
+                                       "EMRM and JPL serpentine workspaces "
+                                       "(the dissertation's Fig. 20)"),
                    out / "comparison_projections.png")
     files.save_figure(_convergence_figure(results.values(), list(results)),
                    out / "comparison_convergence.png")
@@ -179,11 +180,11 @@ def resolution_text(d: dict, key: str) -> str:
 
 
 def comparison_markdown(data: dict) -> str:
-    """The written verdict on the seed's Fig. 19-20 claims, from the measured numbers."""
+    """The written verdict on the dissertation's Fig. 19-20 claims, from the measured numbers."""
     labels = list(data)
     emrm, same_link, same_len = (data[k] for k in labels)
     h = emrm["volume"]["voxel_size_m"] * 1e3
-    lines = ["# EMRM against the JPL serpentine arm (seed Fig. 19-20)", "",
+    lines = ["# EMRM against the JPL serpentine arm (the dissertation's Fig. 19-20)", "",
              f"Voxel {h:g} mm. Volumes: the EMRM's from its solid of revolution (exact at the "
              "voxel edge), the JPL arms' by Monte Carlo, a lower bound unless converged "
              "(the last doubling of the samples changed it by less than the stopping rule). "
@@ -221,9 +222,9 @@ def comparison_markdown(data: dict) -> str:
         ratio1, ratio2 = math.floor(ratio1), math.floor(ratio2)
     lines += ["", "## Verdict", "",
               f"- *EMRM smaller than JPL*: {v['emrm_smaller']}. The JPL arm's volume is "
-              f"{at_least}{ratio1:.0f}x the EMRM's at the same link length (the seed's setting) "
-              f"and {at_least}{ratio2:.0f}x at the same maximum length (a fair setting the seed "
-              "does not show). The reason is the bending range, not the length: each EMRM "
+              f"{at_least}{ratio1:.0f}x the EMRM's at the same link length (the "
+              f"dissertation's setting) and {at_least}{ratio2:.0f}x at the same maximum length "
+              "(a fair setting the dissertation does not show). The reason is the bending range, not the length: each EMRM "
               "module bends once (+-45 deg) and its first link cannot leave the z axis, so two "
               "modules turn the tip by at most 90 deg and the workspace is a thick cap; three "
               "JPL universal joints turn it by up to 135 deg about two axes each.",
@@ -237,7 +238,7 @@ def comparison_markdown(data: dict) -> str:
               "+-45 deg, and its x-z and y-z projections differ (pitch comes before yaw); a "
               "turn by 180 deg maps it onto itself. It "
               + ("is mirror-symmetric across both the x-z and y-z planes (symmetric joint "
-                 "ranges about y and x), so the seed's word 'asymmetric' is true only of "
+                 "ranges about y and x), so the dissertation's word 'asymmetric' is true only of "
                  "rotation about z." if v["jpl_mirror_symmetric"] else
                  "is not shown to be mirror-symmetric at these sample counts (its joint ranges "
                  "are symmetric about y and x), so the mirror symmetry is not resolved."), ""]
@@ -340,7 +341,7 @@ def _manipulability(args) -> int:
     files.write_json(out / "manipulability.json", data)
     if seed_arm:
         s = data["seed_condition"]
-        print(f"seed condition: kappa {s['condition_number']:.2f}, 1/kappa "
+        print(f"the dissertation's condition: kappa {s['condition_number']:.2f}, 1/kappa "
               f"{s['inverse_condition_number']:.4f}, w {s['yoshikawa']:.3e}")
         g = data["goal_pose"]
         print(f"goal pose: residual {g['position_error_m'] * 1e3:.2f} mm / "
@@ -416,9 +417,10 @@ def _design(args) -> int:
                  "decision": data["seed_closed_forms"]["decision"]}
     model_rows = {"modules": list(range(1, n4 + 1)), "W_m3": Wm[:n4], "T_Nm": Tm[:n4],
                   "decision": data["model"]["decision_1_to_4"]}
-    files.save_figure(ds.plot_design(seed_rows, model_rows, "Module-count design (seed Fig. 6-8)"),
+    files.save_figure(ds.plot_design(seed_rows, model_rows,
+                                     "Module-count design (the dissertation's Fig. 6-8)"),
                    out / "design.png")
-    print(f"argmax (K1 = {args.K1:g}, a = {args.shape:g}): seed forms "
+    print(f"argmax (K1 = {args.K1:g}, a = {args.shape:g}): the dissertation's forms "
           f"{data['seed_closed_forms']['decision']['argmax_modules']}, model 1..4 "
           f"{data['model']['decision_1_to_4']['argmax_modules']}, model 1..{len(rows)} "
           f"{data['model'][f'decision_1_to_{len(rows)}']['argmax_modules']}")
@@ -444,7 +446,7 @@ def register(sub) -> None:
     p = sub.add_parser("workspace", help="reachable workspace: volume (exact from the "
                                          "cross-section when the arm spins about z, else Monte "
                                          "Carlo with a stopping rule), symmetry, projections "
-                                         "(seed Fig. 18-20)")
+                                         "(the dissertation's Fig. 18-20)")
     add_model_args(p)
     p.add_argument("--samples", type=int_in_range(10_000, 2_000_000_000), default=16_000_000,
                    metavar="S", help="the Monte-Carlo cap: joint samples at most (default 16e6)")
@@ -466,7 +468,7 @@ def register(sub) -> None:
     add_model_args(p)
     p.add_argument("--q", type=float, nargs="+", default=None, metavar="Q",
                    help="a configuration to report (SI: m for extensions, rad otherwise; "
-                        "default: the seed's condition of eq. 28-30)")
+                        "default: the dissertation's condition of eq. 28-30)")
     p.add_argument("--samples", type=int_in_range(1_000, 10_000_000), default=200_000,
                    help="joint samples of the workspace maps")
     p.add_argument("--ik-starts", type=int_in_range(1, 1000), default=12,
@@ -475,7 +477,7 @@ def register(sub) -> None:
     add_out_arg(p, "runs/manipulability")
     p.set_defaults(run=_manipulability)
 
-    p = sub.add_parser("singularities", help="check the seed's Table 2 and search for "
+    p = sub.add_parser("singularities", help="check the dissertation's Table 2 and search for "
                                              "singular configurations")
     p.add_argument("--samples", type=int_in_range(1, 100_000), default=200,
                    help="configurations per Table 2 row (default 200)")
@@ -485,15 +487,15 @@ def register(sub) -> None:
     add_out_arg(p, "runs/singularities")
     p.set_defaults(run=_singularities)
 
-    p = sub.add_parser("design", help="module-count design optimisation (seed eq. 2-5, "
-                                      "Fig. 6-8)")
+    p = sub.add_parser("design", help="module-count design optimisation (the "
+                                      "dissertation's eq. 2-5, Fig. 6-8)")
     p.add_argument("--samples", type=int_in_range(10_000, 1_000_000_000), default=64_000_000,
                    help="the cap of each candidate's workspace samples (default 64e6)")
     p.add_argument("--max-modules", type=int_in_range(1, 10), default=6,
                    help="the largest module count of the model's candidates")
     p.add_argument("--K1", type=float_in_range(0.0, 1.0), default=0.65,
                    help="weight of the workspace utility (K2 = 1 - K1; default 0.65, the "
-                        "seed's)")
+                        "dissertation's)")
     p.add_argument("--shape", type=float_in_range(0.0, 50.0), default=1.0,
                    help="utility concavity a (0 = linear; default 1)")
     add_seed_arg(p)

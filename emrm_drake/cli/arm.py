@@ -23,7 +23,8 @@ def add_model_args(parser) -> None:
     parser.add_argument("--model", choices=("emrm", "jpl"), default="emrm",
                         help="the EMRM (default) or the JPL serpentine comparator")
     parser.add_argument("--modules", type=MODULES_ARG, default=None, metavar="N",
-                        help="modules (EMRM) or links (JPL), 1..10; default: the seed's 2 / 3")
+                        help="modules (EMRM) or links (JPL), 1..10; default: the "
+                             "dissertation's 2 / 3")
 
 
 def joint_table(spec) -> str:
@@ -85,7 +86,7 @@ def _joint_sweep(args) -> int:
     return 0
 
 
-# The main job: the seed's case study with its own controller, BELBIC-SMC (the corrected
+# The main job: the dissertation's case study with its own controller, BELBIC-SMC (the corrected
 # reading 12 of docs/controllers.md; the printed one does not track).
 DEMO_CONTROLLER = DISSERTATION
 
@@ -124,7 +125,7 @@ def register(sub) -> None:
     add_out_arg(p, "runs/joint_sweep")
     p.set_defaults(run=_joint_sweep)
 
-    p = sub.add_parser("demo", help="the main job: the seed's case study, recorded to a "
+    p = sub.add_parser("demo", help="the main job: the dissertation's case study, recorded to a "
                                     "Meshcat replay")
     add_out_arg(p, "runs/demo")
     p.set_defaults(run=_demo)

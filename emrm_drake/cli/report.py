@@ -1,8 +1,9 @@
-"""`emrm report`: every experiment behind a seed verdict, rerun, and one HTML page of them.
+"""`emrm report`: every experiment behind a verdict on the dissertation, rerun, and one HTML
+page of them.
 
 Each experiment is one of the other commands, run in-process into DIR/<key> at the sizes
 below (`--quick`: a smoke run in about a minute, whose verdicts may read "not resolved"),
-then its JSON is read back for the verdicts: DIR/report.html (the seed's statement, our
+then its JSON is read back for the verdicts: DIR/report.html (the dissertation's statement, our
 figure or table beside it, the verdict and the command, figures embedded so the page
 stands alone) and DIR/findings.json. The README's findings table is `findings_table` of
 the committed docs/findings.json, the findings of a full run (a test keeps the two equal).
@@ -34,7 +35,7 @@ VERDICTS = ("holds", "refuted", "does not follow from what is printed",
 @dataclass(frozen=True)
 class Finding:
     key: str
-    claim: str  # what the seed says, in a line
+    claim: str  # what the dissertation says, in a line
     verdict: str  # one of VERDICTS
     evidence: str  # the numbers behind the verdict
 
@@ -46,7 +47,7 @@ class Finding:
 @dataclass(frozen=True)
 class Experiment:
     key: str
-    title: str  # the seed's figure or table
+    title: str  # the dissertation's figure or table
     seed_says: str
     full: tuple[str, ...]  # the command's arguments, without --out
     quick: tuple[str, ...]
@@ -124,10 +125,10 @@ def _manipulability_findings(d: Path) -> list[Finding]:
     s = data["seed_condition"]
     kappa = s["condition_number"]
     seed = data["seed_printed"]["eq30"]
-    return [Finding("eq30", f"eq. 30: the condition number at the seed's configuration is "
+    return [Finding("eq30", f"eq. 30: the condition number at the dissertation's configuration is "
                     f"{seed:g}", "refuted" if seed < 1 <= kappa else "not resolved",
                     f"a condition number is >= 1; ours is {kappa:.1f} (1/kappa = "
-                    f"{1 / kappa:.3g}); the seed's ratio of its eq. 28-29 coefficients is "
+                    f"{1 / kappa:.3g}); the dissertation's ratio of its eq. 28-29 coefficients is "
                     f"{data['seed_printed']['eq28_29_min_over_max_coefficient']:.3g}, so 1.5e-5 "
                     f"reads as 1/kappa^2 at a slower extension rate than printed")]
 
@@ -146,7 +147,7 @@ def _design_findings(d: Path) -> list[Finding]:
     c = data["two_modules_if"]
     return [Finding("two_modules", "two modules are the best module count (eq. 2-5, Fig. 8)",
                     verdict,
-                    f"the seed prints no U1, U2 and no constraint of eq. 3; at K1 = "
+                    f"the dissertation prints no U1, U2 and no constraint of eq. 3; at K1 = "
                     f"{data['K1']:g} and utility shapes a = {shapes} without a threshold its "
                     f"closed forms pick {_list(seed_picks)} modules and the model "
                     f"{_list(model_picks)} (of 1-4); two modules win if "
@@ -291,7 +292,7 @@ EXPERIMENTS = (
                "the twelve rows of Table 2 are singular configurations of the arm",
                ("singularities",), ("singularities", "--samples", "10", "--starts", "3"),
                (), "table2.md", _table2_findings),
-    Experiment("manipulability", "Eq. 28-30: manipulability at the seed's configuration",
+    Experiment("manipulability", "Eq. 28-30: manipulability at the dissertation's configuration",
                "velocity ellipsoids of eq. 28-29 and a condition number of 1.5e-5 (eq. 30)",
                ("manipulability",), ("manipulability", "--samples", "2000", "--ik-starts", "2"),
                ("manipulability_map.png",), None, _manipulability_findings),
@@ -395,7 +396,7 @@ def _verdict_class(v: str) -> str:
 
 
 def render_html(results: list[dict], quick: bool, seconds: float) -> str:
-    """One page: the verdict table, then per experiment the seed's statement, our figures
+    """One page: the verdict table, then per experiment the dissertation's statement, our figures
     and table, the verdicts and the command."""
     e = html.escape
     note = ("Quick smoke run: small sizes, so some verdicts read &quot;not resolved&quot;. "
@@ -409,7 +410,7 @@ def render_html(results: list[dict], quick: bool, seconds: float) -> str:
         f"<tr><td>{e(f['claim'])}</td><td class='verdict {_verdict_class(f['verdict'])}'>"
         f"{e(f['verdict'])}</td><td>{e(f['evidence'])}</td><td><a href='#{r['key']}'>"
         f"{e(r['key'])}</a></td></tr>" for r in results for f in r["findings"])
-    parts = [head, "<h2>Verdicts</h2><table><tr><th>the seed says</th><th>verdict</th>"
+    parts = [head, "<h2>Verdicts</h2><table><tr><th>the dissertation says</th><th>verdict</th>"
              "<th>evidence</th><th>experiment</th></tr>" + rows + "</table>"]
     for r in results:
         figs = "".join(f"<figure><img alt='{e(name)}' src='data:image/png;base64,{data}'>"
@@ -421,7 +422,7 @@ def render_html(results: list[dict], quick: bool, seconds: float) -> str:
                            f"{e(f['verdict'])}</span>: {e(f['claim'])}. {e(f['evidence'])}</li>"
                            for f in r["findings"])
         parts.append(f"<section id='{r['key']}'><h2>{e(r['title'])}</h2>"
-                     f"<p><b>The seed:</b> {e(r['seed_says'])}.</p><ul>{verdicts}</ul>"
+                     f"<p><b>The dissertation:</b> {e(r['seed_says'])}.</p><ul>{verdicts}</ul>"
                      f"<p><b>Command:</b> <code>{e(r['command'])}</code> ({r['seconds']:.0f} s)</p>"
                      f"{figs}{table}</section>")
     parts.append("</body></html>")
@@ -430,7 +431,7 @@ def render_html(results: list[dict], quick: bool, seconds: float) -> str:
 
 def findings_table(findings: list[dict]) -> str:
     """The README's findings table, from findings.json."""
-    lines = ["| the seed says | verdict | evidence |", "|---|---|---|"]
+    lines = ["| the dissertation says | verdict | evidence |", "|---|---|---|"]
     for f in findings:
         lines.append(f"| {f['claim']} | **{f['verdict']}** | {f['evidence']} |")
     return "\n".join(lines)
@@ -499,8 +500,9 @@ def _report(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("report", help="rerun every experiment behind a seed verdict and write "
-                                      "DIR/report.html and DIR/findings.json")
+    p = sub.add_parser("report", help="rerun every experiment behind a verdict on the "
+                                      "dissertation and write DIR/report.html and "
+                                      "DIR/findings.json")
     p.add_argument("--quick", action="store_true",
                    help="small sizes: a smoke run of about a minute (verdicts may be 'not "
                         "resolved')")
