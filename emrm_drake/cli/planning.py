@@ -84,12 +84,13 @@ def _suite_report(args) -> int:
             f"command that reproduces it\n\n{failures_markdown(rows, args.suite, only)}\n")
     if md is not None:
         print(f"table and failures: {write_text(md, text)}")
+    figure = planning_figure(rows) if plot is not None or args.out is not None else None
     if plot is not None:
-        print(f"figure: {save_figure(planning_figure(rows), plot, dpi=110)}")
+        print(f"figure: {save_figure(figure, plot, dpi=110)}")
     if args.out is not None:
         with run_directory(args.out) as work:
             write_text(work / "suite_report.md", text)
-            save_figure(planning_figure(rows), work / "planning_suite.png", dpi=110)
+            save_figure(figure, work / "planning_suite.png", dpi=110)
             write_json(work / "rates.json", {"dirs": [str(d) for d in args.dirs],
                                              "only": only, "rates": rates(rows)})
         print(f"table, figure and rates: {args.out}")

@@ -86,6 +86,15 @@ def obstacle_weight(d, params: OcaIkParams):
     return params.obstacle_weight * smoothstep((R - d) / (0.5 * R)) * barrier
 
 
+def apply_offset(X: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """The 4x4 pose X moved by a calibration offset [rotation vector; translation] (world
+    frame), as `pose_error` measures one; -offset moves it back."""
+    out = X.copy()
+    out[:3, :3] = so3_exp(offset[:3]) @ X[:3, :3]
+    out[:3, 3] = X[:3, 3] + offset[3:]
+    return out
+
+
 def pose_error(X_d: np.ndarray, X: np.ndarray) -> np.ndarray:
     """[rotation vector of R_d R'; p_d - p] for 4x4 poses, world frame."""
     return np.concatenate([so3_log(X_d[:3, :3] @ X[:3, :3].T), X_d[:3, 3] - X[:3, 3]])
@@ -354,12 +363,6 @@ class OcaIk(LeafSystem):
         """Measured minus nominal tip pose at the measured q: [rotation vector; position]."""
         return pose_error(X_m, self.tip_pose_and_jacobian(q_m, jacobian=False)[0])
 
-    def _apply_offset(self, X_nom, offset):
-        X = X_nom.copy()
-        X[:3, :3] = so3_exp(offset[:3]) @ X_nom[:3, :3]
-        X[:3, 3] = X_nom[:3, 3] + offset[3:]
-        return X
-
     def _initialize(self, context, discrete_state):
         q_m = self._state_in.Eval(context)[:self.n]
         q_d = np.clip(q_m, self.lower, self.upper)
@@ -419,7 +422,7 @@ class OcaIk(LeafSystem):
         measured = (pose_error(X_m, X_nom) if P.calibration == "desired"  # X_nom is at q_d
                     else self.model_offset(X_m, q_m))
         offset = offset + alpha * (measured - offset)
-        e = pose_error(X_d, self._apply_offset(X_nom, offset))
+        e = pose_error(X_d, apply_offset(X_nom, offset))
         xdot = V_d + self._task_gain * e
 
         clearance = np.full(self._nb, self.sensor_range)

@@ -11,20 +11,11 @@ from pydrake.common.value import Value
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
-from emrm_drake.mechanics.lie import so3_exp
-from emrm_drake.systems.oca_ik import held_desired_state, pose_error
+from emrm_drake.systems.oca_ik import apply_offset, held_desired_state, pose_error
 from emrm_drake.systems.drake_planning.collision import CollisionModel
 from emrm_drake.systems.drake_planning.diffik import DiffIkServo
 from emrm_drake.systems.drake_planning.params import DrakeMotionParams, start_margin
 from emrm_drake.systems.drake_planning.trajopt import plan_trajectory, solve_goal_configuration
-
-def _offset_pose(X: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    """The pose X moved by the calibration offset [rotation vector; translation]."""
-    out = X.copy()
-    out[:3, :3] = so3_exp(offset[:3]) @ X[:3, :3]
-    out[:3, 3] = X[:3, 3] + offset[3:]
-    return out
-
 
 class DrakeMotion(LeafSystem):
     """The joint reference from Drake's tools (module doc). Inputs `end_effector_pose`
@@ -120,15 +111,13 @@ class DrakeMotion(LeafSystem):
             X_goal = (self._desired.Eval(context).GetAsMatrix4()
                       if self.mode == "servo" and self._desired.HasValue(context) else self.goal)
             # the pose the model's arm must reach for the measured tip to be at X_goal
-            X_target = X_goal.copy()
-            X_target[:3, :3] = so3_exp(-offset[:3]) @ X_goal[:3, :3]
-            X_target[:3, 3] = X_goal[:3, 3] - offset[3:]
+            X_target = apply_offset(X_goal, -offset)
             v = self.servo.velocity(q_d, RigidTransform(X_target), self.posture)
             dv = np.clip(v - v_prev, -p.max_acceleration * h, p.max_acceleration * h)
             v = v_prev + dv
             q_next = np.clip(q_d + v * h, self.lower, self.upper)
             v = (q_next - q_d) / h
-        X_ref = _offset_pose(self.model.tip_pose(q_next), offset)
+        X_ref = apply_offset(self.model.tip_pose(q_next), offset)
         clearance = self.model.clearance(q_next)
         self._set(discrete_state, q_d=q_next, v_d=v, a_d=(v - v_prev) / h, t_k=t,
                   offset=offset, desired_position=X_ref[:3, 3], clearance=clearance,
