@@ -160,24 +160,45 @@ def test_so3_exp_log_round_trip(rng):
         np.testing.assert_allclose(so3_log(so3_exp(w)), w, atol=1e-9)
 
 
-def test_planner_system_matches_its_core():
-    # desired_pose fed back as the measured pose: perfect tracking
+def _planner_loop(goal):
+    """The planner with its desired pose fed back as the measured pose (perfect
+    tracking), its goal input fixed to `goal`: (simulator, planner, its context)."""
     builder = DiagramBuilder()
-    planner = builder.AddSystem(PotentialFieldPlanner(GOAL, []))
+    planner = builder.AddSystem(PotentialFieldPlanner([]))
     builder.Connect(planner.GetOutputPort("desired_pose"), planner.GetInputPort("end_effector_pose"))
-    diagram = builder.Build()
-    sim = Simulator(diagram)
-    ctx = sim.get_mutable_context()
-    planner.GetInputPort("end_effector_pose")  # port exists
-    pc = planner.GetMyMutableContextFromRoot(ctx)
+    sim = Simulator(builder.Build())
+    pc = planner.GetMyMutableContextFromRoot(sim.get_mutable_context())
+    planner.GetInputPort("goal_pose").FixValue(pc, goal)
     # initial pose: the planner reads its input at initialization; seed the state first
+    planner.core.set_goal(goal)
     planner.set_field_state(pc, planner.core.initial_state(START))
+    return sim, planner, pc
+
+
+def test_planner_system_matches_its_core():
+    sim, planner, pc = _planner_loop(GOAL)
     sim.AdvanceTo(1.0)
     X = planner.GetOutputPort("desired_pose").Eval(pc)
     path, _ = plan_path(PotentialField(GOAL, []), START, 1.0)
     np.testing.assert_allclose(X.translation(), path[-1], atol=1e-9)
     V = planner.GetOutputPort("desired_spatial_velocity").Eval(pc)
     assert np.linalg.norm(V[3:]) <= planner.core.params.max_speed + 1e-12
+
+
+def test_planner_takes_a_new_goal_from_its_input_port():
+    # mid-run, a new goal on the port: the field plans again from where the tool is
+    sim, planner, pc = _planner_loop(GOAL)
+    sim.AdvanceTo(1.0)
+    X1 = RigidTransform(planner.GetOutputPort("desired_pose").Eval(pc))  # a copy: Eval gives a view
+    goal2 = RigidTransform(RollPitchYaw(0.0, -0.2, 0.1), [-0.03, 0.02, 0.43])
+    planner.GetInputPort("goal_pose").FixValue(pc, goal2)
+    sim.AdvanceTo(2.0)
+    X2 = planner.GetOutputPort("desired_pose").Eval(pc)
+    path, _ = plan_path(PotentialField(goal2, []), X1, 1.0)
+    np.testing.assert_allclose(X2.translation(), path[-1], atol=1e-9)
+    assert np.linalg.norm(X2.translation() - X1.translation()) > 0.02  # it moved on
+    status = planner.GetOutputPort("status").Eval(pc)
+    assert status[1] == pytest.approx(np.linalg.norm(goal2.translation() - path[-1]), abs=1e-12)
 
 
 def test_tool_segment_distance_sees_the_wrist():

@@ -28,13 +28,14 @@ from pydrake.systems.primitives import (Adder, ConstantVectorSource, Multiplexer
 from emrm_drake.experiments.control_design import (ControllerDesign, design_controller,
                                                    make_controller)
 from emrm_drake.experiments.metrics import tracking_metrics
-from emrm_drake.experiments.scenario import Scenario, ScenarioError
+from emrm_drake.experiments.scenario import Scenario, ScenarioError, goal_refusal
 from emrm_drake.experiments.station import Station, make_station
 from emrm_drake.mechanics.kinematics import forward_kinematics
 from emrm_drake.mechanics.lie import so3_log
 from emrm_drake.runtime.files import (TEMPORARY_MARK, check_run_directory, run_directory,
                                       save_npz, write_json)
 from emrm_drake.runtime.simulation import advance, make_simulator, release_diagram
+from emrm_drake.systems.goals import HELD, SequencedGoal, TaskSequencer, goal_transform
 from emrm_drake.systems.oca_ik import OcaIk, add_desired_state_hold
 from emrm_drake.systems.planner import MOTION_PERIOD, PotentialFieldPlanner
 from emrm_drake.systems.sensors import add_model_geometry, clearance_trace
@@ -43,14 +44,24 @@ DIAGNOSTIC_LOG_PERIOD = MOTION_PERIOD  # s: the planner's and the IK's own outpu
 CLEARANCE_RANGE = 0.05  # m: true clearances beyond this are reported as this
 
 
-def goal_pose(scenario: Scenario) -> RigidTransform:
-    return RigidTransform(RollPitchYaw(np.asarray(scenario.goal.rpy, float)),
-                          np.asarray(scenario.goal.position, float))
+def goal_pose(scenario: Scenario, k: int = 0) -> RigidTransform:
+    """X_W_goal of the scenario's task k (its goal, for k = 0)."""
+    task = scenario.task_list()[k]
+    return goal_transform(task.position, task.rpy)
+
+
+def sequenced_goals(scenario: Scenario) -> list[SequencedGoal]:
+    """The scenario's tasks as the sequencer judges them."""
+    return [SequencedGoal(goal_transform(t.position, t.rpy), scenario.goal_tolerance,
+                          t.orientation_tolerance_rad, t.hold, t.timeout)
+            for t in scenario.task_list()]
 
 
 @dataclass
 class CaseStudy:
-    """The built closed loop; `station` holds the plant, SceneGraph and arm pair."""
+    """The built case study: `closed_loop` (the station, the motion layer and the
+    controller, exporting `goal_pose`) driven by `goal_source` in `diagram`; `station`
+    holds the plant, SceneGraph and arm pair."""
 
     scenario: Scenario
     diagram: object
@@ -63,6 +74,8 @@ class CaseStudy:
     meshcat: object = None
     reference: dict = field(default_factory=dict)  # joint_sine: center, amplitude
     planning: dict = field(default_factory=dict)  # Drake's/OMPL's planners: time, success
+    closed_loop: object = None
+    goal_source: object = None  # TaskSequencer, or a source the caller added
 
 
 def _add_joint_sine(builder, scenario: Scenario, n: int):
@@ -93,16 +106,24 @@ def planning_spec(scenario: Scenario, arm):
 
 def _field_planner(scenario: Scenario, arm) -> PotentialFieldPlanner:
     tool_length = float(np.linalg.norm(arm.nominal_spec.chain().tip_offset))
-    return PotentialFieldPlanner(goal_pose(scenario), scenario.obstacles, scenario.planner,
-                                 tool_length, scenario.goal_tolerance)
+    return PotentialFieldPlanner(scenario.obstacles, scenario.planner, tool_length,
+                                 scenario.goal_tolerance)
 
 
-def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
-    """Wire the closed loop of `scenario` (validated) around its station. Everything that
-    runs at the control rate is a C++ block (the disturbance table, the IK's hold, the
-    controller)."""
+GOAL = "goal_pose"  # the closed loop's goal input port
+
+
+def build_closed_loop(scenario: Scenario, meshcat=None, *,
+                      disturbance_period: float | None = None) -> CaseStudy:
+    """The closed loop of `scenario` (validated) around its station, as a diagram that
+    exports a `goal_pose` input port (RigidTransform, the tip's goal; not with
+    `joint_sine`) and the station's `state` and `end_effector_pose` outputs; everything
+    that runs at the control rate is a C++ block (the disturbance table, the IK's hold,
+    the controller). `disturbance_period`: `make_station`'s (for runs past the
+    scenario's duration, as `emrm live`'s). Returns the CaseStudy without a goal source
+    (`build_case_study` adds one)."""
     builder = DiagramBuilder()
-    station = make_station(scenario, meshcat)
+    station = make_station(scenario, meshcat, disturbance_period=disturbance_period)
     builder.AddSystem(station.diagram)
     arm = station.arm
     n = station.plant.num_positions()
@@ -115,6 +136,7 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
     pose = station.diagram.GetOutputPort("end_effector_pose")
     planner = ik = None
     sine = {}
+    goal_readers = []  # every port the exported goal input feeds
     if scenario.joint_sine is not None:
         desired_state, desired_acceleration, sine = _add_joint_sine(builder, scenario, n)
     elif scenario.planning not in ("potential-field", "trajopt-guided", "ompl-guided"):
@@ -125,8 +147,10 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
             goal_pose(scenario), scenario.q0(), arm.nominal_spec.chain().velocity_limits,
             duration=scenario.duration)
         ik = builder.AddNamedSystem("drake_motion", motion)
+        goal_readers.append(ik.GetInputPort(GOAL))
         if scenario.planning == "drake-diffik":  # Drake's servo on the field's reference
             planner = builder.AddNamedSystem("planner", _field_planner(scenario, arm))
+            goal_readers.append(planner.GetInputPort(GOAL))
             builder.Connect(pose, planner.GetInputPort("end_effector_pose"))
             builder.Connect(planner.GetOutputPort("desired_pose"),
                             ik.GetInputPort("desired_pose"))
@@ -155,11 +179,24 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
                     duration=scenario.duration, seed=scenario.seed)
             except OmplMissing as e:
                 raise ScenarioError(str(e)) from None
+        # the dissertation's field: the planner, or the guide's fallback (where Drake's
+        # plan failed, and from the first goal the plan was not made for)
+        field_planner = builder.AddNamedSystem("planner", _field_planner(scenario, arm))
+        goal_readers.append(field_planner.GetInputPort(GOAL))
+        builder.Connect(pose, field_planner.GetInputPort("end_effector_pose"))
+        planner = field_planner
         if guide is not None:
-            planner = builder.AddNamedSystem("guide", guide)
-        else:  # the dissertation's field (also where Drake's plan failed)
-            planner = builder.AddNamedSystem("planner", _field_planner(scenario, arm))
-            builder.Connect(pose, planner.GetInputPort("end_effector_pose"))
+            from emrm_drake.systems.drake_planning.guide import PLAN_PORTS, GuideOrField
+
+            guide = builder.AddNamedSystem("guide", guide)
+            planner = builder.AddNamedSystem("guide_or_field", GuideOrField(
+                goal_pose(scenario), n, scenario.ik.period))
+            goal_readers.append(planner.GetInputPort(GOAL))
+            for name in PLAN_PORTS:
+                builder.Connect(guide.GetOutputPort(name), planner.GetInputPort(f"plan_{name}"))
+                builder.Connect(field_planner.GetOutputPort(name),
+                                planner.GetInputPort(f"field_{name}"))
+            builder.Connect(guide.GetOutputPort("posture"), planner.GetInputPort("plan_posture"))
         if scenario.information == "sensed":  # the IR sensors on the true arm
             query, arm_geometries = (station.diagram.GetOutputPort("query_object"),
                                      station.arm_geometries)
@@ -170,7 +207,7 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
                                                      scenario.ik, scenario.sensor_range,
                                                      posture_input=guide is not None))
         if guide is not None:
-            builder.Connect(guide.GetOutputPort("posture"), ik.GetInputPort("posture"))
+            builder.Connect(planner.GetOutputPort("posture"), ik.GetInputPort("posture"))
         builder.Connect(planner.GetOutputPort("desired_pose"), ik.GetInputPort("desired_pose"))
         builder.Connect(planner.GetOutputPort("desired_spatial_velocity"),
                         ik.GetInputPort("desired_spatial_velocity"))
@@ -216,37 +253,111 @@ def build_case_study(scenario: Scenario, meshcat=None) -> CaseStudy:
             logs[name] = (sink, slice(start, start + port.size()))
             start += port.size()
 
+    for k, port in enumerate(goal_readers):
+        builder.ExportInput(port, GOAL) if k == 0 else builder.ConnectInput(GOAL, port)
+    builder.ExportOutput(state, "state")
+    builder.ExportOutput(pose, "end_effector_pose")
     diagram = builder.Build()
-    diagram.set_name(f"case_study_{scenario.name}")
+    diagram.set_name("closed_loop")
     case = CaseStudy(scenario, diagram, station, controller, design, logs, planner, ik,
-                     meshcat, sine)
+                     meshcat, sine, closed_loop=diagram)
     if scenario.joint_sine is None and scenario.planning != "potential-field":
         case.planning = planning_info
     return case
 
 
-def _draw_goal(meshcat, scenario: Scenario, view_radius: float) -> None:
-    """The goal, seen at any zoom: a triad of the goal orientation and a marker sized for
-    the view, and the goal surface (the tolerance) as a translucent sphere around them."""
-    X = goal_pose(scenario)
-    meshcat.SetTransform("/goal", X)
-    meshcat.SetObject("/goal/surface", Sphere(scenario.goal_tolerance), Rgba(0.1, 0.8, 0.2, 0.3))
-    meshcat.SetObject("/goal/marker", Sphere(max(0.0006, 0.012 * view_radius)),
-                      Rgba(0.05, 0.5, 0.1, 1.0))
+def add_log(builder, logs: dict, name: str, port, period: float) -> None:
+    """Log `port` every `period` s into `logs[name]` (a sink of its own)."""
+    sink = builder.AddNamedSystem(f"log_{name}", VectorLogSink(port.size(), period))
+    builder.Connect(port, sink.get_input_port())
+    logs[name] = (sink, slice(0, port.size()))
+
+
+def build_case_study(scenario: Scenario, meshcat=None, goal_source=None, *,
+                     disturbance_period: float | None = None) -> CaseStudy:
+    """The case study of `scenario` (validated): its closed loop (`build_closed_loop`)
+    with its goal input driven by `goal_source(builder, case)`, a function that adds a
+    system with `goal_pose` and `goal` ([index, x, y, z, roll, pitch, yaw], the index
+    counting goals from 0) outputs and an `end_effector_pose` input, and returns it; by
+    default the scenario's tasks (`goals.TaskSequencer`). The joint-space benchmark has
+    no goal and no source."""
+    case = build_closed_loop(scenario, meshcat, disturbance_period=disturbance_period)
+    builder = DiagramBuilder()
+    loop = builder.AddSystem(case.closed_loop)
+    if scenario.joint_sine is None:
+        if goal_source is None:
+            source = builder.AddNamedSystem("goals", TaskSequencer(sequenced_goals(scenario)))
+        else:
+            source = goal_source(builder, case)
+        builder.Connect(source.GetOutputPort(GOAL), loop.GetInputPort(GOAL))
+        builder.Connect(loop.GetOutputPort("end_effector_pose"),
+                        source.GetInputPort("end_effector_pose"))
+        add_log(builder, case.logs, "goal", source.GetOutputPort("goal"), DIAGNOSTIC_LOG_PERIOD)
+        case.goal_source = source
+    case.diagram = builder.Build()
+    case.diagram.set_name(f"case_study_{scenario.name}")
+    return case
+
+
+def _draw_goal(meshcat, path: str, X: RigidTransform, tolerance: float, view_radius: float,
+               rgba: Rgba = Rgba(0.05, 0.5, 0.1, 1.0)) -> None:
+    """A goal at `path`, seen at any zoom: a triad of the goal orientation and a marker
+    sized for the view, and the goal surface (the tolerance) as a translucent sphere."""
+    meshcat.SetTransform(path, X)
+    meshcat.SetObject(f"{path}/surface", Sphere(tolerance),
+                      Rgba(rgba.r(), rgba.g(), rgba.b(), 0.3))
+    meshcat.SetObject(f"{path}/marker", Sphere(max(0.0006, 0.012 * view_radius)), rgba)
     length, radius = 0.22 * view_radius, max(0.0003, 0.006 * view_radius)
-    for k, rgba in enumerate((Rgba(0.9, 0.1, 0.1, 1), Rgba(0.1, 0.7, 0.1, 1),
-                              Rgba(0.1, 0.2, 0.9, 1))):
+    for k, color in enumerate((Rgba(0.9, 0.1, 0.1, 1), Rgba(0.1, 0.7, 0.1, 1),
+                               Rgba(0.1, 0.2, 0.9, 1))):
         axis = np.zeros(3)
         axis[k] = 1.0
         # a cylinder lies along its z: turn z onto the axis, its centre half a length out
         rpy = [(0.0, np.pi / 2, 0.0), (-np.pi / 2, 0.0, 0.0), (0.0, 0.0, 0.0)][k]
-        meshcat.SetObject(f"/goal/axis{k}", Cylinder(radius, length), rgba)
-        meshcat.SetTransform(f"/goal/axis{k}", RigidTransform(RollPitchYaw(*rpy),
-                                                               0.5 * length * axis))
+        meshcat.SetObject(f"{path}/axis{k}", Cylinder(radius, length), color)
+        meshcat.SetTransform(f"{path}/axis{k}", RigidTransform(RollPitchYaw(*rpy),
+                                                                0.5 * length * axis))
 
 
-def _replay_scene(meshcat, scenario: Scenario, arrays: dict) -> tuple[str, str]:
-    """Paths, goal and camera of a finished run's replay; returns (title, caption)."""
+CURRENT_GOAL = "/goals/current"  # the ring that marks the goal in force in a replay
+
+
+def _draw_goals(meshcat, scenario: Scenario, arrays: dict, view_radius: float,
+                recording=None) -> str:
+    """Every goal the run was given; with more than one, numbered by colour from dark to
+    light green, and a yellow halo that moves, in the replay's animation, to the goal in
+    force. Returns the caption's line."""
+    tolerance = scenario.goal_tolerance
+    t_goal, log = arrays["t_goal"], arrays["goal"]
+    starts = [int(np.flatnonzero(log[:, 0] == k)[0]) for k in dict.fromkeys(log[:, 0].tolist())]
+    if len(starts) == 1:
+        _draw_goal(meshcat, "/goal", goal_transform(log[0, 1:4], log[0, 4:7]), tolerance,
+                   view_radius)
+        return (f"translucent green sphere: the {tolerance * 1e3:g} mm goal surface; triad: the "
+                "goal orientation (x red, y green, z blue)")
+    for j, row in enumerate(starts):
+        shade = 0.35 + 0.5 * j / max(len(starts) - 1, 1)
+        _draw_goal(meshcat, f"/goals/{j}", goal_transform(log[row, 1:4], log[row, 4:7]),
+                   tolerance, view_radius, Rgba(0.05, shade, 0.1, 1.0))
+    meshcat.SetObject(CURRENT_GOAL, Sphere(2.2 * tolerance), Rgba(1.0, 0.85, 0.1, 0.35))
+    for row in starts:
+        X = RigidTransform(np.asarray(log[row, 1:4], float))
+        if recording is not None:
+            recording.SetTransform(recording.frame(float(t_goal[row])), CURRENT_GOAL, X)
+    if recording is not None:
+        meshcat.SetAnimation(recording)
+    else:
+        meshcat.SetTransform(CURRENT_GOAL, RigidTransform(np.asarray(log[starts[-1], 1:4])))
+    return (f"green spheres: the {len(starts)} goals' {tolerance * 1e3:g} mm surfaces, in the "
+            "order visited from dark to light; yellow halo: the goal in force; triads: the "
+            "goal orientations (x red, y green, z blue)")
+
+
+def _replay_scene(meshcat, scenario: Scenario, arrays: dict,
+                  recording=None) -> tuple[str, str]:
+    """Paths, goals and camera of a finished run's replay (the current-goal marker moves
+    in `recording`, the visualizer's MeshcatAnimation, republished); returns (title,
+    caption)."""
     from emrm_drake.runtime.replay import draw_path, frame_camera
 
     title = f"{scenario.name}: {scenario.controller}, seed {scenario.seed}"
@@ -254,8 +365,8 @@ def _replay_scene(meshcat, scenario: Scenario, arrays: dict) -> tuple[str, str]:
     if "reference_position" in arrays:
         points.append(arrays["reference_position"])
     if scenario.joint_sine is None:
-        g = np.asarray(scenario.goal.position, float)
-        points.append(g + scenario.goal_tolerance * np.vstack([np.eye(3), -np.eye(3)]))
+        for g in arrays["goal"][:, 1:4]:
+            points.append(g + scenario.goal_tolerance * np.vstack([np.eye(3), -np.eye(3)]))
     for ob in scenario.obstacles:
         points.append(np.asarray(ob.position, float) + ob.bounding_radius() * np.vstack(
             [np.eye(3), -np.eye(3)]))
@@ -269,10 +380,8 @@ def _replay_scene(meshcat, scenario: Scenario, arrays: dict) -> tuple[str, str]:
               radius=tube)
     caption = [title, "red: the end-effector's path (the true, perturbed arm)"]
     if scenario.joint_sine is None:
-        _draw_goal(meshcat, scenario, view_radius)
         caption += ["green: the planned path (potential field)",
-                    f"translucent green sphere: the {scenario.goal_tolerance * 1e3:g} mm goal "
-                    "surface; triad: the goal orientation (x red, y green, z blue)"]
+                    _draw_goals(meshcat, scenario, arrays, view_radius, recording)]
     if scenario.obstacles:
         caption.append("brown: obstacles")
     frame_camera(meshcat, points)
@@ -301,11 +410,11 @@ def check_geometry(case: CaseStudy) -> None:
     the arm at the start (ScenarioError naming the field)."""
     s = case.scenario
     if s.joint_sine is None:
-        reach = case.station.arm.nominal_spec.max_length
-        distance = float(np.linalg.norm(s.goal.position))
-        if distance > reach:
-            raise ScenarioError(f"goal.position is outside the arm's reach: {distance * 1e3:.1f} "
-                                f"mm from the base, the arm reaches at most {reach * 1e3:.1f} mm")
+        for k, task in enumerate(s.task_list()):
+            reason = goal_refusal(case.station.arm.nominal_spec, s.obstacles, task.position,
+                                  reach=True)
+            if reason is not None:
+                raise ScenarioError(f"{s.task_label(k)}.position {reason}")
     if not s.obstacles:
         return
     context = case.diagram.CreateDefaultContext()
@@ -366,14 +475,16 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *, repla
     case = build_case_study(scenario, meshcat)
     try:
         metrics, arrays = simulate(case, progress=progress)
+        if meshcat is not None:  # the paths are known only now
+            title, caption = _replay_scene(meshcat, scenario, arrays,
+                                           case.station.visualizer.get_mutable_recording())
     finally:
         release_diagram(case.diagram)  # the diagram is not used again: let it go
     del case
     if out_dir is None:
         return metrics
     with run_directory(out_dir) as tmp:
-        if meshcat is not None:  # the paths are known only now
-            title, caption = _replay_scene(meshcat, scenario, arrays)
+        if meshcat is not None:
             write_replay(meshcat, tmp / "replay.html", title, caption)
         save_npz(tmp / "log.npz", **arrays)
         if plots:
@@ -420,13 +531,41 @@ def evaluate(case: CaseStudy, context, wall_time: float):
     return metrics, arrays
 
 
+def goal_segments(t, t_goal, goal_log) -> tuple[np.ndarray, list[dict]]:
+    """The goal in force at each sample time `t`, from a goal source's logged `goal`
+    output (`goal_log` rows [index, x, y, z, roll, pitch, yaw] at times `t_goal`): the
+    index per sample, and per goal index in the order they came, {"index", "pose" (4x4),
+    "samples" (a boolean mask over t)}."""
+    row = np.clip(np.searchsorted(t_goal, t, side="right") - 1, 0, len(t_goal) - 1)
+    index = goal_log[row, 0].astype(int)
+    segments = []
+    for k in dict.fromkeys(index.tolist()):
+        first = goal_log[int(np.flatnonzero(goal_log[:, 0] == k)[0])]
+        segments.append({"index": k, "position": first[1:4].tolist(), "rpy": first[4:7].tolist(),
+                         "pose": goal_transform(first[1:4], first[4:7]).GetAsMatrix4(),
+                         "samples": index == k})
+    return index, segments
+
+
 def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None:
+    """The goal metrics of a finished run: per task (`tasks`, one entry per goal the
+    source gave, in order) and, at the top level, the last goal's with the run's totals
+    (with one goal, exactly that goal's)."""
     s = case.scenario
     t, q, X_ee = arrays["t"], arrays["q"], arrays["ee_pose"]
-    goal = goal_pose(s)
-    Rg, pg = goal.rotation().matrix(), goal.translation()
-    pos_err = np.linalg.norm(X_ee[:, :3, 3] - pg, axis=1)
-    ang_err = np.array([np.linalg.norm(so3_log(Rg @ X[:3, :3].T)) for X in X_ee])
+    t_goal, goal_log = _log(case, context, "goal")
+    index, segments = goal_segments(t, t_goal, goal_log)
+    sequenced = isinstance(case.goal_source, TaskSequencer)
+    if sequenced:  # the sequencer's own poses, not their round trip through rpy
+        for seg in segments:
+            task = s.task_list()[seg["index"]]
+            seg.update(pose=goal_pose(s, seg["index"]).GetAsMatrix4(),
+                       position=list(task.position), rpy=list(task.rpy))
+    pos_err, ang_err = np.empty(len(t)), np.empty(len(t))
+    for seg in segments:
+        m, X = seg["samples"], seg["pose"]
+        pos_err[m] = np.linalg.norm(X_ee[m, :3, 3] - X[:3, 3], axis=1)
+        ang_err[m] = [np.linalg.norm(so3_log(X[:3, :3] @ Y[:3, :3].T)) for Y in X_ee[m]]
     t_diag, ref_diag = _log(case, context, "reference_position")
     ref = np.column_stack([np.interp(t, t_diag, ref_diag[:, k]) for k in range(3)])
     clearance = clearance_trace(case.diagram, case.station.plant, case.station.scene_graph, q,
@@ -438,24 +577,43 @@ def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None
     _, sensed = _log(case, context, "sensed_clearance")
     _, active = _log(case, context, "active_tasks")
     near = pos_err <= s.goal_tolerance
-    tolerance = s.goal.orientation_tolerance_rad
-    at_pose = near if tolerance is None else near & (ang_err <= tolerance)
-    position, pose = goal_hold(t, near, s.goal.hold), goal_hold(t, at_pose, s.goal.hold)
+    tasks = s.task_list()
+    verdicts = case.goal_source.sequence(context) if sequenced else None
+    entries = []
+    for j, seg in enumerate(segments):
+        task = tasks[seg["index"]] if seg["index"] < len(tasks) else tasks[-1]
+        last = j == len(segments) - 1
+        entries.append(_task_metrics(s, task, seg, t, near, ang_err, pos_err, clearance,
+                                     t_diag, status, last, verdicts,
+                                     case.station.arm.true_spec, case.planning))
+    final = entries[-1]
+    if sequenced:  # the tasks the run never came to: the run ran out of time
+        for task in tasks[len(segments):]:
+            entries.append({"index": len(entries), "position": list(task.position),
+                            "rpy": list(task.rpy), "started_s": None, "ended_s": None,
+                            "ended_by": "not begun", "time_to_enter_s": None,
+                            "time_to_pose_s": None, "held_s": 0.0,
+                            "final_position_error_m": None, "final_orientation_error_rad": None,
+                            "min_obstacle_distance_m": None, "touch_steps": 0,
+                            "collision_steps": 0, "goal_reach_shortfall_m": goal_reach_shortfall(
+                                case.station.arm.true_spec, goal_pose(s, len(entries))),
+                            "outcome": "timeout", "position_outcome": "timeout", "reached": False})
     touch, collision = contact_steps(clearance) if s.obstacles else (0, 0)
+    goal = RigidTransform(segments[-1]["pose"])
     metrics.update({
         # the dissertation's "reaches the surface area (4 mm ...) of a goal": entering it;
         # how well it then stays is what the hold criteria below judge
-        "reached_goal": position["entered_s"] is not None,
-        "time_to_goal_s": position["entered_s"],
-        "in_goal_fraction_after_reaching": position["fraction"],
+        "reached_goal": final["_position"]["entered_s"] is not None,
+        "time_to_goal_s": final["_position"]["entered_s"],
+        "in_goal_fraction_after_reaching": final["_position"]["fraction"],
         "ends_in_goal": bool(near[-1]),
-        "position_hold": position["state"],
-        "held_time_position_s": position["held_s"],
-        "time_to_pose_s": pose["entered_s"],
-        "pose_hold": pose["state"],
-        "held_time_s": pose["held_s"],
-        "goal_hold_s": s.goal.hold,
-        "goal_orientation_tolerance_rad": tolerance,
+        "position_hold": final["_position"]["state"],
+        "held_time_position_s": final["_position"]["held_s"],
+        "time_to_pose_s": final["_pose"]["entered_s"],
+        "pose_hold": final["_pose"]["state"],
+        "held_time_s": final["_pose"]["held_s"],
+        "goal_hold_s": final["_hold"],
+        "goal_orientation_tolerance_rad": final["_tolerance"],
         "final_position_error_m": float(pos_err[-1]),
         "final_orientation_error_rad": float(ang_err[-1]),
         "min_obstacle_distance_m": float(clearance.min()) if s.obstacles else None,
@@ -464,9 +622,12 @@ def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None
         "max_active_obstacle_tasks": int(active.max()),
         "planner_stalled": bool(status[:, 0].max() > 0.5),
         "max_reference_tracking_error_m": float(np.linalg.norm(X_ee[:, :3, 3] - ref, axis=1).max()),
-        "goal_reach_shortfall_m": goal_reach_shortfall(case.station.arm.true_spec, goal),
+        "goal_reach_shortfall_m": (goal_reach_shortfall(case.station.arm.true_spec, goal)
+                                   if len(entries) == 1 else
+                                   _max_or_none(e["goal_reach_shortfall_m"] for e in entries)),
     })
-    straight = float(np.linalg.norm(pg - X_ee[0, :3, 3]))
+    waypoints = np.vstack([X_ee[0, :3, 3]] + [seg["pose"][:3, 3] for seg in segments])
+    straight = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1)))
     path = float(np.sum(np.linalg.norm(np.diff(X_ee[:, :3, 3], axis=0), axis=1)))
     metrics["path_length_ratio"] = path / straight if straight > 0 else None
     metrics["planning_time_s"] = case.planning.get("planning_time_s", 0.0)
@@ -477,12 +638,83 @@ def _goal_metrics(case: CaseStudy, context, metrics: dict, arrays: dict) -> None
     metrics["planning"] = s.planning
     metrics["repulsion"] = s.planner.repulsion
     metrics["modules"] = s.modules
-    metrics["outcome"] = outcome(metrics)
+    if len(entries) == 1:
+        metrics["outcome"] = outcome(metrics)
+        position_outcome = outcome(metrics, orientation=False)
+    else:  # every task held, or the first that was not (contact is the run's, first)
+        metrics["outcome"] = _tour_outcome(metrics, entries, "outcome")
+        position_outcome = _tour_outcome(metrics, entries, "position_outcome")
     metrics["reach_and_hold"] = metrics["outcome"] == "reach-and-hold"
-    metrics["reach_and_hold_position"] = outcome(metrics, orientation=False) == "reach-and-hold"
+    metrics["reach_and_hold_position"] = position_outcome == "reach-and-hold"
+    metrics["tasks"] = [{k: v for k, v in e.items() if not k.startswith("_")} for e in entries]
+    metrics["tasks_reached"] = sum(e["reached"] for e in entries)
+    metrics["tasks_given"] = len(tasks)
     arrays.update({"reference_position": ref, "position_error": pos_err, "angle_error": ang_err,
                    "clearance": clearance, "t_diagnostic": t_diag, "sensed_clearance": sensed,
-                   "active_tasks": active[:, 0], "planner_status": status})
+                   "active_tasks": active[:, 0], "planner_status": status,
+                   "goal_index": index, "t_goal": t_goal, "goal": goal_log})
+
+
+def _max_or_none(values):
+    values = [v for v in values if v is not None]
+    return max(values) if values else None
+
+
+def _task_metrics(s, task, seg, t, near, ang_err, pos_err, clearance, t_diag, status, last,
+                  verdicts, true_spec, planning) -> dict:
+    """One goal's entry of metrics["tasks"] (keys starting with _ are for the top level
+    only). The last goal is judged at the run's end as a single goal is (`goal_hold`);
+    an earlier one by the sequencer's verdict (held, or timed out), or, from another
+    source, by `goal_hold` at the moment the goal changed."""
+    m = seg["samples"]
+    ts, inside = t[m], near[m]
+    tolerance = task.orientation_tolerance_rad
+    at_pose = inside if tolerance is None else inside & (ang_err[m] <= tolerance)
+    position, pose = goal_hold(ts, inside, task.hold), goal_hold(ts, at_pose, task.hold)
+    if not last and verdicts is not None:  # the sequencer moved on: held, or timed out
+        count = (len(verdicts) - 2) // 2
+        verdict = verdicts[2 + count + seg["index"]]
+        ended_by = "held" if verdict == HELD else "timeout"
+        pose["state"] = "held" if verdict == HELD else (
+            "never" if pose["entered_s"] is None else "left")
+    else:
+        ended_by = "run end" if last else "goal changed"
+    c = clearance[m]
+    touch, collision = contact_steps(c) if s.obstacles else (0, 0)
+    in_segment = (t_diag >= ts[0]) & (t_diag <= ts[-1])
+    shortfall = goal_reach_shortfall(true_spec, RigidTransform(seg["pose"]))
+    entry = {
+        "index": seg["index"],
+        "position": seg["position"], "rpy": seg["rpy"],
+        "started_s": float(ts[0]), "ended_s": float(ts[-1]), "ended_by": ended_by,
+        "time_to_enter_s": (None if position["entered_s"] is None
+                            else position["entered_s"] - float(ts[0])),
+        "time_to_pose_s": (None if pose["entered_s"] is None
+                           else pose["entered_s"] - float(ts[0])),
+        "held_s": pose["held_s"],
+        "final_position_error_m": float(pos_err[m][-1]),
+        "final_orientation_error_rad": float(ang_err[m][-1]),
+        "min_obstacle_distance_m": float(c.min()) if s.obstacles else None,
+        "touch_steps": touch, "collision_steps": collision,
+        "goal_reach_shortfall_m": shortfall,
+        "_position": position, "_pose": pose, "_hold": task.hold, "_tolerance": tolerance}
+    judged = {"pose_hold": pose["state"], "position_hold": position["state"],
+              "touch_steps": touch, "collision_steps": collision,
+              "planning_failure": planning.get("planning_failure"),
+              "goal_reach_shortfall_m": shortfall,
+              "planner_stalled": bool(in_segment.any() and status[in_segment, 0].max() > 0.5)}
+    entry["outcome"] = outcome(judged)
+    entry["position_outcome"] = outcome(judged, orientation=False)
+    entry["reached"] = entry["outcome"] == "reach-and-hold"
+    return entry
+
+
+def _tour_outcome(metrics: dict, entries: list[dict], key: str) -> str:
+    if metrics["collision_steps"]:
+        return "collision"
+    if metrics.get("touch_steps"):
+        return "touch"
+    return next((e[key] for e in entries if e[key] != "reach-and-hold"), "reach-and-hold")
 
 
 HOLD_FRACTION = 0.95  # of the time after entering the goal, spent inside it

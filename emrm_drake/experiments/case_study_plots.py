@@ -45,18 +45,32 @@ def _projected(ax, obstacles, axes, label):
                              label=label if k == 0 else None))
 
 
-def _path_figure(scenario, ee, ref, goal):
-    """Fig. 22 in three views: 3-D (equal axes), top (colour: height) and side."""
+def _goal_starts(arrays: dict) -> list[int]:
+    """The rows of the logged `goal` where each goal came in force."""
+    index = arrays["goal"][:, 0]
+    return [int(np.flatnonzero(index == k)[0]) for k in dict.fromkeys(index.tolist())]
+
+
+def _goal_rows(arrays: dict) -> np.ndarray:
+    """One logged `goal` row ([index, x, y, z, roll, pitch, yaw]) per goal, in order."""
+    return arrays["goal"][_goal_starts(arrays)]
+
+
+def _path_figure(scenario, ee, ref, goals):
+    """Fig. 22 in three views: 3-D (equal axes), top (colour: height) and side; `goals`
+    one (3,) or several (k, 3), mm, numbered in the order visited."""
     from matplotlib.collections import LineCollection
 
+    goals = np.atleast_2d(goals)
     fig = Figure(figsize=(15, 5))
     ax = fig.add_subplot(1, 3, 1, projection="3d")
     ax.plot(*ref.T, color="tab:green", label="planned (potential field)")
     ax.plot(*ee.T, color="tab:red", label="end-effector (true arm)")
     ax.scatter(*ee[0], color="k", s=30, label="start")
-    ax.scatter(*goal, color="tab:green", marker="*", s=140, label="goal")
+    label = "goal" if len(goals) == 1 else "goals"
+    ax.scatter(*goals.T, color="tab:green", marker="*", s=140, label=label)
     _draw_obstacles_3d(ax, scenario.obstacles)
-    everything = np.vstack([ee, ref, goal[None]] + [obstacle_surface(o).reshape(-1, 3)
+    everything = np.vstack([ee, ref, goals] + [obstacle_surface(o).reshape(-1, 3)
                                                     for o in scenario.obstacles])
     _equal_axes_3d(ax, everything)
     ax.set_xlabel("x [mm]")
@@ -77,7 +91,7 @@ def _path_figure(scenario, ee, ref, goal):
         top.add_collection(lines)
     fig.colorbar(lines, ax=top, shrink=0.85, label="height z [mm]")
     top.scatter(*ee[0, :2], color="k", s=30, zorder=3)
-    top.scatter(*goal[:2], color="tab:green", marker="*", s=140, zorder=3)
+    top.scatter(*goals[:, :2].T, color="tab:green", marker="*", s=140, zorder=3)
     top.set_aspect("equal")
     top.autoscale_view()
     top.set_xlabel("x [mm]")
@@ -89,8 +103,14 @@ def _path_figure(scenario, ee, ref, goal):
     side.plot(ref[:, 0], ref[:, 2], color="tab:green", label="planned")
     side.plot(ee[:, 0], ee[:, 2], color="tab:red", label="end-effector")
     side.scatter(ee[0, 0], ee[0, 2], color="k", s=30, zorder=3, label="start")
-    side.scatter(goal[0], goal[2], color="tab:green", marker="*", s=140, zorder=3,
-                 label="goal")
+    side.scatter(goals[:, 0], goals[:, 2], color="tab:green", marker="*", s=140, zorder=3,
+                 label=label)
+    if len(goals) > 1:  # the order of the visits
+        for k, g in enumerate(goals):
+            top.annotate(str(k + 1), g[:2], textcoords="offset points", xytext=(6, 6),
+                         fontsize=8)
+            side.annotate(str(k + 1), g[[0, 2]], textcoords="offset points", xytext=(6, 6),
+                          fontsize=8)
     side.set_aspect("equal")
     side.autoscale_view()
     side.set_xlabel("x [mm]")
@@ -108,20 +128,25 @@ def write_plots(out_dir: str | Path, scenario, arrays: dict) -> list[Path]:
     written = []
     if "reference_position" in arrays:
         ref = arrays["reference_position"] * 1e3
-        goal = np.asarray(scenario.goal.position) * 1e3
-        written.append(save_figure(_path_figure(scenario, ee, ref, goal), out_dir / "path.png"))
+        goals = _goal_rows(arrays)[:, 1:4] * 1e3
+        written.append(save_figure(_path_figure(scenario, ee, ref, goals), out_dir / "path.png"))
         fig = Figure(figsize=(8, 6))
         (a, b) = fig.subplots(2, 1, sharex=True)
-        a.plot(t, arrays["position_error"] * 1e3, label="end-effector to goal")
+        a.plot(t, arrays["position_error"] * 1e3, label="end-effector to the goal in force")
         a.plot(t, np.linalg.norm(arrays["ee_position"] - arrays["reference_position"],
                                  axis=1) * 1e3, label="end-effector to planned reference")
         a.axhline(scenario.goal_tolerance * 1e3, color="k", linestyle="--", linewidth=0.8,
                   label=f"goal surface ({scenario.goal_tolerance * 1e3:g} mm)")
+        changes = arrays["t_goal"][_goal_starts(arrays)[1:]]
+        for k, tc in enumerate(changes):
+            for axis in (a, b):
+                axis.axvline(tc, color="tab:purple", linestyle=":", linewidth=1.0,
+                             label="new goal" if k == 0 and axis is a else None)
         a.set_ylabel("position error [mm]")
         a.legend(fontsize=8)
         a.set_title("Trajectory errors (cf. seed Fig. 23)")
         b.plot(t, np.degrees(arrays["angle_error"]))
-        b.set_ylabel("orientation error to goal [deg]")
+        b.set_ylabel("orientation error [deg]")
         b.set_xlabel("time [s]")
         written.append(save_figure(fig, out_dir / "errors.png"))
 

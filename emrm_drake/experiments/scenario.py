@@ -49,6 +49,8 @@ GOAL_ANGLE = Range(-10.0, 10.0, "rad")
 # the one input in degrees, not SI: a person writes it, and reads a tolerance in degrees
 GOAL_ORIENTATION_TOLERANCE = Range(0.0, 180.0, "deg", open_lo=True)
 GOAL_HOLD = Range(0.0, 60.0, "s")
+TASK_TIMEOUT = Range(0.0, MAX_DURATION, "s", open_lo=True)
+MAX_TASKS = 32  # goals in one task sequence: each costs its metrics and its replay marker
 SINE_PERIOD = Range(0.1, MAX_DURATION, "s")
 # every scalar top-level number and its range
 SCENARIO_RANGES = {
@@ -81,6 +83,16 @@ class Goal:
         """`orientation_tolerance` in rad, the unit the code computes in."""
         t = self.orientation_tolerance
         return None if t is None else math.radians(t)
+
+
+@dataclass
+class Task(Goal):
+    """One goal of a task sequence (`Scenario.tasks`): the run moves on to the next task
+    once this one has been held for `hold` s (position, and orientation when it has a
+    tolerance), or once `timeout` s have passed since it began (None: no limit). The last
+    task stays in force to the end of the run, where it is judged as a `Goal` is."""
+
+    timeout: float | None = None  # s
 
 
 @dataclass
@@ -156,6 +168,9 @@ class Scenario:
     seed: int = 1
     start_q: list[float] = field(default_factory=list)  # empty: zero (joint_sine: its centre)
     goal: Goal = field(default_factory=Goal)
+    # a task sequence instead of `goal` (not both): visited in order (`Task`); after
+    # `validate`, `goal` is the first task's goal
+    tasks: list[Task] = field(default_factory=list)
     joint_sine: JointSine | None = None  # a joint-space reference instead of the planner
     obstacles: list[Obstacle] = field(default_factory=list)
     disturbance: str = "eq79"
@@ -208,6 +223,16 @@ class Scenario:
             return self.joint_sine.center_and_amplitude(self.spec())[0]
         return np.zeros(self.spec().num_dof)
 
+    def task_list(self) -> list[Task]:
+        """The goals the run visits: `tasks`, or `goal` as the one task."""
+        if self.tasks:
+            return list(self.tasks)
+        return [Task(**dataclasses.asdict(self.goal))]
+
+    def task_label(self, k: int) -> str:
+        """How errors name task k: `goal` for a single goal, `tasks[k]` in a sequence."""
+        return f"tasks[{k}]" if self.tasks else "goal"
+
     def validate(self) -> "Scenario":
         """Every field in its range (one ScenarioError naming the field and the range),
         and what they cost together bounded: at most MAX_STEPS plant steps or control
@@ -230,14 +255,13 @@ class Scenario:
             for k, (v, j) in enumerate(zip(self.start_q, chain.joints)):
                 _check(is_number(v) and j.lower <= v <= j.upper, f"start_q[{k}]",
                        f"within {j.name}'s range [{j.lower:g}, {j.upper:g}]", v)
-        for name, allowed in (("position", GOAL_POSITION), ("rpy", GOAL_ANGLE)):
-            value = getattr(self.goal, name)
-            _check(len(value) == 3, f"goal.{name}", "a list of 3 numbers", value)
-            _wrap(lambda: allowed.check_list(f"goal.{name}", value), None)
-        if self.goal.orientation_tolerance is not None:
-            _wrap(lambda: GOAL_ORIENTATION_TOLERANCE.check("goal.orientation_tolerance",
-                                                           self.goal.orientation_tolerance), None)
-        _wrap(lambda: GOAL_HOLD.check("goal.hold", self.goal.hold), None)
+        _check(len(self.tasks) <= MAX_TASKS, "tasks", f"a list of 1 to {MAX_TASKS} tasks",
+               f"{len(self.tasks)} tasks")
+        for k, task in enumerate(self.task_list()):
+            _check_task(task, self.task_label(k))
+        if self.tasks:
+            self.goal = Goal(**{f.name: getattr(self.tasks[0], f.name)
+                                for f in dataclasses.fields(Goal)})
         if self.joint_sine is not None:
             _wrap(lambda: SINE_PERIOD.check("joint_sine.period", self.joint_sine.period), None)
         _check(len(self.obstacles) <= MAX_OBSTACLES, "obstacles",
@@ -291,21 +315,51 @@ class Scenario:
 
 
     def _check_goal(self, spec) -> None:
-        """A goal the arm could touch: not below the base's top, not inside module 1 (which
-        only extends and turns about z), not inside an obstacle."""
-        p = np.asarray(self.goal.position, float)
-        if p[2] <= BASE_TOP:
-            raise ScenarioError(f"goal.position must lie above the base's top at z = "
-                                f"{BASE_TOP * 1e3:g} mm (got z = {p[2] * 1e3:.1f} mm)")
-        column = spec.module_specs[0].length + spec.extension_range[1]
-        radius = LINK_WIDTH / math.sqrt(2.0)  # the 30 mm square link turned about z
-        if math.hypot(p[0], p[1]) < radius and p[2] < column:
-            raise ScenarioError(f"goal.position is inside the arm's first module (within "
-                                f"{radius * 1e3:.1f} mm of the z axis below "
-                                f"{column * 1e3:.0f} mm)")
-        for ob in self.obstacles:
-            if float(ob.distance(p)[0]) <= 0.0:
-                raise ScenarioError(f"goal.position is inside obstacles.{ob.name}")
+        for k, task in enumerate(self.task_list()):
+            reason = goal_refusal(spec, self.obstacles, task.position)
+            if reason is not None:
+                raise ScenarioError(f"{self.task_label(k)}.position {reason}")
+
+
+def goal_refusal(spec, obstacles, position, *, reach: bool = False) -> str | None:
+    """Why the arm `spec` cannot take a goal at `position` (m), as the end of a sentence
+    that begins with the field's name, or None: below the base's top, inside module 1
+    (which only extends and turns about z), inside an obstacle and, with `reach`, beyond
+    the arm's fully extended length (the scenario checks reach once the arm is built,
+    `case_study.check_geometry`; `emrm live` checks it at every new goal)."""
+    p = np.asarray(position, float)
+    if p[2] <= BASE_TOP:
+        return (f"must lie above the base's top at z = {BASE_TOP * 1e3:g} mm (got z = "
+                f"{p[2] * 1e3:.1f} mm)")
+    column = spec.module_specs[0].length + spec.extension_range[1]
+    radius = LINK_WIDTH / math.sqrt(2.0)  # the 30 mm square link turned about z
+    if math.hypot(p[0], p[1]) < radius and p[2] < column:
+        return (f"is inside the arm's first module (within {radius * 1e3:.1f} mm of the z "
+                f"axis below {column * 1e3:.0f} mm)")
+    for ob in obstacles:
+        if float(ob.distance(p)[0]) <= 0.0:
+            return f"is inside obstacles.{ob.name}"
+    if reach:
+        distance, longest = float(np.linalg.norm(p)), spec.max_length
+        if distance > longest:
+            return (f"is outside the arm's reach: {distance * 1e3:.1f} mm from the base, the "
+                    f"arm reaches at most {longest * 1e3:.1f} mm")
+    return None
+
+
+def _check_task(task: Goal, label: str) -> None:
+    """One goal's numbers in their ranges, named `label.field`."""
+    for name, allowed in (("position", GOAL_POSITION), ("rpy", GOAL_ANGLE)):
+        value = getattr(task, name)
+        _check(len(value) == 3, f"{label}.{name}", "a list of 3 numbers", value)
+        _wrap(lambda: allowed.check_list(f"{label}.{name}", value), None)
+    if task.orientation_tolerance is not None:
+        _wrap(lambda: GOAL_ORIENTATION_TOLERANCE.check(f"{label}.orientation_tolerance",
+                                                       task.orientation_tolerance), None)
+    _wrap(lambda: GOAL_HOLD.check(f"{label}.hold", task.hold), None)
+    timeout = getattr(task, "timeout", None)
+    if timeout is not None:
+        _wrap(lambda: TASK_TIMEOUT.check(f"{label}.timeout", timeout), None)
 
 
 def scenario_bounds() -> list[tuple[str, str]]:
@@ -322,6 +376,8 @@ def scenario_bounds() -> list[tuple[str, str]]:
              ("goal.rpy[i]", GOAL_ANGLE.describe()),
              ("goal.orientation_tolerance", GOAL_ORIENTATION_TOLERANCE.describe()),
              ("goal.hold", GOAL_HOLD.describe()),
+             ("tasks", f"1 to {MAX_TASKS} goals, each as goal, and timeout"),
+             ("tasks[k].timeout", TASK_TIMEOUT.describe()),
              ("joint_sine.period", SINE_PERIOD.describe()),
              ("disturbance_bound[j], control.switching_gain[j]", EFFORT_BOUND.describe()),
              ("obstacles.NAME.position[i]", POSITION.describe()),
@@ -391,6 +447,13 @@ def load_scenario(path: str | Path | None = None, *, text: str | None = None,
         if value is not None:
             set_field(data, key, value)
     _check_renamed(data)
+    if "tasks" in data:
+        if "goal" in data:
+            raise ScenarioError("a scenario gives goal or tasks, not both")
+        _check(isinstance(data["tasks"], list) and data["tasks"], "tasks",
+               f"a list of 1 to {MAX_TASKS} tasks", data["tasks"])
+        _check(len(data["tasks"]) <= MAX_TASKS, "tasks", f"a list of 1 to {MAX_TASKS} tasks",
+               f"{len(data['tasks'])} tasks")
     obstacles = data.pop("obstacles", [])
     check_types(Scenario, data)
     try:

@@ -46,14 +46,17 @@ class Station:
     visualizer: object = None  # MeshcatVisualizer, when a Meshcat was given
 
 
-def make_station(scenario: Scenario, meshcat=None, *, table: bool = True) -> Station:
+def make_station(scenario: Scenario, meshcat=None, *, table: bool = True,
+                 disturbance_period: float | None = None) -> Station:
     """The station of a validated `scenario` (module doc); with `meshcat`, its
     illustration geometry is published there (and can be recorded).
 
     With `table` the disturbance is the run's values at the plant's steps up to the
     scenario's duration, played by a C++ TrajectorySource (past the duration it holds the
     last value: simulate the scenario's duration, or pass table=False for the Python
-    source, which is exact at any time and costs a Python call per plant step)."""
+    source, which is exact at any time and costs a Python call per plant step). With
+    `disturbance_period` the Python source repeats the profile's first that many seconds
+    (`DisturbanceSource`'s period)."""
     arm = uncertain_arm(scenario.spec(), scenario.uncertainty, scenario.seed)
     builder = DiagramBuilder()
     plant, scene_graph, _ = add_plant_and_scene_graph(builder, arm.true_spec,
@@ -68,14 +71,15 @@ def make_station(scenario: Scenario, meshcat=None, *, table: bool = True) -> Sta
     disturbance = None
     if scenario.disturbance == "none":  # a C++ zero source: nothing to evaluate per step
         disturbance = ConstantVectorSource(np.zeros(n))
-    elif table:  # the run's values, played back in C++ (identical at the plant's steps)
+    elif table and disturbance_period is None:  # the run's values, played back in C++ (identical at the plant's steps)
         disturbance = disturbance_trajectory_source(
             scenario.disturbance, n, scenario.time_step, scenario.duration, scenario.seed,
             scenario.disturbance_hold, scenario.disturbance_scale)
     if disturbance is None:  # evaluated in Python at every plant step, at any time
         disturbance = DisturbanceSource(scenario.disturbance, n, seed=scenario.seed,
                                         hold_period=scenario.disturbance_hold,
-                                        scale=scenario.disturbance_scale)
+                                        scale=scenario.disturbance_scale,
+                                        period=disturbance_period)
     builder.AddNamedSystem("disturbance", disturbance)
     builder.Connect(disturbance.get_output_port(),
                     plant.get_applied_generalized_force_input_port())

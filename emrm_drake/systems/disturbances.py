@@ -166,12 +166,17 @@ def check_profile(profile: str, num_joints: int) -> None:
 
 class DisturbanceSource(LeafSystem):
     """Outputs `generalized_force` = -T_d(t) (module doc) for the plant's
-    applied-generalized-force input."""
+    applied-generalized-force input. With `period`, T_d(t mod period): a profile that
+    grows with t (eq. 79) repeats a run of that length instead of growing without bound
+    (`emrm live`, whose sessions have no set length)."""
 
     def __init__(self, profile: str, num_joints: int, seed: int = 0,
-                 hold_period: float = 1e-3, scale: float = 1.0):
+                 hold_period: float = 1e-3, scale: float = 1.0, period: float | None = None):
         LeafSystem.__init__(self)
         check_profile(profile, num_joints)
+        if period is not None and not (math.isfinite(period) and period > 0.0):
+            raise ValueError(f"period must be > 0 s (got {period!r})")
+        self._period = period
         if not (math.isfinite(hold_period) and hold_period > 0.0):
             raise ValueError(f"hold_period must be > 0 s (got {hold_period!r})")
         if not (math.isfinite(scale) and scale >= 0.0):
@@ -202,6 +207,8 @@ class DisturbanceSource(LeafSystem):
             output.SetFromVector(np.zeros(self._n))
             return
         t = context.get_time()
+        if self._period is not None:
+            t = math.fmod(t, self._period)
         A = self._coefficients_at(t)
         basis = _basis(self._profile, t)
         value = basis[0] * A[0] if len(basis) == 1 else basis[0] * A[0] + basis[1] * A[1]

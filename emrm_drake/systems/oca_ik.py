@@ -443,7 +443,7 @@ class OcaIk(LeafSystem):
             zdot.append(-P.obstacle_gain * (P.surface_of_influence - d))
         Jz = np.array(Jz).reshape(-1, self.n)
         rest = None
-        if posture is not None:  # projected on the tip task's null space: the tip is the task's
+        if posture is not None and not np.isnan(posture[0]):  # NaN: none; projected on the tip task's null space: the tip is the task's
             rest = posture[self.n:] + P.posture_gain * (posture[:self.n] - q_d)
             rest = rest - np.linalg.pinv(Jx, rcond=1e-6) @ (Jx @ rest)
         obstacles = (Jz, np.array(wz), np.array(zdot)) if wz else None

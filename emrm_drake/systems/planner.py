@@ -224,9 +224,14 @@ class PotentialField:
         if not (math.isfinite(goal_tolerance) and goal_tolerance > 0):
             raise ValueError(f"goal_tolerance must be > 0 m (got {goal_tolerance!r})")
         self.goal_tolerance = float(goal_tolerance)
+        self.set_goal(goal)
+        self.obstacles = list(obstacles)
+
+    def set_goal(self, goal: RigidTransform) -> None:
+        """Aim the field at `goal` (the planner system calls it with its `goal_pose`
+        input every period)."""
         self.goal_p = np.asarray(goal.translation(), float).copy()
         self.goal_R = goal.rotation().matrix().copy()
-        self.obstacles = list(obstacles)
 
     def initial_state(self, pose: RigidTransform) -> FieldState:
         m = len(self.obstacles)
@@ -282,25 +287,29 @@ def plan_path(core: PotentialField, start: RigidTransform,
 
 
 class PotentialFieldPlanner(LeafSystem):
-    """Discrete planner (period `params.period`): `end_effector_pose` (RigidTransform) in;
-    `desired_pose` (RigidTransform), `desired_spatial_velocity` ([omega; v] of the tip,
-    world frame), `desired_position` (the reference point) and `status` ([stalled,
-    distance from the reference to the goal in m]) out.
+    """Discrete planner (period `params.period`): `goal_pose` and `end_effector_pose`
+    (RigidTransforms) in; `desired_pose` (RigidTransform), `desired_spatial_velocity`
+    ([omega; v] of the tip, world frame), `desired_position` (the reference point) and
+    `status` ([stalled, distance from the reference to the goal in m]) out.
 
-    Its discrete state: one group per output read by others, and the field's memory as
-    named slices of one group (`_MEMORY`); every output but `desired_pose` is a state
-    output port."""
+    The goal is read every period. A new goal (any change of `goal_pose`) restarts the
+    field at the measured tip pose with its memory cleared: the tangents and passed flags
+    belong to the old goal's way round the obstacles (seed ch. V: re-plan as the task
+    changes). Its discrete state: one group per output read by others, and the field's
+    memory as named slices of one group (`_MEMORY`, the goal it aims at among them);
+    every output but `desired_pose` is a state output port."""
 
     # state groups: the outputs' (`desired_position`; `spatial_velocity`, [omega; v];
     # `status`, [stalled, distance to goal]) and the field's `memory` (named slices of one
     # group: what only the planner reads, one read and one write per period)
-    _MEMORY = (("rotation", 9), ("tangents", "3m"), ("passed", "m"), ("stall_timer", 1))
+    _MEMORY = (("rotation", 9), ("tangents", "3m"), ("passed", "m"), ("stall_timer", 1),
+               ("goal", 12))
 
-    def __init__(self, goal: RigidTransform, obstacles: list[Obstacle],
-                 params: PlannerParams | None = None, tool_length: float = 0.0,
-                 goal_tolerance: float = DEFAULT_GOAL_TOLERANCE):
+    def __init__(self, obstacles: list[Obstacle], params: PlannerParams | None = None,
+                 tool_length: float = 0.0, goal_tolerance: float = DEFAULT_GOAL_TOLERANCE):
         super().__init__()
-        self.core = PotentialField(goal, obstacles, params, tool_length, goal_tolerance)
+        self.core = PotentialField(RigidTransform(), obstacles, params, tool_length,
+                                   goal_tolerance)
         m = len(self.core.obstacles)
         sizes = {"3m": 3 * m, "m": m}
         self._slices, start = {}, 0
@@ -308,6 +317,7 @@ class PotentialFieldPlanner(LeafSystem):
             size = sizes.get(size, size)
             self._slices[name] = slice(start, start + size)
             start += size
+        self._goal_in = self.DeclareAbstractInputPort("goal_pose", Value(RigidTransform()))
         self._pose_in = self.DeclareAbstractInputPort("end_effector_pose",
                                                       Value(RigidTransform()))
         self._group = {name: self.DeclareDiscreteState(size) for name, size in (
@@ -337,8 +347,9 @@ class PotentialFieldPlanner(LeafSystem):
                           stalled=bool(status[0] > 0.5))
 
     def _store(self, s: FieldState, discrete_state) -> None:
+        goal = np.concatenate([self.core.goal_p, self.core.goal_R.ravel()])
         memory = np.concatenate([s.R_ref.ravel(), s.tangents.ravel(), s.passed,
-                                 [s.stall_timer]])
+                                 [s.stall_timer], goal])
         for name, value in (("desired_position", s.p_ref),
                             ("spatial_velocity", np.concatenate([s.omega, s.v])),
                             ("status", np.array([float(s.stalled), _norm(self.core.goal_p - s.p_ref)])),
@@ -346,15 +357,28 @@ class PotentialFieldPlanner(LeafSystem):
             discrete_state.set_value(self._group[name], value)
 
     def set_field_state(self, context, s: FieldState) -> None:
-        """Write `s` into `context` (tests and tools that start the planner mid-plan)."""
+        """Write `s` into `context` (tests and tools that start the planner mid-plan),
+        aimed at the goal the core holds."""
         self._store(s, context.get_mutable_discrete_state())
 
+    def _read_goal(self, context) -> np.ndarray:
+        X = self._goal_in.Eval(context)
+        self.core.set_goal(X)
+        return np.concatenate([self.core.goal_p, self.core.goal_R.ravel()])
+
     def _initialize(self, context, discrete_state):
+        self._read_goal(context)
         self._store(self.core.initial_state(self._pose_in.Eval(context)), discrete_state)
 
     def _update(self, context, discrete_state):
-        s = self.core.step(self.field_state(context), self._pose_in.Eval(context))
-        self._store(s, discrete_state)
+        goal = self._read_goal(context)
+        measured = self._pose_in.Eval(context)
+        held = context.get_discrete_state(self._group["memory"]).value()[self._slices["goal"]]
+        if np.array_equal(goal, held):
+            state = self.field_state(context)
+        else:  # a new goal: plan again from where the tool is
+            state = self.core.initial_state(measured)
+        self._store(self.core.step(state, measured), discrete_state)
 
     def _calc_pose(self, context, output):
         p = context.get_discrete_state(self._group["desired_position"]).value()

@@ -76,6 +76,63 @@ class TrajectoryGuide(LeafSystem):
         output.SetFromVector([0.0, float(np.linalg.norm(self._goal - p))])
 
 
+PLAN_PORTS = ("desired_pose", "desired_spatial_velocity", "desired_position", "status")
+
+
+class GuideOrField(LeafSystem):
+    """The guided modes' declared answer to a new goal: the plan's ports (`plan_` +
+    PLAN_PORTS, and `posture`) while the `goal_pose` input is the goal the plan was made
+    for, the potential field's (`field_` + PLAN_PORTS) from the first period on which it
+    is not, for the rest of the run (no replanning mid-run: Drake's and OMPL's planners
+    take seconds). Following the field, `posture` is NaN, which the OCA-IK reads as none.
+    Its state `following_plan` (1 or 0) is an output too."""
+
+    def __init__(self, goal: RigidTransform, n: int, period: float):
+        super().__init__()
+        self.n = n
+        self._goal = goal.GetAsMatrix4()
+        self._goal_in = self.DeclareAbstractInputPort("goal_pose", Value(RigidTransform()))
+        self._inputs = {}
+        for source in ("plan", "field"):
+            for name in PLAN_PORTS:
+                port = (self.DeclareAbstractInputPort(f"{source}_{name}", Value(RigidTransform()))
+                        if name == "desired_pose" else
+                        self.DeclareVectorInputPort(f"{source}_{name}",
+                                                    {"desired_spatial_velocity": 6,
+                                                     "desired_position": 3, "status": 2}[name]))
+                self._inputs[source, name] = port
+        self._posture_in = self.DeclareVectorInputPort("plan_posture", 2 * n)
+        self._following = self.DeclareDiscreteState(np.ones(1))
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        ticket = {self.discrete_state_ticket(self._following), self.all_input_ports_ticket()}
+        self.DeclareAbstractOutputPort(
+            "desired_pose", lambda: Value(RigidTransform()),
+            lambda c, o: o.set_value(self._source(c, "desired_pose").Eval(c)),
+            prerequisites_of_calc=ticket)
+        for name, size in (("desired_spatial_velocity", 6), ("desired_position", 3),
+                           ("status", 2)):
+            self.DeclareVectorOutputPort(
+                name, size, lambda c, o, name=name: o.SetFromVector(
+                    self._source(c, name).Eval(c)), prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort("posture", 2 * n, self._calc_posture,
+                                     prerequisites_of_calc=ticket)
+        self.DeclareStateOutputPort("following_plan", self._following)
+
+    def _plan(self, context) -> bool:
+        return bool(context.get_discrete_state(self._following).value()[0])
+
+    def _source(self, context, name):
+        return self._inputs["plan" if self._plan(context) else "field", name]
+
+    def _calc_posture(self, context, output):
+        output.SetFromVector(self._posture_in.Eval(context) if self._plan(context)
+                             else np.full(2 * self.n, np.nan))
+
+    def _update(self, context, discrete_state):
+        same = np.array_equal(self._goal_in.Eval(context).GetAsMatrix4(), self._goal)
+        discrete_state.set_value(self._following, [float(self._plan(context) and same)])
+
+
 def tip_time_scale(model: CollisionModel, trajectory, max_speed: float,
                    max_angular_speed: float, samples: int = 200) -> float:
     """How many times slower to play `trajectory` so that the nominal tip moves no faster

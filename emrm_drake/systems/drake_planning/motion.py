@@ -29,7 +29,10 @@ class DrakeMotion(LeafSystem):
     on the `desired_pose` input (a planner's reference; the goal when the input is not
     connected); "trajectory", follow `trajectory` (shifted by its start time) until it
     ends, then the servo finishes and holds the goal; "hold", stay at the start (a plan
-    that failed is not executed)."""
+    that failed is not executed). The goal is read on the `goal_pose` input (`goal`, the
+    one planned for, when it is not connected). A goal other than `goal` ends the plan
+    and the hold for good: the servo takes the new goal (or the `desired_pose` input's
+    reference), with Drake's collision constraint; there is no replanning mid-run."""
 
     MODES = ("servo", "trajectory", "hold")
 
@@ -55,9 +58,11 @@ class DrakeMotion(LeafSystem):
         self._pose = self.DeclareAbstractInputPort("end_effector_pose", Value(RigidTransform()))
         self._state = self.DeclareVectorInputPort("estimated_state", 2 * n)
         self._desired = self.DeclareAbstractInputPort("desired_pose", Value(RigidTransform()))
-        # `sample` is [q_d; v_d; t_k], the OCA-IK's layout (`oca_ik.held_desired_state`)
+        self._goal = self.DeclareAbstractInputPort("goal_pose", Value(RigidTransform()))
+        # `sample` is [q_d; v_d; t_k], the OCA-IK's layout (`oca_ik.held_desired_state`);
+        # `retargeted` is 1 once the goal has left the one planned for
         sizes = {"sample": 2 * n + 1, "a_d": n, "offset": 6, "desired_position": 3,
-                 "clearance": 1, "active_tasks": 1}
+                 "clearance": 1, "active_tasks": 1, "retargeted": 1}
         self._group = {k: self.DeclareDiscreteState(v) for k, v in sizes.items()}
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(p.period, 0.0, self._update)
@@ -91,7 +96,7 @@ class DrakeMotion(LeafSystem):
         self._set(discrete_state, q_d=q, v_d=np.zeros(self.n), a_d=np.zeros(self.n),
                   t_k=context.get_time(), offset=self._measured_offset(X_m, q),
                   desired_position=X_m[:3, 3], clearance=self.model.clearance(q),
-                  active_tasks=0.0)
+                  active_tasks=0.0, retargeted=0.0)
 
     def _update(self, context, discrete_state):
         p, h = self.params, self.params.period
@@ -102,14 +107,19 @@ class DrakeMotion(LeafSystem):
         offset = self._v(context, "offset") + alpha * (self._measured_offset(X_m, q_d)
                                                        - self._v(context, "offset"))
         traj = self.trajectory
-        if self.mode == "hold":
+        goal = (self._goal.Eval(context).GetAsMatrix4() if self._goal.HasValue(context)
+                else self.goal)
+        retargeted = bool(self._v(context, "retargeted")[0]) or not np.array_equal(goal,
+                                                                                   self.goal)
+        if self.mode == "hold" and not retargeted:
             q_next, v = q_d, np.zeros(self.n)
-        elif traj is not None and t + h <= traj.end_time():
+        elif traj is not None and t + h <= traj.end_time() and not retargeted:
             q_next = traj.value(t + h).ravel()
             v = (q_next - q_d) / h
         else:
+            servo = self.mode == "servo" or retargeted
             X_goal = (self._desired.Eval(context).GetAsMatrix4()
-                      if self.mode == "servo" and self._desired.HasValue(context) else self.goal)
+                      if servo and self._desired.HasValue(context) else goal)
             # the pose the model's arm must reach for the measured tip to be at X_goal
             X_target = apply_offset(X_goal, -offset)
             v = self.servo.velocity(q_d, RigidTransform(X_target), self.posture)
@@ -121,7 +131,8 @@ class DrakeMotion(LeafSystem):
         clearance = self.model.clearance(q_next)
         self._set(discrete_state, q_d=q_next, v_d=v, a_d=(v - v_prev) / h, t_k=t,
                   offset=offset, desired_position=X_ref[:3, 3], clearance=clearance,
-                  active_tasks=float(clearance < p.influence_distance))
+                  active_tasks=float(clearance < p.influence_distance),
+                  retargeted=float(retargeted))
 
     def _calc_desired_state(self, context, output):
         output.SetFromVector(held_desired_state(
