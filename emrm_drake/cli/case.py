@@ -103,6 +103,9 @@ def _simulate(args) -> int:
                    f"{metrics['touch_steps']} touch and {metrics['collision_steps']} "
                    f"collision steps; {metrics['outcome']}")
     print(f"{scenario.name} with {scenario.controller}, seed {scenario.seed}: {outcome}")
+    if scenario.tasks:  # a task sequence: how each goal went
+        print(f"tasks: {metrics['tasks_reached']} of {metrics['tasks_given']} reached and held; "
+              + "; ".join(f"{k}: {t['outcome']}" for k, t in enumerate(metrics["tasks"])))
     if scenario.planning in ("trajopt-guided", "ompl-guided") and not metrics.get(
             "planning_success", True):
         why = FALLBACK_REASONS.get(metrics.get("planning_failure"), "no plan was used")

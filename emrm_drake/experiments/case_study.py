@@ -299,7 +299,7 @@ def build_case_study(scenario: Scenario, meshcat=None, goal_source=None, *,
     return case
 
 
-def _draw_goal(meshcat, path: str, X: RigidTransform, tolerance: float, view_radius: float,
+def draw_goal(meshcat, path: str, X: RigidTransform, tolerance: float, view_radius: float,
                rgba: Rgba = Rgba(0.05, 0.5, 0.1, 1.0)) -> None:
     """A goal at `path`, seen at any zoom: a triad of the goal orientation and a marker
     sized for the view, and the goal surface (the tolerance) as a translucent sphere."""
@@ -331,13 +331,13 @@ def _draw_goals(meshcat, scenario: Scenario, arrays: dict, view_radius: float,
     t_goal, log = arrays["t_goal"], arrays["goal"]
     starts = [int(np.flatnonzero(log[:, 0] == k)[0]) for k in dict.fromkeys(log[:, 0].tolist())]
     if len(starts) == 1:
-        _draw_goal(meshcat, "/goal", goal_transform(log[0, 1:4], log[0, 4:7]), tolerance,
+        draw_goal(meshcat, "/goal", goal_transform(log[0, 1:4], log[0, 4:7]), tolerance,
                    view_radius)
         return (f"translucent green sphere: the {tolerance * 1e3:g} mm goal surface; triad: the "
                 "goal orientation (x red, y green, z blue)")
     for j, row in enumerate(starts):
         shade = 0.35 + 0.5 * j / max(len(starts) - 1, 1)
-        _draw_goal(meshcat, f"/goals/{j}", goal_transform(log[row, 1:4], log[row, 4:7]),
+        draw_goal(meshcat, f"/goals/{j}", goal_transform(log[row, 1:4], log[row, 4:7]),
                    tolerance, view_radius, Rgba(0.05, shade, 0.1, 1.0))
     meshcat.SetObject(CURRENT_GOAL, Sphere(2.2 * tolerance), Rgba(1.0, 0.85, 0.1, 0.35))
     for row in starts:
