@@ -28,6 +28,11 @@ SUMMARY_KEYS = (  # (metric, label, format, scale to the label's unit)
     ("hf_power_fraction", "HF power fraction of u", "{:.3f}"),
     ("real_time_factor", "real-time factor (simulated / wall time)", "{:.2f}"),
 )
+# a task sequence's top-level goal metrics are its last goal's
+TOUR_LABELS = {"reached_goal": "reached the last goal's surface",
+               "time_to_goal_s": "time to the last goal [s]",
+               "in_goal_fraction_after_reaching": "time in the last goal after reaching [%]",
+               "outcome": "outcome (every goal held)"}
 # Metrics reported separately for the extensions (m, N) and the revolutes (rad, N m):
 # (the metric per kind, or a per-joint metric and how its joints combine, label, its unit
 # per kind and scale, format)
@@ -120,7 +125,12 @@ def summary_table(rows: list[dict]) -> str:
     """Markdown: a column per run, one unit per row (extensions and revolutes apart)."""
     head = "| metric | " + " | ".join(r["controller"] for r in rows) + " |"
     lines = [head, "|---" * (len(rows) + 1) + "|"]
-    for key, label, fmt, *scale in SUMMARY_KEYS:
+    keys = SUMMARY_KEYS
+    if any(len(r.get("tasks", ())) > 1 for r in rows):  # a task sequence: per task first
+        lines.append("| tasks reached and held | " + " | ".join(
+            f"{r['tasks_reached']} of {r['tasks_given']}" for r in rows) + " |")
+        keys = [(k, TOUR_LABELS.get(k, label), *rest) for k, label, *rest in SUMMARY_KEYS]
+    for key, label, fmt, *scale in keys:
         cells = []
         for r in rows:
             v = r.get(key)

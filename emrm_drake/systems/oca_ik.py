@@ -254,7 +254,9 @@ class OcaIk(LeafSystem):
     """Discrete OCA-IK. Inputs: `desired_pose` (RigidTransform), `desired_spatial_velocity`
     ([omega; v] of the tip), `end_effector_pose` (measured RigidTransform),
     `estimated_state` ([q; v] measured), `geometry_query` (the simulated SceneGraph's
-    QueryObject). Outputs: `desired_state`, `desired_acceleration`, `clearance`
+    QueryObject) and, with `posture_input`, `posture` ([q; v] of a planned path; NaN: none,
+    what `GuideOrField` sends once it follows the field). Outputs: `desired_state`,
+    `desired_acceleration`, `clearance`
     (per arm body, the sensed distance, `sensor_range` when nothing is seen) and
     `active_tasks` (number of active obstacle tasks).
 
