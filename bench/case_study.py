@@ -71,7 +71,7 @@ from emrm_drake.experiments.station import make_station  # noqa: E402
 from emrm_drake.runtime.files import write_json  # noqa: E402
 from emrm_drake.runtime.simulation import make_simulator  # noqa: E402
 from emrm_drake.runtime.timing import CallbackTimers, patched_methods  # noqa: E402
-from emrm_drake.systems import disturbances, oca_ik, planner, sensors  # noqa: E402
+from emrm_drake.systems import disturbances, goals, oca_ik, planner, sensors  # noqa: E402
 from emrm_drake.systems.controllers import controller_names  # noqa: E402
 
 CALLBACKS = {
@@ -81,6 +81,9 @@ CALLBACKS = {
     "OCA-IK desired_state (Python hold)": (oca_ik.OcaIk, "_calc_desired_state"),
     "pose sensor": (sensors.EndEffectorPoseSensor, "_calc"),
     "disturbance (Python source)": (disturbances.DisturbanceSource, "_calc"),
+    "goal source update": (goals.TaskSequencer, "_update"),
+    "goal source outputs": (goals.TaskSequencer, "_calc_goal"),
+    "goal source log": (goals.TaskSequencer, "_calc_goal_vector"),
 }
 
 
@@ -142,7 +145,9 @@ def timed(diagram, scenario, duration, final_state: list | None = None):
     simulator.AdvanceTo(duration)
     wall = time.perf_counter() - start
     if final_state is not None:
-        station = diagram.GetSubsystemByName("station")
+        station = diagram.GetSubsystemByName("station") if diagram.HasSubsystemNamed(
+            "station") else diagram.GetSubsystemByName("closed_loop").GetSubsystemByName(
+            "station")
         final_state.append(station.GetOutputPort("state").Eval(
             station.GetMyContextFromRoot(simulator.get_context())))
     return wall

@@ -110,7 +110,8 @@ class TaskSequencer(LeafSystem):
         self._pose_in = self.DeclareAbstractInputPort("end_effector_pose",
                                                       Value(RigidTransform()))
         self._state = self.DeclareDiscreteState(initial_sequence(len(self.tasks)))
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        if len(self.tasks) > 1:  # one goal: nothing to move on to, no update to pay for
+            self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareAbstractOutputPort(
             "goal_pose", lambda: Value(RigidTransform()), self._calc_goal,
             prerequisites_of_calc={self.discrete_state_ticket(self._state)})
