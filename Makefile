@@ -14,11 +14,11 @@ $(VENV)/.installed: pyproject.toml | $(PY)
 	touch $@
 
 $(VENV)/.installed-test: pyproject.toml | $(PY)
-	$(PY) -m pip install --quiet -e '.[test,sweep,ompl]'
+	$(PY) -m pip install --quiet -e '.[test,sweep,ompl,fast]'
 	touch $@ $(VENV)/.installed
 
 $(VENV)/.installed-notebooks: pyproject.toml | $(PY)
-	$(PY) -m pip install --quiet -e '.[notebooks,test,sweep,ompl]'
+	$(PY) -m pip install --quiet -e '.[notebooks,test,sweep,ompl,fast]'
 	touch $@ $(VENV)/.installed $(VENV)/.installed-test
 
 demo: $(VENV)/.installed

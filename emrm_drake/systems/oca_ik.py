@@ -23,6 +23,8 @@ from emrm_drake.arm.plant import make_plant
 from emrm_drake.arm.spec import as_chain
 from emrm_drake.mechanics.lie import so3_exp, so3_log
 from emrm_drake.runtime.checks import Range, check_ranges, short
+from emrm_drake.runtime.jit import enabled as jit_enabled
+from emrm_drake.runtime.jit import njit
 from emrm_drake.systems.planner import MOTION_PERIOD
 
 
@@ -101,6 +103,73 @@ def pose_error(X_d: np.ndarray, X: np.ndarray) -> np.ndarray:
 
 
 def box_qp(A, b, lo, hi, active=None, max_iterations: int | None = None):
+    """`box_qp_numpy`'s minimum, from the compiled core (`box_qp_core`) when compiled
+    cores are on (`runtime.jit.enabled`), else from `box_qp_numpy` itself; the same
+    arguments and result, to rounding (tested to 1e-12)."""
+    if not jit_enabled():
+        return box_qp_numpy(A, b, lo, hi, active, max_iterations)
+    n = len(b)
+    at = (np.zeros(n) if active is None else np.sign(np.asarray(active, dtype=float)))
+    x, at, done = box_qp_core(np.ascontiguousarray(A, dtype=float),
+                              np.ascontiguousarray(b, dtype=float),
+                              np.ascontiguousarray(lo, dtype=float),
+                              np.ascontiguousarray(hi, dtype=float), at,
+                              50 + 10 * n if max_iterations is None else int(max_iterations))
+    return (x, at) if done else _bvls(A, b, lo, hi)
+
+
+@njit
+def box_qp_core(A, b, lo, hi, at, max_iterations):
+    """`box_qp_numpy`'s active-set method in loops numba compiles: (x, active, done);
+    done False after `max_iterations` (the caller hands the problem to BVLS)."""
+    n = b.shape[0]
+    at = at.copy()
+    x = np.empty(n)
+    if not np.any(at != 0.0):
+        x = np.linalg.solve(A, b)
+        clear = True
+        for i in range(n):
+            if x[i] > hi[i]:
+                at[i], clear = 1.0, False
+            elif x[i] < lo[i]:
+                at[i], clear = -1.0, False
+        if clear:
+            return x, at, True
+    for _ in range(max_iterations):
+        free = np.flatnonzero(at == 0.0)
+        held = np.flatnonzero(at != 0.0)
+        for i in range(n):
+            x[i] = hi[i] if at[i] > 0.0 else lo[i]
+        if free.size:
+            m = free.size
+            Af = np.empty((m, m))
+            rhs = b[free] - A[free][:, held] @ x[held] if held.size else b[free].copy()
+            for r in range(m):
+                for c in range(m):
+                    Af[r, c] = A[free[r], free[c]]
+            x[free] = np.linalg.solve(Af, rhs)
+            k, worst = -1, 1e-12
+            for r in range(m):
+                i = free[r]
+                v = max(x[i] - hi[i], lo[i] - x[i])
+                if v > worst:
+                    k, worst = i, v
+            if k >= 0:
+                at[k] = 1.0 if x[k] > hi[k] else -1.0
+                continue
+        g = A @ x - b  # at hi optimal iff g <= 0; at lo iff g >= 0
+        k, worst = -1, 1e-12
+        for i in range(n):
+            v = at[i] * g[i]  # > 0: held against the side the cost pulls away from
+            if v > worst:
+                k, worst = i, v
+        if k < 0:
+            return np.minimum(np.maximum(x, lo), hi), at, True
+        at[k] = 0.0
+    return x, at, False
+
+
+def box_qp_numpy(A, b, lo, hi, active=None, max_iterations: int | None = None):
     """(x, active): argmin 1/2 x' A x - b' x subject to lo <= x <= hi (A symmetric
     positive definite) and its active set (+1 at hi, -1 at lo, 0 free).
 

@@ -1,0 +1,51 @@
+"""Compiled numeric cores, optional: numba's `njit` where numba is installed (the `fast`
+extra, `pip install 'emrm-drake[fast]'`), the plain Python function where it is not.
+The numpy implementations stay the reference, and the default: the cores are used where
+`EMRM_JIT=1` (`enabled()`), and the tests check the two against each other. (The
+committed results were measured on the numpy path; the compiled one agrees to rounding,
+not bit for bit, and a last-bit change can flip a marginal run.)
+
+The compiled code is cached (`cache=True`) in a user cache directory, not beside the
+installed package, which may be read-only: `$NUMBA_CACHE_DIR` when set, else
+`$XDG_CACHE_HOME/emrm_drake/numba` (`~/.cache/emrm_drake/numba`).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+ENABLE_ENV = "EMRM_JIT"
+
+
+def cache_dir() -> Path:
+    """Where numba keeps the compiled cores between processes."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return Path(os.environ["NUMBA_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "emrm_drake" / "numba"
+
+
+def _numba():
+    os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))  # read at numba's import
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba
+
+
+_NUMBA = _numba()
+COMPILED = _NUMBA is not None  # whether `njit` compiles
+
+
+def enabled() -> bool:
+    """Whether the systems use the compiled cores: numba installed and `EMRM_JIT=1`."""
+    return COMPILED and os.environ.get(ENABLE_ENV) == "1"
+
+
+def njit(fn):
+    """`numba.njit(cache=True)(fn)` when numba is there, else `fn` itself."""
+    if _NUMBA is None:
+        return fn
+    return _NUMBA.njit(cache=True)(fn)
