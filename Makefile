@@ -46,9 +46,12 @@ report: $(VENV)/.installed-test
 notebooks: $(VENV)/.installed-notebooks
 	$(PY) notebooks/execute.py $(NB)
 
-# JupyterLab on this machine only (127.0.0.1), the notebooks folder open.
+# JupyterLab on this machine only (127.0.0.1) with its token, the notebooks folder open;
+# it prints its URL. As root (a container's usual user) JupyterLab wants --allow-root.
+USER_ID ?= $(shell id -u)
+LAB_ROOT_FLAG := $(if $(filter 0,$(USER_ID)),--allow-root,)
 lab: $(VENV)/.installed-notebooks
-	$(VENV)/bin/jupyter lab --ip=127.0.0.1 --no-browser --notebook-dir=notebooks
+	$(VENV)/bin/jupyter lab --ip=127.0.0.1 --no-browser --notebook-dir=notebooks $(LAB_ROOT_FLAG)
 
 clean:
 	rm -rf runs .pytest_cache

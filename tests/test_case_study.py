@@ -1,4 +1,5 @@
 import json
+import re
 import subprocess
 import sys
 
@@ -177,6 +178,9 @@ def test_compare_runs_every_controller(tmp_path):
     result = _run_cli("compare", "case_study", "--duration", "0.2", "--no-replay",
                       "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
+    last = result.stdout.strip().splitlines()[-1]  # the wall time and real-time factor
+    assert re.fullmatch(r"5 runs: simulated 1\.0 s in \d+\.\d s of wall time, \d+\.\dx real "
+                        r"time; the whole command took \d+\.\d s", last), last
     summary = (tmp_path / "summary.md").read_text()
     for c in controller_names():
         assert c in summary
@@ -496,3 +500,15 @@ def test_callback_timers_count_and_every_patch_comes_back():
     with patched_methods(((Probe, "b"),), make):
         assert Probe().b() == -2
     assert Probe.b is originals[1]
+
+
+def test_simulate_and_compare_default_to_folders_of_their_own(tmp_path):
+    for command, folder in (("simulate", "case_study"), ("compare", "case_study-compare")):
+        result = subprocess.run([sys.executable, "-m", "emrm_drake", command, "case_study",
+                                 "--duration", "0.05", "--no-replay"], capture_output=True,
+                                text=True, timeout=300, cwd=tmp_path)
+        assert result.returncode == 0, result.stderr
+        assert (tmp_path / "runs" / folder / "metrics.json").exists() or \
+            (tmp_path / "runs" / folder / "summary.md").exists(), folder
+        assert "x real time; the whole command took" in result.stdout.splitlines()[-1]
+    assert (tmp_path / "runs" / "case_study" / "metrics.json").exists()  # not replaced

@@ -144,3 +144,29 @@ def test_simulate_a_joint_sine_scenario_prints_its_tracking_errors(tmp_path, cap
     printed = capsys.readouterr().out
     assert "steady RMS joint error" in printed and "goal" not in printed
     assert (out / "metrics.json").is_file()
+
+
+def test_version(capsys):
+    from emrm_drake import __version__
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"emrm {__version__}"
+
+
+@pytest.mark.parametrize("uid, root_flag", [("0", True), ("1000", False)])
+def test_make_lab_binds_loopback_with_a_token_as_root_and_as_a_user(uid, root_flag):
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    if shutil.which("make") is None:
+        pytest.skip("no make on this machine")
+    root = Path(__file__).resolve().parent.parent
+    out = subprocess.run(["make", "-n", "-B", "lab", f"USER_ID={uid}"], cwd=root,
+                         capture_output=True, text=True, check=True).stdout
+    line = next(x for x in out.splitlines() if "jupyter lab" in x)
+    assert "--ip=127.0.0.1" in line and "--no-browser" in line
+    assert ("--allow-root" in line) == root_flag
+    assert "token" not in line  # JupyterLab's own token stays on; it prints the URL with it

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from pathlib import Path
 
 from emrm_drake.runtime.simulation import terminal_progress
+from emrm_drake.runtime.timing import real_time_line
 from emrm_drake.cli.args import MODULES_ARG, add_out_arg, check_out_dir
 from emrm_drake.arm.spec import ArmSpec, SerpentineSpec, as_chain
 from emrm_drake.systems.controllers import DISSERTATION
@@ -95,6 +97,7 @@ def _demo(args) -> int:
     from emrm_drake.experiments.case_study import run_scenario
     from emrm_drake.experiments.scenario import load_scenario, scenario_path
 
+    start = time.monotonic()
     check_out_dir(args.out)
     scenario = load_scenario(scenario_path("case_study"), controller=DEMO_CONTROLLER)
     m = run_scenario(scenario, args.out, replay=True, progress=terminal_progress())
@@ -105,6 +108,7 @@ def _demo(args) -> int:
           f"{m['collision_steps']} collision steps")
     print("every controller: emrm compare case_study --out DIR")
     print(f"replay: {args.out / 'replay.html'}")
+    print(real_time_line(m["sim_time_s"], m["wall_time_s"], time.monotonic() - start))
     return 0
 
 

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 
 from emrm_drake.runtime.simulation import terminal_progress
+from emrm_drake.runtime.timing import real_time_line
 from emrm_drake.cli.args import (SEED_ARG, UsageError, add_set_arg, check_out_dir,
                                  float_in_range, set_overrides)
 from emrm_drake.experiments.metrics import by_joint_kind, steady_error_text
@@ -54,8 +56,9 @@ def _load(args, **overrides):
         raise UsageError(f"{args.scenario}: {e}") from None
 
 
-def _out_dir(args, scenario) -> Path:
-    out = args.out if args.out is not None else Path("runs") / scenario.name
+def _out_dir(args, scenario, suffix: str = "") -> Path:
+    """--out, or runs/<scenario name><suffix> (each command its own default folder)."""
+    out = args.out if args.out is not None else Path("runs") / f"{scenario.name}{suffix}"
     check_out_dir(out)
     return out
 
@@ -91,6 +94,7 @@ def _say_planning(scenario) -> None:
 def _simulate(args) -> int:
     from emrm_drake.experiments.case_study import run_scenario
 
+    start = time.monotonic()
     flags = {"controller": args.controller, "duration": args.duration, "seed": args.seed}
     scenario = _load(args, **{**set_overrides(args.set),  # a given flag wins over --set
                               **{k: v for k, v in flags.items() if v is not None}})
@@ -118,6 +122,7 @@ def _simulate(args) -> int:
     if not args.no_replay:
         print(f"replay: {out / 'replay.html'}")
     print(f"metrics: {out / 'metrics.json'}")
+    print(real_time_line(metrics["sim_time_s"], metrics["wall_time_s"], time.monotonic() - start))
     return 0
 
 
@@ -157,8 +162,9 @@ def _compare(args) -> int:
     from emrm_drake.experiments.case_study import run_scenario
     from emrm_drake.runtime.files import run_directory, write_json, write_text
 
+    start = time.monotonic()
     base = _load(args, duration=args.duration, seed=args.seed)
-    out = _out_dir(args, base)
+    out = _out_dir(args, base, "-compare")
     rows = []
     with run_directory(out) as work:  # every controller's run, then the table: one unit
         for controller in controller_names():
@@ -182,6 +188,8 @@ def _compare(args) -> int:
                    f"`emrm compare {args.scenario} --out {out}`\n\n{table}\n")
     print(table)
     print(f"summary: {out / 'summary.md'}")
+    print(real_time_line(sum(r["sim_time_s"] for r in rows), sum(r["wall_time_s"] for r in rows),
+                         time.monotonic() - start, len(rows)))
     return 0
 
 
@@ -222,8 +230,9 @@ def register(sub) -> None:
                        help="seed of the model uncertainty and the disturbance draws "
                             "(default: the scenario's)")
         p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                       help="output directory, replaced whole by the run's files "
-                            "(default runs/<scenario name>)")
+                       help="output directory, replaced whole by the run's files (default "
+                            + ("runs/<scenario name>)" if name == "simulate"
+                               else "runs/<scenario name>-compare)"))
         p.add_argument("--no-replay", action="store_true",
                        help="skip the Meshcat replay (replay.html)")
         if name == "simulate":

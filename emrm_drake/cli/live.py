@@ -34,7 +34,7 @@ def _live(args) -> int:
         raise UsageError(f"{args.scenario}: {e}") from None
     if scenario.joint_sine is not None:
         raise UsageError(f"{args.scenario}: a joint_sine benchmark has no goal to command")
-    out = args.out if args.out is not None else Path("runs") / f"{scenario.name}_live"
+    out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-live"
     check_out_dir(out)
     try:
         meshcat = Meshcat(MeshcatParams(host=args.host, port=args.port, show_stats_plot=False))
@@ -66,5 +66,5 @@ def register(sub) -> None:
                         "only; 0.0.0.0 serves every network the machine is on)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="where Record writes replay.html, metrics.json and log.npz, replaced "
-                        "whole (default runs/<scenario name>_live)")
+                        "whole (default runs/<scenario name>-live)")
     p.set_defaults(run=_live)

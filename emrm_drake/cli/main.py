@@ -35,8 +35,11 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from emrm_drake import __version__
+
     parser = _Parser(prog="emrm", description=__doc__.splitlines()[0],
                      formatter_class=HelpFormatter)
+    parser.add_argument("--version", action="version", version=f"emrm {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND",
                                 parser_class=functools.partial(_Parser,
                                                                formatter_class=HelpFormatter))

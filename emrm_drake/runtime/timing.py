@@ -65,3 +65,14 @@ class CallbackTimers:
     def reset(self) -> None:
         for label in self.targets:
             self.seconds[label], self.calls[label] = 0.0, 0
+
+
+def real_time_line(simulated_s: float, simulation_wall_s: float, command_wall_s: float,
+                   runs: int = 1) -> str:
+    """The line a simulating command ends with: the simulated time, the wall time the
+    simulations took and their real-time factor, and the whole command's wall time (the
+    build, any planning, the metrics and the files included)."""
+    what = f"{runs} runs: " if runs > 1 else ""
+    factor = simulated_s / simulation_wall_s if simulation_wall_s > 0 else float("inf")
+    return (f"{what}simulated {simulated_s:.1f} s in {simulation_wall_s:.1f} s of wall time, "
+            f"{factor:.1f}x real time; the whole command took {command_wall_s:.1f} s")
