@@ -3,7 +3,7 @@
 The public face; everything else is reachable by its layer (docs/architecture.md):
 
     from emrm_drake import ArmSpec, forward_kinematics, load_scenario, run_scenario
-    spec = ArmSpec()                                    # the seed's 2-module, 7-DOF arm
+    spec = ArmSpec()                                    # the dissertation's 2-module, 7-DOF arm
     forward_kinematics(spec, [0.0] * 7)[:3, 3]          # -> [0, 0, 0.4] m
     metrics = run_scenario(load_scenario(scenario_path("case_study")), "runs/cs")
 

@@ -1,4 +1,4 @@
-# BELBIC-SMC as the seed prints eq. 65-68 (BelbicGains.as_printed(); tested equal), for
+# BELBIC-SMC as the dissertation prints eq. 65-68 (BelbicGains.as_printed(); tested equal), for
 # `emrm sweep --include` or `emrm simulate`-style overrides: the default is the corrected
 # reading 12 of docs/controllers.md.
 control:

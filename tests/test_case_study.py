@@ -191,7 +191,7 @@ def test_compare_runs_every_controller(tmp_path):
 
 
 def test_goal_reach_shortfall_explains_the_seed_goal():
-    """The seed's goal pose is out of the nominal arm's reach by 2.2 mm (module 1 is
+    """The dissertation's goal pose is out of the nominal arm's reach by 2.2 mm (module 1 is
     vertical, module 2 would need 212.2 mm); 5 % length errors move that either way."""
     from emrm_drake import ArmSpec
     from emrm_drake.experiments.case_study import goal_pose, goal_reach_shortfall

@@ -61,6 +61,8 @@ def _options():
     for name, parser in sub.choices.items():
         formatter = parser._get_formatter()
         for action in parser._actions:
+            if action.help == argparse.SUPPRESS:  # an old spelling, not shown
+                continue
             if action.option_strings and not isinstance(action, argparse._HelpAction):
                 yield name, action, formatter._get_help_string(action) if action.help else ""
 
@@ -170,3 +172,58 @@ def test_make_lab_binds_loopback_with_a_token_as_root_and_as_a_user(uid, root_fl
     assert "--ip=127.0.0.1" in line and "--no-browser" in line
     assert ("--allow-root" in line) == root_flag
     assert "token" not in line  # JupyterLab's own token stays on; it prints the URL with it
+
+
+def _subcommands():
+    from emrm_drake.cli.main import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    return sub.choices
+
+
+CONVENTIONS = {"--seed": "SEED", "--run-seed": "SEED", "--search-seed": "SEED", "--out": "DIR",
+               "--md": "FILE", "--samples": "N"}
+
+
+def test_every_subcommand_follows_the_cli_conventions(capsys):
+    """Lower-case options, one metavar per option name, a default --out everywhere, the
+    scenario positional, and "the dissertation" (never "the seed's") in every help."""
+    import argparse
+
+    metavars = {}
+    for name, sub in _subcommands().items():
+        shown = [a for a in sub._actions if a.help != argparse.SUPPRESS]
+        for action in shown:
+            for option in action.option_strings:
+                assert option == option.lower(), f"{name} {option}"
+                if option in CONVENTIONS:
+                    assert action.metavar == CONVENTIONS[option], f"{name} {option}"
+                metavars.setdefault(option, set()).add(action.metavar)
+            if "--out" in action.option_strings:
+                assert not action.required, f"{name}: --out has no default"
+        assert not any("--scenario" in a.option_strings for a in shown), name
+        text = sub.format_help()
+        for phrase in ("the seed's", "seed ch.", "seed eq.", "seed Fig."):
+            assert phrase not in text, f"{name}: {phrase}"
+    for option in ("--seed", "--out", "--samples", "--md", "--controller", "--duration"):
+        assert len(metavars[option]) == 1, (option, metavars[option])
+
+
+def test_an_old_spelling_is_accepted_with_one_line_naming_the_new(tmp_path, capsys):
+    assert main(["design", "--K1", "0.5", "--samples", "10000", "--max-modules", "1",
+                 "--out", str(tmp_path / "d")]) == 0
+    err = capsys.readouterr().err
+    assert "emrm: warning: --K1 is deprecated, use --k1" in err
+
+
+def test_models_write_refuses_an_installed_package(monkeypatch, tmp_path, capsys):
+    from emrm_drake.cli import arm
+
+    monkeypatch.setattr(arm, "installed_package", lambda path: True)
+    assert main(["models", "--write"]) == 2
+    err = capsys.readouterr().err
+    assert "would write into the installed package" in err and "--out DIR" in err
+    assert main(["models", "--write", "--out", str(tmp_path / "sdf")]) == 0
+    assert sorted(p.name for p in (tmp_path / "sdf").iterdir()) == ["emrm.sdf",
+                                                                     "jpl_serpentine.sdf"]

@@ -116,13 +116,13 @@ def test_the_sampled_sign_law_settles_d_h_over_J_slope_off(slope):
     """Why the suite's long arms get a steeper surface: at 1 kHz the switching law holds s
     one disturbance step off zero (s ~ -d h / J), so e settles d h / (J slope) off,
     whatever K > d. A 4-module arm's axial joint (J = 0.0094 kg m^2, K = 8.33 N m) under
-    4.8 N m: 51 mrad at the seed's 10 /s, 3.2 mrad at 160 /s."""
+    4.8 N m: 51 mrad at the dissertation's 10 /s, 3.2 mrad at 160 /s."""
     mean, largest = _sampled_sign_law_mean_error(slope)
     predicted = 4.8 * 1e-3 / (0.0094 * slope)
     assert mean == pytest.approx(predicted, rel=0.15)
     assert largest < 1.6 * predicted
     if slope == 10.0:
-        assert mean > 0.04  # the seed's slope: a 1 m arm turns this into centimetres
+        assert mean > 0.04  # the dissertation's slope: a 1 m arm turns this into centimetres
 
 
 def test_lyapunov_gain_bound_hand_case_and_eq75():

@@ -90,14 +90,14 @@ def test_cli_design(tmp_path):
     assert [r["modules"] for r in rows] == [1, 2, 3]
     assert all(r["T_Nm"] == pytest.approx(r["T_drake_Nm"]) for r in rows)
     assert [r["W_m3"] for r in rows] == sorted(r["W_m3"] for r in rows)
-    assert data["seed_closed_forms"]["decision"]["argmax_modules"] == 3  # the seed's forms
+    assert data["seed_closed_forms"]["decision"]["argmax_modules"] == 3  # the dissertation's forms
     assert (out / "design.png").stat().st_size > 0
     assert data["two_modules_if"]["seed_closed_forms"]["torque_cap_Nm"] == [
         [pytest.approx(2.0782, abs=1e-3), pytest.approx(7.5754, abs=1e-3)]]
 
 
 def test_two_modules_win_only_under_a_requirement_or_a_cap():
-    """The seed's closed forms: 3 modules win eq. 5 as printed; a workspace requirement
+    """The dissertation's closed forms: 3 modules win eq. 5 as printed; a workspace requirement
     between W(1) and a value past W(2), or a torque cap in [T(2), T(3)), makes 2 win, and
     just outside either range it does not."""
     f = ds.seed_closed_forms()

@@ -25,7 +25,7 @@ CASES = {
     "emrm1": ArmSpec(modules=1),
     "emrm2": ArmSpec(),
     "emrm4": ArmSpec(modules=4),
-    "link": ArmSpec(modules=1, end_effector=None),  # the seed's eq. 77 single link
+    "link": ArmSpec(modules=1, end_effector=None),  # the dissertation's eq. 77 single link
     "jpl": SerpentineSpec(),
     "emrm2_true_10pct": uncertain_arm(ArmSpec(), 0.10, seed=3).true_spec,
 }
@@ -190,7 +190,7 @@ def test_mass_matrix_spd_and_passivity(name, rng):
 
 
 def test_seed_coriolis_is_not_skew(rng):
-    """Erratum 7 (docs/dynamics.md): the seed's C satisfies only v'(Mdot - 2C)v = 0."""
+    """Erratum 7 (docs/dynamics.md): the dissertation's C satisfies only v'(Mdot - 2C)v = 0."""
     spec = CASES["emrm2"]
     q, v, _ = random_state(spec, rng, 20)
     h = 1e-6
@@ -201,7 +201,7 @@ def test_seed_coriolis_is_not_skew(rng):
 
 
 def test_single_link_by_hand(rng):
-    """The seed's single 3-DOF link (eq. 77) in our geometry: the knuckle is the only body
+    """The dissertation's single 3-DOF link (eq. 77) in our geometry: the knuckle is the only body
     the bend moves, and it is a cylinder centred on the bend axis, so M is constant and
     diagonal (plus the actuators' reflected inertia), C v = 0 and only the extension feels
     gravity."""
@@ -277,7 +277,7 @@ def test_appendix_entries_that_survived_ocr(rng):
     then the end-effector revolute). The entries short enough to survive OCR hold:
     M11 = all moving mass, M44 = K19 = the mass above joint 4, M14 = K19 c3, M12 = M45 =
     M67 = 0, M77 = Ixx7 + m7 d^2 (d: the end-effector's com from the wrist axis; the seed
-    writes L7/2). The seed has no actuator inertia: compare M less its reflected part."""
+    writes L7/2). The dissertation has no actuator inertia: compare M less its reflected part."""
     spec = CASES["emrm2"]
     bodies = spec.chain().bodies
     total = sum(b.mass for b in bodies[1:])

@@ -50,7 +50,7 @@ def test_jacobians_match_central_differences(name, rng):
             dq = np.zeros_like(q)
             dq[i] = h
             dg = (forward_kinematics(spec, q + dq) - forward_kinematics(spec, q - dq)) / (2 * h)
-            spatial = dg @ inverse_pose(g)  # [xi_s] = gdot g^-1 (seed eq. 14)
+            spatial = dg @ inverse_pose(g)  # [xi_s] = gdot g^-1 (dissertation eq. 14)
             body = inverse_pose(g) @ dg  # [xi_b] = g^-1 gdot
             for hat, J in ((spatial, Js), (body, Jb)):
                 vee = np.array([hat[2, 1], hat[0, 2], hat[1, 0], *hat[:3, 3]])
@@ -70,7 +70,7 @@ def test_batches_and_shapes(rng):
 
 
 def test_twists_are_derived_not_transcribed():
-    # The seed's eq. 11 prints xi_3 = [l1 + l2, 0, 0, 0, 1, 0] in [v; omega] order; a
+    # The dissertation's eq. 11 prints xi_3 = [l1 + l2, 0, 0, 0, 1, 0] in [v; omega] order; a
     # rotation about y through (0, 0, h) has v = -w x p = (-h, 0, 0): the sign is wrong.
     # Its xi_6 = [l1 + l2 + l4 + l5, ...] also omits l3; ours sits at 2 * 180 mm.
     S = twists(ArmSpec())

@@ -185,8 +185,12 @@ def test_cli(tmp_path, capsys):
     assert main(["link-example", "--out", str(out), "--duration", "-1"]) == 2
     assert "--duration" in capsys.readouterr().err
     assert main(["link-example", "--out", str(out), "--controllers", "pid"]) == 2
-    assert main(["link-example", "--out", str(out), "--scenario", "case_study"]) == 2
+    assert main(["link-example", "case_study", "--out", str(out)]) == 2
     assert "joint_sine must be set" in capsys.readouterr().err
+    assert main(["link-example", "--out", str(out), "--scenario", "case_study"]) == 2
+    err = capsys.readouterr().err  # the old spelling still works, and says so
+    assert "--scenario is deprecated, use the positional SCENARIO" in err
+    assert "joint_sine must be set" in err
 
 
 def test_the_printed_reading_from_the_cli_is_as_printed(tmp_path):

@@ -136,7 +136,7 @@ def _ik_with_obstacle(obstacle):
 
 def test_ik_tip_kinematics_match_the_poe_kinematics():
     """The IK reads its tip pose and Jacobian from the nominal plant (C++, once per
-    period); they must be the POE kinematics of the seed (chapter III)."""
+    period); they must be the POE kinematics of the dissertation (chapter III)."""
     from emrm_drake.mechanics.kinematics import pose_and_jacobians
 
     ik, _ = _ik_with_obstacle(SphereObstacle(name="far", radius=0.005,

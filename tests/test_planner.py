@@ -249,7 +249,7 @@ def test_clear_path_release_stops_the_reference_circling_a_goal_beside_an_obstac
                           [0.045223, -0.003869, 0.601577])
     start = RigidTransform([0.0, 0.0, 0.588859])  # the straight 3-module arm's tip
     half = PlannerParams()
-    assert half.tangent_release == "half-space"  # the seed's reading stays the default
+    assert half.tangent_release == "half-space"  # the dissertation's reading stays the default
     clear = dataclasses.replace(half, tangent_release="clear-path")
     ends = {}
     for params in (half, clear):

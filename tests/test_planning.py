@@ -1,4 +1,4 @@
-"""Beyond the seed's planner: the generated suite, the reach-and-hold outcome, and Drake's
+"""Beyond the dissertation's planner: the generated suite, the reach-and-hold outcome, and Drake's
 planners as the yardstick (docs/planning.md)."""
 
 import dataclasses

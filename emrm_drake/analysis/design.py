@@ -1,10 +1,10 @@
-"""Module-count design optimisation (seed ch. II, eq. 2-5, Fig. 5-8).
+"""Module-count design optimisation (dissertation ch. II, eq. 2-5, Fig. 5-8).
 
 Two objectives per arm of i modules plus the end-effector, the workspace volume W(i) (larger
 is better) and the maximum static torque T(i) at Joint 3 (`max_joint3_torque`; smaller is
-better), from the seed's closed forms (`seed_closed_forms`, i = 1..4) and from the model
+better), from the dissertation's closed forms (`seed_closed_forms`, i = 1..4) and from the model
 (`model_objectives`, i = 1..6); `utilities`, `aggregate` (eq. 5) and `decide` rank them.
-The choices where the seed is silent: docs/analysis.md, "4. Module-count design".
+The choices where the dissertation is silent: docs/analysis.md, "4. Module-count design".
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ DEFAULT_SHAPE = 1.0
 
 def seed_closed_forms(module=None, end_effector=None, stroke: float | None = None,
                       g: float = GRAVITY) -> dict:
-    """W(i) (m^3) and T(i) (N m) for i = 1..4 from the seed's eq. 3 list, with the symbol
+    """W(i) (m^3) and T(i) (N m) for i = 1..4 from the dissertation's eq. 3 list, with the symbol
     reading of docs/analysis.md, section 4."""
     arm = ArmSpec()
     m = module or arm.module_specs[0]
@@ -232,7 +232,7 @@ def _runs(xs, wins) -> list[list]:
 
 def conditions_for(W, T, counts, target: int = 2, K1: float = K1_SEED,
                    shape: float = DEFAULT_SHAPE) -> dict:
-    """What the seed would have to add for `target` modules to win eq. 5 (it prints no
+    """What the dissertation would have to add for `target` modules to win eq. 5 (it prints no
     U1, U2 and no constraint g_j of eq. 3): the ranges of a workspace requirement W_req
     (U1 of min(W, W_req): volume beyond the requirement is worth nothing) and of a torque
     cap T_max (candidates with T > T_max infeasible, as a g_j of eq. 3) under which
@@ -295,7 +295,7 @@ def plot_design(seed_rows: dict, model_rows: dict, title=None):
     axs[0].set_xlabel("max static torque at Joint 3, T (N m)")
     axs[0].set_ylabel("reachable workspace W (litre = 1e-3 m^3)")
     axs[0].set_yscale("log")
-    axs[0].set_title("objective space (seed Fig. 6); labels = modules")
+    axs[0].set_title("objective space (dissertation Fig. 6); labels = modules")
     axs[0].legend()
     width = 0.4
     for k, (rows, label) in enumerate(((seed_rows, "seed closed forms"), (model_rows, "model"))):
@@ -303,7 +303,7 @@ def plot_design(seed_rows: dict, model_rows: dict, title=None):
         axs[1].bar(np.asarray(d["modules"]) + (k - 0.5) * width, d["AU"], width, label=label)
     axs[1].set_xlabel("modules i")
     axs[1].set_ylabel(f"AU(i) = {K1_SEED} U1 + {K2_SEED} U2 (-)")
-    axs[1].set_title(f"aggregate utility (seed Fig. 8), a = {seed_rows['decision']['utility_shape_a']:g}")
+    axs[1].set_title(f"aggregate utility (dissertation Fig. 8), a = {seed_rows['decision']['utility_shape_a']:g}")
     axs[1].legend()
     for rows, label, ls in ((seed_rows, "seed forms", "--"), (model_rows, "model", "-")):
         for a in (0.0, 1.0, 4.0):

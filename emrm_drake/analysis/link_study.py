@@ -1,4 +1,4 @@
-"""The seed's Fig. 18: the tip set of one 3-DOF link with bending only, bending + axial
+"""The dissertation's Fig. 18: the tip set of one 3-DOF link with bending only, bending + axial
 rotation, and all three sub-systems, each with the dimension of the set it sweeps
 (docs/analysis.md, "1. Reachable workspace").
 """
@@ -38,13 +38,13 @@ def position_rank(spec, free, rng: np.random.Generator, count: int = 64, tol: fl
 def link_study_spec() -> ArmSpec:
     """One module carrying a rigid link of a module's length beyond its bend (the
     end-effector, its revolute held at 0): our module ends on its bending axis, so its own
-    end does not move when it bends; the seed's Fig. 18 plots a point a link beyond it."""
+    end does not move when it bends; the dissertation's Fig. 18 plots a point a link beyond it."""
     length = ModuleSpec().length
     return ArmSpec(modules=1, end_effector=EndEffectorSpec(length=length))
 
 
 def link_study(spec=None, samples: int = 400_000, voxel_size: float = 0.005, seed: int = 0):
-    """The seed's Fig. 18: one 3-DOF link's tip set with bending only, bending + axial
+    """The dissertation's Fig. 18: one 3-DOF link's tip set with bending only, bending + axial
     rotation, and all three sub-systems (`link_study_spec`). Lower-dimensional sets (a
     curve, a surface) have zero volume: their voxel 'volume' is a thickened set and shrinks
     with the voxel size, which `dimension` makes explicit."""
@@ -83,6 +83,6 @@ def plot_link_study(study):
         ax.set_title(f"{case}: a {kinds[d['dimension']]}\nvoxel volume "
                      f"{r.volume_m3 * 1e6:.0f} cm^3 at {r.voxel_size_m * 1e3:g} mm voxels",
                      fontsize=9)
-    fig.suptitle("Seed Fig. 18: tip set of one 3-DOF link by active sub-systems")
+    fig.suptitle("Dissertation Fig. 18: tip set of one 3-DOF link by active sub-systems")
     fig.tight_layout()
     return fig

@@ -1,9 +1,9 @@
-"""Velocity manipulability of the arm (seed eq. 24-30), vectorised over configurations.
+"""Velocity manipulability of the arm (dissertation eq. 24-30), vectorised over configurations.
 
-Choices where the seed is silent or wrong
+Choices where the dissertation is silent or wrong
 -----------------------------------------
 - Jacobian: the tip-point Jacobian (rows [omega; v_tip], world frame, as Drake's
-  CalcJacobianSpatialVelocity at `ee_tip`). The seed's eq. 15 spatial Jacobian measures v
+  CalcJacobianSpatialVelocity at `ee_tip`). The dissertation's eq. 15 spatial Jacobian measures v
   at the world origin, which makes the "translational ellipsoid" depend on where the base
   is bolted; the tip's velocity is what a task sees. Rank and rotational rows are the same.
 - Scaling (eq. 24-25): J~ = J R with R = diag(maximum joint rates) from the spec, so the
@@ -13,9 +13,9 @@ Choices where the seed is silent or wrong
   ellipsoid), with semi-axes = singular values of J~_v (3 x n) and principal axes = its
   left singular vectors; the rotational one likewise from J~_omega. Written as the seed
   writes eq. 28-29, v' (J~_v J~_v')^-1 v <= 1; `quadratic_form_diagonal` gives that
-  form's diagonal in world axes (the seed prints diagonal forms, "approximate").
+  form's diagonal in world axes (the dissertation prints diagonal forms, "approximate").
 - Condition number: kappa = sigma_max / sigma_min of the full 6 x n J~ (>= 1; mixes m/s
-  and rad/s, as the seed's does), and its inverse 1/kappa in (0, 1]. The seed's eq. 30
+  and rad/s, as the dissertation's does), and its inverse 1/kappa in (0, 1]. The dissertation's eq. 30
   prints 1.5e-5 for "sigma_1 / sigma_6", which cannot be a condition number (>= 1);
   `seed_eq30_candidates` evaluates the quantities it could be (docs/analysis.md).
 - Yoshikawa's measure: w = sqrt(det(J~ J~')) = the product of the six singular values.
@@ -32,11 +32,11 @@ from emrm_drake.arm.spec import as_chain
 from emrm_drake.mechanics.kinematics import forward_kinematics, tip_point_jacobian
 from emrm_drake.mechanics.lie import so3_log
 
-# The case study's goal pose (seed ch. VII; models/scenarios/case_study.yaml holds the same,
+# The case study's goal pose (dissertation ch. VII; models/scenarios/case_study.yaml holds the same,
 # tests/test_manipulability.py checks), rpy read as Drake's RollPitchYaw.
 GOAL_POSITION = (0.040, 0.050, 0.450)  # m
 GOAL_RPY = (0.2, 0.4, 0.25)  # rad
-# The seed's "given condition" of eq. 28-30 (printed as theta_max): pi/8, pi/8, pi/6, ...
+# The dissertation's "given condition" of eq. 28-30 (printed as theta_max): pi/8, pi/8, pi/6, ...
 # theta_1 and theta_4 are extensions, for which pi/8 (m) lies far outside the 0..30 mm
 # stroke: they are read as 0 (the nominal length) and the sensitivity is reported.
 SEED_CONDITION = (0.0, math.pi / 8, math.pi / 6, 0.0, math.pi / 8, math.pi / 6, math.pi / 8)
@@ -86,9 +86,9 @@ def measures(spec, q) -> dict:
 
 
 def seed_eq30_candidates(spec, q) -> dict:
-    """Quantities the seed's 'condition number = 1.5e-5' could be, at one q.
+    """Quantities the dissertation's 'condition number = 1.5e-5' could be, at one q.
 
-    The seed's eq. 28 coefficients (1e-5 .. 1e-3) imply velocities in mm/s; with
+    The dissertation's eq. 28 coefficients (1e-5 .. 1e-3) imply velocities in mm/s; with
     translational rows in mm/s and rotational rows in rad/s the candidates are 1/kappa and
     1/kappa of J~ J~' (= (sigma_6 / sigma_1)^2), and Yoshikawa's w, in both unit systems.
     """

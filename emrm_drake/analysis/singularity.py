@@ -1,8 +1,8 @@
-"""Kinematic singularities (seed eq. 23, Table 2): rank(J) < 6, checked numerically.
+"""Kinematic singularities (dissertation eq. 23, Table 2): rank(J) < 6, checked numerically.
 
 `is_singular` tests sigma_6 / sigma_1 < `SINGULAR_TOL` on `normalized_jacobian` (the
 tip-point Jacobian with its translational rows divided by the straight length);
-`check_table2` evaluates the seed's Table 2 rows and `search` looks for singular
+`check_table2` evaluates the dissertation's Table 2 rows and `search` looks for singular
 configurations. The tolerance and our reading of the OCR-damaged Table 2:
 docs/analysis.md, "3. Singularities".
 """
@@ -106,7 +106,7 @@ def _formula(name: str, spec, q) -> np.ndarray:
 def _check_seed_arm(spec):
     names = tuple(j.name for j in as_chain(spec).joints)
     if names != SEED_JOINT_ORDER:
-        raise ValueError(f"Table 2 is written for the seed's 2-module 7-DOF arm, joints "
+        raise ValueError(f"Table 2 is written for the dissertation's 2-module 7-DOF arm, joints "
                          f"{SEED_JOINT_ORDER} (got {names})")
 
 
@@ -193,7 +193,7 @@ def search(spec=None, starts: int = 60, seed: int = 0, limits: bool = True,
     minima found, singular or not, with the Table 2 rows that cover each.
 
     limits=True searches inside the joint limits (what the arm can reach); False lets the
-    revolute joints range over a full turn (the seed's table is written that way)."""
+    revolute joints range over a full turn (the dissertation's table is written that way)."""
     from scipy.optimize import minimize
 
     spec = spec if spec is not None else ArmSpec()
@@ -229,7 +229,7 @@ def search(spec=None, starts: int = 60, seed: int = 0, limits: bool = True,
 
 
 def classify(spec, q, tol: float = 1e-3) -> str:
-    """Name the mechanism of a singular configuration of the seed's arm, from the geometry
+    """Name the mechanism of a singular configuration of the dissertation's arm, from the geometry
     derived in docs/analysis.md: bend 1 straight (axes 1/4 and 2/5 coincide), bend 1 folded
     back (theta_3 = pi), or the wrist's axis 5 and 7 aligned (theta_6 = +-pi/2)."""
     chain = as_chain(spec)
@@ -267,7 +267,7 @@ def summarize_search(found: list[dict]) -> list[dict]:
 
 
 def table_markdown(rows: list[dict], groups_in: list[dict], groups_out: list[dict]) -> str:
-    lines = ["# Table 2 of the seed, checked numerically", "",
+    lines = ["# Table 2 of the dissertation, checked numerically", "",
              f"Singular: sigma_6/sigma_1 of the length-normalised tip Jacobian < {SINGULAR_TOL:g}.",
              "Seed theta_1..theta_7 = module1_extension, module1_rotation, module1_bend, "
              "module2_extension, module2_rotation, module2_bend, end_effector_rotation.", "",

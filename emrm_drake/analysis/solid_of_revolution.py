@@ -281,7 +281,7 @@ def measure_workspace(spec, voxel_size: float = 0.005, samples: int = 16_000_000
 
 
 def comparison_verdicts(data: dict) -> dict:
-    """The seed's three Fig. 19-20 claims, each 'holds', 'refuted' or 'not resolved',
+    """The dissertation's three Fig. 19-20 claims, each 'holds', 'refuted' or 'not resolved',
     from `emrm workspace --compare`'s comparison.json (the EMRM first, then the JPL arms of
     the same link and the same maximum length)."""
     emrm, same_link, same_len = (data[k] for k in list(data)[:3])

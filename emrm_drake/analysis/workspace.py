@@ -1,4 +1,4 @@
-"""Reachable workspace by Monte-Carlo sampling of the joint ranges (seed ch. VII, Fig. 19-20;
+"""Reachable workspace by Monte-Carlo sampling of the joint ranges (dissertation ch. VII, Fig. 19-20;
 Fig. 18's one-link study: `link_study`).
 
 `reachable_workspace` draws joint values uniformly in their limits (`tip_sampling`),
@@ -296,7 +296,7 @@ def plot_projections(results, labels=None, title=None):
 
 
 def jpl_same_link_length() -> SerpentineSpec:
-    """The seed's comparator: three serpentine links of the EMRM's nominal module length."""
+    """The dissertation's comparator: three serpentine links of the EMRM's nominal module length."""
     return SerpentineSpec(links=3)
 
 

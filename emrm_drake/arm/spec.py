@@ -1,6 +1,6 @@
 """The arms' parameters: the one source of truth for the SDF, the kinematics and the dynamics.
 
-`ArmSpec` (the seed's EMRM) and `SerpentineSpec` (its ch. VII JPL comparator) reduce to a
+`ArmSpec` (the dissertation's EMRM) and `SerpentineSpec` (its ch. VII JPL comparator) reduce to a
 `Chain` (bodies, joints, `ee_tip`) from which `arm.sdf` and `mechanics.kinematics` derive.
 One EMRM module in its root frame (the previous bending axis, or the base), extension d:
 
@@ -150,9 +150,9 @@ class Chain:
 
 @dataclass(frozen=True)
 class ModuleSpec:
-    """One 3-DOF link module (seed Fig. 2): lengths in m, masses in kg.
+    """One 3-DOF link module (dissertation Fig. 2): lengths in m, masses in kg.
 
-    Masses are our choice (the seed gives none): an aluminium 30 mm square section with
+    Masses are our choice (the dissertation gives none): an aluminium 30 mm square section with
     its motor, ball screw and gears inside, a few hundred grams per body.
     """
 
@@ -211,8 +211,8 @@ class _Arm:
 class ArmSpec(_Arm):
     """The EMRM: `modules` 3-DOF modules plus, optionally, the end-effector revolute.
 
-    `ArmSpec()` is the seed's arm (2 modules, 7 DOF). `ArmSpec(modules=1,
-    end_effector=None)` is the single 3-DOF link of the seed's eq. 77.
+    `ArmSpec()` is the dissertation's arm (2 modules, 7 DOF). `ArmSpec(modules=1,
+    end_effector=None)` is the single 3-DOF link of the dissertation's eq. 77.
     `module_specs` defaults to `modules` nominal modules; `perturbed` fills it with
     per-module values.
     """
@@ -224,7 +224,7 @@ class ArmSpec(_Arm):
     rotation_range: tuple[float, float] = (-math.pi, math.pi)  # rad
     bend_range: tuple[float, float] = (-math.pi / 4, math.pi / 4)  # rad
     ee_range: tuple[float, float] = (-math.pi / 4, math.pi / 4)  # rad, our choice
-    velocity_limit: float = math.pi / 4  # rad/s or m/s, every joint (seed eq. 29)
+    velocity_limit: float = math.pi / 4  # rad/s or m/s, every joint (dissertation eq. 29)
     extension_effort: float = 40.0  # N
     rotation_effort: float = 5.0  # N m
     bend_effort: float = 10.0  # N m
@@ -275,8 +275,8 @@ class ArmSpec(_Arm):
         Factors are uniform in [1 - fraction, 1 + fraction], drawn from `rng` in a fixed
         order (module by module: lower/upper length, slider/tube/knuckle mass; then the
         end-effector's length and mass), so the same seed gives the same arm. Inertias
-        follow because they are derived from the scaled shapes and masses. For the seed's
-        two-module arm these are 5 lengths and 7 masses: the seed counts 14 parameters
+        follow because they are derived from the scaled shapes and masses. For the dissertation's
+        two-module arm these are 5 lengths and 7 masses: the dissertation counts 14 parameters
         because its knuckles have a length; ours sit on the bending axis (module docstring).
         """
         if not (isinstance(fraction, (int, float)) and 0.0 <= fraction <= 0.5):
@@ -360,11 +360,11 @@ def _emrm_chain(spec: ArmSpec) -> Chain:
 
 @dataclass(frozen=True)
 class SerpentineSpec(_Arm):
-    """The JPL serpentine comparator (seed ch. VII, its ref. [101]).
+    """The JPL serpentine comparator (dissertation ch. VII, its ref. [101]).
 
     `links` fixed-length links, each on a two-axis joint at its root (pitch about y, then
     yaw about x, intersecting: a universal joint), plus the same end-effector revolute and
-    end-effector as the EMRM: 3 links give 7 DOF. The seed gives no JPL joint ranges; we
+    end-effector as the EMRM: 3 links give 7 DOF. The dissertation gives no JPL joint ranges; we
     use +-45 deg, the EMRM's bending range.
     """
 

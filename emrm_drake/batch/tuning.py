@@ -1,4 +1,4 @@
-"""Gain search for the case-study controllers (`emrm tune`): the seed's "future research".
+"""Gain search for the case-study controllers (`emrm tune`): the dissertation's "future research".
 
 `make_problem` sets up the objective J = E / E0 + w C / C0 (joint tracking error and
 chattering, each relative to the scenario's own gains) on common seeds; `tune` minimises it

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from emrm_drake.cli.args import (UsageError, add_out_arg, add_seed_arg, float_in_range,
+from emrm_drake.cli.args import (DeprecatedOption, UsageError, add_out_arg, add_seed_arg,
+                                 float_in_range,
                                  int_in_range, writes_run_directory)
 from emrm_drake.cli.arm import add_model_args, spec_from_args
 from emrm_drake.analysis.manipulability import GOAL_POSITION, GOAL_RPY, SEED_CONDITION
@@ -449,7 +450,7 @@ def register(sub) -> None:
                                          "(the dissertation's Fig. 18-20)")
     add_model_args(p)
     p.add_argument("--samples", type=int_in_range(10_000, 2_000_000_000), default=16_000_000,
-                   metavar="S", help="the Monte-Carlo cap: joint samples at most (default 16e6)")
+                   metavar="N", help="the Monte-Carlo cap: joint samples at most (default 16e6)")
     p.add_argument("--tol", type=float_in_range(1e-4, 0.5), default=0.01, metavar="F",
                    help="stopping rule: stop at the first doubling of the samples that changes "
                         "the volume by less (default 0.01)")
@@ -469,7 +470,7 @@ def register(sub) -> None:
     p.add_argument("--q", type=float, nargs="+", default=None, metavar="Q",
                    help="a configuration to report (SI: m for extensions, rad otherwise; "
                         "default: the dissertation's condition of eq. 28-30)")
-    p.add_argument("--samples", type=int_in_range(1_000, 10_000_000), default=200_000,
+    p.add_argument("--samples", type=int_in_range(1_000, 10_000_000), default=200_000, metavar="N",
                    help="joint samples of the workspace maps")
     p.add_argument("--ik-starts", type=int_in_range(1, 1000), default=12,
                    help="random starts of the goal-pose inverse kinematics")
@@ -479,7 +480,7 @@ def register(sub) -> None:
 
     p = sub.add_parser("singularities", help="check the dissertation's Table 2 and search for "
                                              "singular configurations")
-    p.add_argument("--samples", type=int_in_range(1, 100_000), default=200,
+    p.add_argument("--samples", type=int_in_range(1, 100_000), default=200, metavar="N",
                    help="configurations per Table 2 row (default 200)")
     p.add_argument("--starts", type=int_in_range(1, 10_000), default=40,
                    help="random starts of the sigma_min search, per search (default 40)")
@@ -489,13 +490,15 @@ def register(sub) -> None:
 
     p = sub.add_parser("design", help="module-count design optimisation (the "
                                       "dissertation's eq. 2-5, Fig. 6-8)")
-    p.add_argument("--samples", type=int_in_range(10_000, 1_000_000_000), default=64_000_000,
+    p.add_argument("--samples", type=int_in_range(10_000, 1_000_000_000), default=64_000_000, metavar="N",
                    help="the cap of each candidate's workspace samples (default 64e6)")
     p.add_argument("--max-modules", type=int_in_range(1, 10), default=6,
                    help="the largest module count of the model's candidates")
-    p.add_argument("--K1", type=float_in_range(0.0, 1.0), default=0.65,
-                   help="weight of the workspace utility (K2 = 1 - K1; default 0.65, the "
-                        "dissertation's)")
+    p.add_argument("--k1", type=float_in_range(0.0, 1.0), default=0.65, dest="K1",
+                   metavar="K1", help="weight of the workspace utility (K2 = 1 - K1; "
+                                      "default 0.65, the dissertation's)")
+    p.add_argument("--K1", type=float_in_range(0.0, 1.0), dest="K1", action=DeprecatedOption,
+                   new="--k1")
     p.add_argument("--shape", type=float_in_range(0.0, 50.0), default=1.0,
                    help="utility concavity a (0 = linear; default 1)")
     add_seed_arg(p)

@@ -7,6 +7,7 @@ import argparse
 import functools
 import math
 import os
+import sys
 from pathlib import Path
 
 from emrm_drake.arm.spec import MAX_MODULES
@@ -117,9 +118,22 @@ MODULES_ARG = int_in_range(1, MAX_MODULES)
 SEED_ARG = int_in_range(0, MAX_SEED)  # numpy's seeds, as every command takes them
 
 
+class DeprecatedOption(argparse.Action):
+    """An old spelling of an option (`--K1`): still accepted, with one line on stderr
+    that names the new one (`new`)."""
+
+    def __init__(self, option_strings, dest, new: str, **kwargs):
+        self.new = new
+        super().__init__(option_strings, dest, help=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"emrm: warning: {option_string} is deprecated, use {self.new}", file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
 def add_seed_arg(parser, default=0, what: str = "the random draws") -> None:
     shown = "the scenario's" if default is None else default
-    parser.add_argument("--seed", type=SEED_ARG, default=default, metavar="S",
+    parser.add_argument("--seed", type=SEED_ARG, default=default, metavar="SEED",
                         help=f"seed of {what}, an integer in 0..{MAX_SEED} (default {shown})")
 
 

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from pathlib import Path
 
 from emrm_drake.runtime.simulation import terminal_progress
 from emrm_drake.runtime.timing import real_time_line
-from emrm_drake.cli.args import MODULES_ARG, add_out_arg, check_out_dir
+from emrm_drake.cli.args import MODULES_ARG, UsageError, add_out_arg, check_out_dir
 from emrm_drake.arm.spec import ArmSpec, SerpentineSpec, as_chain
 from emrm_drake.systems.controllers import DISSERTATION
 
@@ -62,11 +63,26 @@ def _info(args) -> int:
     return 0
 
 
+def installed_package(path: Path) -> bool:
+    """Whether `path` lies in an installed package (site-packages) or cannot be written:
+    no command writes there."""
+    parts = set(Path(path).resolve().parts)
+    return bool(parts & {"site-packages", "dist-packages"}) or not os.access(path, os.W_OK)
+
+
 def _models(args) -> int:
     from emrm_drake.arm.sdf import COMMITTED_MODELS, MODELS_DIR, spec_to_sdf, write_models
 
     if args.write:
-        for path in write_models():
+        target = MODELS_DIR if args.out is None else args.out
+        if args.out is None and installed_package(MODELS_DIR):
+            raise UsageError(f"emrm models --write would write into the installed package at "
+                             f"{MODELS_DIR}; write the files elsewhere with --out DIR, or run "
+                             f"it in a clone of the repository")
+        if args.out is not None:
+            check_out_dir(args.out)
+            args.out.mkdir(parents=True, exist_ok=True)
+        for path in write_models(target):
             print(f"wrote {path}")
         return 0
     stale = [name for name, spec in COMMITTED_MODELS.items()
@@ -119,7 +135,11 @@ def register(sub) -> None:
     p.set_defaults(run=_info)
 
     p = sub.add_parser("models", help="check (or --write) the committed SDF files in models/")
-    p.add_argument("--write", action="store_true", help="regenerate models/*.sdf from the specs")
+    p.add_argument("--write", action="store_true", help="regenerate models/*.sdf from the specs "
+                                                        "(in a clone; installed, with --out)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="with --write: write the SDF files into DIR instead of the package's "
+                        "models/")
     p.set_defaults(run=_models)
 
     p = sub.add_parser("joint-sweep", help="every joint through its range, recorded to a "

@@ -51,6 +51,8 @@ def _sweep(args) -> int:
 
     _check_cluster_args(args)
     try:
+        if args.out is None:
+            args.out = Path("runs") / f"sweep-{Path(str(args.scenario).rstrip('/')).stem}"
         out = check_sweep_directory(args.out)  # where it is written; args.out is printed
         grid = make_grid(args.scenario, args.vary or [], args.seeds, args.include,
                          {"duration": args.duration})
@@ -124,6 +126,8 @@ def _tune(args) -> int:
     from emrm_drake.batch.tuning import make_problem, tune
 
     _check_cluster_args(args)
+    if args.out is None:
+        args.out = Path("runs") / f"tune-{Path(args.scenario).stem}-{args.controller}"
     check_out_dir(args.out, "tune")  # before the search: its results are written at the end
     try:
         problem = make_problem(args.scenario, args.controller, args.seeds,
@@ -148,8 +152,10 @@ def _tune(args) -> int:
 def register(sub) -> None:
     from emrm_drake.systems.controllers import controllers
 
-    p = sub.add_parser("sweep", help="a Monte-Carlo sweep of a scenario on Dask")
-    p.add_argument("scenario", help="a scenario YAML file, or a committed name: case_study")
+    p = sub.add_parser("sweep", help="a Monte-Carlo sweep of a scenario, or of a suite "
+                                     "directory of scenarios, on Dask")
+    p.add_argument("scenario", help="a scenario YAML file, a committed name (case_study), or "
+                                    "a directory of scenario files (a suite: emrm suite)")
     p.add_argument("--vary", action="append", metavar="FIELD=V1,V2,...", default=None,
                    help="a scenario field (dotted: control.switching_gain; aliases K_m, mu, "
                         "alpha, beta, phi, slope) and its values; repeat for a product")
@@ -167,7 +173,9 @@ def register(sub) -> None:
                    help="how long the sweep waits on a cluster that has lost every worker "
                         f"before it stops (the rows done are kept), s (default "
                         f"{DEFAULT_WORKER_TIMEOUT:g})")
-    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output directory, resumed when rerun (default runs/sweep-<scenario "
+                        "or suite name>)")
     add_include_arg(p, "applied to every run")
     p.add_argument("--retry-failed", action="store_true",
                    help="rerun the runs recorded as failed instead of skipping them")
@@ -200,7 +208,7 @@ def register(sub) -> None:
     p.add_argument("--seeds", default=None, metavar="A-B",
                    help="compare on these seeds only, e.g. held-out ones (default: every "
                         "seed both arms ran)")
-    p.add_argument("--md", type=Path, default=None, help="also write the table to this file "
+    p.add_argument("--md", type=Path, default=None, metavar="FILE", help="also write the table to this file "
                                                          "(default: print only)")
     p.set_defaults(run=_sweep_paired)
 
@@ -225,8 +233,10 @@ def register(sub) -> None:
     p.add_argument("--popsize", type=int_in_range(1, 100), default=2, metavar="P",
                    help="candidates per generation = P x the number of gains, at least 5 "
                         "(default 2)")
-    p.add_argument("--search-seed", type=SEED_ARG, default=0,
+    p.add_argument("--search-seed", type=SEED_ARG, default=0, metavar="SEED",
                    help="seed of the search's own random choices")
-    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output directory, replaced whole by the search's files (default "
+                        "runs/tune-<scenario name>-<controller>)")
     _add_cluster_args(p)
     p.set_defaults(run=_tune)

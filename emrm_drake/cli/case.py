@@ -226,7 +226,7 @@ def register(sub) -> None:
                            help="the controller (default: the scenario's)")
         p.add_argument("--duration", type=float_in_range(1e-3, MAX_DURATION, "s"),
                        default=None, help="simulated time, s (default: the scenario's)")
-        p.add_argument("--seed", type=SEED_ARG, default=None,
+        p.add_argument("--seed", type=SEED_ARG, default=None, metavar="SEED",
                        help="seed of the model uncertainty and the disturbance draws "
                             "(default: the scenario's)")
         p.add_argument("--out", type=Path, default=None, metavar="DIR",

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from emrm_drake.runtime.simulation import terminal_progress
-from emrm_drake.cli.args import (SEED_ARG, UsageError, add_include_arg, add_set_arg,
+from emrm_drake.cli.args import (SEED_ARG, DeprecatedOption, UsageError, add_include_arg, add_set_arg,
                                  check_out_dir, float_in_range, include_overrides,
                                  set_overrides)
 from emrm_drake.experiments.metrics import by_joint_kind, steady_error_text
@@ -16,6 +16,8 @@ def _run(args) -> int:
     from emrm_drake.experiments.link_example import run_link_example
     from emrm_drake.experiments.scenario import ScenarioError, load_scenario, scenario_path
 
+    if args.scenario_option is not None:  # the old spelling, --scenario S
+        args.scenario = args.scenario_option
     check_out_dir(args.out)
     controllers = tuple(args.controllers.split(",")) if args.controllers else controller_names()
     bad = [c for c in controllers if c not in controller_names()]
@@ -50,12 +52,16 @@ def _run(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser("link-example", help="the dissertation's single-link benchmark: "
                                             "every controller on one 3-DOF module")
-    p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--scenario", default="link_example",
+    p.add_argument("scenario", nargs="?", default="link_example",
                    help="a joint_sine scenario (YAML or committed name; default link_example)")
+    p.add_argument("--scenario", dest="scenario_option", action=DeprecatedOption,
+                   new="the positional SCENARIO", default=None)
+    p.add_argument("--out", type=Path, default=Path("runs/link_example"), metavar="DIR",
+                   help="output directory, replaced whole by the run's files (default "
+                        "runs/link_example)")
     p.add_argument("--duration", type=float_in_range(0.05, 600.0, "s"), default=None,
                    help="simulated time, s (default: the scenario's, 7.5)")
-    p.add_argument("--seed", type=SEED_ARG, default=None,
+    p.add_argument("--seed", type=SEED_ARG, default=None, metavar="SEED",
                    help="seed of the model uncertainty (default: the scenario's, 0)")
     p.add_argument("--control-period", type=float_in_range(0.05, 10.0, "ms"), default=None,
                    metavar="MS", help="control period in ms (default 1; the plant steps at "

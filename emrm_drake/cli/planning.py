@@ -105,7 +105,7 @@ def register(sub) -> None:
     p.add_argument("--count", type=int_in_range(1, 1000), default=30, metavar="N",
                    help="scenarios per module count (default 30)")
     add_seed_arg(p, 0, "the suite's draws")
-    p.add_argument("--run-seed", type=SEED_ARG, default=None, metavar="S",
+    p.add_argument("--run-seed", type=SEED_ARG, default=None, metavar="SEED",
                    help="one seed for every file's perturbed arm and disturbance "
                         "(default: each file its own, drawn from the suite's seed)")
     p.add_argument("--orientation-tolerance", type=float_in_range(0.0, 180.0), default=5.0,

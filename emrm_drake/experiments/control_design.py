@@ -1,6 +1,6 @@
 """The controllers of every experiment and their one gain design.
 
-The seed asks (eq. 58) for a switching gain above the lumped uncertainty: the external
+The dissertation asks (eq. 58) for a switching gain above the lumped uncertainty: the external
 disturbance plus what the model error makes of the nominal force. Per joint j,
 
     K_j = gain_margin * (D_j + uncertainty * F_j)

@@ -1,16 +1,16 @@
-"""The seed's single-link benchmark (ch. VI, eq. 77-78, Fig. 15-17) on Drake.
+"""The dissertation's single-link benchmark (ch. VI, eq. 77-78, Fig. 15-17) on Drake.
 
 The benchmark is a scenario like any other (`models/scenarios/link_example.yaml`): one
 3-DOF module without end-effector, its lengths and masses perturbed by up to 10 %, the
 eq. 78 disturbances, sliding slope 5, and the `joint_sine` reference; this module runs
 the four controllers on the same plant, disturbance and reference through the one closed
 loop (`case_study.build_case_study`) and the one gain design (`control_design`), then
-checks the seed's claims and draws its figures. Choices (docs/controllers.md):
+checks the dissertation's claims and draws its figures. Choices (docs/controllers.md):
 
-* Reference (the seed's Fig. 15 is only a picture): `scenario.JointSine`, period 2.5 s,
+* Reference (the dissertation's Fig. 15 is only a picture): `scenario.JointSine`, period 2.5 s,
   so every joint is at rest at t = 0 and reverses at t = 1.25, 2.5, 3.75, 5, 6.25 s. The
   plant starts at rest at the range centre, A_j away from q_d(0), so 'errors converge'
-  is a real question (the seed's Fig. 16 starts with an error too).
+  is a real question (the dissertation's Fig. 16 starts with an error too).
 * Switching gain and boundary layer: `control_design` (K_j = 1.5 (D_j + 0.1 F_j), F along
   the reference; phi_j = 2 h K_j / M0_jj).
 * Computed torque: a triple pole at 20 rad/s, below the saturation-free bandwidth of
@@ -92,7 +92,7 @@ def converging(result: dict, amplitude, tolerance: float = 0.05):
 
 
 def verdict(metrics: dict, results: dict, amplitude) -> dict:
-    """The seed's claims, checked per joint from the numbers (docs/controllers.md)."""
+    """The dissertation's claims, checked per joint from the numbers (docs/controllers.md)."""
     out = {}
     if DISSERTATION in metrics and CONVENTIONAL in metrics:
         b, s = metrics[DISSERTATION], metrics[CONVENTIONAL]
@@ -208,7 +208,7 @@ def summary_markdown(report: dict, spec) -> str:
     cfg = report["scenario"]
     ctl = cfg["control"]
     learning = ctl[get_controller(DISSERTATION).key()]  # the dissertation's controller's block
-    lines = ["# Single-link benchmark (seed ch. VI, eq. 77-78)", "",
+    lines = ["# Single-link benchmark (dissertation ch. VI, eq. 77-78)", "",
              f"Arm: {spec.modules} module, {len(joints)} joints ({', '.join(joints)}), "
              f"{cfg['uncertainty'] * 100:g} % length/mass uncertainty (seed {cfg['seed']}), "
              f"disturbance {cfg['disturbance']} x {cfg['disturbance_scale']:g}, slope "
@@ -254,7 +254,7 @@ def summary_markdown(report: dict, spec) -> str:
     lines += [f"- {label(n)}: {m['wall_time_s']:.2f} s" for n, m in
               report["controllers"].items()]
     v = report["verdict"]
-    lines += ["", "## The seed's claims, checked", ""]
+    lines += ["", "## The dissertation's claims, checked", ""]
     if "belbic_chatters_less_than_smc" in v:
         per = v["belbic_chatters_less_than_smc_per_joint"]
         lines.append(

@@ -97,7 +97,7 @@ class Task(Goal):
 
 @dataclass
 class JointSine:
-    """The single-link benchmark's reference (the seed's Fig. 15 is only a picture):
+    """The single-link benchmark's reference (the dissertation's Fig. 15 is only a picture):
     q_d,j(t) = c_j - A_j cos(2 pi t / period), at rest at t = 0 and reversing every half
     period. c_j is the middle of joint j's range, A_j the smaller of a third of the range
     and 95 % of the velocity limit / (2 pi / period), both from the spec. The arm starts
@@ -174,7 +174,7 @@ class Scenario:
     joint_sine: JointSine | None = None  # a joint-space reference instead of the planner
     obstacles: list[Obstacle] = field(default_factory=list)
     disturbance: str = "eq79"
-    # s: how long each rand(0, 1) of eq. 79 is held. The seed does not say; the default is
+    # s: how long each rand(0, 1) of eq. 79 is held. The dissertation does not say; the default is
     # the control period. 0.1 s, Simulink's Uniform Random Number default, changed no
     # conclusion here.
     disturbance_hold: float = 0.001
@@ -183,7 +183,7 @@ class Scenario:
     # N m); empty: the profile's own bound over the run (eq. 79 at rand = 1)
     disturbance_bound: list[float] = field(default_factory=list)
     controller: str = DISSERTATION
-    # how the joint reference is made: the seed's potential-field planner + OCA-IK, or
+    # how the joint reference is made: the dissertation's potential-field planner + OCA-IK, or
     # Drake's tools as the yardstick (systems/drake_planning.py, docs/planning.md)
     planning: str = "potential-field"
     # what every way of planning knows of the world (docs/planning.md, "Equal
@@ -529,7 +529,7 @@ def snippet_path(name_or_path: str | Path) -> Path:
 def hyper_redundant_scenario(modules: int, *, base: str = "case_study", **overrides):
     """The case study carried over to an N-module arm (7 to 31 DOF for N = 2..10).
 
-    The seed's case study exists only for N = 2, so for any N we keep its geometry
+    The dissertation's case study exists only for N = 2, so for any N we keep its geometry
     *relative to the straight start pose*: the goal is the start tip (0, 0, L_N) plus the
     case study's offset (40, 50, 50) mm, with its orientation; the rock sits at 40 % of
     the straight path, as in case_study.yaml. Without disturbance (what the arm and its

@@ -1,6 +1,6 @@
 """Driving the arm by hand: Drake's JointSliders on a scenario's arm in Meshcat, with a
 readout of what the configuration means (the end-effector pose, the manipulability of
-seed eq. 28-30 and the distance to the nearest obstacle), updated at every slider move.
+dissertation eq. 28-30 and the distance to the nearest obstacle), updated at every slider move.
 
 `arm_readout` is the numeric core; `build_slider_diagram` wires the station (the nominal
 arm: no uncertainty, no disturbance, no dynamics needed), the sliders and a `Readout`

@@ -1,4 +1,4 @@
-"""Lie-group rigid-body dynamics (seed ch. IV, eq. 34-39; Park, Bobrow and Ploen 1995).
+"""Lie-group rigid-body dynamics (dissertation ch. IV, eq. 34-39; Park, Bobrow and Ploen 1995).
 
 M(q) vdot + C(q, v) v + phi(q) + J_t(q)' F_t = tau (eq. 39) for any serial `Chain`, batched:
 `inverse_dynamics` (recursive Newton-Euler, eq. 35-37, O(n)), `mass_matrix`,
@@ -280,7 +280,7 @@ def mass_matrix(spec, q) -> np.ndarray:
 def coriolis_matrix(spec, q, v, form: str = "seed") -> np.ndarray:
     """C(q, v) (..., n, n) with C v the Coriolis and centrifugal forces (eq. 39).
 
-    form "seed": C = S'G'(JG ad_Sqd Gamma + ad*_V J)GS, the seed's (docs/dynamics.md,
+    form "seed": C = S'G'(JG ad_Sqd Gamma + ad*_V J)GS, the dissertation's (docs/dynamics.md,
     erratum 5 for signs);
     form "skew": ad*_V J replaced by -bar(JV), so that Mdot - 2C is skew symmetric
     (docs/dynamics.md, erratum 7). Both give the same C v.

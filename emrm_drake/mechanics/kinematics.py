@@ -1,6 +1,6 @@
-"""Product-of-exponentials kinematics (seed eq. 7-16), vectorised over batches, no Drake.
+"""Product-of-exponentials kinematics (dissertation eq. 7-16), vectorised over batches, no Drake.
 
-Twists are derived from the model's `Chain` (not transcribed from the seed's eq. 11,
+Twists are derived from the model's `Chain` (not transcribed from the dissertation's eq. 11,
 which has sign and index errors): at q = 0 every joint frame is parallel to the world,
 so joint i's unit twist in the space frame is
 
@@ -85,7 +85,7 @@ def _prefix_products(spec, q):
 
 
 def forward_kinematics(spec, q) -> np.ndarray:
-    """Pose of `ee_tip` in the world, (..., 4, 4) (seed eq. 7 and 13)."""
+    """Pose of `ee_tip` in the world, (..., 4, 4) (dissertation eq. 7 and 13)."""
     P = _prefix_products(spec, q)
     return P[..., -1, :, :] @ home_tip_pose(spec)
 
@@ -109,7 +109,7 @@ def _space_jacobian_from(chain, P) -> np.ndarray:
 
 
 def space_jacobian(spec, q) -> np.ndarray:
-    """Spatial Jacobian (..., 6, n), rows [omega; v] (seed eq. 15)."""
+    """Spatial Jacobian (..., 6, n), rows [omega; v] (dissertation eq. 15)."""
     chain = as_chain(spec)
     return _space_jacobian_from(chain, _prefix_products(chain, q))
 

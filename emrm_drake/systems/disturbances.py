@@ -1,12 +1,12 @@
-"""External joint disturbances of the seed (eq. 78, eq. 79) as a Drake source system.
+"""External joint disturbances of the dissertation (eq. 78, eq. 79) as a Drake source system.
 
 Conventions (see docs/controllers.md):
 
-* Sign: the seed's eq. 52 puts tau_d on the left-hand side, M qdd + C qd + g + tau_d = u,
+* Sign: the dissertation's eq. 52 puts tau_d on the left-hand side, M qdd + C qd + g + tau_d = u,
   so the force *applied* to the plant is -T_d(t). `DisturbanceSource`'s output
   `generalized_force` is that applied force; connect it to the plant's
   `applied_generalized_force` input. `seed_disturbance` returns T_d itself.
-* Units: the seed gives numbers only; we read them in SI (N on prismatic joints, N m on
+* Units: the dissertation gives numbers only; we read them in SI (N on prismatic joints, N m on
   revolute ones), in joint order (extension, rotation, bend, ...).
 * rand(0, 1) in eq. 79 is drawn per sample: one uniform [0, 1) value per joint for every
   hold period (default 1 ms, the control period), held in between. A single draw per run
@@ -30,7 +30,7 @@ from pydrake.systems.framework import LeafSystem
 
 PROFILES = ("none", "eq78", "eq79")
 
-# Eq. 79, one row per joint of the seed's 7-DOF arm (module 1: extension, rotation, bend;
+# Eq. 79, one row per joint of the dissertation's 7-DOF arm (module 1: extension, rotation, bend;
 # module 2: the same; the end-effector): the coefficient of t sin 5t, of t sin t, whether
 # rand(0, 1) multiplies it, and the constant.
 _EQ79_ROWS = np.array([
@@ -48,9 +48,9 @@ _EQ79_ROWS = np.array([
 def eq79_rows(num_joints: int) -> np.ndarray:
     """Which of eq. 79's seven rows drives each joint of an N-module arm.
 
-    The seed prints eq. 79 for its two-module arm only. We read it for N modules as: module
+    The dissertation prints eq. 79 for its two-module arm only. We read it for N modules as: module
     1's three rows for module 1, module 2's three rows for every further module, the
-    end-effector's row last; an arm of 3N joints has no end-effector row. The seed's arm
+    end-effector's row last; an arm of 3N joints has no end-effector row. The dissertation's arm
     (7 joints) gets exactly eq. 79.
     """
     modules, ee = divmod(num_joints, 3)
@@ -82,7 +82,7 @@ def _coefficients(profile: str, rand=None):
 
 
 def seed_disturbance(profile: str, t, rand=None) -> np.ndarray:
-    """T_d(t) of the seed, shape t.shape + (joints,). `rand` (t.shape + (joints,)) feeds
+    """T_d(t) of the dissertation, shape t.shape + (joints,). `rand` (t.shape + (joints,)) feeds
     eq. 79; rand = 1 gives its bound over every seed (each joint has one term, whose
     coefficient is non-negative)."""
     t = np.asarray(t, dtype=float)
@@ -112,7 +112,7 @@ def _rand_block(seed: int, block: int, num_joints: int) -> np.ndarray:
 def held_rand(seed: int, sample, num_joints: int = 7) -> np.ndarray:
     """The rand(0, 1) values (one per joint) of hold period `sample` (int or int array,
     >= 0). Period k draws `default_rng([seed, k]).random(num_joints)`, so the first 7
-    joints of any arm see the same numbers as the seed's 7-DOF arm. Cached per block."""
+    joints of any arm see the same numbers as the dissertation's 7-DOF arm. Cached per block."""
     k = np.asarray(sample, dtype=np.int64)
     if np.any(k < 0):
         raise ValueError("held_rand: sample must be >= 0 (t >= 0)")
@@ -215,7 +215,7 @@ class DisturbanceSource(LeafSystem):
         output.SetFromVector(self._c - self._scale * value)
 
 
-MAX_TABLE_VALUES = 400_000  # joints x samples: about 5 min of the seed's arm at 1 ms
+MAX_TABLE_VALUES = 400_000  # joints x samples: about 5 min of the dissertation's arm at 1 ms
 
 
 def applied_disturbance_table(profile: str, num_joints: int, times, seed: int = 0,

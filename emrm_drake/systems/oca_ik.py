@@ -1,9 +1,9 @@
-"""Obstacle-collision-avoidance inverse kinematics (seed ch. III, eq. 17-22 and 19).
+"""Obstacle-collision-avoidance inverse kinematics (dissertation ch. III, eq. 17-22 and 19).
 
 `OcaIk` (a discrete Drake system, parameters `OcaIkParams`) turns the planner's desired
 pose and velocity into desired joint states: weighted damped least squares over the 6-D
 end-effector task and one task per link that an IR sensor sees (`solve_wdls`), minimised
-exactly over the joint-rate box (`box_qp`). The law and the choices where the seed is
+exactly over the joint-rate box (`box_qp`). The law and the choices where the dissertation is
 silent or wrong: docs/case_study.md, "OCA inverse kinematics (ch. III, eq. 17-22)".
 """
 

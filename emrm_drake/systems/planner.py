@@ -1,4 +1,4 @@
-"""Potential-field planner for the end-effector (seed ch. V, eq. 40-51).
+"""Potential-field planner for the end-effector (dissertation ch. V, eq. 40-51).
 
 `PotentialFieldPlanner` (a discrete Drake system, parameters `PlannerParams`) integrates a
 reference pose for the end-effector under attractive, repulsive and tangential fields,
@@ -25,7 +25,7 @@ from emrm_drake.systems.obstacles import Obstacle
 # samples), the rate the case study logs their outputs at and samples its gain design
 MOTION_PERIOD = 0.01
 
-DEFAULT_GOAL_TOLERANCE = 0.004  # m: the seed's goal surface
+DEFAULT_GOAL_TOLERANCE = 0.004  # m: the dissertation's goal surface
 MAX_TOOL_POINTS = 64  # the field's points on the tool: each costs every obstacle's SDF
 
 
@@ -52,13 +52,13 @@ class PlannerParams:
     # "goal-aware" (the default: the scenario suite reaches and holds more often with it,
     # docs/planning.md): Khatib's potential times sigma = rho_g^2 / (rho_g^2 +
     # goal_distance^2), rho_g the distance to the goal, which vanishes at the goal with
-    # its gradient (after Ge and Cui 2000); "khatib": the seed's U = eta/2 (1/rho -
+    # its gradient (after Ge and Cui 2000); "khatib": the dissertation's U = eta/2 (1/rho -
     # 1/rho_0)^2, whose equilibrium lies off a goal inside an obstacle's influence zone
     repulsion: str = "goal-aware"
     goal_distance: float = 0.015  # m: sigma's length scale (sigma = 1/2 there)
     # when an obstacle stops bending the path (its tangential term off until the tool
     # leaves its influence): "half-space", once the goal is no longer behind it (g . n >=
-    # 0, our reading of the seed); "clear-path", also once the straight tool path to the
+    # 0, our reading of the dissertation); "clear-path", also once the straight tool path to the
     # goal keeps the clearance margin from it. Near a goal beside an obstacle the
     # half-space rule can keep a tangent on and circle the reference around the goal
     # (the scenario suite writes "clear-path", docs/planning.md section 3)
@@ -246,7 +246,7 @@ class PotentialField:
             p_meas = np.asarray(measured.translation(), float)
             if _norm(p_meas - state.p_ref) > P.replan_lag:
                 # the arm is held back (e.g. a link against an obstacle): plan again from
-                # where the tool is, so the field routes it from there (seed ch. V: re-plan
+                # where the tool is, so the field routes it from there (dissertation ch. V: re-plan
                 # as the knowledge of the terrain changes)
                 state.p_ref = p_meas.copy()
         tool = -self.tool_length * state.R_ref[:, 2] if self.tool_length > 0 else None
@@ -294,7 +294,7 @@ class PotentialFieldPlanner(LeafSystem):
 
     The goal is read every period. A new goal (any change of `goal_pose`) restarts the
     field at the measured tip pose with its memory cleared: the tangents and passed flags
-    belong to the old goal's way round the obstacles (seed ch. V: re-plan as the task
+    belong to the old goal's way round the obstacles (dissertation ch. V: re-plan as the task
     changes). Its discrete state: one group per output read by others, and the field's
     memory as named slices of one group (`_MEMORY`, the goal it aims at among them);
     every output but `desired_pose` is a state output port."""

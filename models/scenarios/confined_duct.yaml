@@ -5,7 +5,7 @@
 # the nominal arm's forward kinematics with modules 1-3 straight (extensions 15 mm each,
 # module 4 turned 0.6 rad, bends 0.25, 0.3 and 0.2 rad in modules 4-6). lift_margin 2:
 # every actuator holds twice its largest static load. Sliding slope 160 /s, the generated
-# suite's: at the seed's 10 /s the light axial joints of a long arm settle too far off
+# suite's: at the dissertation's 10 /s the light axial joints of a long arm settle too far off
 # (docs/planning.md). Without disturbance: under eq. 79, which grows with time, the arm
 # holds the 4 mm goal until its extensions saturate near the end (docs/planning.md).
 name: confined_duct

@@ -34,7 +34,7 @@ class BelbicGains:
     """Parameters of eq. 60-68, stated per tick at `reference_period` (docs/controllers.md,
     reading 5).
 
-    Scalars or per-joint arrays. The seed gives no values. The defaults are reading 12
+    Scalars or per-joint arrays. The dissertation gives no values. The defaults are reading 12
     (docs/controllers.md: the corrected BELBIC-SMC, the one that tracks);
     `BelbicGains.as_printed()` is eq. 65-68 as printed, kept so the negative result stays
     reproducible (docs/controllers.md).
@@ -63,7 +63,7 @@ class BelbicGains:
     # (docs/controllers.md, readings 9 and 10);
     # "none": u_p = K_m clip(MO, -1, 1), no integral (docs/controllers.md, reading 12)
     integrand: str = "none"
-    # s_{-1} in SI_0 = mu (s_0 - s_{-1}), which the seed leaves undefined: "first" (s_{-1} =
+    # s_{-1} in SI_0 = mu (s_0 - s_{-1}), which the dissertation leaves undefined: "first" (s_{-1} =
     # s_0, so the first tick only primes) or "zero" (s_{-1} = 0, so the first SI carries
     # s_0 itself and, under "mo", the anchor starts at s = 0). Unused under "surface".
     initial_previous_s: str = "first"
