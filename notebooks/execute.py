@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -26,11 +27,24 @@ TIMEOUT_S = 1800  # per cell
 
 
 def execute(path: Path) -> float:
+    """Run one notebook and write it back with its outputs: no timing metadata, and the
+    kernel on local IPC sockets, not TCP (no port opened, and no warning about one)."""
+    from jupyter_client.manager import KernelManager
+
     nb = nbformat.read(path, as_version=4)
     start = time.monotonic()
-    NotebookClient(nb, timeout=TIMEOUT_S, kernel_name="python3", record_timing=False,
-                   resources={"metadata": {"path": str(ROOT)}}).execute()
+    with tempfile.TemporaryDirectory() as sockets:
+        km = KernelManager(kernel_name="python3", transport="ipc",
+                           ip=str(Path(sockets) / "kernel"))
+        try:
+            NotebookClient(nb, km=km, timeout=TIMEOUT_S, record_timing=False,
+                           resources={"metadata": {"path": str(ROOT)}}).execute()
+        finally:
+            if km.has_kernel:
+                km.shutdown_kernel(now=True)
     nb.metadata.pop("widgets", None)
+    for cell in nb.cells:  # what a run leaves that says nothing of the notebook
+        cell.metadata.pop("execution", None)
     tmp = path.with_suffix(".ipynb.tmp")
     nbformat.write(nb, tmp)
     os.replace(tmp, path)

@@ -126,8 +126,10 @@ def _simulate(args) -> int:
     return 0
 
 
-def summary_table(rows: list[dict]) -> str:
-    """Markdown: a column per run, one unit per row (extensions and revolutes apart)."""
+def summary_table(rows: list[dict], timing: bool = True) -> str:
+    """Markdown: a column per run, one unit per row (extensions and revolutes apart);
+    `timing` False leaves out the real-time factor (a stored notebook's table must not
+    change with the machine)."""
     head = "| metric | " + " | ".join(r["controller"] for r in rows) + " |"
     lines = [head, "|---" * (len(rows) + 1) + "|"]
     keys = SUMMARY_KEYS
@@ -136,6 +138,8 @@ def summary_table(rows: list[dict]) -> str:
             f"{r['tasks_reached']} of {r['tasks_given']}" for r in rows) + " |")
         keys = [(k, TOUR_LABELS.get(k, label), *rest) for k, label, *rest in SUMMARY_KEYS]
     for key, label, fmt, *scale in keys:
+        if key == "real_time_factor" and not timing:
+            continue
         cells = []
         for r in rows:
             v = r.get(key)
