@@ -128,3 +128,23 @@ def test_conditions_are_every_interval_not_their_hull():
         c = ds.conditions_for(W, T, n, target=target)
         runs = sum(1 for a, b in zip([False] + wins(target), wins(target)) if b and not a)
         assert len(c["workspace_requirement_m3"]) == runs
+
+
+def test_the_design_figure_counts_modules_on_integer_ticks():
+    """Module counts are whole: the AU bars' x axis and the argmax's y axis tick 1, 2, ...
+    only (matplotlib's default put ticks every 0.5); legends name the dissertation."""
+    f = ds.seed_closed_forms()
+    W, T = list(f["W_m3"].values()), list(f["T_Nm"].values())
+    rows = {"modules": list(f["W_m3"]), "W_m3": W, "T_Nm": T,
+            "decision": ds.decide(W, T, list(f["W_m3"]))}
+    model = {"modules": [1, 2, 3], "W_m3": W[:3], "T_Nm": T[:3],
+             "decision": ds.decide(W[:3], T[:3], [1, 2, 3])}
+    fig = ds.plot_design(rows, model)
+    fig.canvas.draw()  # ticks as drawn
+    bars, argmax = fig.axes[1], fig.axes[2]
+    assert list(bars.get_xticks()) == [1, 2, 3, 4]
+    lo, hi = argmax.get_ylim()
+    assert [t for t in argmax.get_yticks() if lo <= t <= hi] == [1, 2, 3, 4]
+    labels = [t.get_text() for ax in fig.axes for t in ax.get_legend().get_texts()]
+    assert "the dissertation's closed forms" in labels
+    assert not any("seed" in label for label in labels)

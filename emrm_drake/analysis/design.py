@@ -280,14 +280,16 @@ def argmax_map(W, T, counts, shapes=(0.0, 0.5, 1.0, 2.0, 4.0), K1s=None) -> dict
 
 
 def plot_design(seed_rows: dict, model_rows: dict, title=None):
-    """Fig. 6 (objective space), Fig. 8 (AU per module count) and the argmax against K1.
+    """Fig. 6 (objective space), Fig. 8 (AU per module count) and the argmax against K1;
+    module counts on integer ticks.
 
     seed_rows / model_rows: {"modules", "W_m3", "T_Nm", "decision"}."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(16, 4.8))
     axs = fig.subplots(1, 3)
-    for rows, label, mk in ((seed_rows, "seed closed forms", "s"), (model_rows, "model", "o")):
+    forms = "the dissertation's closed forms"
+    for rows, label, mk in ((seed_rows, forms, "s"), (model_rows, "model", "o")):
         W, T = np.asarray(rows["W_m3"]) * 1e3, np.asarray(rows["T_Nm"])
         axs[0].plot(T, W, mk + "-", label=label)
         for i, w, t in zip(rows["modules"], W, T):
@@ -295,21 +297,30 @@ def plot_design(seed_rows: dict, model_rows: dict, title=None):
     axs[0].set_xlabel("max static torque at Joint 3, T (N m)")
     axs[0].set_ylabel("reachable workspace W (litre = 1e-3 m^3)")
     axs[0].set_yscale("log")
-    axs[0].set_title("objective space (seed Fig. 6); labels = modules")
+    axs[0].set_title("objective space (the dissertation's Fig. 6); labels = modules")
     axs[0].legend()
     width = 0.4
-    for k, (rows, label) in enumerate(((seed_rows, "seed closed forms"), (model_rows, "model"))):
+    counts = sorted({int(i) for rows in (seed_rows, model_rows)
+                     for i in rows["decision"]["modules"]})
+    for k, (rows, label) in enumerate(((seed_rows, forms), (model_rows, "model"))):
         d = rows["decision"]
         axs[1].bar(np.asarray(d["modules"]) + (k - 0.5) * width, d["AU"], width, label=label)
+    axs[1].set_xticks(counts)
     axs[1].set_xlabel("modules i")
     axs[1].set_ylabel(f"AU(i) = {K1_SEED} U1 + {K2_SEED} U2 (-)")
-    axs[1].set_title(f"aggregate utility (seed Fig. 8), a = {seed_rows['decision']['utility_shape_a']:g}")
-    axs[1].legend()
-    for rows, label, ls in ((seed_rows, "seed forms", "--"), (model_rows, "model", "-")):
+    axs[1].set_title(f"aggregate utility (the dissertation's Fig. 8), "
+                     f"a = {seed_rows['decision']['utility_shape_a']:g}")
+    axs[1].set_ylim(0.0, 1.25 * max(max(rows["decision"]["AU"])
+                                    for rows in (seed_rows, model_rows)))
+    axs[1].legend(loc="upper left", fontsize=8)
+    for rows, label, ls in ((seed_rows, "the dissertation's forms", "--"),
+                            (model_rows, "model", "-")):
         for a in (0.0, 1.0, 4.0):
             K1s, choice = argmax_curve(rows["W_m3"], rows["T_Nm"], rows["modules"], a)
             axs[2].step(K1s, choice, ls, where="post", label=f"{label}, a = {a:g}")
     axs[2].axvline(K1_SEED, color="k", lw=0.8)
+    axs[2].set_yticks(sorted({int(i) for rows in (seed_rows, model_rows)
+                              for i in rows["modules"]}))
     axs[2].set_xlabel("K1 (weight of workspace), K2 = 1 - K1 (-)")
     axs[2].set_ylabel("argmax modules")
     axs[2].set_title("chosen module count against K1")
