@@ -133,6 +133,24 @@ def test_link_study_dimensions():
     np.testing.assert_allclose(np.linalg.norm(bend - [0, 0, base], axis=1), length, atol=1e-12)
 
 
+def test_the_link_study_figure_is_at_equal_scale():
+    """Fig. 18's 3-D views: a millimetre as long on x, y and z (the box aspect is the
+    limits' ranges) and every tip point within the limits; a cap 50 mm high and 240 mm
+    across is drawn flat, as it is (matplotlib's default box is 4:4:3 whatever the data)."""
+    study = ls.link_study(samples=20_000, voxel_size=0.01)
+    fig = ls.plot_link_study(study)
+    assert len(fig.axes) == 3
+    for ax, d in zip(fig.axes, study.values()):
+        limits = np.array([ax.get_xlim3d(), ax.get_ylim3d(), ax.get_zlim3d()])
+        ranges = limits[:, 1] - limits[:, 0]
+        aspect = np.asarray(ax.get_box_aspect())
+        np.testing.assert_allclose(aspect / aspect[0], ranges / ranges[0], rtol=1e-9)
+        p = d["points"] * 1e3
+        assert np.all(p >= limits[:, 0]) and np.all(p <= limits[:, 1])
+        assert ranges[2] < 0.6 * ranges[0]  # the sets are flat: so is their box
+    assert "seed" not in fig.get_suptitle().lower()
+
+
 def test_jpl_comparators():
     arm = ArmSpec()
     assert ws.jpl_same_link_length().link_length == arm.module_specs[0].length

@@ -64,8 +64,28 @@ def link_study(spec=None, samples: int = 400_000, voxel_size: float = 0.005, see
     return out
 
 
+def equal_scale_3d(ax, points, pad: float = 0.05) -> np.ndarray:
+    """Limits about `points` (k, 3) and a box aspect of their ranges, so that a millimetre
+    is as long on every axis: x and y symmetric about the z axis (the arm's), z from the
+    points' lowest to highest; each range padded by `pad` of the largest. Returns the three
+    ranges (the box aspect)."""
+    p = np.asarray(points, float)
+    half = float(np.abs(p[:, :2]).max())
+    lo = np.array([-half, -half, p[:, 2].min()])
+    hi = np.array([half, half, p[:, 2].max()])
+    margin = pad * float(np.max(hi - lo)) + 1e-9
+    lo, hi = lo - margin, hi + margin
+    for setter, a, b in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), lo, hi):
+        setter(a, b)
+    ax.set_box_aspect(tuple(hi - lo))
+    return hi - lo
+
+
 def plot_link_study(study):
+    """The dissertation's Fig. 18: the tip set of one link per set of active sub-systems,
+    each at equal scale on its three axes."""
     from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
     fig = Figure(figsize=(14, 4.6))
     kinds = {0: "point", 1: "curve", 2: "surface", 3: "solid"}
@@ -76,13 +96,14 @@ def plot_link_study(study):
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         ax.set_zlabel("z (mm)")
-        lim = np.abs(p[:, :2]).max() * 1.05 + 1
-        ax.set_xlim(-lim, lim)
-        ax.set_ylim(-lim, lim)
+        equal_scale_3d(ax, p)
+        ax.view_init(elev=18, azim=-60)  # low: the flat sets' heights stay readable
+        ax.zaxis.set_major_locator(MaxNLocator(nbins=3))
         r = d["result"]
         ax.set_title(f"{case}: a {kinds[d['dimension']]}\nvoxel volume "
                      f"{r.volume_m3 * 1e6:.0f} cm^3 at {r.voxel_size_m * 1e3:g} mm voxels",
                      fontsize=9)
-    fig.suptitle("Seed Fig. 18: tip set of one 3-DOF link by active sub-systems")
-    fig.tight_layout()
+    fig.suptitle("The dissertation's Fig. 18: tip set of one 3-DOF link by active "
+                 "sub-systems (equal scale on x, y and z)")
+    fig.subplots_adjust(left=0.01, right=0.95, bottom=0.02, top=0.86, wspace=0.28)
     return fig
