@@ -111,18 +111,37 @@ def test_replay_renders_the_arm_in_chromium(tmp_path):
 
 
 @needs_chromium
-def test_the_case_study_replay_frames_the_paths_and_the_goal(tmp_path):
-    """At load, the planned (green) and end-effector (red) paths and the goal span a good
-    part of the 1280 x 800 frame; the page is titled; the world axes are hidden."""
+def test_the_case_study_replay_frames_the_whole_arm_the_paths_and_the_goal(tmp_path):
+    """At load, the camera has the whole arm in view, from its base at z = 0 to the tip,
+    with the goal and the paths, clear of the caption at the top; the planned (green) and
+    end-effector (red) paths span a good part of the 1280 x 800 frame; a readout shows the
+    simulated time as the animation plays; the page is titled; the world axes are hidden."""
+    import re
+
     from matplotlib.image import imread
 
     from emrm_drake import load_scenario, run_scenario, scenario_path
-    from emrm_drake.runtime.replay import screenshot
+    from emrm_drake.experiments.case_study import REPLAY_CAPTION_SHARE, arm_extent
+    from emrm_drake.runtime.replay import (CAMERA_FOV_DEG, rendered_dom, replay_camera,
+                                           screenshot, view_extent)
 
+    s = load_scenario(scenario_path("case_study"), duration=3.0)
     out = tmp_path / "run"
-    run_scenario(load_scenario(scenario_path("case_study"), duration=3.0), out, plots=False)
+    run_scenario(s, out, plots=False)
     html = (out / "replay.html").read_text()
     assert "<title>case_study: belbic-smc, seed 1</title>" in html
+    camera, target = replay_camera(html)
+    log = np.load(out / "log.npz")
+    half = np.tan(np.radians(CAMERA_FOV_DEG) / 2)
+    base = np.array([[x, y, 0.0] for x in (-0.025, 0.025) for y in (-0.025, 0.025)])
+    for name, points in (("base", base), ("tip", log["ee_position"]),
+                         ("goal", log["goal"][:1, 1:4]), ("arm", arm_extent(s.spec(), log["q"]))):
+        view = view_extent(camera, target, points)
+        assert np.all(view[:, 2] > 0), name  # in front of the camera
+        assert np.all(np.abs(view[:, 0]) <= half), name  # within a square window, even
+        assert np.all(view[:, 1] >= -half), name
+        assert np.all(view[:, 1] <= half * (1 - 2 * REPLAY_CAPTION_SHARE)), name
+    assert view_extent(camera, target, base)[:, 1].max() < -0.5 * half  # low in the view
     rgb = imread(screenshot(out / "replay.html", tmp_path / "shot.png"))[..., :3]
     height, width = rgb.shape[:2]
     red = (rgb[..., 0] > 0.7) & (rgb[..., 1] < 0.25) & (rgb[..., 2] < 0.25)
@@ -132,6 +151,45 @@ def test_the_case_study_replay_frames_the_paths_and_the_goal(tmp_path):
     assert xs.max() - xs.min() > 0.2 * width and ys.max() - ys.min() > 0.2 * height
     blob = b"".join(embedded_commands(html))
     assert b"/goal/surface" in blob and b"/goal/marker" in blob and b"/Axes" in blob
+    # 2 s of the page's (virtual) time after loading: the animation's clock reads about 2 s
+    shown = re.findall(r'<div id="emrm-time"[^>]*>simulated time t = ([0-9.]+) s of '
+                       r'([0-9.]+) s</div>', rendered_dom(out / "replay.html", virtual_ms=2000))
+    assert len(shown) == 1, shown
+    assert float(shown[0][1]) == pytest.approx(3.0, abs=0.02)  # the recording's length
+    assert 1.0 <= float(shown[0][0]) <= 2.05
+
+
+def test_frame_camera_fits_every_point_and_fills_the_window(rng):
+    """Every point within the field of view less the margin and the top kept clear; the
+    points touch the window's edge (no farther than needed) and are centred in it."""
+    from emrm_drake.runtime.replay import CAMERA_FOV_DEG, frame_camera, view_extent
+
+    class Camera:
+        def SetCameraPose(self, camera, target):
+            self.pose = (np.asarray(camera), np.asarray(target))
+
+    half = np.tan(np.radians(CAMERA_FOV_DEG) / 2)
+    for elevation, clear, margin in ((35.0, 0.0, 1.15), (50.0, 0.15, 1.15), (65.0, 0.1, 1.3)):
+        for _ in range(3):
+            tall = np.column_stack([rng.normal(scale=0.03, size=(200, 2)),
+                                    rng.uniform(0.0, 0.45, 200)])  # an arm
+            action = rng.normal([0.03, 0.04, 0.42], 0.02, size=(100, 3))
+            points = np.vstack([tall, action])
+            meshcat = Camera()
+            camera, target = frame_camera(meshcat, points, elevation_deg=elevation,
+                                          margin=margin, clear_top=clear)
+            assert all(np.array_equal(a, b) for a, b in zip(meshcat.pose, (camera, target)))
+            v = view_extent(camera, target, points)
+            low = np.array([-half, -half]) / margin
+            high = np.array([half, half * (1 - 2 * clear)]) / margin
+            assert np.all(v[:, 2] > 0)
+            assert np.all(v[:, :2] >= low - 1e-9) and np.all(v[:, :2] <= high + 1e-9)
+            assert np.abs(2 * (v[:, :2] - 0.5 * (low + high)) / (high - low)).max() > 0.999
+            middle = 0.5 * (v[:, :2].min(axis=0) + v[:, :2].max(axis=0))
+            np.testing.assert_allclose(middle, 0.5 * (low + high), atol=2e-3)
+            elevation_seen = np.degrees(np.arcsin((camera - target)[2]
+                                                  / np.linalg.norm(camera - target)))
+            assert elevation_seen == pytest.approx(elevation)
 
 
 def test_a_hung_browser_is_stopped_within_the_budget(tmp_path, monkeypatch):

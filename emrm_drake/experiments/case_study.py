@@ -30,7 +30,7 @@ from emrm_drake.experiments.control_design import (ControllerDesign, design_cont
 from emrm_drake.experiments.metrics import tracking_metrics
 from emrm_drake.experiments.scenario import Scenario, ScenarioError, goal_refusal
 from emrm_drake.experiments.station import Station, make_station
-from emrm_drake.mechanics.kinematics import forward_kinematics
+from emrm_drake.mechanics.kinematics import forward_kinematics, joint_frame_poses
 from emrm_drake.mechanics.lie import so3_log
 from emrm_drake.runtime.files import (TEMPORARY_MARK, check_run_directory, run_directory,
                                       save_npz, write_json)
@@ -299,6 +299,9 @@ def build_case_study(scenario: Scenario, meshcat=None, goal_source=None, *,
     return case
 
 
+TRIAD_SHARE = 0.22  # a goal triad's axes are this long per metre of the view's radius
+
+
 def draw_goal(meshcat, path: str, X: RigidTransform, tolerance: float, view_radius: float,
                rgba: Rgba = Rgba(0.05, 0.5, 0.1, 1.0)) -> None:
     """A goal at `path`, seen at any zoom: a triad of the goal orientation and a marker
@@ -307,7 +310,7 @@ def draw_goal(meshcat, path: str, X: RigidTransform, tolerance: float, view_radi
     meshcat.SetObject(f"{path}/surface", Sphere(tolerance),
                       Rgba(rgba.r(), rgba.g(), rgba.b(), 0.3))
     meshcat.SetObject(f"{path}/marker", Sphere(max(0.0006, 0.012 * view_radius)), rgba)
-    length, radius = 0.22 * view_radius, max(0.0003, 0.006 * view_radius)
+    length, radius = TRIAD_SHARE * view_radius, max(0.0003, 0.006 * view_radius)
     for k, color in enumerate((Rgba(0.9, 0.1, 0.1, 1), Rgba(0.1, 0.7, 0.1, 1),
                                Rgba(0.1, 0.2, 0.9, 1))):
         axis = np.zeros(3)
@@ -356,8 +359,9 @@ def _draw_goals(meshcat, scenario: Scenario, arrays: dict, view_radius: float,
 def _replay_scene(meshcat, scenario: Scenario, arrays: dict,
                   recording=None) -> tuple[str, str]:
     """Paths, goals and camera of a finished run's replay (the current-goal marker moves
-    in `recording`, the visualizer's MeshcatAnimation, republished); returns (title,
-    caption)."""
+    in `recording`, the visualizer's MeshcatAnimation, republished); the camera opens on
+    the whole arm over the run, from its base, with the paths, goals and obstacles, clear
+    of the caption; returns (title, caption)."""
     from emrm_drake.runtime.replay import draw_path, frame_camera
 
     title = f"{scenario.name}: {scenario.controller}, seed {scenario.seed}"
@@ -372,6 +376,11 @@ def _replay_scene(meshcat, scenario: Scenario, arrays: dict,
             [np.eye(3), -np.eye(3)]))
     points = np.vstack(points)
     view_radius = max(0.5 * float(np.linalg.norm(points.max(0) - points.min(0))), 0.02)
+    framed = [points, arm_extent(scenario.spec(), arrays["q"])]
+    if scenario.joint_sine is None:  # the goals' triads
+        for g in arrays["goal"][:, 1:4]:
+            framed.append(g + TRIAD_SHARE * view_radius * np.vstack([np.eye(3), -np.eye(3)]))
+    framed = np.vstack(framed)
     tube = max(0.0004, 0.008 * view_radius)
     if "reference_position" in arrays:
         draw_path(meshcat, "reference", arrays["reference_position"],
@@ -384,8 +393,28 @@ def _replay_scene(meshcat, scenario: Scenario, arrays: dict,
                     _draw_goals(meshcat, scenario, arrays, view_radius, recording)]
     if scenario.obstacles:
         caption.append("brown: obstacles")
-    frame_camera(meshcat, points)
+    frame_camera(meshcat, framed, elevation_deg=REPLAY_ELEVATION_DEG,  # the arm and the action
+                 clear_top=REPLAY_CAPTION_SHARE)
     return title, "\n".join(caption)
+
+
+REPLAY_CAPTION_SHARE = 0.15  # of the replay's height: its caption's, kept clear at the top
+REPLAY_ELEVATION_DEG = 50.0  # the replay camera looks down on the action, the arm below it
+ARM_HALF_WIDTH = 0.03  # m: about every body of the arm within this of its joint frames
+
+
+def arm_extent(spec, q, samples: int = 60) -> np.ndarray:
+    """Points (m) that hold the arm over a run (`q` (k, n), joint positions, subsampled to
+    `samples`): its base at the origin and every joint frame and the tip, each widened by
+    ARM_HALF_WIDTH across x and y; for framing a replay's camera on the whole arm."""
+    q = np.atleast_2d(np.asarray(q, float))
+    q = q[np.unique(np.linspace(0, len(q) - 1, min(len(q), samples)).round().astype(int))]
+    frames = np.concatenate([joint_frame_poses(spec, q)[..., :3, 3],
+                             forward_kinematics(spec, q)[:, None, :3, 3]], axis=1)
+    centres = np.vstack([np.zeros((1, 3)), frames.reshape(-1, 3)])
+    widen = ARM_HALF_WIDTH * np.array([[0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0],
+                                       [0, -1, 0]], float)
+    return (centres[:, None, :] + widen[None]).reshape(-1, 3)
 
 
 def goal_reach_shortfall(spec, goal: RigidTransform) -> float | None:

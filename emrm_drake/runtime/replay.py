@@ -78,16 +78,40 @@ def draw_path(meshcat: Meshcat, name: str, points: np.ndarray,
     meshcat.SetTriangleMesh(f"/paths/{name}", vertices, faces, rgba)
 
 
+def _camera_basis(direction) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(forward, right, up) of a camera looking along -`direction` with +z up."""
+    forward = -np.asarray(direction, float) / np.linalg.norm(direction)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    return forward, right, np.cross(right, forward)
+
+
+def view_extent(camera, target, points) -> np.ndarray:
+    """Where `points` (k, 3) lie in the view of a camera at `camera` looking at `target`
+    with +z up: (k, 3) of (right, up) as tangents of the angle off the view axis, and the
+    depth along it (m). A point is in view when depth > 0 and |up| <= tan(fov / 2),
+    |right| <= aspect tan(fov / 2)."""
+    camera = np.asarray(camera, float)
+    forward, right, up = _camera_basis(camera - np.asarray(target, float))
+    rel = np.asarray(points, float).reshape(-1, 3) - camera
+    depth = rel @ forward
+    return np.column_stack([rel @ right / depth, rel @ up / depth, depth])
+
+
 def frame_camera(meshcat: Meshcat, points, *, away_from=(0.0, 0.0), elevation_deg=35.0,
-                 margin: float = 1.7) -> tuple[np.ndarray, np.ndarray]:
-    """Point the camera at the bounding sphere of `points` (k, 3) so they fill the view,
-    from the side: perpendicular to their main horizontal extent, on the side away from
-    `away_from` (the arm's axis, x y) so that what lies between is not behind the arm.
-    Returns (camera position, target)."""
+                 margin: float = 1.15, aspect: float = 1.0,
+                 clear_top: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Point the camera so that all of `points` (k, 3) are in view, filling it: from the
+    side, perpendicular to their main horizontal extent, on the side away from `away_from`
+    (the arm's axis, x y) so that what lies between is not behind the arm, `elevation_deg`
+    above the horizon; at the least distance at which every point is inside Meshcat's
+    field of view (CAMERA_FOV_DEG vertical; horizontal for a window `aspect` wide per unit
+    height, 1 by default: any landscape window) shrunk by `margin`, less the top
+    `clear_top` of the view's height (kept clear for a caption), and centred in what is
+    left. Returns (camera position, target)."""
     p = np.asarray(points, dtype=float).reshape(-1, 3)
     lo, hi = p.min(axis=0), p.max(axis=0)
     target = 0.5 * (lo + hi)
-    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 0.02)
     horizontal = (p - p.mean(axis=0))[:, :2]
     spread = np.linalg.svd(horizontal, full_matrices=False)[2][0] if len(p) > 1 else [1, 0]
     side = np.array([-spread[1], spread[0]])
@@ -96,8 +120,28 @@ def frame_camera(meshcat: Meshcat, points, *, away_from=(0.0, 0.0), elevation_de
         side = -side
     e = np.radians(elevation_deg)
     direction = np.array([side[0] * np.cos(e), side[1] * np.cos(e), np.sin(e)])
-    distance = margin * radius / np.tan(np.radians(CAMERA_FOV_DEG) / 2)
-    camera = target + distance * direction
+    forward, right, up = _camera_basis(direction)
+    half = np.tan(np.radians(CAMERA_FOV_DEG) / 2)
+    # the window the points may use, as tangents (right, up) off the view axis
+    low = np.array([-aspect * half, -half]) / margin
+    high = np.array([aspect * half, half * (1.0 - 2.0 * clear_top)]) / margin
+    size = max(float(np.linalg.norm(hi - lo)), 0.02)
+
+    def distance(target):  # the least D with low <= x / (D + a) <= high, a the depth past target
+        rel = p - target
+        a = rel @ forward
+        x = np.column_stack([rel @ right, rel @ up])
+        need = np.maximum(x / high, x / low) - a[:, None]
+        return max(float(need.max()), float(np.max(-a)) + 0.05 * size)
+
+    for _ in range(40):  # centre the points' angular extent in the window, damped: the
+        d = distance(target)  # distance changes with the pan and near points move most
+        view = view_extent(target + d * direction, target, p)[:, :2]
+        shift = 0.5 * (view.min(axis=0) + view.max(axis=0)) - 0.5 * (low + high)
+        if np.abs(shift).max() < 1e-4:
+            break
+        target = target + 0.5 * d * (shift[0] * right + shift[1] * up)
+    camera = target + distance(target) * direction
     meshcat.SetCameraPose(camera, target)
     return camera, target
 
@@ -129,20 +173,48 @@ def record_replay(simulator, visualizer: MeshcatVisualizer, meshcat: Meshcat,
     return None if path is None else write_replay(meshcat, path)
 
 
-def write_replay(meshcat: Meshcat, path: str | Path, title: str = "", caption: str = "") -> Path:
+_TIME_READOUT = """<div id="emrm-time" style="position:fixed;left:8px;bottom:8px;padding:4px 8px;\
+background:rgba(255,255,255,0.85);font:13px monospace;color:#222;border-radius:4px;z-index:10;\
+display:none"></div>
+<script>
+(function () {  // the simulated time: the recording's clock (1 s of it per simulated second)
+  var box = document.getElementById("emrm-time");
+  function tick() {
+    var a = (typeof viewer !== "undefined") ? viewer.animator : null;
+    if (a && a.duration > 0) {
+      box.style.display = "block";
+      box.textContent = "simulated time t = " + a.time.toFixed(2) + " s of "
+        + a.duration.toFixed(2) + " s";
+    }
+    requestAnimationFrame(tick);
+  }
+  requestAnimationFrame(tick);
+})();
+</script>"""
+
+
+def write_replay(meshcat: Meshcat, path: str | Path, title: str = "", caption: str = "",
+                 time_readout: bool = True) -> Path:
     """The self-contained replay of everything `meshcat` holds, written atomically; `title`
-    names the page, `caption` (plain text) is shown over the scene's top left corner."""
+    names the page, `caption` (plain text) is shown over the scene's top left corner and,
+    with `time_readout`, the recording's simulated time (read from Meshcat's animation
+    clock, which the recording runs at one second per simulated second, from t = 0) over
+    its bottom left one, wherever the animation is played, paused or scrubbed to."""
     import html as html_lib
 
     page = meshcat.StaticHtml()
     if title:
         page = _retitle(page, html_lib.escape(title))
+    extra = ""
     if caption:
-        box = ('<div style="position:fixed;left:8px;top:8px;max-width:46%;padding:6px 8px;'
-               'background:rgba(255,255,255,0.85);font:13px sans-serif;color:#222;'
-               'border-radius:4px;z-index:10">' + html_lib.escape(caption).replace("\n", "<br>")
-               + "</div>")
-        page = page.replace("</body>", box + "</body>", 1) if "</body>" in page else page + box
+        extra += ('<div style="position:fixed;left:8px;top:8px;max-width:46%;padding:6px 8px;'
+                  'background:rgba(255,255,255,0.85);font:13px sans-serif;color:#222;'
+                  'border-radius:4px;z-index:10">'
+                  + html_lib.escape(caption).replace("\n", "<br>") + "</div>")
+    if time_readout:
+        extra += _TIME_READOUT
+    if extra:
+        page = page.replace("</body>", extra + "</body>", 1) if "</body>" in page else page + extra
     return write_text(path, page)
 
 
@@ -163,7 +235,34 @@ def embedded_commands(html: str) -> list[bytes]:
             re.findall(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"\)', html)]
 
 
+def replay_camera(html: str) -> tuple[np.ndarray, np.ndarray]:
+    """The camera a StaticHtml replay opens with, (position, target) in the world (m): the
+    last camera commands it carries, from Meshcat's y-up frame back to Drake's z-up."""
+    import msgpack
+
+    position = target = None
+    for c in embedded_commands(html):
+        m = msgpack.unpackb(c, raw=False, strict_map_key=False)
+        if m.get("type") == "set_target":
+            target = np.asarray(m["value"], float)
+        elif (m.get("type") == "set_property" and m.get("property") == "position"
+              and m.get("path") == "/Cameras/default/rotated/<object>"):
+            position = np.asarray(m["value"], float)
+    if position is None or target is None:
+        raise ValueError("the replay sets no camera")
+    y_up_to_z_up = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+    return y_up_to_z_up @ position, y_up_to_z_up @ target
+
+
 SCREENSHOT_TIME_LIMIT = 60.0  # s of wall time for one screenshot, Chromium's start included
+
+
+def _headless(exe: str, profile: str, *args: str) -> list[str]:
+    """Headless Chromium with software GL, a throw-away profile and no network of its own."""
+    return [exe, "--headless", "--no-sandbox", "--use-gl=swiftshader",
+            "--enable-unsafe-swiftshader", "--disable-background-networking",
+            "--disable-component-update", "--disable-sync", "--no-first-run",
+            "--disable-quic", f"--user-data-dir={profile}", *args]
 
 
 def screenshot(html_path: str | Path, png_path: str | Path, *, browser: str = "chromium",
@@ -184,12 +283,9 @@ def screenshot(html_path: str | Path, png_path: str | Path, *, browser: str = "c
     png_path = Path(png_path)
     png_path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as profile:
-        cmd = [exe, "--headless", "--no-sandbox", "--use-gl=swiftshader",
-               "--enable-unsafe-swiftshader", "--disable-background-networking",
-               "--disable-component-update", "--disable-sync", "--no-first-run",
-               "--disable-quic", f"--user-data-dir={profile}",
-               f"--window-size={size[0]},{size[1]}", f"--timeout={int(wait_ms)}",
-               f"--screenshot={png_path}", Path(html_path).resolve().as_uri()]
+        cmd = _headless(exe, profile, f"--window-size={size[0]},{size[1]}",
+                        f"--timeout={int(wait_ms)}", f"--screenshot={png_path}",
+                        Path(html_path).resolve().as_uri())
         try:
             subprocess.run(cmd, check=True, capture_output=True, timeout=SCREENSHOT_TIME_LIMIT)
         except subprocess.TimeoutExpired:
@@ -198,6 +294,30 @@ def screenshot(html_path: str | Path, png_path: str | Path, *, browser: str = "c
     if not png_path.is_file():
         raise RuntimeError(f"{browser} wrote no screenshot of {html_path}")
     return png_path
+
+
+def rendered_dom(html_path: str | Path, *, browser: str = "chromium",
+                 virtual_ms: int = 3000) -> str:
+    """The replay's page as headless Chromium has it after `virtual_ms` of virtual time
+    (its clocks, the animation's included, run on it: the page is as it would be that long
+    after loading), serialised: what its scripts wrote, e.g. the time readout's text."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    exe = shutil.which(browser)
+    if exe is None:
+        raise FileNotFoundError(f"{browser} not found: install it (apt-get install chromium)")
+    with tempfile.TemporaryDirectory() as profile:
+        cmd = _headless(exe, profile, f"--virtual-time-budget={int(virtual_ms)}",
+                        "--dump-dom", Path(html_path).resolve().as_uri())
+        try:
+            done = subprocess.run(cmd, check=True, capture_output=True, text=True,
+                                  timeout=SCREENSHOT_TIME_LIMIT)
+        except subprocess.TimeoutExpired:
+            raise TimeoutError(f"{browser} took more than {SCREENSHOT_TIME_LIMIT:g} s for "
+                               f"{html_path}") from None
+    return done.stdout
 
 
 def show_replay(path: str | Path, height: int = 520, still: bool = True, page: bool = True):
