@@ -1,9 +1,15 @@
 """`emrm report`: the quick smoke run writes a self-contained page and the findings; the
 README's findings table is the committed full run's."""
 
+import dataclasses
 import html
 import json
+import os
 import re
+import shlex
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -90,3 +96,34 @@ def test_a_bad_findings_path_is_refused_before_any_work(tmp_path, capsys, findin
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0]
     assert not out.exists() or not any(out.iterdir())
+
+
+def regenerate_commands(page: str) -> list[str]:
+    return [html.unescape(c) for c in re.findall(r"Regenerate: <code>(.*?)</code>", page)]
+
+
+def test_a_regenerate_command_of_the_page_runs_as_printed(tmp_path, monkeypatch):
+    """The case study's Regenerate line, copied from the page into a shell where the report
+    ran, writes the folder it names (a 0.2 s case study keeps this cheap)."""
+    case = next(ex for ex in report.EXPERIMENTS if ex.key == "case_study")
+    short = dataclasses.replace(case, quick=("compare", "case_study", "--no-replay",
+                                             "--duration", "0.2"))
+    monkeypatch.setattr(report, "EXPERIMENTS", (short,))
+    monkeypatch.chdir(tmp_path)
+    assert main(["report", "--quick", "--out", "runs/report"]) == 0
+    page = (tmp_path / "runs" / "report" / "report.html").read_text()
+    commands = [c for c in regenerate_commands(page) if c.startswith("emrm compare")]
+    assert commands == ["emrm compare case_study --duration 0.2 --no-replay --out "
+                        "runs/report/case_study"]
+    written = tmp_path / "runs" / "report" / "case_study"
+    shutil.rmtree(written)
+    argv = shlex.split(commands[0])
+    result = subprocess.run([sys.executable, "-m", "emrm_drake", *argv[1:]], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=300,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert result.returncode == 0, result.stderr
+    assert "summary: runs/report/case_study/summary.md" in result.stdout
+    assert f"Regenerate: `{commands[0]}`" in (written / "summary.md").read_text()
+    runs = json.loads((written / "compare.json").read_text())["runs"]
+    assert all(r["sim_time_s"] == pytest.approx(0.2, abs=1e-3) for r in runs)
+    assert all((written / r["controller"] / "metrics.json").is_file() for r in runs)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -158,6 +159,15 @@ def summary_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _compare_command(args, out: Path) -> str:
+    """The command that writes this comparison again: the options given, the final --out."""
+    argv = ["compare", str(args.scenario)]
+    argv += ["--duration", f"{args.duration:.12g}"] if args.duration is not None else []
+    argv += ["--seed", str(args.seed)] if args.seed is not None else []
+    argv += ["--no-replay"] if args.no_replay else []
+    return "emrm " + shlex.join(argv + ["--out", str(out)])
+
+
 def _compare(args) -> int:
     from emrm_drake.experiments.case_study import run_scenario
     from emrm_drake.runtime.files import run_directory, write_json, write_text
@@ -185,7 +195,7 @@ def _compare(args) -> int:
                    f"# {base.name}: every controller on the same plant, disturbance and seed"
                    f"\n\nseed {base.seed}, uncertainty {base.uncertainty:g}, disturbance "
                    f"{base.disturbance}, duration {base.duration:g} s. Regenerate: "
-                   f"`emrm compare {args.scenario} --out {out}`\n\n{table}\n")
+                   f"`{_compare_command(args, out)}`\n\n{table}\n")
     print(table)
     print(f"summary: {out / 'summary.md'}")
     print(real_time_line(sum(r["sim_time_s"] for r in rows), sum(r["wall_time_s"] for r in rows),

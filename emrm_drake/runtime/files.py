@@ -152,14 +152,15 @@ def _siblings(out: Path, role: str):
 # While a run directory is being written, a path under its final location stands for the
 # same path under its temporary: a command run inside another (emrm report) is given, and
 # prints, the final location and writes to the temporary.
-_ACTIVE: list[tuple[tuple[str, ...], Path]] = []  # (final locations, temporary)
+_ACTIVE: list[tuple[tuple[str, ...], Path, Path]] = []  # (final locations, temporary, --out
+# as the user typed it: what a message names)
 
 
 def location(path) -> Path:
     """Where `path` is written now: under the temporary of a run directory being written
     when it lies under that directory's final location, else `path` itself."""
     text = os.path.abspath(path)
-    for finals, tmp in reversed(_ACTIVE):
+    for finals, tmp, _ in reversed(_ACTIVE):
         for final in finals:
             if text == final or text.startswith(final + os.sep):
                 return tmp / os.path.relpath(text, final)
@@ -167,12 +168,14 @@ def location(path) -> Path:
 
 
 def shown(path) -> Path:
-    """The inverse of `location`: a path under a temporary named by its final location."""
+    """The inverse of `location`: a path under a temporary named by its final location, as
+    the --out it stands for was typed (relative stays relative)."""
     text = os.path.abspath(path)
-    for finals, tmp in reversed(_ACTIVE):
+    for _, tmp, given in reversed(_ACTIVE):
         base = os.path.abspath(tmp)
         if text == base or text.startswith(base + os.sep):
-            return Path(shown(finals[0])) / os.path.relpath(text, base)
+            rest = os.path.relpath(text, base)
+            return Path(shown(given)) if rest == "." else Path(shown(given)) / rest
     return Path(path)
 
 
@@ -272,7 +275,8 @@ def run_directory(out, kind: str = "run"):
     tmp = out.parent / name
     os.mkdir(tmp, 0o777)  # the umask applies
     finals = tuple(dict.fromkeys((os.path.abspath(given), os.path.abspath(out))))
-    _ACTIVE.append((finals, tmp))
+    entry = (finals, tmp, given)
+    _ACTIVE.append(entry)
     try:
         _mark_temporary(tmp, name)
         yield tmp
@@ -295,4 +299,4 @@ def run_directory(out, kind: str = "run"):
             raise _named_finally(e) from None
         raise
     finally:
-        _ACTIVE.remove((finals, tmp))
+        _ACTIVE.remove(entry)
