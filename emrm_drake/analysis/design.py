@@ -287,7 +287,7 @@ def plot_design(seed_rows: dict, model_rows: dict, title=None):
 
     fig = Figure(figsize=(16, 4.8))
     axs = fig.subplots(1, 3)
-    for rows, label, mk in ((seed_rows, "seed closed forms", "s"), (model_rows, "model", "o")):
+    for rows, label, mk in ((seed_rows, "dissertation's closed forms", "s"), (model_rows, "model", "o")):
         W, T = np.asarray(rows["W_m3"]) * 1e3, np.asarray(rows["T_Nm"])
         axs[0].plot(T, W, mk + "-", label=label)
         for i, w, t in zip(rows["modules"], W, T):
@@ -295,17 +295,17 @@ def plot_design(seed_rows: dict, model_rows: dict, title=None):
     axs[0].set_xlabel("max static torque at Joint 3, T (N m)")
     axs[0].set_ylabel("reachable workspace W (litre = 1e-3 m^3)")
     axs[0].set_yscale("log")
-    axs[0].set_title("objective space (seed Fig. 6); labels = modules")
+    axs[0].set_title("objective space (the dissertation's Fig. 6); labels = modules")
     axs[0].legend()
     width = 0.4
-    for k, (rows, label) in enumerate(((seed_rows, "seed closed forms"), (model_rows, "model"))):
+    for k, (rows, label) in enumerate(((seed_rows, "dissertation's closed forms"), (model_rows, "model"))):
         d = rows["decision"]
         axs[1].bar(np.asarray(d["modules"]) + (k - 0.5) * width, d["AU"], width, label=label)
     axs[1].set_xlabel("modules i")
     axs[1].set_ylabel(f"AU(i) = {K1_SEED} U1 + {K2_SEED} U2 (-)")
-    axs[1].set_title(f"aggregate utility (seed Fig. 8), a = {seed_rows['decision']['utility_shape_a']:g}")
+    axs[1].set_title(f"aggregate utility (the dissertation's Fig. 8), a = {seed_rows['decision']['utility_shape_a']:g}")
     axs[1].legend()
-    for rows, label, ls in ((seed_rows, "seed forms", "--"), (model_rows, "model", "-")):
+    for rows, label, ls in ((seed_rows, "dissertation's forms", "--"), (model_rows, "model", "-")):
         for a in (0.0, 1.0, 4.0):
             K1s, choice = argmax_curve(rows["W_m3"], rows["T_Nm"], rows["modules"], a)
             axs[2].step(K1s, choice, ls, where="post", label=f"{label}, a = {a:g}")

@@ -106,7 +106,7 @@ def _formula(name: str, spec, q) -> np.ndarray:
 def _check_seed_arm(spec):
     names = tuple(j.name for j in as_chain(spec).joints)
     if names != SEED_JOINT_ORDER:
-        raise ValueError(f"Table 2 is written for the seed's 2-module 7-DOF arm, joints "
+        raise ValueError(f"Table 2 is written for the dissertation's 2-module 7-DOF arm, joints "
                          f"{SEED_JOINT_ORDER} (got {names})")
 
 
@@ -267,9 +267,9 @@ def summarize_search(found: list[dict]) -> list[dict]:
 
 
 def table_markdown(rows: list[dict], groups_in: list[dict], groups_out: list[dict]) -> str:
-    lines = ["# Table 2 of the seed, checked numerically", "",
+    lines = ["# Table 2 of the dissertation, checked numerically", "",
              f"Singular: sigma_6/sigma_1 of the length-normalised tip Jacobian < {SINGULAR_TOL:g}.",
-             "Seed theta_1..theta_7 = module1_extension, module1_rotation, module1_bend, "
+             "The dissertation's theta_1..theta_7 = module1_extension, module1_rotation, module1_bend, "
              "module2_extension, module2_rotation, module2_bend, end_effector_rotation.", "",
              "| row | condition (as read) | verdict | singular fraction | ratio range | "
              "within joint limits |", "|---|---|---|---|---|---|"]

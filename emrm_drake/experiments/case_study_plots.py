@@ -77,7 +77,7 @@ def _path_figure(scenario, ee, ref, goals):
     ax.set_ylabel("y [mm]")
     ax.set_zlabel("z [mm]")
     ax.legend(loc="upper left", fontsize=7)
-    ax.set_title("Generated path (cf. seed Fig. 22), equal axes")
+    ax.set_title("Generated path (cf. the dissertation's Fig. 22), equal axes")
 
     top = fig.add_subplot(1, 3, 2)
     _projected(top, scenario.obstacles, [0, 1], "obstacle (x-y outline)")
@@ -144,7 +144,7 @@ def write_plots(out_dir: str | Path, scenario, arrays: dict) -> list[Path]:
                              label="new goal" if k == 0 and axis is a else None)
         a.set_ylabel("position error [mm]")
         a.legend(fontsize=8)
-        a.set_title("Trajectory errors (cf. seed Fig. 23)")
+        a.set_title("Trajectory errors (cf. the dissertation's Fig. 23)")
         b.plot(t, np.degrees(arrays["angle_error"]))
         b.set_ylabel("orientation error [deg]")
         b.set_xlabel("time [s]")
@@ -166,6 +166,6 @@ def write_plots(out_dir: str | Path, scenario, arrays: dict) -> list[Path]:
     b.set_xlabel("time [s]")
     a.legend(fontsize=7)
     b.legend(fontsize=7, ncol=2)
-    a.set_title(f"Joint errors q_d - q, {scenario.controller} (cf. seed Fig. 24)")
+    a.set_title(f"Joint errors q_d - q, {scenario.controller} (cf. the dissertation's Fig. 24)")
     written.append(save_figure(fig, out_dir / "joint_errors.png"))
     return written

@@ -208,7 +208,7 @@ def summary_markdown(report: dict, spec) -> str:
     cfg = report["scenario"]
     ctl = cfg["control"]
     learning = ctl[get_controller(DISSERTATION).key()]  # the dissertation's controller's block
-    lines = ["# Single-link benchmark (seed ch. VI, eq. 77-78)", "",
+    lines = ["# Single-link benchmark (the dissertation's ch. VI, eq. 77-78)", "",
              f"Arm: {spec.modules} module, {len(joints)} joints ({', '.join(joints)}), "
              f"{cfg['uncertainty'] * 100:g} % length/mass uncertainty (seed {cfg['seed']}), "
              f"disturbance {cfg['disturbance']} x {cfg['disturbance_scale']:g}, slope "
@@ -254,7 +254,7 @@ def summary_markdown(report: dict, spec) -> str:
     lines += [f"- {label(n)}: {m['wall_time_s']:.2f} s" for n, m in
               report["controllers"].items()]
     v = report["verdict"]
-    lines += ["", "## The seed's claims, checked", ""]
+    lines += ["", "## The dissertation's claims, checked", ""]
     if "belbic_chatters_less_than_smc" in v:
         per = v["belbic_chatters_less_than_smc_per_joint"]
         lines.append(
