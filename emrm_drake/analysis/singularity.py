@@ -271,15 +271,15 @@ def table_markdown(rows: list[dict], groups_in: list[dict], groups_out: list[dic
              f"Singular: sigma_6/sigma_1 of the length-normalised tip Jacobian < {SINGULAR_TOL:g}.",
              "The dissertation's theta_1..theta_7 = module1_extension, module1_rotation, module1_bend, "
              "module2_extension, module2_rotation, module2_bend, end_effector_rotation.", "",
-             "| row | condition (as read) | verdict | singular fraction | ratio range | "
+             "| row | condition (as read) | verdict | singular samples | ratio range | "
              "within joint limits |", "|---|---|---|---|---|---|"]
     for r in rows:
         if r["singular_fraction"] is None:
             lines.append(f"| {r['row']} | {r['condition']} | {r['verdict']} | - | - | - |")
             continue
         lines.append(f"| {r['row']} | {r['condition']} | {r['verdict']} | "
-                     f"{r['singular_fraction']:.2f} | {r['min_ratio']:.1e} .. {r['max_ratio']:.1e}"
-                     f" | {r['within_limits_fraction']:.0%} |")
+                     f"{r['singular_fraction'] * 100:.0f} % | {r['min_ratio']:.1e} .. "
+                     f"{r['max_ratio']:.1e} | {r['within_limits_fraction'] * 100:.0f} % |")
     for title, groups in (("inside the joint limits", groups_in),
                           ("revolute joints over a full turn", groups_out)):
         lines += ["", f"## Search (local minimisation of sigma_6/sigma_1), {title}", "",

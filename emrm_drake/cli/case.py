@@ -28,7 +28,7 @@ SUMMARY_KEYS = (  # (metric, label, format, scale to the label's unit)
     ("min_obstacle_distance_m", "min obstacle distance [mm]", "{:.2f}", 1e3),
     ("touch_steps", "touch steps (< 0.5 mm deep)", "{}"),
     ("collision_steps", "collision steps (>= 0.5 mm deep)", "{}"),
-    ("hf_power_fraction", "HF power fraction of u", "{:.3f}"),
+    ("hf_power_fraction", "HF power fraction of u", "{:.1f} %", 100.0),
     ("real_time_factor", "real-time factor (simulated / wall time)", "{:.2f}"),
 )
 # a task sequence's top-level goal metrics are its last goal's

@@ -247,7 +247,7 @@ def summary_markdown(report: dict, spec) -> str:
                 f"{_fmt(m['iae_per_joint'][j] * s)} {pu} s | "
                 f"{_fmt(m['control_effort_per_joint'][j])} {fu}^2 s | "
                 f"{_fmt(m['chattering_tv_per_s_per_joint'][j])} {fu}/s | "
-                f"{m['hf_power_fraction_per_joint'][j]:.3f} | "
+                f"{m['hf_power_fraction_per_joint'][j] * 100:.1f} % | "
                 f"{_fmt(m['du_sign_changes_per_s_per_joint'][j])} | "
                 f"{'yes' if conv[name]['converges_per_joint'][j] else 'no'} |")
     lines += ["", "## Wall time", ""]
@@ -296,7 +296,7 @@ def summary_markdown(report: dict, spec) -> str:
                      "joints at this control period (a scale problem of the model and eq. 78).")
     b = report["controllers"].get(DISSERTATION)
     if b is not None and not v.get("belbic_chatters_less_than_smc", True):
-        noisy = [f"{joints[j]} ({b['hf_power_fraction_per_joint'][j]:.2f})"
+        noisy = [f"{joints[j]} ({b['hf_power_fraction_per_joint'][j] * 100:.0f} %)"
                  for j, ok in enumerate(v["belbic_chatters_less_than_smc_per_joint"]) if not ok]
         lines.append("- Reason BELBIC-SMC chatters on " + ", ".join(noisy) + " (HF fraction): "
                      "a large per-tick change of s makes the integral's increment throw it "

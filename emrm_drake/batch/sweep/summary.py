@@ -17,9 +17,9 @@ from emrm_drake.systems.controllers import controllers
 DEG = 180.0 / math.pi
 # (metric, label in summary.md, scale for the label's unit)
 SUMMARY_METRICS = (
-    ("reach_and_hold", "reach and hold [fraction]", 1.0),
-    ("reached_goal", "reached goal [fraction]", 1.0),
-    ("ends_in_goal", "ends in goal [fraction]", 1.0),
+    ("reach_and_hold", "reach and hold", 1.0),
+    ("reached_goal", "reached goal", 1.0),
+    ("ends_in_goal", "ends in goal", 1.0),
     ("final_position_error_m", "final error [mm]", 1e3),
     ("final_orientation_error_rad", "final angle error [deg]", 180.0 / math.pi),
     ("rms_error_extensions_m", "RMS error, extensions [mm]", 1e3),
@@ -33,6 +33,8 @@ SUMMARY_METRICS = (
     ("collision_steps", "collision steps", 1.0),
     ("wall_time_s", "wall time [s]", 1.0),
 )
+# fractions (of the runs, of the control's power): summary.md shows them as percentages
+PERCENT_METRICS = ("reach_and_hold", "reached_goal", "ends_in_goal", "hf_power_fraction")
 
 
 def group_stats(rows: list[dict], fields: list[str]) -> list[dict]:
@@ -68,6 +70,9 @@ def summary_markdown(stats: list[dict], fields: list[str], title: str) -> str:
             m = g["metrics"][name]
             if m["mean"] is None:
                 cells.append("-")
+            elif name in PERCENT_METRICS:
+                mean, std = (round(m[k] * 100, 1) for k in ("mean", "std"))  # 0.1 % apart
+                cells.append(f"{mean:.3g} +- {std:.2g} %")
             else:
                 cells.append(f"{m['mean'] * scale:.4g} +- {m['std'] * scale:.2g}")
         lines.append("| " + " | ".join(cells) + " |")
