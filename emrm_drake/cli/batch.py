@@ -75,21 +75,22 @@ def _sweep(args) -> int:
 
 
 def _sweep_plot(args) -> int:
-    from emrm_drake.runtime.files import write_text
+    from emrm_drake.runtime.files import location, write_text
     from emrm_drake.batch.sweep.grid import SweepError
     from emrm_drake.batch.sweep.summary import box_plots, medians_markdown
 
+    # inside emrm report the sweep is in the report's temporary: read and write there,
+    # name the paths as given (runtime.files.location)
     csv_path = args.dir / "results.csv"
-    if not csv_path.is_file():
+    if not location(csv_path).is_file():
         raise UsageError(f"{csv_path}: not found (run emrm sweep --out {args.dir} first)")
+    png, md = args.png or args.dir / "box_plots.png", args.dir / "medians.md"
     try:
-        table = medians_markdown(csv_path, x=args.x, hue=args.hue)
-        png = box_plots(csv_path, args.png or args.dir / "box_plots.png", x=args.x,
-                        hue=args.hue)
+        table = medians_markdown(location(csv_path), x=args.x, hue=args.hue)
+        box_plots(location(csv_path), location(png), x=args.x, hue=args.hue)
     except SweepError as e:
         raise UsageError(str(e)) from None
-    md = write_text(args.dir / "medians.md", f"# {args.dir}: medians over the seeds\n\n"
-                                              f"{table}")
+    write_text(location(md), f"# {args.dir}: medians over the seeds\n\n{table}")
     print(table)
     print(f"box plots: {png}; table: {md}")
     return 0

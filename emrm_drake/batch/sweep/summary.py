@@ -11,7 +11,7 @@ import numpy as np
 
 from emrm_drake.batch.sweep.grid import SweepError
 from emrm_drake.batch.sweep.table import ResultsTable, cell_number, cell_sort_key, read_results
-from emrm_drake.runtime.files import save_figure, write_json, write_text
+from emrm_drake.runtime.files import save_figure, shown, write_json, write_text
 from emrm_drake.systems.controllers import controllers
 
 DEG = 180.0 / math.pi
@@ -104,7 +104,7 @@ def box_plots(results_csv: str | Path, png: str | Path, *, x: str, hue: str | No
     ok = [r for r in rows if r["status"] == "ok"]
     for name in (x, hue):
         if name is not None and name not in fields:
-            raise SweepError(f"box plots: {name!r} is not a varied field of {results_csv} "
+            raise SweepError(f"box plots: {name!r} is not a varied field of {shown(results_csv)} "
                              f"({', '.join(fields)})")
     xs = sorted({r[x] for r in rows}, key=cell_sort_key)
     hues = sorted({r[hue] for r in rows}, key=cell_sort_key) if hue else [None]
@@ -155,7 +155,7 @@ def medians_markdown(results_csv: str | Path, *, x: str, hue: str | None = None)
     fields, rows = read_results(results_csv)
     for name in (x, hue):
         if name is not None and name not in fields:
-            raise SweepError(f"{name!r} is not a varied field of {results_csv} "
+            raise SweepError(f"{name!r} is not a varied field of {shown(results_csv)} "
                              f"({', '.join(fields)})")
     keys = sorted({(r[x], r[hue] if hue else "") for r in rows},
                   key=lambda k: (cell_sort_key(k[0]), cell_sort_key(k[1])))
