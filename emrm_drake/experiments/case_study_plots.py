@@ -77,7 +77,7 @@ def _path_figure(scenario, ee, ref, goals):
     ax.set_ylabel("y [mm]")
     ax.set_zlabel("z [mm]")
     ax.legend(loc="upper left", fontsize=7)
-    ax.set_title("Generated path (cf. the dissertation's Fig. 22), equal axes")
+    ax.set_title("Generated path, equal axes\n(cf. the dissertation's Fig. 22)")
 
     top = fig.add_subplot(1, 3, 2)
     _projected(top, scenario.obstacles, [0, 1], "obstacle (x-y outline)")
