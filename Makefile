@@ -35,9 +35,9 @@ models: $(VENV)/.installed
 bench: $(VENV)/.installed-test
 	for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
-# Every experiment behind a seed verdict at its documented size (about 4 minutes on 2
-# cores): runs/report/report.html, and docs/findings.json, which the README's findings
-# table must match (tests/test_report.py).
+# Every experiment behind a verdict on the dissertation at its documented size (about 4
+# minutes on 2 cores): runs/report/report.html, and docs/findings.json, which the README's
+# findings table must match (tests/test_report.py).
 report: $(VENV)/.installed-test
 	$(VENV)/bin/emrm report --out runs/report --findings docs/findings.json
 

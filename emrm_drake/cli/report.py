@@ -3,10 +3,14 @@ page of them.
 
 Each experiment is one of the other commands, run in-process into DIR/<key> at the sizes
 below (`--quick`: a smoke run in about a minute, whose verdicts may read "not resolved"),
-then its JSON is read back for the verdicts: DIR/report.html (the dissertation's statement, our
-figure or table beside it, the verdict and the command, figures embedded so the page
-stands alone) and DIR/findings.json. The README's findings table is `findings_table` of
-the committed docs/findings.json, the findings of a full run (a test keeps the two equal).
+then its JSON is read back for the verdicts: DIR/report.html and DIR/findings.json. The page
+says on its first screen what it is and where each verdict's evidence is (its contents),
+then gives the verdict table, per experiment the dissertation's statement, our figure or
+table beside it, the verdict and the command that regenerates it (run as printed from
+the repository's root), and the abbreviations it uses; figures are embedded so the page
+stands alone, and every path it names is a final one, never the report's temporary. The
+README's findings table is `findings_table` of the committed docs/findings.json, the
+findings of a full run (a test keeps the two equal).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import base64
 import csv
 import html
 import json
+import re
 import shlex
 import time
 from dataclasses import dataclass
@@ -57,6 +62,9 @@ class Experiment:
     # paths (from the working directory) the experiment reads: without them (an installed
     # wheel, outside a clone) it is left out, and the page says so
     needs: tuple[str, ...] = ()
+    # commands run after it on its folder ("{out}" stands for it): a figure that another
+    # command draws from the experiment's output
+    then: tuple[tuple[str, ...], ...] = ()
 
 
 def _json(path: Path) -> dict:
@@ -322,7 +330,8 @@ EXPERIMENTS = (
                 "--seeds", "1-10", "--workers", "2"),
                ("sweep", "case_study", "--vary", f"controller={DISSERTATION},{CONVENTIONAL}", "--seeds", "1-2",
                 "--duration", "1", "--workers", "1"),
-               (), "summary.md", _robustness_findings),
+               ("box_plots.png",), "summary.md", _robustness_findings,
+               then=(("sweep-plot", "{out}", "--x", "controller"),)),
     Experiment("planning_suite", "Beyond the dissertation: planning on a held-out suite",
                "the planner + OCA-IK brings the tool to the goal past obstacles (ch. IV-V; "
                "the dissertation compares it with no other planner)",
@@ -335,97 +344,244 @@ EXPERIMENTS = (
 
 # --------------------------------------------------------------------------- page
 
+# The abbreviations and symbols the page prints, what each means (from the code that
+# computes it: experiments/metrics.py, docs/controllers.md, docs/analysis.md,
+# docs/planning.md), and a pattern that finds it in the page's text: the glossary lists
+# those the page uses.
+GLOSSARY = (
+    ("EMRM", r"\bEMRM\b", "the modular extendable redundant manipulator, the dissertation's "
+     "arm: N modules of three joints each (extension, axial rotation, bend) and an "
+     "end-effector"),
+    ("JPL arm", r"\bJPL\b", "the JPL (Jet Propulsion Laboratory) serpentine arm, the "
+     "dissertation's comparator in ch. VII: three fixed links on universal joints"),
+    ("DOF", r"\bDOF\b", "degrees of freedom"),
+    ("OCA-IK", r"\bOCA-IK\b", "obstacle-collision-avoidance inverse kinematics (ch. III, eq. "
+     "17-22): joint rates that track the planned tool path and keep the arm off the obstacles"),
+    ("SMC, sign SMC", r"\bSMC\b", "sliding-mode control: u = f0 + M0 (qdd_d + alpha edot) + "
+     "K_r sign(s) (eq. 59); smc-boundary replaces sign(s) by sat(s / phi), a boundary layer"),
+    ("BELBIC-SMC", r"\bBELBIC", "SMC whose robust term u_p comes from a brain emotional "
+     "learning based intelligent controller (eq. 60-69); 'corrected' is our reading of it "
+     "that tracks, 'as printed' the equations as the dissertation prints them"),
+    ("PD", r"\bPD\b", "proportional-derivative control plus gravity compensation, the "
+     "industrial baseline"),
+    ("RMS", r"\bRMS\b", "root mean square of the joint error q_d - q over the run; steady RMS: "
+     "over its last third"),
+    ("IAE", r"\bIAE\b", "integral of the absolute joint error over the run"),
+    ("TV", r"\bTV\b", "total variation of the control u per second, sum |u_k+1 - u_k| / "
+     "duration: how much it chatters"),
+    ("HF", r"\bHF\b", "high-frequency power fraction of the control u: the share of its power "
+     "spectrum (Welch, mean removed) above 10 x the reference frequency (at most Nyquist / 5); "
+     "shown as a percentage"),
+    ("du sign changes", r"\bdu sign changes", "how often per second the control's increment "
+     "changes sign (u reverses direction)"),
+    ("effort", r"\beffort\b", "the integral of u^2 over the run"),
+    ("q, q_d, e, u", r"\bq_d\b|\bu\^2|\bof u\b", "joint positions, their reference, the error "
+     "e = q_d - q, and the generalized force (control) u"),
+    ("s, alpha", r"\bsign\(s\)|\bsign of s\b", "the sliding variable s = edot + alpha e, "
+     "alpha the sliding slope"),
+    ("K_r, K_m, K", r"\bK_r\b|\bK_m\b", "the switching gain (K_r for SMC, K_m for BELBIC-SMC's "
+     "robust term, equal by design), above the disturbance and model error it must dominate"),
+    ("phi", r"\bphi\b", "the boundary layer's width in units of s (m/s or rad/s)"),
+    ("h", r"\bK h\b", "the control period (1 ms)"),
+    ("M0_jj", r"\bM0_jj\b", "joint j's entry of the nominal mass matrix's diagonal, at the "
+     "start"),
+    ("u_p", r"\bu_p\b", "BELBIC-SMC's robust term, in [-K_m, K_m]"),
+    ("SI, MO", r"\bSI\b|\bMO\b", "BELBIC's sensory input (corrected: SI = mu s / phi) and model "
+     "output MO = (G_A - G_OC) SI"),
+    ("G_A, G_OC, G", r"\bG_A\b|\bG_OC\b", "BELBIC's learned amygdala and orbitofrontal weights "
+     "per joint; G = G_A - G_OC"),
+    ("mu, gamma, delta, rates", r"\bmu\b", "BELBIC-SMC's gains: mu scales the sensory "
+     "input; gamma and delta weigh SI and u_p in the emotional cue EC = gamma SI + delta u_p; "
+     "the rates are G_A's and G_OC's learning rates"),
+    ("U1, U2, a", r"\bU1\b|\bU2\b", "the utilities of the workspace W (U1) and of the "
+     "torque T saved (U2), u_a(x) = (1 - e^-ax) / (1 - e^-a) of the normalised objective, "
+     "a the utility's shape (a = 0: linear; eq. 2-5)"),
+    ("K1, K2, AU", r"\bK1\b|\bAU\b", "the weights of U1 and U2 (the dissertation's K1 = 0.65, "
+     "K2 = 0.35) and the aggregate utility AU = K1 U1 + K2 U2 (eq. 5)"),
+    ("kappa", r"\bkappa\b", "the condition number of the tip Jacobian, sigma_max / sigma_min "
+     ">= 1 (eq. 30)"),
+    ("sigma_6/sigma_1", r"\bsigma_6/sigma_1\b", "the smallest over the largest singular value "
+     "of the length-normalised tip Jacobian: 0 at a singular configuration"),
+    ("t2..t7, theta_i", r"\bt2=|\btheta_", "joint angles as Table 2 numbers them (theta_1 "
+     "module 1's extension ... theta_7 the end-effector's rotation); n any integer"),
+    ("A, B, L6", r"\bL6\b", "Table 2's lengths: A module 1's length plus its extension, B "
+     "module 2's, L6 the end-effector's length (AB = A B)"),
+    ("OMPL", r"\bOMPL\b|\bompl-", "the Open Motion Planning Library (RRT-Connect in joint "
+     "space)"),
+    ("drake-diffik, drake-trajopt", r"\bdrake-diffik\b|\bdrake-trajopt\b", "Drake's "
+     "differential inverse kinematics servoing the field's path, and Drake's kinematic "
+     "trajectory optimisation planned before the run: the baselines"),
+    ("trajopt-guided, ompl-guided", r"\b(trajopt|ompl)-guided\b", "the OCA-IK following a "
+     "plan of Drake's trajectory optimisation or of OMPL"),
+    ("information=sensed, nominal", r"\binformation=", "what every planner knows of the "
+     "world: the true, perturbed arm as the sensors see it, or the nominal arm and the "
+     "obstacle map"),
+    ("[lo-hi %]", r"\[\d+-\d+ %\]", "the 95 % Wilson score interval of a share of runs"),
+    ("eq78, eq79", r"\beq7[89]\b", "the dissertation's disturbances of eq. 78 (single link) "
+     "and eq. 79 (case study)"),
+    ("Fig., eq., ch.", r"\bFig\. ", "the dissertation's figures, equations and chapters "
+     "(Roman numerals)"),
+    ("units", r"\bmm\b", "mm, deg, s; N (newton) on the extensions, N m on the revolutes; "
+     "L (litre) for volumes; Hz"),
+)
+
+
+def _text(page: str) -> str:
+    """A page's words: no markup, style or embedded images."""
+    page = re.sub(r"<style>.*?</style>|data:image/png;base64,[A-Za-z0-9+/=]*", "", page,
+                  flags=re.S)
+    return html.unescape(re.sub(r"<[^>]+>", " ", page))
+
+
+def glossary(page: str) -> list[tuple[str, str]]:
+    """The entries of GLOSSARY whose pattern occurs in the page's text."""
+    text = _text(page)
+    return [(term, meaning) for term, pattern, meaning in GLOSSARY if re.search(pattern, text)]
+
+
+LONG_TABLE = 50  # rows: a longer table is folded (e.g. every failure of the suite)
+WIDE_TABLE = 8  # columns: a wider table gets the small font
+
 
 def _md_to_html(text: str) -> str:
-    """The markdown the commands write: headings, tables, bullets, paragraphs."""
-    out, table, para = [], [], []
+    """The markdown the commands write: headings, tables, bullets (an indented line
+    continues one), paragraphs."""
+    out, table, para, items = [], [], [], []
 
     def inline(s):
-        s = html.escape(s)
-        for mark, tag in (("**", "b"), ("`", "code")):
+        s = html.escape(s).replace(" +- ", " ± ")
+        s = re.sub(r"(\d) %", "\\1\u00a0%", s)  # a number and its % on one line
+        s = re.sub(r"\b(\d[\d.]*e[-+]\d+)\b", r"<span class='nw'>\1</span>", s)  # 2.7e-17 too
+        for mark, tag in (("**", "b"), ("`", "code"), ("*", "i")):
             parts = s.split(mark)
+            if len(parts) % 2 == 0:  # an unpaired mark is a character (e.g. a product)
+                continue
             s = "".join(p if i % 2 == 0 else f"<{tag}>{p}</{tag}>" for i, p in enumerate(parts))
         return s
 
-    def flush():
+    def flush(keep_items=False):
         if table:
             rows = [r for r in table if not set(r.replace("|", "").strip()) <= set("-: ")]
             cells = [[c.strip() for c in r.strip().strip("|").split("|")] for r in rows]
-            out.append("<table><tr>" + "".join(f"<th>{inline(c)}</th>" for c in cells[0])
-                       + "</tr>" + "".join("<tr>" + "".join(f"<td>{inline(c)}</td>" for c in r)
-                                           + "</tr>" for r in cells[1:]) + "</table>")
+            wide = " class='wide'" if len(cells[0]) > WIDE_TABLE else ""
+            body = (f"<div class='scroll'><table{wide}><tr>"
+                    + "".join(f"<th>{inline(c)}</th>" for c in cells[0])
+                    + "</tr>" + "".join("<tr>" + "".join(f"<td>{inline(c)}</td>" for c in r)
+                                        + "</tr>" for r in cells[1:]) + "</table></div>")
+            if len(cells) - 1 > LONG_TABLE:
+                body = f"<details><summary>{len(cells) - 1} rows</summary>{body}</details>"
+            out.append(body)
             table.clear()
         if para:
             out.append(f"<p>{inline(' '.join(para))}</p>")
             para.clear()
+        if items and not keep_items:
+            out.append("<ul>" + "".join(f"<li>{inline(i)}</li>" for i in items) + "</ul>")
+            items.clear()
 
     for line in text.splitlines():
         s = line.strip()
         if s.startswith("|"):
-            if para:
+            if para or items:
                 flush()
             table.append(s)
             continue
         if table:
             flush()
         if not s:
-            flush()
+            flush(keep_items=True)
         elif s.startswith("#"):
             flush()
             level = min(len(s) - len(s.lstrip("#")) + 2, 6)
             out.append(f"<h{level}>{inline(s.lstrip('#').strip())}</h{level}>")
         elif s.startswith("- "):
-            flush()
-            out.append(f"<ul><li>{inline(s[2:])}</li></ul>")
+            flush(keep_items=True)
+            items.append(s[2:])
+        elif items and line[:1].isspace() and not para:
+            items[-1] += " " + s
         else:
+            if items:
+                flush()
             para.append(s)
     flush()
     return "\n".join(out)
 
 
-CSS = """body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;
-color:#222}table{border-collapse:collapse;margin:.6em 0;font-size:.85em}td,th{border:1px solid
-#ccc;padding:2px 6px;text-align:left}th{background:#f2f2f2}img{max-width:100%;border:1px solid
-#ddd;margin:.3em 0}.verdict{font-weight:bold}.holds{color:#176b2c}.refuted{color:#a31515}
-.other{color:#8a5a00}code,pre{background:#f6f6f6;padding:1px 4px}section{border-top:2px solid
-#444;margin-top:2em}details{margin:.5em 0}"""
+# fits a 1280 px window: a measure of 1200 px, tables that wrap, a smaller font for wide
+# ones, and a scroll bar inside a table's own box as the last resort
+CSS = """body{font-family:system-ui,sans-serif;max-width:1200px;margin:1.5em auto;padding:0 1em;
+color:#222;line-height:1.4}h1{margin:0 0 .4em}.intro{max-width:62em}
+nav ol{columns:2;column-gap:2.5em;margin:.3em 0 1em;padding-left:1.6em}nav li{break-inside:avoid;
+margin:.15em 0}.scroll{max-width:100%;overflow-x:auto}table{border-collapse:collapse;
+margin:.6em 0;font-size:.85em}table.wide{font-size:.72em}table.verdicts{width:100%}
+td,th{border:1px solid #ccc;padding:2px 6px;text-align:left;vertical-align:top;
+overflow-wrap:break-word}th{background:#f2f2f2}img{max-width:100%;height:auto;border:1px solid
+#ddd;margin:.3em 0}figure{margin:.8em 0}figcaption{font-size:.85em;color:#555}
+.nw{white-space:nowrap}.verdict{font-weight:bold}.holds{color:#176b2c}.refuted{color:#a31515}
+.other{color:#8a5a00}
+code,pre{background:#f6f6f6;padding:0 3px}td code{background:none;padding:0}code{overflow-wrap:break-word}
+section{border-top:2px solid #444;margin-top:2em}details{margin:.5em 0}
+dl.glossary{display:grid;grid-template-columns:max-content 1fr;gap:.25em 1.2em}
+dl.glossary dt{font-weight:bold}dl.glossary dd{margin:0}"""
 
 
 def _verdict_class(v: str) -> str:
     return "holds" if v == "holds" else "refuted" if v == "refuted" else "other"
 
 
-def render_html(results: list[dict], quick: bool, seconds: float) -> str:
-    """One page: the verdict table, then per experiment the dissertation's statement, our figures
-    and table, the verdicts and the command."""
+def render_html(results: list[dict], quick: bool, seconds: float,
+                left_out: list[tuple[str, str, str]] = ()) -> str:
+    """One page: what it is and its contents on the first screen, the verdict table, then
+    per experiment the dissertation's statement, our figures and table, the verdicts and the
+    command; the abbreviations it uses last. `left_out`: (key, title, why) of experiments
+    that did not run."""
     e = html.escape
+    badge = lambda v: f"<span class='verdict {_verdict_class(v)}'>{e(v)}</span>"
     note = ("Quick smoke run: small sizes, so some verdicts read &quot;not resolved&quot;. "
             if quick else "")
+    command = results[0]["report_command"] if results else ""
+    intro = (f"<p class='intro'>This page reruns every experiment behind a verdict on the "
+             f"claims of H. Yi's dissertation, <i>Design, control and motion planning for a "
+             f"novel modular extendable robotic manipulator</i> (Texas A&amp;M, 2012), on this "
+             f"package's Drake model of its arm. For each of the dissertation's figures and "
+             f"tables it gives what the dissertation says, our figure or table, the verdict "
+             f"({', '.join(badge(v) for v in VERDICTS)}) and the command that regenerates "
+             f"the evidence; the verdicts first, in one table. {note}{len(results)} "
+             f"experiments in {seconds:.0f} s. Regenerate the page, from the repository's "
+             f"root: <code>{e(command)}</code></p>")
+    toc = ["<li><a href='#verdicts'>Verdicts</a>: every claim in a line</li>"]
+    toc += [f"<li><a href='#{r['key']}'>{e(r['title'])}</a>: "
+            + ", ".join(badge(f["verdict"]) for f in r["findings"]) + "</li>" for r in results]
+    toc += [f"<li>{e(title)}: left out ({e(why)})</li>" for _, title, why in left_out]
+    toc.append("<li><a href='#glossary'>Abbreviations</a></li>")
     head = (f"<!doctype html><html><head><meta charset='utf-8'><title>emrm report"
-            f"{' (quick)' if quick else ''}</title><style>{CSS}</style></head><body>"
-            f"<h1>The dissertation's results, regenerated</h1><p>{note}"
-            f"{len(results)} experiments in {seconds:.0f} s. Regenerate: <code>"
-            f"{e(results[0]['report_command'])}</code></p>")
+            f"{' (quick)' if quick else ''}: the dissertation's results, regenerated</title>"
+            f"<style>{CSS}</style></head><body>"
+            f"<h1>The dissertation's results, regenerated</h1>{intro}"
+            f"<nav><b>Contents</b><ol>{''.join(toc)}</ol></nav>")
     rows = "".join(
-        f"<tr><td>{e(f['claim'])}</td><td class='verdict {_verdict_class(f['verdict'])}'>"
-        f"{e(f['verdict'])}</td><td>{e(f['evidence'])}</td><td><a href='#{r['key']}'>"
-        f"{e(r['key'])}</a></td></tr>" for r in results for f in r["findings"])
-    parts = [head, "<h2>Verdicts</h2><table><tr><th>the dissertation says</th><th>verdict</th>"
-             "<th>evidence</th><th>experiment</th></tr>" + rows + "</table>"]
+        f"<tr><td>{e(f['claim'])}</td><td>{badge(f['verdict'])}</td><td>{e(f['evidence'])}"
+        f"</td><td><a href='#{r['key']}'>{e(r['key'])}</a></td></tr>"
+        for r in results for f in r["findings"])
+    parts = [head, "<h2 id='verdicts'>Verdicts</h2><div class='scroll'><table class='verdicts'>"
+             "<tr><th>the dissertation says</th><th>verdict</th><th>evidence</th>"
+             "<th>experiment</th></tr>" + rows + "</table></div>"]
     for r in results:
         figs = "".join(f"<figure><img alt='{e(name)}' src='data:image/png;base64,{data}'>"
                        f"<figcaption>{e(name)}</figcaption></figure>"
                        for name, data in r["figures"])
         table = (f"<details open><summary>{e(r['table_name'])}</summary>"
                  f"{_md_to_html(r['table'])}</details>" if r["table"] else "")
-        verdicts = "".join(f"<li><span class='verdict {_verdict_class(f['verdict'])}'>"
-                           f"{e(f['verdict'])}</span>: {e(f['claim'])}. {e(f['evidence'])}</li>"
+        verdicts = "".join(f"<li>{badge(f['verdict'])}: {e(f['claim'])}. {e(f['evidence'])}</li>"
                            for f in r["findings"])
         parts.append(f"<section id='{r['key']}'><h2>{e(r['title'])}</h2>"
                      f"<p><b>The dissertation:</b> {e(r['seed_says'])}.</p><ul>{verdicts}</ul>"
-                     f"<p><b>Command:</b> <code>{e(r['command'])}</code> ({r['seconds']:.0f} s)</p>"
-                     f"{figs}{table}</section>")
-    parts.append("</body></html>")
+                     f"<p><b>Regenerate:</b> <code>{e(r['command'])}</code> "
+                     f"({r['seconds']:.0f} s)</p>{figs}{table}</section>")
+    entries = "".join(f"<dt>{e(term)}</dt><dd>{e(meaning)}</dd>"
+                      for term, meaning in glossary("\n".join(parts)))
+    parts.append(f"<section id='glossary'><h2>Abbreviations</h2><dl class='glossary'>{entries}"
+                 "</dl></section></body></html>")
     return "\n".join(parts)
 
 
@@ -455,41 +611,48 @@ def _report(args) -> int:
             raise UsageError("--findings must lie outside --out (the run replaces --out whole)")
     start = time.monotonic()
     mode = "quick" if args.quick else "full"
-    report_command = (f"emrm report --out {args.out}" + (" --quick" if args.quick else "")
-                      + (f" --findings {args.findings}" if args.findings is not None else ""))
-    results, findings = [], []
+    report_command = "emrm " + shlex.join(
+        ["report", "--out", str(args.out)] + (["--quick"] if args.quick else [])
+        + (["--findings", str(args.findings)] if args.findings is not None else []))
+    results, findings, left_out = [], [], []
     for i, ex in enumerate(EXPERIMENTS, start=1):
         missing = [p for p in ex.needs if not Path(p).exists()]
         if missing:
-            print(f"[{i}/{len(EXPERIMENTS)}] {ex.key}: left out ({missing[0]} is not here: "
-                  "run the report from a clone of the repository)", flush=True)
+            why = f"{missing[0]} is not here: run the report from a clone of the repository"
+            print(f"[{i}/{len(EXPERIMENTS)}] {ex.key}: left out ({why})", flush=True)
+            left_out.append((ex.key, ex.title, why))
             continue
-        argv = list(ex.quick if args.quick else ex.full)
-        target = out / ex.key  # where it is written; the command is given (and prints) the
-        # final location, which stands for this one while the report is written
+        final = args.out / ex.key  # the command is given (and prints) the final location,
+        # which stands for `target`, where it is written while the report is
         # (runtime.files.location)
-        shown = f"emrm {shlex.join(argv)} --out {args.out / ex.key}"
+        target = out / ex.key
+        steps = [list(ex.quick if args.quick else ex.full) + ["--out", str(final)]]
+        steps += [[str(final) if a == "{out}" else a for a in step] for step in ex.then]
+        shown = " && ".join(f"emrm {shlex.join(step)}" for step in steps)
         print(f"[{i}/{len(EXPERIMENTS)}] {ex.key}: {shown}", flush=True)
         t0 = time.monotonic()
-        code = args.emrm(argv + ["--out", str(args.out / ex.key)])
-        if code != 0:
-            raise UsageError(f"{ex.key}: `{shown}` exited with {code}; no report written")
+        for step in steps:
+            code = args.emrm(step)
+            if code != 0:
+                raise UsageError(f"{ex.key}: `emrm {shlex.join(step)}` exited with {code}; "
+                                 "no report written")
         found = [f.__dict__ for f in ex.findings(target)]
         seconds = time.monotonic() - t0
         print(f"[{i}/{len(EXPERIMENTS)}] {ex.key}: {seconds:.0f} s; "
               + "; ".join(f"{f['key']} {f['verdict']}" for f in found), flush=True)
-        figures = [(name, base64.b64encode((target / name).read_bytes()).decode())
+        figures = [(str(final / name), base64.b64encode((target / name).read_bytes()).decode())
                    for name in ex.figures if (target / name).exists()]
         table = (target / ex.table).read_text() if ex.table and (target / ex.table).exists() else ""
         results.append({"key": ex.key, "title": ex.title, "seed_says": ex.seed_says,
                         "command": shown, "seconds": seconds, "findings": found,
-                        "figures": figures, "table": table, "table_name": ex.table,
+                        "figures": figures, "table": table,
+                        "table_name": str(final / ex.table) if ex.table else None,
                         "report_command": report_command})
         findings += [dict(f, experiment=ex.key, command=shown) for f in found]
     total = time.monotonic() - start
     files.write_json(out / "findings.json", {"mode": mode, "seconds": total,
                                              "command": report_command, "findings": findings})
-    files.write_text(out / "report.html", render_html(results, args.quick, total))
+    files.write_text(out / "report.html", render_html(results, args.quick, total, left_out))
     files.write_text(out / "findings.md", findings_table(findings) + "\n")
     if args.findings is not None:
         files.write_json(args.findings, {"mode": mode, "command": report_command,
