@@ -248,3 +248,17 @@ def test_a_regenerate_command_of_the_page_runs_as_printed(tmp_path, monkeypatch)
     runs = json.loads((written / "compare.json").read_text())["runs"]
     assert all(r["sim_time_s"] == pytest.approx(0.2, abs=1e-3) for r in runs)
     assert all((written / r["controller"] / "metrics.json").is_file() for r in runs)
+
+
+def test_an_experiment_left_out_is_named_in_the_contents(tmp_path, monkeypatch):
+    """Outside a clone the planning verdict cannot be computed: the page says so."""
+    planning = next(ex for ex in report.EXPERIMENTS if ex.key == "planning_suite")
+    monkeypatch.setattr(report, "EXPERIMENTS", (dataclasses.replace(
+        planning, needs=(str(tmp_path / "not_here"),)),))
+    out = tmp_path / "r"
+    assert main(["report", "--quick", "--out", str(out)]) == 0
+    page = (out / "report.html").read_text()
+    toc = re.search(r"<nav>(.*?)</nav>", page, re.S).group(1)
+    assert f"{html.escape(planning.title)}: left out ({tmp_path / 'not_here'} is not here" in toc
+    assert "href='#planning_suite'" not in toc and "id='planning_suite'" not in page
+    assert f"<code>emrm report --out {out} --quick</code>" in page

@@ -529,17 +529,16 @@ def _verdict_class(v: str) -> str:
     return "holds" if v == "holds" else "refuted" if v == "refuted" else "other"
 
 
-def render_html(results: list[dict], quick: bool, seconds: float,
+def render_html(results: list[dict], quick: bool, seconds: float, command: str,
                 left_out: list[tuple[str, str, str]] = ()) -> str:
     """One page: what it is and its contents on the first screen, the verdict table, then
     per experiment the dissertation's statement, our figures and table, the verdicts and the
-    command; the abbreviations it uses last. `left_out`: (key, title, why) of experiments
-    that did not run."""
+    command; the abbreviations it uses last. `command` regenerates the page; `left_out`:
+    (key, title, why) of experiments that did not run."""
     e = html.escape
     badge = lambda v: f"<span class='verdict {_verdict_class(v)}'>{e(v)}</span>"
     note = ("Quick smoke run: small sizes, so some verdicts read &quot;not resolved&quot;. "
             if quick else "")
-    command = results[0]["report_command"] if results else ""
     intro = (f"<p class='intro'>This page reruns every experiment behind a verdict on the "
              f"claims of H. Yi's dissertation, <i>Design, control and motion planning for a "
              f"novel modular extendable robotic manipulator</i> (Texas A&amp;M, 2012), on this "
@@ -646,13 +645,13 @@ def _report(args) -> int:
         results.append({"key": ex.key, "title": ex.title, "seed_says": ex.seed_says,
                         "command": shown, "seconds": seconds, "findings": found,
                         "figures": figures, "table": table,
-                        "table_name": str(final / ex.table) if ex.table else None,
-                        "report_command": report_command})
+                        "table_name": str(final / ex.table) if ex.table else None})
         findings += [dict(f, experiment=ex.key, command=shown) for f in found]
     total = time.monotonic() - start
     files.write_json(out / "findings.json", {"mode": mode, "seconds": total,
                                              "command": report_command, "findings": findings})
-    files.write_text(out / "report.html", render_html(results, args.quick, total, left_out))
+    files.write_text(out / "report.html", render_html(results, args.quick, total, report_command,
+                                                       left_out))
     files.write_text(out / "findings.md", findings_table(findings) + "\n")
     if args.findings is not None:
         files.write_json(args.findings, {"mode": mode, "command": report_command,
