@@ -357,7 +357,7 @@ GLOSSARY = (
     ("DOF", r"\bDOF\b", "degrees of freedom"),
     ("OCA-IK", r"\bOCA-IK\b", "obstacle-collision-avoidance inverse kinematics (ch. III, eq. "
      "17-22): joint rates that track the planned tool path and keep the arm off the obstacles"),
-    ("SMC, sign SMC", r"\bSMC\b", "sliding-mode control: u = f0 + M0 (qdd_d + alpha edot) + "
+    ("SMC, sign SMC", r"\bSMC\b", "sliding-mode control: the nominal model's force plus "
      "K_r sign(s) (eq. 59); smc-boundary replaces sign(s) by sat(s / phi), a boundary layer"),
     ("BELBIC-SMC", r"\bBELBIC", "SMC whose robust term u_p comes from a brain emotional "
      "learning based intelligent controller (eq. 60-69); 'corrected' is our reading of it "
@@ -370,8 +370,8 @@ GLOSSARY = (
     ("TV", r"\bTV\b", "total variation of the control u per second, sum |u_k+1 - u_k| / "
      "duration: how much it chatters"),
     ("HF", r"\bHF\b", "high-frequency power fraction of the control u: the share of its power "
-     "spectrum (Welch, mean removed) above 10 x the reference frequency (at most Nyquist / 5); "
-     "shown as a percentage"),
+     "spectrum (Welch, mean removed) above 10 x the reference frequency (the joint sine's; "
+     "1 / duration in the case study), at most Nyquist / 5; shown as a percentage"),
     ("du sign changes", r"\bdu sign changes", "how often per second the control's increment "
      "changes sign (u reverses direction)"),
     ("effort", r"\beffort\b", "the integral of u^2 over the run"),
@@ -405,7 +405,7 @@ GLOSSARY = (
     ("t2..t7, theta_i", r"\bt2=|\btheta_", "joint angles as Table 2 numbers them (theta_1 "
      "module 1's extension ... theta_7 the end-effector's rotation); n any integer"),
     ("A, B, L6", r"\bL6\b", "Table 2's lengths: A module 1's length plus its extension, B "
-     "module 2's, L6 the end-effector's length (AB = A B)"),
+     "module 2's, L6 its second knuckle, read as the end-effector's length (AB = A B)"),
     ("OMPL", r"\bOMPL\b|\bompl-", "the Open Motion Planning Library (RRT-Connect in joint "
      "space)"),
     ("drake-diffik, drake-trajopt", r"\bdrake-diffik\b|\bdrake-trajopt\b", "Drake's "
@@ -519,7 +519,8 @@ overflow-wrap:break-word}th{background:#f2f2f2}img{max-width:100%;height:auto;bo
 #ddd;margin:.3em 0}figure{margin:.8em 0}figcaption{font-size:.85em;color:#555}
 .nw{white-space:nowrap}.verdict{font-weight:bold}.holds{color:#176b2c}.refuted{color:#a31515}
 .other{color:#8a5a00}
-code,pre{background:#f6f6f6;padding:0 3px}td code{background:none;padding:0}code{overflow-wrap:break-word}
+code,pre{background:#f6f6f6;padding:0 3px}td code{background:none;padding:0}
+code{overflow-wrap:break-word}
 section{border-top:2px solid #444;margin-top:2em}details{margin:.5em 0}
 dl.glossary{display:grid;grid-template-columns:max-content 1fr;gap:.25em 1.2em}
 dl.glossary dt{font-weight:bold}dl.glossary dd{margin:0}"""
