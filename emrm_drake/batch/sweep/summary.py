@@ -11,15 +11,15 @@ import numpy as np
 
 from emrm_drake.batch.sweep.grid import SweepError
 from emrm_drake.batch.sweep.table import ResultsTable, cell_number, cell_sort_key, read_results
-from emrm_drake.runtime.files import save_figure, write_json, write_text
+from emrm_drake.runtime.files import save_figure, shown, write_json, write_text
 from emrm_drake.systems.controllers import controllers
 
 DEG = 180.0 / math.pi
 # (metric, label in summary.md, scale for the label's unit)
 SUMMARY_METRICS = (
-    ("reach_and_hold", "reach and hold [fraction]", 1.0),
-    ("reached_goal", "reached goal [fraction]", 1.0),
-    ("ends_in_goal", "ends in goal [fraction]", 1.0),
+    ("reach_and_hold", "reach and hold", 1.0),
+    ("reached_goal", "reached goal", 1.0),
+    ("ends_in_goal", "ends in goal", 1.0),
     ("final_position_error_m", "final error [mm]", 1e3),
     ("final_orientation_error_rad", "final angle error [deg]", 180.0 / math.pi),
     ("rms_error_extensions_m", "RMS error, extensions [mm]", 1e3),
@@ -33,6 +33,8 @@ SUMMARY_METRICS = (
     ("collision_steps", "collision steps", 1.0),
     ("wall_time_s", "wall time [s]", 1.0),
 )
+# fractions (of the runs, of the control's power): summary.md shows them as percentages
+PERCENT_METRICS = ("reach_and_hold", "reached_goal", "ends_in_goal", "hf_power_fraction")
 
 
 def group_stats(rows: list[dict], fields: list[str]) -> list[dict]:
@@ -68,6 +70,9 @@ def summary_markdown(stats: list[dict], fields: list[str], title: str) -> str:
             m = g["metrics"][name]
             if m["mean"] is None:
                 cells.append("-")
+            elif name in PERCENT_METRICS:
+                mean, std = (round(m[k] * 100, 1) for k in ("mean", "std"))  # 0.1 % apart
+                cells.append(f"{mean:.3g} +- {std:.2g} %")
             else:
                 cells.append(f"{m['mean'] * scale:.4g} +- {m['std'] * scale:.2g}")
         lines.append("| " + " | ".join(cells) + " |")
@@ -99,7 +104,7 @@ def box_plots(results_csv: str | Path, png: str | Path, *, x: str, hue: str | No
     ok = [r for r in rows if r["status"] == "ok"]
     for name in (x, hue):
         if name is not None and name not in fields:
-            raise SweepError(f"box plots: {name!r} is not a varied field of {results_csv} "
+            raise SweepError(f"box plots: {name!r} is not a varied field of {shown(results_csv)} "
                              f"({', '.join(fields)})")
     xs = sorted({r[x] for r in rows}, key=cell_sort_key)
     hues = sorted({r[hue] for r in rows}, key=cell_sort_key) if hue else [None]
@@ -150,7 +155,7 @@ def medians_markdown(results_csv: str | Path, *, x: str, hue: str | None = None)
     fields, rows = read_results(results_csv)
     for name in (x, hue):
         if name is not None and name not in fields:
-            raise SweepError(f"{name!r} is not a varied field of {results_csv} "
+            raise SweepError(f"{name!r} is not a varied field of {shown(results_csv)} "
                              f"({', '.join(fields)})")
     keys = sorted({(r[x], r[hue] if hue else "") for r in rows},
                   key=lambda k: (cell_sort_key(k[0]), cell_sort_key(k[1])))
