@@ -142,10 +142,14 @@ def test_the_case_study_replay_frames_the_whole_arm_the_paths_and_the_goal(tmp_p
         assert np.all(view[:, 1] >= -half), name
         assert np.all(view[:, 1] <= half * (1 - 2 * REPLAY_CAPTION_SHARE)), name
     assert view_extent(camera, target, base)[:, 1].max() < -0.5 * half  # low in the view
-    rgb = imread(screenshot(out / "replay.html", tmp_path / "shot.png"))[..., :3]
-    height, width = rgb.shape[:2]
-    red = (rgb[..., 0] > 0.7) & (rgb[..., 1] < 0.25) & (rgb[..., 2] < 0.25)
-    green = (rgb[..., 1] > 0.45) & (rgb[..., 0] < 0.3) & (rgb[..., 2] < 0.3)
+    for wait_ms in (4000, 12000):  # a loaded machine may not have drawn the page in 4 s
+        rgb = imread(screenshot(out / "replay.html", tmp_path / "shot.png",
+                                wait_ms=wait_ms))[..., :3]
+        height, width = rgb.shape[:2]
+        red = (rgb[..., 0] > 0.7) & (rgb[..., 1] < 0.25) & (rgb[..., 2] < 0.25)
+        green = (rgb[..., 1] > 0.45) & (rgb[..., 0] < 0.3) & (rgb[..., 2] < 0.3)
+        if red.sum() > 300 and green.sum() > 200:
+            break
     assert red.sum() > 300 and green.sum() > 200, (red.sum(), green.sum())
     ys, xs = np.nonzero(red | green)
     assert xs.max() - xs.min() > 0.2 * width and ys.max() - ys.min() > 0.2 * height

@@ -45,11 +45,14 @@ def _live(args) -> int:
                               print_line=terminal_line)
     except ScenarioError as e:
         raise UsageError(f"{args.scenario}: {e}") from None
-    print(f"emrm live: {scenario.name} with {session.scenario.controller}; open "
-          f"{meshcat.web_url()} (goal sliders; Stop, Reset, Record buttons; Ctrl-C stops). "
-          f"Record writes {out}/replay.html, metrics.json and log.npz", file=sys.stderr,
-          flush=True)
-    session.run()
+    try:  # Ctrl-C from here on is the way to stop, not an interruption
+        print(f"emrm live: {scenario.name} with {session.scenario.controller}; open "
+              f"{meshcat.web_url()} (goal sliders; Stop, Reset, Record buttons; Ctrl-C "
+              f"stops). Record writes {out}/replay.html, metrics.json and log.npz",
+              file=sys.stderr, flush=True)
+        session.run()
+    except KeyboardInterrupt:
+        terminal_line(session.readout(), True)
     return 0
 
 

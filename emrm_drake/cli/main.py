@@ -34,12 +34,20 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from emrm_drake import __version__
+def _version() -> str:
+    """The installed distribution's version (pyproject.toml's, the one source)."""
+    from importlib.metadata import PackageNotFoundError, version
 
+    try:
+        return version("emrm-drake")
+    except PackageNotFoundError:
+        return "(not installed)"
+
+
+def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="emrm", description=__doc__.splitlines()[0],
                      formatter_class=HelpFormatter)
-    parser.add_argument("--version", action="version", version=f"emrm {__version__}")
+    parser.add_argument("--version", action="version", version=f"emrm {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND",
                                 parser_class=functools.partial(_Parser,
                                                                formatter_class=HelpFormatter))
