@@ -248,3 +248,23 @@ def test_the_slider_readout_is_the_arm_s_kinematics_and_clearance():
     assert distances[0] > distances[1] > distances[2]
     assert "nearest obstacle" in readout_text(seen[-1])
     assert sliders.Run(diagram, timeout=0.1).shape == (7,)
+
+
+def test_a_paused_replay_is_the_same_page_with_its_animation_stopped(tmp_path):
+    import msgpack
+
+    from emrm_drake.experiments.case_study import run_scenario
+    from emrm_drake.experiments.scenario import load_scenario, scenario_path
+    from emrm_drake.runtime.replay import embedded_commands, paused
+
+    run_scenario(load_scenario(scenario_path("case_study"), duration=0.2), tmp_path / "run",
+                 plots=False)
+    page = (tmp_path / "run" / "replay.html").read_text()
+    before = [msgpack.unpackb(c, raw=False, strict_map_key=False) for c in embedded_commands(page)]
+    after = [msgpack.unpackb(c, raw=False, strict_map_key=False)
+             for c in embedded_commands(paused(page))]
+    animations = [k for k, m in enumerate(before) if m.get("type") == "set_animation"]
+    assert len(animations) == 1 and before[animations[0]]["options"]["play"] is True
+    assert after[animations[0]]["options"]["play"] is False
+    assert [m for k, m in enumerate(after) if k not in animations] == \
+        [m for k, m in enumerate(before) if k not in animations]  # nothing else changed

@@ -320,11 +320,39 @@ def rendered_dom(html_path: str | Path, *, browser: str = "chromium",
     return done.stdout
 
 
+def paused(html: str) -> str:
+    """The replay page with its animation loaded but not playing: it shows the scene as
+    recorded at the start, the same picture at every render (a playing page is caught at
+    whatever moment the browser got to, which differs from run to run). The page itself
+    if msgpack, which reads Meshcat's commands, is not installed."""
+    import base64
+    import re
+
+    try:
+        import msgpack
+    except ImportError:
+        return html
+
+    def pause(match):
+        message = msgpack.unpackb(base64.b64decode(match.group(1)), raw=False,
+                                  strict_map_key=False)
+        if not (isinstance(message, dict) and message.get("type") == "set_animation"):
+            return match.group(0)
+        message["options"]["play"] = False
+        data = base64.b64encode(msgpack.packb(message, use_bin_type=True)).decode()
+        return f'fetch("data:application/octet-binary;base64,{data}")'
+
+    return re.sub(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"\)', pause,
+                  html)
+
+
 def show_replay(path: str | Path, height: int = 520, still: bool = True, page: bool = True):
     """In a notebook, the replay at `path` inline: the page itself in an iframe (Jupyter
     shows it, interactive, once the notebook is trusted; about 2.5 MB of the notebook,
     Meshcat's viewer included) and, where Chromium is installed, a still of its first
-    frames (what a code host's notebook viewer shows)."""
+    frame (what a code host's notebook viewer shows; rendered from the `paused` page, so
+    a stored notebook does not change when it is run again)."""
+    import tempfile
     import html as html_lib
     import shutil
     import warnings
@@ -340,8 +368,11 @@ def show_replay(path: str | Path, height: int = 520, still: bool = True, page: b
                          'style="border:1px solid #ccc"></iframe>'))
     if still and shutil.which("chromium"):
         try:
-            display(Image(filename=str(screenshot(path, path.with_suffix(".png"),
-                                                  size=(960, 600)))))
+            with tempfile.TemporaryDirectory() as tmp:
+                page_path = Path(tmp) / "still.html"
+                page_path.write_text(paused(path.read_text()))
+                png = screenshot(page_path, path.with_suffix(".png"), size=(960, 600))
+            display(Image(filename=str(png)))
         except (TimeoutError, RuntimeError, OSError) as e:
             print(f"no still of the replay: {e}")
 
