@@ -26,6 +26,19 @@ ROOT = HERE.parent
 TIMEOUT_S = 1800  # per cell
 
 
+def coalesced(outputs: list) -> list:
+    """One stream output per run of prints: how the kernel chunks stdout depends on
+    timing, and a stored notebook must not change when it is run again."""
+    out = []
+    for o in outputs:
+        if (o.get("output_type") == "stream" and out and out[-1].get("output_type") == "stream"
+                and out[-1].get("name") == o.get("name")):
+            out[-1]["text"] = out[-1]["text"] + o["text"]
+        else:
+            out.append(o)
+    return out
+
+
 def execute(path: Path) -> float:
     """Run one notebook and write it back with its outputs: no timing metadata, and the
     kernel on local IPC sockets, not TCP (no port opened, and no warning about one)."""
@@ -45,6 +58,8 @@ def execute(path: Path) -> float:
     nb.metadata.pop("widgets", None)
     for cell in nb.cells:  # what a run leaves that says nothing of the notebook
         cell.metadata.pop("execution", None)
+        if cell.cell_type == "code":
+            cell.outputs = coalesced(cell.outputs)
     tmp = path.with_suffix(".ipynb.tmp")
     nbformat.write(nb, tmp)
     os.replace(tmp, path)
