@@ -48,6 +48,9 @@ def test_quick_report_is_one_self_contained_page(quick):
         assert html.escape(ex.seed_says) in page
     assert page.count("data:image/png;base64,") >= 6  # figures embedded, no links out
     assert not re.search(r"(src|href)=['\"](?!data:|#)", page)
+    text = page_text(page)  # the source document is the dissertation; a seed is a random one
+    for phrase in ("the seed's", "The seed's", "seed ch.", "seed eq.", "seed Fig."):
+        assert phrase not in text, phrase
     data = json.loads((quick / "findings.json").read_text())
     assert data["mode"] == "quick" and data["seconds"] > 0
     assert all(f["verdict"] in report.VERDICTS for f in data["findings"])
