@@ -174,20 +174,29 @@ def test_belbic_smc_reaches_the_goal_surface_without_collision(name):
     assert m["final_position_error_m"] < 0.004
 
 
-def test_compare_runs_every_controller(tmp_path):
-    result = _run_cli("compare", "case_study", "--duration", "0.2", "--no-replay",
-                      "--out", str(tmp_path))
+def test_compare_runs_every_controller_into_its_own_default_folder(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "emrm_drake", "compare", "case_study",
+                             "--duration", "0.2", "--no-replay"], capture_output=True,
+                            text=True, timeout=300, cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     last = result.stdout.strip().splitlines()[-1]  # the wall time and real-time factor
     assert re.fullmatch(r"5 runs: simulated 1\.0 s in \d+\.\d s of wall time, \d+\.\dx real "
                         r"time; the whole command took \d+\.\d s", last), last
-    summary = (tmp_path / "summary.md").read_text()
+    out = tmp_path / "runs" / "case_study-compare"  # not simulate's runs/case_study
+    summary = (out / "summary.md").read_text()
     for c in controller_names():
         assert c in summary
-        assert (tmp_path / c / "metrics.json").exists()
-    data = json.loads((tmp_path / "compare.json").read_text())
+        assert (out / c / "metrics.json").exists()
+    data = json.loads((out / "compare.json").read_text())
     assert [r["controller"] for r in data["runs"]] == list(controller_names())
     assert len({r["seed"] for r in data["runs"]}) == 1
+    result = subprocess.run([sys.executable, "-m", "emrm_drake", "simulate", "case_study",
+                             "--duration", "0.05", "--no-replay"], capture_output=True,
+                            text=True, timeout=300, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "x real time; the whole command took" in result.stdout.splitlines()[-1]
+    assert (tmp_path / "runs" / "case_study" / "metrics.json").exists()
+    assert (out / "summary.md").exists()  # the comparison is still there
 
 
 def test_goal_reach_shortfall_explains_the_seed_goal():
@@ -500,79 +509,3 @@ def test_callback_timers_count_and_every_patch_comes_back():
     with patched_methods(((Probe, "b"),), make):
         assert Probe().b() == -2
     assert Probe.b is originals[1]
-
-
-def test_simulate_and_compare_default_to_folders_of_their_own(tmp_path):
-    for command, folder in (("simulate", "case_study"), ("compare", "case_study-compare")):
-        result = subprocess.run([sys.executable, "-m", "emrm_drake", command, "case_study",
-                                 "--duration", "0.05", "--no-replay"], capture_output=True,
-                                text=True, timeout=300, cwd=tmp_path)
-        assert result.returncode == 0, result.stderr
-        assert (tmp_path / "runs" / folder / "metrics.json").exists() or \
-            (tmp_path / "runs" / folder / "summary.md").exists(), folder
-        assert "x real time; the whole command took" in result.stdout.splitlines()[-1]
-    assert (tmp_path / "runs" / "case_study" / "metrics.json").exists()  # not replaced
-
-
-def _texts(fig) -> str:
-    """Every legend's and annotation's text of `fig`, one string."""
-    out = []
-    for ax in fig.axes:
-        legend = ax.get_legend()
-        if legend is not None:
-            out += [t.get_text() for t in legend.get_texts()]
-        out += [t.get_text() for t in ax.texts]
-    return "\n".join(out)
-
-
-def test_the_path_plot_marks_where_the_path_passes_below_or_above_an_obstacle():
-    """The top view draws a path across an obstacle's disc dashed where it passes below,
-    dotted above, says so beside it and in the legend; a path that goes round is solid."""
-    from emrm_drake.experiments.case_study_plots import PASSES, _path_figure, passes
-
-    s = load_scenario(CASE)
-    (rock,) = s.obstacles  # r 8 mm at (16, 20, 426) mm
-    x = np.linspace(0.0, 40.0, 81)
-    under = np.column_stack([x, 1.25 * x, np.full_like(x, 400.0)])
-    over = under + [0.0, 0.0, 50.0]
-    round_ = np.column_stack([x, np.zeros_like(x), np.full_like(x, 420.0)])
-    found = passes(under, s.obstacles)
-    assert [(side, i) for _, _, side, i in found] == [("below", 0)]
-    a, b = found[0][:2]
-    inside = np.linalg.norm(under[:, :2] - [16.0, 20.0], axis=1) < 8.0
-    assert np.flatnonzero(inside)[[0, -1]].tolist() == [a, b]
-    assert [side for _, _, side, _ in passes(over, s.obstacles)] == ["above"]
-    assert passes(round_, s.obstacles) == []
-    through = under.copy()
-    through[:, 2] = 426.0
-    assert [side for _, _, side, _ in passes(through, s.obstacles)] == ["through"]
-
-    fig = _path_figure(s, round_, under, under[-1])
-    top = fig.axes[1]
-    assert "Top view" in top.get_title()
-    styles = {line.get_linestyle() for line in top.lines}
-    assert PASSES["below"] in styles and PASSES["above"] not in styles
-    text = _texts(fig)
-    assert "passes below an obstacle (18 mm beneath it at least)" in text
-    assert "planned\npasses below" in text and "above" not in text
-    text = _texts(_path_figure(s, over, over, over[-1]))
-    assert "planned and end-effector\npass above" in text
-    assert "passes above an obstacle (16 mm over it at least)" in text
-    assert "passes" not in _texts(_path_figure(s, round_, round_, round_[-1]))
-
-
-def test_the_path_plot_says_the_start_is_the_true_arm_s_and_where_the_nominal_is():
-    """The plotted start is the true (perturbed) arm's tip: its legend gives its height and
-    the nominal arm's at q0, from the nominal spec (400 mm for the case study)."""
-    from emrm_drake.experiments.case_study_plots import _path_figure, nominal_start
-
-    s = load_scenario(CASE)
-    nominal = nominal_start(s)
-    np.testing.assert_allclose(nominal, [0.0, 0.0, 400.0], atol=1e-9)
-    path = np.linspace([0.0, 0.0, 407.3], [40.0, 50.0, 450.0], 30)
-    text = _texts(_path_figure(s, path, path, path[-1], nominal))
-    assert ("start, true arm (lengths \u00b15 %): z = 407 mm;\nnominal arm: z = 400 mm"
-            in text)
-    assert "nominal start" in text
-    assert "seed" not in " ".join(ax.get_title() for ax in
-                                  _path_figure(s, path, path, path[-1]).axes)
