@@ -346,8 +346,11 @@ class PotentialFieldPlanner(LeafSystem):
                           stall_timer=float(memory[sl["stall_timer"]][0]),
                           stalled=bool(status[0] > 0.5))
 
-    def _store(self, s: FieldState, discrete_state) -> None:
-        goal = np.concatenate([self.core.goal_p, self.core.goal_R.ravel()])
+    def _goal_vector(self) -> np.ndarray:
+        """The goal the core aims at, as the memory holds it: [p; R row by row]."""
+        return np.concatenate([self.core.goal_p, self.core.goal_R.ravel()])
+
+    def _store(self, s: FieldState, discrete_state, goal: np.ndarray) -> None:
         memory = np.concatenate([s.R_ref.ravel(), s.tangents.ravel(), s.passed,
                                  [s.stall_timer], goal])
         for name, value in (("desired_position", s.p_ref),
@@ -359,16 +362,15 @@ class PotentialFieldPlanner(LeafSystem):
     def set_field_state(self, context, s: FieldState) -> None:
         """Write `s` into `context` (tests and tools that start the planner mid-plan),
         aimed at the goal the core holds."""
-        self._store(s, context.get_mutable_discrete_state())
+        self._store(s, context.get_mutable_discrete_state(), self._goal_vector())
 
     def _read_goal(self, context) -> np.ndarray:
-        X = self._goal_in.Eval(context)
-        self.core.set_goal(X)
-        return np.concatenate([self.core.goal_p, self.core.goal_R.ravel()])
+        self.core.set_goal(self._goal_in.Eval(context))
+        return self._goal_vector()
 
     def _initialize(self, context, discrete_state):
-        self._read_goal(context)
-        self._store(self.core.initial_state(self._pose_in.Eval(context)), discrete_state)
+        goal = self._read_goal(context)
+        self._store(self.core.initial_state(self._pose_in.Eval(context)), discrete_state, goal)
 
     def _update(self, context, discrete_state):
         goal = self._read_goal(context)
@@ -378,7 +380,7 @@ class PotentialFieldPlanner(LeafSystem):
             state = self.field_state(context)
         else:  # a new goal: plan again from where the tool is
             state = self.core.initial_state(measured)
-        self._store(self.core.step(state, measured), discrete_state)
+        self._store(self.core.step(state, measured), discrete_state, goal)
 
     def _calc_pose(self, context, output):
         p = context.get_discrete_state(self._group["desired_position"]).value()
