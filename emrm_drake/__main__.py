@@ -4,6 +4,10 @@ Importing the command line takes seconds (pydrake, scipy); a Ctrl-C meanwhile wo
 surface as a traceback of the import machinery (pybind11 turns it into an ImportError),
 so until the import is done SIGINT ends the process at once with the one line that
 `main` prints for an interrupt, and exit code 130. Nothing has been written by then.
+SIGINT is blocked while the libraries import, so the threads they start (numpy's, Drake's)
+inherit the block and a Ctrl-C always reaches the main thread: only there can a command
+hold it off for a moment (`batch.sweep.run.sigint_held`); a pending one exits at the end
+of the import.
 
 A process that multiprocessing spawns from the command (a worker of the local Dask
 cluster) imports this module first and ignores SIGINT from then on: a terminal's Ctrl-C
@@ -31,16 +35,36 @@ def _exit_interrupted(signum=None, frame=None):
         os._exit(INTERRUPTED_EXIT_CODE)
 
 
+def _forget_nested_interrupt() -> None:
+    """Clear CPython's "unhandled KeyboardInterrupt" flag. A KeyboardInterrupt that passes
+    through code run by PyRun_String (as C extensions run Python) sets it even when our
+    `main` catches it; `python -m` then exits by SIGINT instead of the 130 `main` chose."""
+    try:
+        import ctypes
+        ctypes.c_int.in_dll(ctypes.pythonapi, "_Py_UnhandledKeyboardInterrupt").value = 0
+    except (ImportError, ValueError, AttributeError, OSError):  # another interpreter
+        pass
+
+
 def entry() -> int:
     previous = signal.signal(signal.SIGINT, _exit_interrupted)
+    blocking = hasattr(signal, "pthread_sigmask")
+    if blocking:
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         from emrm_drake.cli import main
     finally:
+        if blocking:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a pending SIGINT exits here
         signal.signal(signal.SIGINT, previous)
+    code = None
     try:
-        return main()
+        code = main()
+        return code
     finally:  # the command is done: a Ctrl-C while the interpreter shuts down changes nothing
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if code == INTERRUPTED_EXIT_CODE:
+            _forget_nested_interrupt()
 
 
 if __name__ == "__main__":

@@ -94,7 +94,8 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
     import logging
 
     try:
-        from dask.distributed import Client, LocalCluster
+        with sigint_held():  # the threads Dask starts as it imports inherit the block
+            from dask.distributed import Client, LocalCluster
     except ImportError:
         raise SweepError("emrm sweep needs Dask: pip install 'emrm_drake[sweep]'") from None
     if scheduler is not None:
@@ -110,6 +111,11 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
             with sigint_held():
                 client.close()
         return
+    # Spawning a worker starts multiprocessing's resource tracker, which unblocks SIGINT
+    # in the spawning thread (CPython's ensure_running, SIG_UNBLOCK, not the old mask):
+    # started here, before the hold, Dask's threads and workers keep the block.
+    from multiprocessing import resource_tracker
+    resource_tracker.ensure_running()
     stack = ExitStack()
     try:
         with sigint_held():  # a cluster stopped half-way is not closed cleanly
@@ -130,9 +136,12 @@ def sigint_held():
     """Block SIGINT while the body runs; one that came meanwhile interrupts after it.
 
     Starting or closing a local cluster must not stop half-way: Dask's atexit hook
-    (close_clusters) then fails on the half-started workers with a traceback. The worker
-    processes started meanwhile inherit the blocked signal, so a terminal's Ctrl-C (sent
-    to the whole process group) stops this process only, which closes them."""
+    (close_clusters) then fails on the half-started workers with a traceback. The threads
+    and the worker processes started meanwhile (and Dask's, which it starts as it
+    imports) inherit the blocked signal, so a terminal's Ctrl-C (sent to the whole process
+    group) stops this process only, which closes them. This holds only where every other
+    thread blocks SIGINT too, as `emrm_drake.__main__.entry` arranges for the libraries'
+    threads."""
     if not hasattr(signal, "pthread_sigmask"):
         yield
         return
