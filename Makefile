@@ -24,8 +24,10 @@ $(VENV)/.installed-notebooks: pyproject.toml | $(PY)
 demo: $(VENV)/.installed
 	$(VENV)/bin/emrm demo --out $(OUT)
 
+# the suite on every core (pytest-xdist); TEST_WORKERS=0 runs it in this one process
+TEST_WORKERS ?= auto
 test: $(VENV)/.installed-test
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS)
 
 models: $(VENV)/.installed
 	$(VENV)/bin/emrm models --write
