@@ -4,9 +4,12 @@ references, per call, on the problems they meet.
     .venv/bin/python bench/cores.py [--calls 5000]
 
 `box_qp` (the OCA-IK's bounded solve, eq. 19): 7-joint problems with free optima, with
-tight boxes (most bounds active) and warm starts. Prints the first call's cost (compiling,
-or loading numba's cache: runtime/jit.py says where), then microseconds per call of each
-path and their ratio, measured in the same run.
+tight boxes (most bounds active) and warm starts. The potential field's velocity
+(`planner.field_velocity`, eq. 40-51, and `field_core`): the reference inside the
+obstacles' influence, with the tool's 5 points and the clear-path release, among 1 and
+among 10 obstacles of every shape. Prints each first call's cost (compiling, or loading
+numba's cache: runtime/jit.py says where), then microseconds per call of each path and
+their ratio, measured in the same run.
 """
 
 from __future__ import annotations
@@ -22,7 +25,11 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 from emrm_drake.runtime import jit  # noqa: E402
+from emrm_drake.systems.field_core import PackedObstacles  # noqa: E402
+from emrm_drake.systems.obstacles import SHAPES  # noqa: E402
 from emrm_drake.systems.oca_ik import box_qp, box_qp_numpy  # noqa: E402
+from emrm_drake.systems.planner import (FieldState, PlannerParams,  # noqa: E402
+                                        compiled_field_velocity, field_velocity)
 
 
 def problems(count: int, seed: int = 0):
@@ -33,6 +40,24 @@ def problems(count: int, seed: int = 0):
         scale = 0.05 if k % 2 else 1.0
         out.append((M.T @ M + 1e-3 * np.eye(7), 3.0 * rng.normal(size=7),
                     -scale * rng.uniform(0.1, 1, 7), scale * rng.uniform(0.1, 1, 7)))
+    return out
+
+
+def field_cases(count: int, obstacles: int, seed: int = 0):
+    """(p, goal, obstacles, params, state, tool) with p inside the influence."""
+    rng = np.random.default_rng(seed)
+    params = PlannerParams(tangent_release="clear-path", influence_distance=0.03)
+    out = []
+    for k in range(count):
+        obs = []
+        for j in range(obstacles):
+            ob = list(SHAPES.values())[j % len(SHAPES)].random(f"o{j}", rng)
+            ob.position = rng.uniform(-0.04, 0.04, 3).tolist()
+            obs.append(ob)
+        p = np.asarray(obs[0].position) + rng.normal(scale=0.015, size=3)
+        state = FieldState(p, np.eye(3), np.zeros(3), np.zeros(3),
+                           np.zeros((obstacles, 3)), np.zeros(obstacles))
+        out.append((p, -p, obs, params, state, 0.02 * rng.normal(size=3)))
     return out
 
 
@@ -59,6 +84,19 @@ def main() -> int:
     compiled_us = per_call(box_qp, cases, args.calls)
     print(f"box_qp, 7 joints: numpy {numpy_us:.1f} us, compiled {compiled_us:.1f} us per call, "
           f"{numpy_us / compiled_us:.1f}x faster ({os.cpu_count()} cores)")
+    for count in (1, 10):
+        cases = field_cases(64, count)
+        packed = [PackedObstacles(c[2]) for c in cases]
+        compiled = [(pk, p, goal, params, state, tool)
+                    for pk, (p, goal, _, params, state, tool) in zip(packed, cases)]
+        start = time.perf_counter()
+        compiled_field_velocity(*compiled[0])
+        first = time.perf_counter() - start
+        numpy_us = per_call(field_velocity, cases, args.calls)
+        compiled_us = per_call(compiled_field_velocity, compiled, args.calls)
+        print(f"field_velocity, {count} obstacle(s): first compiled call {first:.2f} s; numpy "
+              f"{numpy_us:.1f} us, compiled {compiled_us:.1f} us per call, "
+              f"{numpy_us / compiled_us:.1f}x faster")
     return 0
 
 

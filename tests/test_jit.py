@@ -99,3 +99,117 @@ def test_without_numba_the_package_runs_on_the_numpy_path():
     out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "EMRM_JIT": "1"},
                          capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[1.0, 0.0]"
+
+
+# ----------------------------------------------------------------- the compiled field
+
+
+def _random_obstacles(rng, count):
+    """Every built-in shape, axis-aligned and rotated, a few cm about the origin."""
+    from emrm_drake.systems.obstacles import SHAPES
+
+    obs = []
+    for k in range(count):
+        cls = list(SHAPES.values())[k % 4]
+        ob = cls.random(f"o{k}", rng)
+        ob.position = rng.uniform(-0.03, 0.03, 3).tolist()
+        if k % 3 == 0 and cls.oriented:
+            ob.rpy = [0.0, 0.0, 0.0]  # axis-aligned: the unrotated path
+        obs.append(ob)
+    return obs
+
+
+@compiled
+def test_every_shapes_compiled_distance_agrees_with_its_numpy_one():
+    from emrm_drake.systems.field_core import PackedObstacles, _distance
+
+    rng = np.random.default_rng(11)
+    obs = _random_obstacles(rng, 24)
+    packed = PackedObstacles(obs)
+    for j, ob in enumerate(obs):
+        c = np.asarray(ob.position)
+        points = c + rng.normal(scale=0.01, size=(60, 3))  # inside and outside
+        points[0] = c  # the centre: a sphere's and a box's degenerate gradient
+        if not packed.rotated[j]:  # on a cylinder's axis, exactly (rotated, the direction
+            points[1] = c + [0.0, 0.0, 0.002]  # is the rounding's, in either version)
+        d_ref, g_ref = ob.distance(points)
+        for p, d, g in zip(points, d_ref, g_ref):
+            out = _distance(packed.kind, packed.R, packed.c, packed.rotated, packed.params,
+                            j, *p)
+            np.testing.assert_allclose(out[0], d, rtol=0, atol=1e-12, err_msg=ob.shape)
+            np.testing.assert_allclose(out[1:], g, rtol=0, atol=1e-12, err_msg=ob.shape)
+
+
+@compiled
+def test_the_compiled_field_agrees_with_the_numpy_field():
+    """Random points inside the obstacles' influence, every repulsion and tangent
+    release, with a tool and without, with memory (some tangents and passed flags set)
+    and without: the velocity, the clearances and the memory to 1e-12."""
+    import dataclasses
+
+    from emrm_drake.systems.field_core import PackedObstacles
+    from emrm_drake.systems.planner import (FieldState, PlannerParams,
+                                            compiled_field_velocity, field_velocity)
+
+    rng = np.random.default_rng(12)
+    tangents_set = released = 0
+    for k in range(300):
+        obs = _random_obstacles(rng, 1 + k % 5)
+        packed = PackedObstacles(obs)
+        params = PlannerParams(repulsion=("khatib", "goal-aware")[k % 2],
+                               tangent_release=("half-space", "clear-path")[(k // 2) % 2],
+                               tool_points=(1, 5, 9)[k % 3], influence_distance=0.03)
+        p = np.asarray(obs[0].position) + rng.normal(scale=0.02, size=3)
+        goal = -p + rng.normal(scale=0.01, size=3)  # behind the obstacles, mostly
+        tool = None if k % 4 == 3 else 0.02 * rng.normal(size=3)
+        m = len(obs)
+        memory = k % 3 != 0
+        state = (FieldState(p, np.eye(3), np.zeros(3), np.zeros(3),
+                            tangents=np.where(rng.uniform(size=(m, 1)) < 0.5,
+                                              rng.normal(size=(m, 3)), 0.0),
+                            passed=(rng.uniform(size=m) < 0.3).astype(float))
+                 if memory else None)
+        twin = dataclasses.replace(state, tangents=state.tangents.copy(),
+                                   passed=state.passed.copy()) if memory else None
+        v_ref, parts = field_velocity(p, goal, obs, params, state, tool)
+        v, clearances = compiled_field_velocity(packed, p, goal, params, twin, tool)
+        scale = max(1.0, float(np.abs(v_ref).max()))
+        np.testing.assert_allclose(v, v_ref, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(clearances, parts["clearances"], rtol=0, atol=1e-12)
+        if memory:
+            np.testing.assert_allclose(twin.tangents, state.tangents, rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(twin.passed, state.passed)
+            tangents_set += int(np.abs(state.tangents).sum(axis=1).astype(bool).sum())
+            released += int(state.passed.sum())
+        tangents_set += int(np.linalg.norm(parts["tangential"]) > 0)
+    assert tangents_set > 100 and released > 50  # the tangents and releases were exercised
+
+
+@compiled
+def test_the_planner_uses_the_compiled_field_only_when_asked_and_every_shape_has_it(
+        monkeypatch):
+    from dataclasses import dataclass
+
+    from pydrake.math import RigidTransform
+
+    from emrm_drake.systems.obstacles import SphereObstacle
+    from emrm_drake.systems.planner import PotentialField, plan_path
+
+    @dataclass
+    class Plain(SphereObstacle):  # a plug-in's subclass that names no kernel of its own
+        pass
+
+    rng = np.random.default_rng(13)
+    obs = _random_obstacles(rng, 4)
+    start, goal = RigidTransform([0.06, 0.01, 0.0]), RigidTransform([-0.06, -0.01, 0.01])
+    monkeypatch.delenv("EMRM_JIT", raising=False)
+    assert PotentialField(goal, obs, tool_length=0.02).packed is None
+    numpy_core = PotentialField(goal, obs, tool_length=0.02)
+    monkeypatch.setenv("EMRM_JIT", "1")
+    core = PotentialField(goal, obs, tool_length=0.02)
+    assert core.packed is not None
+    assert PotentialField(goal, obs + [Plain("p", [0.0, 0.0, 0.1], radius=0.01)]).packed is None
+    path, _ = plan_path(core, start, 1.0)
+    path_ref, _ = plan_path(numpy_core, start, 1.0)
+    assert np.abs(path_ref[-1] - path_ref[0]).max() > 0.03  # it went somewhere
+    np.testing.assert_allclose(path, path_ref, rtol=0, atol=1e-9)

@@ -20,6 +20,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import CoulombFriction
 
 from emrm_drake.runtime.checks import Range, check_name, short
+from emrm_drake.systems import field_core
 
 OBSTACLE_RGBA = np.array([0.55, 0.35, 0.25, 1.0])
 MAX_OBSTACLES = 200  # per scenario: the planner evaluates every one each period
@@ -53,6 +54,9 @@ class Obstacle(abc.ABC):
 
     shape: ClassVar[str] = ""
     oriented: ClassVar[bool] = True  # whether the YAML form carries rpy
+    # the compiled field's distance of this shape (`field_core._local_sdf`), or None: the
+    # planner then evaluates `local_distance` (the numpy path) for every obstacle
+    kernel: ClassVar[int | None] = None
 
     name: str = ""
     position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -87,6 +91,10 @@ class Obstacle(abc.ABC):
         world = local.reshape(-1, 3) @ self.pose.rotation().matrix().T + np.asarray(
             self.position, float)
         return world.reshape(local.shape)
+
+    def kernel_params(self) -> tuple:
+        """The numbers `kernel` reads (at most `field_core.MAX_PARAMS`)."""
+        return ()
 
     def as_dict(self, digits: int | None = None) -> dict:
         """The YAML form: name, shape, position, the shape's fields, rpy (if oriented);
@@ -132,8 +140,12 @@ class Obstacle(abc.ABC):
 @dataclass
 class SphereObstacle(Obstacle):
     oriented: ClassVar[bool] = False
+    kernel: ClassVar[int] = field_core.SPHERE
 
     radius: float = 0.0
+
+    def kernel_params(self):
+        return (self.radius,)
 
     def check(self, label):
         _positive(f"{label}.radius", self.radius)
@@ -163,7 +175,12 @@ class SphereObstacle(Obstacle):
 @register_shape("box")
 @dataclass
 class BoxObstacle(Obstacle):
+    kernel: ClassVar[int] = field_core.BOX
+
     size: list[float] = field(default_factory=list)  # x, y, z edge lengths
+
+    def kernel_params(self):
+        return tuple(self.size)
 
     def check(self, label):
         SIZE.check_list(f"{label}.size", self.size, (3,))
@@ -212,8 +229,13 @@ class BoxObstacle(Obstacle):
 @register_shape("cylinder")
 @dataclass
 class CylinderObstacle(Obstacle):
+    kernel: ClassVar[int] = field_core.CYLINDER
+
     radius: float = 0.0
     length: float = 0.0  # along its z axis
+
+    def kernel_params(self):
+        return (self.radius, self.length)
 
     def check(self, label):
         _positive(f"{label}.radius", self.radius)
@@ -262,8 +284,13 @@ class CylinderObstacle(Obstacle):
 class CapsuleObstacle(Obstacle):
     """The points within `radius` of a segment of `length` along its z axis."""
 
+    kernel: ClassVar[int] = field_core.CAPSULE
+
     radius: float = 0.0
     length: float = 0.0  # of the cylindrical part, along its z axis
+
+    def kernel_params(self):
+        return (self.radius, self.length)
 
     def check(self, label):
         _positive(f"{label}.radius", self.radius)

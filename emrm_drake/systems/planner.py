@@ -18,7 +18,9 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from emrm_drake.mechanics.lie import so3_exp, so3_log
+from emrm_drake.runtime import jit
 from emrm_drake.runtime.checks import Range, check_ranges, short
+from emrm_drake.systems import field_core
 from emrm_drake.systems.obstacles import Obstacle
 
 # s: the motion layer's rate (the planner, the OCA-IK, Drake's servo and the guide's
@@ -212,6 +214,23 @@ def field_velocity(p: np.ndarray, goal: np.ndarray, obstacles: list[Obstacle],
                                    "tangential": v_tan, "clearances": clearances}
 
 
+def compiled_field_velocity(packed: field_core.PackedObstacles, p, goal,
+                            params: PlannerParams, state: FieldState | None = None,
+                            tool: np.ndarray | None = None):
+    """`field_velocity`'s velocity and clearances (m,) by the compiled
+    `field_core.field_velocity_core`, `state` updated alike."""
+    m = len(packed.kind)
+    return field_core.field_velocity_core(
+        np.asarray(p, float), np.asarray(goal, float), packed.kind, packed.R, packed.c,
+        packed.rotated, packed.params, np.zeros(3) if tool is None else tool,
+        tool is not None, params.tool_points, params.attractive_gain,
+        params.influence_distance, params.eta, params.clearance_margin,
+        params.repulsion == "goal-aware", params.goal_distance,
+        params.tangent_release == "clear-path", params.tangential_gain, PATH_SAMPLES_MAX,
+        state is not None, np.zeros((m, 3)) if state is None else state.tangents,
+        np.zeros(m) if state is None else state.passed)
+
+
 class PotentialField:
     """The planner's numeric core: `step` advances the reference by one period."""
 
@@ -226,6 +245,10 @@ class PotentialField:
         self.goal_tolerance = float(goal_tolerance)
         self.set_goal(goal)
         self.obstacles = list(obstacles)
+        # the compiled field (`runtime.jit`) where it is on and knows every shape
+        self.packed = (field_core.PackedObstacles(self.obstacles)
+                       if jit.enabled() and field_core.PackedObstacles.supports(self.obstacles)
+                       else None)
 
     def set_goal(self, goal: RigidTransform) -> None:
         """Aim the field at `goal` (the planner system calls it with its `goal_pose`
@@ -250,7 +273,10 @@ class PotentialField:
                 # as the knowledge of the terrain changes)
                 state.p_ref = p_meas.copy()
         tool = -self.tool_length * state.R_ref[:, 2] if self.tool_length > 0 else None
-        v, _ = field_velocity(state.p_ref, self.goal_p, self.obstacles, P, state, tool)
+        if self.packed is not None:
+            v, _ = compiled_field_velocity(self.packed, state.p_ref, self.goal_p, P, state, tool)
+        else:
+            v, _ = field_velocity(state.p_ref, self.goal_p, self.obstacles, P, state, tool)
         v = _saturate(v, P.max_speed)
         field_speed = float(_norm(v))  # a stall is the field's, not a wait for the arm
         if measured is not None and P.max_lag > 0:
