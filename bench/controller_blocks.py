@@ -10,13 +10,14 @@ millimetres and milliradians off it and zero desired acceleration. Then:
 * each leaf block alone: its every output port computed `--calls` times into an
   allocated output (`CalcOutput`, no cache), and, for a block with discrete state, its
   forced discrete update; microseconds per call, best of three batches;
-* the whole diagram as one tick costs it in the closed loop: the forced discrete update
-  of the diagram (every hold samples its input, which evaluates the chain behind it)
-  after its inputs changed (the cache invalidated, as the plant's step does), best of
-  three batches.
+* the whole diagram as one tick costs it in the closed loop: in a Simulator, fed a state
+  that changes every tick (a C++ TrajectorySource), `--calls` control ticks, less the
+  same run with a bare ZeroOrderHold in its place (the event loop's share), best of
+  three.
 
-The blocks' sum against the tick says what the framework adds (cache bookkeeping, port
-routing, event dispatch). Everything goes to OUT.json.
+The per-block numbers include pybind11's cost of a call from Python (about 0.4 µs; an
+Adder's own arithmetic is a few ns), so they rank the blocks; the tick, which makes no
+call from Python, is what the closed loop pays. Everything goes to OUT.json.
 """
 
 from __future__ import annotations
@@ -79,17 +80,42 @@ def block_costs(diagram, context, calls: int) -> dict:
     return rows
 
 
-def tick_cost(diagram, context, x, x_d, calls: int) -> float:
-    """µs per control tick: the diagram's forced discrete update after an input change."""
-    state = diagram.AllocateDiscreteVariables()
-    port = diagram.GetInputPort("estimated_state")
-    xs = [x, x + 1e-9]
+def _ticking(controller, x, x_d, ticks: int, period: float):
+    """The controller (or, with None, a bare ZeroOrderHold of the state) fed a state that
+    changes every tick (a C++ TrajectorySource) and constant x_d and desired
+    acceleration, advanced through `ticks` control ticks: wall time."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource, ZeroOrderHold
+    from pydrake.trajectories import PiecewisePolynomial
 
-    def tick(k=[0]):
-        k[0] ^= 1
-        port.FixValue(context, xs[k[0]])  # invalidates what depends on it
-        diagram.CalcForcedDiscreteVariableUpdate(context, state)
-    return best_per_call(tick, calls)
+    n = len(x) // 2
+    builder = DiagramBuilder()
+    t = np.array([0.0, ticks * period])
+    state = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(
+        t, np.stack([x, x + 1e-3]).T)))
+    if controller is None:
+        hold = builder.AddSystem(ZeroOrderHold(period, 2 * n))
+        builder.Connect(state.get_output_port(), hold.get_input_port())
+    else:
+        c = builder.AddSystem(controller)
+        builder.Connect(state.get_output_port(), c.GetInputPort("estimated_state"))
+        for name, value in (("desired_state", x_d), ("desired_acceleration", np.zeros(n))):
+            source = builder.AddSystem(ConstantVectorSource(value))
+            builder.Connect(source.get_output_port(), c.GetInputPort(name))
+    simulator = Simulator(builder.Build())
+    simulator.Initialize()
+    start = time.perf_counter()
+    simulator.AdvanceTo(ticks * period)
+    return time.perf_counter() - start
+
+
+def tick_cost(make, x, x_d, ticks: int, period: float) -> float:
+    """µs per control tick in a Simulator, less a bare hold's (the event loop's share),
+    best of three."""
+    walls = [(_ticking(make(), x, x_d, ticks, period), _ticking(None, x, x_d, ticks, period))
+             for _ in range(3)]
+    return 1e6 * (min(w for w, _ in walls) - min(b for _, b in walls)) / ticks
 
 
 def main(argv=None):
@@ -120,12 +146,16 @@ def main(argv=None):
         x_d = x + np.r_[np.full(len(x) // 2, 3e-3), np.zeros(len(x) // 2)]
         _fix_inputs(diagram, context, x, x_d)
         blocks = block_costs(diagram, context, args.calls)
-        tick = tick_cost(diagram, context, x, x_d, args.calls)
+
+        def make():
+            return make_controller(s, nominal, design_controller(s, nominal),
+                                   diagnostics=False)
+        tick = tick_cost(make, x, x_d, args.calls, s.control.period)
         total = sum(blocks.values())
         results[name] = {"blocks_us": blocks, "blocks_sum_us": total, "tick_us": tick,
                          "leaf_blocks": len(blocks)}
-        print(f"\n{name}: one tick {tick:.1f} µs; its {len(blocks)} blocks alone "
-              f"{total:.1f} µs, the framework the rest ({tick - total:.1f} µs)")
+        print(f"\n{name}: one tick {tick:.1f} µs in a Simulator; its {len(blocks)} blocks "
+              f"called one by one from Python {total:.1f} µs")
         for block, us in sorted(blocks.items(), key=lambda kv: -kv[1]):
             print(f"  {us:7.2f}  {block}")
     write_json(args.out.with_suffix(".json"), {"scenario": args.scenario,

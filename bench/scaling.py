@@ -16,7 +16,12 @@ Per N, the best of `--repeats` rounds of
     straight start, the rock at 40 % of the path, no disturbance, extension effort
     max(40 N, 2 x the arm's weight)), BELBIC-SMC, the whole diagram (planner, OCA-IK,
     controller, discrete plant, the IK's IR-sensor queries); simulation wall time only, the build
-    is timed separately (best of min(repeats, 3) runs of the same deterministic run).
+    is timed separately (best of min(repeats, 3) runs of the same deterministic run);
+  * the closed loop on either numeric path, numpy (`EMRM_JIT=0`, before the compiled cores)
+    and compiled (`EMRM_JIT=1`, numba), interleaved in the same run: its real-time factor,
+    and its wall time over that of the station alone driven open-loop by the torques the
+    closed loop logged (bench/case_study.py's `replayed`: the plant's own cost on that
+    trajectory), best of min(repeats, 3) each.
 Growth order: the least-squares slope p of log t against log n (n = 3N + 1 DOF), i.e.
 t ~ n^p, and the ratio t(N_last) / t(N_first) measured in the same run.
 Writes <out>.json and <out>.png (and --png, a copy for the docs).
@@ -135,6 +140,46 @@ def closed_loop(modules: int, controller: str, repeats: int = 1) -> dict:
             "extension_effort_N": s.spec().extension_effort}
 
 
+def numeric_paths(modules: int, controller: str, repeats: int) -> dict:
+    """Per path (numpy, compiled): the closed loop's real-time factor and its wall time
+    over the plant replaying its torques; and the compiled path's speed-up."""
+    from emrm_drake.experiments.case_study import build_case_study, simulate
+    from emrm_drake.experiments.scenario import hyper_redundant_scenario
+    from emrm_drake.runtime import jit
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from case_study import replayed, timed  # bench/case_study.py
+
+    s = hyper_redundant_scenario(modules, duration=1.0, controller=controller)
+    paths = ("numpy", "compiled") if jit.COMPILED else ("numpy",)
+    walls = {p: [] for p in paths}
+    plant = {p: [] for p in paths}
+    previous = os.environ.get(jit.ENABLE_ENV)
+    try:
+        torques = {}
+        for path in paths:
+            os.environ[jit.ENABLE_ENV] = "1" if path == "compiled" else "0"
+            _, arrays = simulate(build_case_study(s))
+            torques[path] = (arrays["t"], arrays["tau"])
+        for _ in range(repeats):
+            for path in paths:
+                os.environ[jit.ENABLE_ENV] = "1" if path == "compiled" else "0"
+                walls[path].append(timed(build_case_study(s).diagram, s, s.duration))
+                plant[path].append(timed(replayed(s, *torques[path]), s, s.duration))
+    finally:
+        if previous is None:
+            os.environ.pop(jit.ENABLE_ENV, None)
+        else:
+            os.environ[jit.ENABLE_ENV] = previous
+    row = {}
+    for path in paths:
+        row[f"real_time_factor_{path}"] = s.duration / min(walls[path])
+        row[f"over_plant_{path}"] = min(walls[path]) / min(plant[path])
+    if "compiled" in paths:
+        row["compiled_speedup"] = min(walls["numpy"]) / min(walls["compiled"])
+    return row
+
+
 def growth_order(dof, t) -> float:
     """p of t ~ n^p, least squares in log-log."""
     return float(np.polyfit(np.log(dof), np.log(t), 1)[0])
@@ -173,7 +218,15 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/bench/scaling", help="output path without suffix")
     p.add_argument("--png", type=Path, default=None, help="also copy the plot here")
+    p.add_argument("--paths-at", default="2,3,4,6,8,10", metavar="N,N,...",
+                   help="the module counts whose closed loop is timed on both numeric paths")
     args = p.parse_args(argv)
+    try:
+        paths_at = sorted({int(k) for k in args.paths_at.split(",")})
+    except ValueError:
+        p.error(f"--paths-at must be module counts separated by commas (got {args.paths_at!r})")
+    if not all(1 <= k <= MAX_MODULES for k in paths_at):
+        p.error(f"--paths-at: every module count must be in 1..{MAX_MODULES}")
     first, last = args.modules
     if not (1 <= first < last <= MAX_MODULES) or args.repeats < 1:
         p.error(f"--modules must satisfy 1 <= FIRST < LAST <= {MAX_MODULES}, --repeats >= 1")
@@ -184,6 +237,8 @@ def main(argv=None) -> int:
     for n in range(first, last + 1):
         row = measure_kernels(n, args.repeats, rng)
         row.update(closed_loop(n, args.controller, min(args.repeats, 3)))
+        if n in paths_at:
+            row.update(numeric_paths(n, args.controller, min(args.repeats, 3)))
         rows.append(row)
         print(f"N={n:2d} n={row['dof']:2d}  " + "  ".join(
             f"{k}={row[k]:.4g}" for k, _ in COLUMNS), file=sys.stderr)
@@ -208,6 +263,21 @@ def main(argv=None) -> int:
           + " | |")
     print(f"| ratio N={last} / N={first} | | " + " | ".join(f"{ratios[k]:.1f}" for k, _ in COLUMNS)
           + " | |")
+    timed_rows = [r for r in rows if "real_time_factor_numpy" in r]
+    if timed_rows:
+        compiled = "real_time_factor_compiled" in timed_rows[0]
+        print(f"\nthe closed loop ({args.controller}) on each numeric path, best of "
+              f"{min(args.repeats, 3)}, {os.cpu_count()} cores:")
+        print("| N | DOF | real-time factor, numpy | ... compiled | x the plant replaying its "
+              "torques, numpy | ... compiled | compiled speed-up |")
+        print("|---|---|---|---|---|---|---|")
+        for r in timed_rows:
+            cells = [f"{r['real_time_factor_numpy']:.2f}",
+                     f"{r['real_time_factor_compiled']:.2f}" if compiled else "-",
+                     f"{r['over_plant_numpy']:.2f}",
+                     f"{r['over_plant_compiled']:.2f}" if compiled else "-",
+                     f"{r['compiled_speedup']:.2f}x" if compiled else "-"]
+            print(f"| {r['modules']} | {r['dof']} | " + " | ".join(cells) + " |")
     print(f"results: {out.with_suffix('.json')}, plot: {png}")
     return 0
 

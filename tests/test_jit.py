@@ -60,17 +60,17 @@ def test_the_compiled_box_qp_stops_unfinished_after_its_iterations():
 
 
 @compiled
-def test_the_box_qp_the_ik_calls_is_the_compiled_one_only_when_asked(monkeypatch):
+def test_the_box_qp_the_ik_calls_is_the_compiled_one_unless_told_not_to(monkeypatch):
     from emrm_drake.systems import oca_ik
 
     rng = np.random.default_rng(5)
     A, b, lo, hi, _ = next(_problems(rng, 1))
     calls = []
     monkeypatch.setattr(oca_ik, "box_qp_core", lambda *a: calls.append(1) or box_qp_core(*a))
-    monkeypatch.delenv("EMRM_JIT", raising=False)
+    monkeypatch.setenv("EMRM_JIT", "0")
     oca_ik.box_qp(A, b, lo, hi)
     assert not calls
-    monkeypatch.setenv("EMRM_JIT", "1")
+    monkeypatch.delenv("EMRM_JIT")  # the default: compiled where numba is
     x, _ = oca_ik.box_qp(A, b, lo, hi)
     assert calls
     np.testing.assert_allclose(x, box_qp_numpy(A, b, lo, hi)[0], atol=1e-12)
@@ -186,7 +186,7 @@ def test_the_compiled_field_agrees_with_the_numpy_field():
 
 
 @compiled
-def test_the_planner_uses_the_compiled_field_only_when_asked_and_every_shape_has_it(
+def test_the_planner_uses_the_compiled_field_unless_told_not_to_where_every_shape_has_it(
         monkeypatch):
     from dataclasses import dataclass
 
@@ -202,10 +202,10 @@ def test_the_planner_uses_the_compiled_field_only_when_asked_and_every_shape_has
     rng = np.random.default_rng(13)
     obs = _random_obstacles(rng, 4)
     start, goal = RigidTransform([0.06, 0.01, 0.0]), RigidTransform([-0.06, -0.01, 0.01])
-    monkeypatch.delenv("EMRM_JIT", raising=False)
+    monkeypatch.setenv("EMRM_JIT", "0")
     assert PotentialField(goal, obs, tool_length=0.02).packed is None
     numpy_core = PotentialField(goal, obs, tool_length=0.02)
-    monkeypatch.setenv("EMRM_JIT", "1")
+    monkeypatch.delenv("EMRM_JIT")
     core = PotentialField(goal, obs, tool_length=0.02)
     assert core.packed is not None
     assert PotentialField(goal, obs + [Plain("p", [0.0, 0.0, 0.1], radius=0.01)]).packed is None

@@ -1,9 +1,10 @@
 """Compiled numeric cores, optional: numba's `njit` where numba is installed (the `fast`
 extra, `pip install 'emrm-drake[fast]'`), the plain Python function where it is not.
-The numpy implementations stay the reference, and the default: the cores are used where
-`EMRM_JIT=1` (`enabled()`), and the tests check the two against each other. (The
-committed results were measured on the numpy path; the compiled one agrees to rounding,
-not bit for bit, and a last-bit change can flip a marginal run.)
+The systems use the compiled cores wherever numba is installed (`enabled()`), unless
+`EMRM_JIT=0`; the numpy implementations stay beside them as the reference, which the
+tests check them against, and run where numba is missing. The two agree to rounding,
+not bit for bit, and a last-bit change can flip a marginal run (docs/case_study.md,
+"Performance", lists what did).
 
 The compiled code is cached (`cache=True`) in a user cache directory, not beside the
 installed package, which may be read-only: `$NUMBA_CACHE_DIR` when set, else
@@ -40,8 +41,8 @@ COMPILED = _NUMBA is not None  # whether `njit` compiles
 
 
 def enabled() -> bool:
-    """Whether the systems use the compiled cores: numba installed and `EMRM_JIT=1`."""
-    return COMPILED and os.environ.get(ENABLE_ENV) == "1"
+    """Whether the systems use the compiled cores: numba installed and `EMRM_JIT` not 0."""
+    return COMPILED and os.environ.get(ENABLE_ENV, "1") != "0"
 
 
 def njit(fn):
