@@ -1,7 +1,11 @@
 """Where a controller diagram's time per control tick goes, block by block.
 
-    .venv/bin/python bench/controller_blocks.py [--scenario case_study] [--calls 2000]
+    .venv/bin/python bench/controller_blocks.py [--scenario case_study | --modules N]
+                                                [--calls 2000]
                                                 [--out runs/bench/controller_blocks]
+
+(`--modules N`: the case study carried over to an N-module arm,
+`scenario.hyper_redundant_scenario`.)
 
 For every registered controller, its C++ diagram (`make_controller`, as the closed loop
 builds it, diagnostics off) is given the scenario's start state, a desired state a few
@@ -14,6 +18,12 @@ millimetres and milliradians off it and zero desired acceleration. Then:
   that changes every tick (a C++ TrajectorySource), `--calls` control ticks, less the
   same run with a bare ZeroOrderHold in its place (the event loop's share), best of
   three.
+
+Last, what merging blocks would buy: the switching controllers' error and surface chain
+(`blocks.add_error_and_inverse_dynamics` without InverseDynamics: a Gain and an Adder for
+the error, a Demultiplexer, two Gains and two Adders for s and the commanded
+acceleration) against the same two outputs from one MatrixGain on the multiplexed error,
+each behind a ZeroOrderHold fed a changing state, µs per tick beyond a bare hold.
 
 The per-block numbers include pybind11's cost of a call from Python (about 0.4 µs; an
 Adder's own arithmetic is a few ns), so they rank the blocks; the tick, which makes no
@@ -118,16 +128,97 @@ def tick_cost(make, x, x_d, ticks: int, period: float) -> float:
     return 1e6 * (min(w for w, _ in walls) - min(b for _, b in walls)) / ticks
 
 
+def _chain(builder, n: int, slope: float):
+    """The switching controllers' chain: (state input, desired input, acceleration input,
+    [s; a] output)."""
+    from pydrake.systems.primitives import Adder, Demultiplexer, Gain, Multiplexer
+
+    minus = builder.AddSystem(Gain(-1.0, 2 * n))
+    error = builder.AddSystem(Adder(2, 2 * n))
+    builder.Connect(minus.get_output_port(), error.get_input_port(1))
+    split = builder.AddSystem(Demultiplexer([n, n]))
+    builder.Connect(error.get_output_port(), split.get_input_port())
+    slope_edot = builder.AddSystem(Gain(np.full(n, slope)))
+    builder.Connect(split.get_output_port(1), slope_edot.get_input_port())
+    slope_e = builder.AddSystem(Gain(np.full(n, slope)))
+    builder.Connect(split.get_output_port(0), slope_e.get_input_port())
+    surface = builder.AddSystem(Adder(2, n))
+    builder.Connect(split.get_output_port(1), surface.get_input_port(0))
+    builder.Connect(slope_e.get_output_port(), surface.get_input_port(1))
+    acceleration = builder.AddSystem(Adder(2, n))
+    builder.Connect(slope_edot.get_output_port(), acceleration.get_input_port(1))
+    out = builder.AddSystem(Multiplexer([n, n]))
+    builder.Connect(surface.get_output_port(), out.get_input_port(0))
+    builder.Connect(acceleration.get_output_port(), out.get_input_port(1))
+    return (minus.get_input_port(), error.get_input_port(0), acceleration.get_input_port(0),
+            out.get_output_port())
+
+
+def _merged(builder, n: int, slope: float):
+    """The same [s; a] from one MatrixGain on [e; edot; qdd_d]."""
+    from pydrake.systems.primitives import Adder, Gain, MatrixGain, Multiplexer
+
+    minus = builder.AddSystem(Gain(-1.0, 2 * n))
+    error = builder.AddSystem(Adder(2, 2 * n))
+    builder.Connect(minus.get_output_port(), error.get_input_port(1))
+    stack = builder.AddSystem(Multiplexer([2 * n, n]))
+    builder.Connect(error.get_output_port(), stack.get_input_port(0))
+    I, Z = np.eye(n), np.zeros((n, n))
+    gain = builder.AddSystem(MatrixGain(np.block([[slope * I, I, Z], [Z, slope * I, I]])))
+    builder.Connect(stack.get_output_port(), gain.get_input_port())
+    return (minus.get_input_port(), error.get_input_port(0), stack.get_input_port(1),
+            gain.get_output_port())
+
+
+def chain_tick(build, n: int, ticks: int, period: float = 1e-3, slope: float = 160.0):
+    """µs per tick of `build`'s chain behind a ZeroOrderHold, less a bare hold's."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource, ZeroOrderHold
+    from pydrake.trajectories import PiecewisePolynomial
+
+    def run(with_chain: bool) -> float:
+        builder = DiagramBuilder()
+        state = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(
+            [0.0, ticks * period], np.stack([np.zeros(2 * n), np.ones(2 * n)]).T)))
+        hold = builder.AddSystem(ZeroOrderHold(period, 2 * n))
+        if with_chain:
+            x_in, x_d_in, a_in, out = build(builder, n, slope)
+            builder.Connect(state.get_output_port(), x_in)
+            for port, size in ((x_d_in, 2 * n), (a_in, n)):
+                source = builder.AddSystem(ConstantVectorSource(np.ones(size)))
+                builder.Connect(source.get_output_port(), port)
+            builder.Connect(out, hold.get_input_port())
+        else:
+            builder.Connect(state.get_output_port(), hold.get_input_port())
+        simulator = Simulator(builder.Build())
+        simulator.Initialize()
+        start = time.perf_counter()
+        simulator.AdvanceTo(ticks * period)
+        return time.perf_counter() - start
+
+    walls = [(run(True), run(False)) for _ in range(3)]
+    return 1e6 * (min(w for w, _ in walls) - min(b for _, b in walls)) / ticks
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=HelpFormatter)
     ap.add_argument("--scenario", default="case_study")
+    ap.add_argument("--modules", type=int_in_range(1, 10), default=None,
+                    help="time the case study carried over to N modules instead")
     ap.add_argument("--calls", type=int_in_range(10, 10**6), default=2000,
                     help="calls per timed batch")
     ap.add_argument("--out", type=Path, default=Path("runs/bench/controller_blocks"))
     args = ap.parse_args(argv)
     try:
-        base = load_scenario(scenario_path(args.scenario))
+        if args.modules is not None:
+            from emrm_drake.experiments.scenario import hyper_redundant_scenario
+
+            base = hyper_redundant_scenario(args.modules)
+            args.scenario = f"case_study at {args.modules} modules"
+        else:
+            base = load_scenario(scenario_path(args.scenario))
     except ScenarioError as e:
         ap.error(str(e))
     results = {}
@@ -158,9 +249,15 @@ def main(argv=None):
               f"called one by one from Python {total:.1f} µs")
         for block, us in sorted(blocks.items(), key=lambda kv: -kv[1]):
             print(f"  {us:7.2f}  {block}")
+    n = 7
+    chain = {"chain_us": chain_tick(_chain, n, 10 * args.calls),
+             "merged_us": chain_tick(_merged, n, 10 * args.calls)}
+    print(f"\nthe switching controllers' error chain, 7 joints: {chain['chain_us']:.1f} µs "
+          f"per tick as Gains and Adders, {chain['merged_us']:.1f} µs as one MatrixGain "
+          f"(beyond a bare hold)")
     write_json(args.out.with_suffix(".json"), {"scenario": args.scenario,
                                                "calls": args.calls, "cores": os.cpu_count(),
-                                               "results": results})
+                                               "results": results, "error_chain": chain})
     print(f"wrote {args.out.with_suffix('.json')}")
     return 0
 

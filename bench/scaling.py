@@ -21,7 +21,9 @@ Per N, the best of `--repeats` rounds of
     and compiled (`EMRM_JIT=1`, numba), interleaved in the same run: its real-time factor,
     and its wall time over that of the station alone driven open-loop by the torques the
     closed loop logged (bench/case_study.py's `replayed`: the plant's own cost on that
-    trajectory), best of min(repeats, 3) each.
+    trajectory), best of min(repeats, 3) each; and, for the last N, where its time goes
+    (bench/case_study.py's callback timers: ms per simulated second in each Python
+    callback, and the rest, Drake's C++).
 Growth order: the least-squares slope p of log t against log n (n = 3N + 1 DOF), i.e.
 t ~ n^p, and the ratio t(N_last) / t(N_first) measured in the same run.
 Writes <out>.json and <out>.png (and --png, a copy for the docs).
@@ -180,6 +182,26 @@ def numeric_paths(modules: int, controller: str, repeats: int) -> dict:
     return row
 
 
+def where_the_time_goes(modules: int, controller: str) -> dict:
+    """ms per simulated second in each Python callback of one closed-loop run, and the
+    rest (bench/case_study.py's CALLBACKS and timers)."""
+    from emrm_drake.experiments.case_study import build_case_study
+    from emrm_drake.experiments.scenario import hyper_redundant_scenario
+    from emrm_drake.runtime.timing import CallbackTimers
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from case_study import CALLBACKS, timed  # bench/case_study.py
+
+    s = hyper_redundant_scenario(modules, duration=1.0, controller=controller)
+    with CallbackTimers(CALLBACKS) as timers:
+        case = build_case_study(s)
+        timers.reset()
+        wall = timed(case.diagram, s, s.duration)
+    per_s = {k: 1e3 * v / s.duration for k, v in timers.seconds.items() if timers.calls[k]}
+    per_s["rest: Drake C++"] = 1e3 * wall / s.duration - sum(per_s.values())
+    return per_s
+
+
 def growth_order(dof, t) -> float:
     """p of t ~ n^p, least squares in log-log."""
     return float(np.polyfit(np.log(dof), np.log(t), 1)[0])
@@ -278,6 +300,14 @@ def main(argv=None) -> int:
                      f"{r['over_plant_compiled']:.2f}" if compiled else "-",
                      f"{r['compiled_speedup']:.2f}x" if compiled else "-"]
             print(f"| {r['modules']} | {r['dof']} | " + " | ".join(cells) + " |")
+    costs = where_the_time_goes(last, args.controller)
+    print(f"\nwhere the time goes at N={last} (one timed run, ms per simulated second): "
+          + ", ".join(f"{k} {v:.0f}" for k, v in costs.items()))
+    write_json(out.with_suffix(".json"), {"rows": rows, "growth_order_vs_dof": fits,
+                                          f"ratio_N{last}_over_N{first}": ratios,
+                                          "controller": args.controller,
+                                          "repeats": args.repeats,
+                                          f"where_the_time_goes_N{last}_ms_per_s": costs})
     print(f"results: {out.with_suffix('.json')}, plot: {png}")
     return 0
 

@@ -35,6 +35,13 @@ def _group_alive(pgid: int) -> bool:
 EMRM = os.path.join(os.path.dirname(sys.executable), "emrm")  # the console script
 
 
+def _default_sigint():
+    """In the child before it starts: SIGINT's default action. A shell that starts pytest
+    in the background (`make test &` in a script) has it ignored, and the command, which
+    keeps an inherited SIG_IGN as a background job should, would never see the test's."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def interrupt(args, delay, after_line=None, group=False):
     """Run `python -m emrm_drake ARGS` (`emrm ARGS` if `group`), send SIGINT `delay` s after
     its start (or after it printed a line starting with `after_line`) to it (to its process
@@ -43,7 +50,7 @@ def interrupt(args, delay, after_line=None, group=False):
     program = [EMRM] if group else [sys.executable, "-m", "emrm_drake"]
     proc = subprocess.Popen([*program, *args],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_default_sigint)
     lines, seen = [], threading.Event()
 
     def read():
