@@ -1,7 +1,7 @@
 """The potential field's velocity (`planner.field_velocity`) as one compiled function over
-packed obstacles, for the planner's period (`runtime.jit`: numba where installed and
-`EMRM_JIT=1`; `planner.field_velocity` stays the reference, and the tests hold the two to
-1e-12).
+packed obstacles, for the planner's period (`runtime.jit`: numba where installed, unless
+`EMRM_JIT=0`; `planner.field_velocity` stays the reference, and the tests hold the two
+to 1e-12).
 
 An obstacle shape takes part when its class names a `kernel` (an index into `_local_sdf`)
 and `kernel_params` (up to four floats); the built-in ones do. A plug-in shape without a
