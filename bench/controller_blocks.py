@@ -90,42 +90,50 @@ def block_costs(diagram, context, calls: int) -> dict:
     return rows
 
 
-def _ticking(controller, x, x_d, ticks: int, period: float):
-    """The controller (or, with None, a bare ZeroOrderHold of the state) fed a state that
-    changes every tick (a C++ TrajectorySource) and constant x_d and desired
-    acceleration, advanced through `ticks` control ticks: wall time."""
+def per_tick(wire, x0, ticks: int, period: float) -> float:
+    """µs per control tick in a Simulator of what `wire(builder, state_port)` adds, fed a
+    state that changes every tick (a C++ TrajectorySource from x0), less the same run
+    with a bare ZeroOrderHold of the state in its place (the event loop's share); best of
+    three each."""
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource, ZeroOrderHold
+    from pydrake.systems.primitives import TrajectorySource, ZeroOrderHold
     from pydrake.trajectories import PiecewisePolynomial
 
-    n = len(x) // 2
-    builder = DiagramBuilder()
-    t = np.array([0.0, ticks * period])
-    state = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(
-        t, np.stack([x, x + 1e-3]).T)))
-    if controller is None:
-        hold = builder.AddSystem(ZeroOrderHold(period, 2 * n))
-        builder.Connect(state.get_output_port(), hold.get_input_port())
-    else:
-        c = builder.AddSystem(controller)
-        builder.Connect(state.get_output_port(), c.GetInputPort("estimated_state"))
-        for name, value in (("desired_state", x_d), ("desired_acceleration", np.zeros(n))):
-            source = builder.AddSystem(ConstantVectorSource(value))
-            builder.Connect(source.get_output_port(), c.GetInputPort(name))
-    simulator = Simulator(builder.Build())
-    simulator.Initialize()
-    start = time.perf_counter()
-    simulator.AdvanceTo(ticks * period)
-    return time.perf_counter() - start
+    def run(wire) -> float:
+        builder = DiagramBuilder()
+        state = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(
+            [0.0, ticks * period], np.stack([x0, x0 + 1e-3]).T))).get_output_port()
+        if wire is None:
+            hold = builder.AddSystem(ZeroOrderHold(period, len(x0)))
+            builder.Connect(state, hold.get_input_port())
+        else:
+            wire(builder, state)
+        simulator = Simulator(builder.Build())
+        simulator.Initialize()
+        start = time.perf_counter()
+        simulator.AdvanceTo(ticks * period)
+        return time.perf_counter() - start
+
+    walls = [(run(wire), run(None)) for _ in range(3)]
+    return 1e6 * (min(w for w, _ in walls) - min(b for _, b in walls)) / ticks
+
+
+def _constant(builder, port, value) -> None:
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    builder.Connect(builder.AddSystem(ConstantVectorSource(value)).get_output_port(), port)
 
 
 def tick_cost(make, x, x_d, ticks: int, period: float) -> float:
-    """µs per control tick in a Simulator, less a bare hold's (the event loop's share),
-    best of three."""
-    walls = [(_ticking(make(), x, x_d, ticks, period), _ticking(None, x, x_d, ticks, period))
-             for _ in range(3)]
-    return 1e6 * (min(w for w, _ in walls) - min(b for _, b in walls)) / ticks
+    """µs per control tick of the controller `make()` builds, given x_d and zero desired
+    acceleration (`per_tick`)."""
+    def wire(builder, state):
+        c = builder.AddSystem(make())
+        builder.Connect(state, c.GetInputPort("estimated_state"))
+        _constant(builder, c.GetInputPort("desired_state"), x_d)
+        _constant(builder, c.GetInputPort("desired_acceleration"), np.zeros(len(x) // 2))
+    return per_tick(wire, x, ticks, period)
 
 
 def _chain(builder, n: int, slope: float):
@@ -171,34 +179,17 @@ def _merged(builder, n: int, slope: float):
 
 
 def chain_tick(build, n: int, ticks: int, period: float = 1e-3, slope: float = 160.0):
-    """µs per tick of `build`'s chain behind a ZeroOrderHold, less a bare hold's."""
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource, ZeroOrderHold
-    from pydrake.trajectories import PiecewisePolynomial
+    """µs per tick of `build`'s chain behind a ZeroOrderHold (`per_tick`)."""
+    from pydrake.systems.primitives import ZeroOrderHold
 
-    def run(with_chain: bool) -> float:
-        builder = DiagramBuilder()
-        state = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(
-            [0.0, ticks * period], np.stack([np.zeros(2 * n), np.ones(2 * n)]).T)))
+    def wire(builder, state):
+        x_in, x_d_in, a_in, out = build(builder, n, slope)
+        builder.Connect(state, x_in)
+        _constant(builder, x_d_in, np.ones(2 * n))
+        _constant(builder, a_in, np.ones(n))
         hold = builder.AddSystem(ZeroOrderHold(period, 2 * n))
-        if with_chain:
-            x_in, x_d_in, a_in, out = build(builder, n, slope)
-            builder.Connect(state.get_output_port(), x_in)
-            for port, size in ((x_d_in, 2 * n), (a_in, n)):
-                source = builder.AddSystem(ConstantVectorSource(np.ones(size)))
-                builder.Connect(source.get_output_port(), port)
-            builder.Connect(out, hold.get_input_port())
-        else:
-            builder.Connect(state.get_output_port(), hold.get_input_port())
-        simulator = Simulator(builder.Build())
-        simulator.Initialize()
-        start = time.perf_counter()
-        simulator.AdvanceTo(ticks * period)
-        return time.perf_counter() - start
-
-    walls = [(run(True), run(False)) for _ in range(3)]
-    return 1e6 * (min(w for w, _ in walls) - min(b for _, b in walls)) / ticks
+        builder.Connect(out, hold.get_input_port())
+    return per_tick(wire, np.zeros(2 * n), ticks, period)
 
 
 def main(argv=None):

@@ -52,6 +52,8 @@ from emrm_drake.arm.spec import MAX_MODULES, ArmSpec  # noqa: E402
 from emrm_drake.arm.plant import make_plant, tip_frame  # noqa: E402
 from emrm_drake.systems.controllers import DISSERTATION  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/case_study.py's helpers
+
 FK_BATCH = 1000
 DYN_BATCH = 200
 CALLS = 100
@@ -149,7 +151,6 @@ def numeric_paths(modules: int, controller: str, repeats: int) -> dict:
     from emrm_drake.experiments.scenario import hyper_redundant_scenario
     from emrm_drake.runtime import jit
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     from case_study import replayed, timed  # bench/case_study.py
 
     s = hyper_redundant_scenario(modules, duration=1.0, controller=controller)
@@ -189,7 +190,6 @@ def where_the_time_goes(modules: int, controller: str) -> dict:
     from emrm_drake.experiments.scenario import hyper_redundant_scenario
     from emrm_drake.runtime.timing import CallbackTimers
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     from case_study import CALLBACKS, timed  # bench/case_study.py
 
     s = hyper_redundant_scenario(modules, duration=1.0, controller=controller)

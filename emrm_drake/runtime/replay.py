@@ -226,13 +226,16 @@ def _retitle(page: str, title: str) -> str:
     return page.replace("<head>", f"<head><title>{title}</title>", 1)
 
 
+# how a StaticHtml replay carries each msgpack meshcat command
+_EMBEDDED_COMMAND = r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"\)'
+
+
 def embedded_commands(html: str) -> list[bytes]:
     """The msgpack meshcat commands a StaticHtml replay carries (for checks and tests)."""
     import base64
     import re
 
-    return [base64.b64decode(m) for m in
-            re.findall(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"\)', html)]
+    return [base64.b64decode(m) for m in re.findall(_EMBEDDED_COMMAND, html)]
 
 
 def replay_camera(html: str) -> tuple[np.ndarray, np.ndarray]:
@@ -257,12 +260,29 @@ def replay_camera(html: str) -> tuple[np.ndarray, np.ndarray]:
 SCREENSHOT_TIME_LIMIT = 60.0  # s of wall time for one screenshot, Chromium's start included
 
 
-def _headless(exe: str, profile: str, *args: str) -> list[str]:
-    """Headless Chromium with software GL, a throw-away profile and no network of its own."""
-    return [exe, "--headless", "--no-sandbox", "--use-gl=swiftshader",
-            "--enable-unsafe-swiftshader", "--disable-background-networking",
-            "--disable-component-update", "--disable-sync", "--no-first-run",
-            "--disable-quic", f"--user-data-dir={profile}", *args]
+def _run_headless(browser: str, html_path, *args: str, text: bool = False):
+    """Headless Chromium (`browser`) on the page at `html_path` with `args`: software GL, a
+    throw-away profile, no network of its own, at most SCREENSHOT_TIME_LIMIT s (then
+    killed: TimeoutError). Returns the CompletedProcess."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    exe = shutil.which(browser)
+    if exe is None:
+        raise FileNotFoundError(f"{browser} not found: install it (apt-get install chromium)")
+    with tempfile.TemporaryDirectory() as profile:
+        cmd = [exe, "--headless", "--no-sandbox", "--use-gl=swiftshader",
+               "--enable-unsafe-swiftshader", "--disable-background-networking",
+               "--disable-component-update", "--disable-sync", "--no-first-run",
+               "--disable-quic", f"--user-data-dir={profile}", *args,
+               Path(html_path).resolve().as_uri()]
+        try:
+            return subprocess.run(cmd, check=True, capture_output=True, text=text,
+                                  timeout=SCREENSHOT_TIME_LIMIT)
+        except subprocess.TimeoutExpired:
+            raise TimeoutError(f"{browser} took more than {SCREENSHOT_TIME_LIMIT:g} s for "
+                               f"{html_path}") from None
 
 
 def screenshot(html_path: str | Path, png_path: str | Path, *, browser: str = "chromium",
@@ -273,24 +293,10 @@ def screenshot(html_path: str | Path, png_path: str | Path, *, browser: str = "c
     Budget: the page gets `wait_ms` of real time to load and draw (Chromium's --timeout;
     a virtual-time budget never ends on a page that animates), and the whole call at most
     SCREENSHOT_TIME_LIMIT s, after which Chromium is killed and TimeoutError raised."""
-    import shutil
-    import subprocess
-    import tempfile
-
-    exe = shutil.which(browser)
-    if exe is None:
-        raise FileNotFoundError(f"{browser} not found: install it (apt-get install chromium)")
     png_path = Path(png_path)
     png_path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as profile:
-        cmd = _headless(exe, profile, f"--window-size={size[0]},{size[1]}",
-                        f"--timeout={int(wait_ms)}", f"--screenshot={png_path}",
-                        Path(html_path).resolve().as_uri())
-        try:
-            subprocess.run(cmd, check=True, capture_output=True, timeout=SCREENSHOT_TIME_LIMIT)
-        except subprocess.TimeoutExpired:
-            raise TimeoutError(f"{browser} took more than {SCREENSHOT_TIME_LIMIT:g} s for "
-                               f"{html_path}") from None
+    _run_headless(browser, html_path, f"--window-size={size[0]},{size[1]}",
+                  f"--timeout={int(wait_ms)}", f"--screenshot={png_path}")
     if not png_path.is_file():
         raise RuntimeError(f"{browser} wrote no screenshot of {html_path}")
     return png_path
@@ -301,23 +307,8 @@ def rendered_dom(html_path: str | Path, *, browser: str = "chromium",
     """The replay's page as headless Chromium has it after `virtual_ms` of virtual time
     (its clocks, the animation's included, run on it: the page is as it would be that long
     after loading), serialised: what its scripts wrote, e.g. the time readout's text."""
-    import shutil
-    import subprocess
-    import tempfile
-
-    exe = shutil.which(browser)
-    if exe is None:
-        raise FileNotFoundError(f"{browser} not found: install it (apt-get install chromium)")
-    with tempfile.TemporaryDirectory() as profile:
-        cmd = _headless(exe, profile, f"--virtual-time-budget={int(virtual_ms)}",
-                        "--dump-dom", Path(html_path).resolve().as_uri())
-        try:
-            done = subprocess.run(cmd, check=True, capture_output=True, text=True,
-                                  timeout=SCREENSHOT_TIME_LIMIT)
-        except subprocess.TimeoutExpired:
-            raise TimeoutError(f"{browser} took more than {SCREENSHOT_TIME_LIMIT:g} s for "
-                               f"{html_path}") from None
-    return done.stdout
+    return _run_headless(browser, html_path, f"--virtual-time-budget={int(virtual_ms)}",
+                         "--dump-dom", text=True).stdout
 
 
 def paused(html: str) -> str:
@@ -342,8 +333,7 @@ def paused(html: str) -> str:
         data = base64.b64encode(msgpack.packb(message, use_bin_type=True)).decode()
         return f'fetch("data:application/octet-binary;base64,{data}")'
 
-    return re.sub(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"\)', pause,
-                  html)
+    return re.sub(_EMBEDDED_COMMAND, pause, html)
 
 
 def show_replay(path: str | Path, height: int = 520, still: bool = True, page: bool = True):

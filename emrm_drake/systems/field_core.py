@@ -155,13 +155,10 @@ def _path_clear(kind, R, c, rotated, prm, j, p, goal, tool, has_tool, points, ma
     for i in range(1, steps + 1):
         f = _fraction(i, steps + 1)
         x, y, z = p[0] + f * gx, p[1] + f * gy, p[2] + f * gz
-        for k in range(tool_points):
-            t = _fraction(k, tool_points) if tool_points > 1 else 0.0
-            if tool_points > 1:
-                d = _distance(kind, R, c, rotated, prm, j, x + t * tool[0], y + t * tool[1],
-                              z + t * tool[2])[0]
-            else:
-                d = _distance(kind, R, c, rotated, prm, j, x, y, z)[0]
+        for k in range(tool_points):  # the tip alone: t = 0
+            t = _fraction(k, tool_points)
+            d = _distance(kind, R, c, rotated, prm, j, x + t * tool[0], y + t * tool[1],
+                          z + t * tool[2])[0]
             if not d > margin:
                 return False
     return True
