@@ -13,7 +13,8 @@ import functools
 import logging
 import sys
 
-from emrm_drake.cli import analysis, arm, batch, case, link, live, planning, report
+from emrm_drake.cli import (analysis, arm, batch, case, design_study, link, live, planning,
+                            report)
 from emrm_drake.cli.args import HelpFormatter, UsageError
 from emrm_drake.experiments.scenario import ScenarioError
 from emrm_drake.runtime.drake_log import drake_log_level
@@ -26,7 +27,7 @@ def _one_line(e: Exception) -> str:
     text = " ".join(str(e).split())
     return text if len(text) <= MAX_ERROR_CHARACTERS else text[:MAX_ERROR_CHARACTERS - 3] + "..."
 
-SUBCOMMAND_MODULES = (arm, case, live, analysis, link, batch, planning, report)
+SUBCOMMAND_MODULES = (arm, case, live, analysis, link, batch, design_study, planning, report)
 
 
 class _Parser(argparse.ArgumentParser):

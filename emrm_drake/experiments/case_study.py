@@ -35,6 +35,7 @@ from emrm_drake.mechanics.lie import so3_log
 from emrm_drake.runtime.files import (TEMPORARY_MARK, check_run_directory, run_directory,
                                       save_npz, write_json)
 from emrm_drake.runtime.simulation import advance, make_simulator, release_diagram
+from emrm_drake.systems.controllers import effort_limits_in_velocity_order
 from emrm_drake.systems.goals import HELD, SequencedGoal, TaskSequencer, goal_transform
 from emrm_drake.systems.oca_ik import OcaIk, add_desired_state_hold
 from emrm_drake.systems.planner import MOTION_PERIOD, PotentialFieldPlanner
@@ -557,7 +558,19 @@ def evaluate(case: CaseStudy, context, wall_time: float):
     })
     metrics.update(tracking_metrics(t, q, q_d, tau, reference_frequency_hz=reference_frequency,
                                     prismatic=metrics["prismatic_joints"]))
+    metrics.update(actuation_metrics(t, x[:, n:], tau,
+                                     effort_limits_in_velocity_order(case.station.plant)))
     return metrics, arrays
+
+
+def actuation_metrics(t, v, tau, limit) -> dict:
+    """What the actuators spend: `energy_J`, the integral of |tau . v| (the net
+    mechanical power's magnitude, rectangle rule on the log's samples), and
+    `peak_torque_share`, the largest |tau| over an actuator's effort limit (1: saturated)."""
+    power = np.abs(np.einsum("ij,ij->i", tau, v))
+    energy = float(np.sum(power[:-1] * np.diff(t))) if len(t) > 1 else 0.0
+    share = float(np.max(np.abs(tau) / np.asarray(limit, float))) if len(tau) else 0.0
+    return {"energy_J": energy, "peak_torque_share": share}
 
 
 def goal_segments(t, t_goal, goal_log) -> tuple[np.ndarray, list[dict]]:

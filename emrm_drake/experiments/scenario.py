@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from emrm_drake.arm.sdf import MODELS_DIR
-from emrm_drake.arm.spec import GRAVITY, KNUCKLE_RADIUS, LINK_WIDTH, MAX_MODULES, ArmSpec
+from emrm_drake.arm.spec import (GRAVITY, KNUCKLE_RADIUS, LINK_WIDTH, MAX_MODULES, ArmSpec,
+                                  ModuleSpec)
 from emrm_drake.systems.controllers import (DEFAULT_CONTROL_PERIOD, DISSERTATION,
                                             controller_names,
                                             controllers)
@@ -44,6 +45,10 @@ BASE_TOP = KNUCKLE_RADIUS  # m: the base block spans z in [-15, 15] mm
 MIN_STEP = 5e-5  # s: the shortest plant step, control period or disturbance hold (20 kHz)
 MAX_STEPS = 1_000_000  # plant steps, control ticks or disturbance draws a run may take
 EFFORT_BOUND = Range(0.0, 1e4, "N or N m")  # a declared force bound or switching gain
+# m, a module's root-to-bend length: its slider and tube each longer than the knuckle's
+# radius, at most a metre
+LINK_LENGTH = Range(2 * KNUCKLE_RADIUS, 1.0, "m", open_lo=True)
+MAX_STROKE = 0.1  # m, an extension's travel
 GOAL_POSITION = Range(-10.0, 10.0, "m")
 GOAL_ANGLE = Range(-10.0, 10.0, "rad")
 # the one input in degrees, not SI: a person writes it, and reads a tolerance in degrees
@@ -155,6 +160,10 @@ class Scenario:
     description: str = ""  # one line for `emrm scenarios` and the replay's page
     modules: int = 2
     end_effector: bool = True
+    # m, [shortest, longest] of every module's root-to-bend length: its links' length
+    # (split evenly between slider and tube) and the extension's stroke (the difference);
+    # empty: the dissertation's 180-210 mm
+    link_length: list[float] = field(default_factory=list)
     # every actuator's effort is at least lift_margin x the largest static load of its kind
     # (extensions: the moving bodies' weight; bends and axial joints: the gravity torque of
     # the arm beyond module 1's bend held horizontal, fully extended); 0: the spec's
@@ -205,6 +214,11 @@ class Scenario:
         """The nominal arm (the controllers' model; the simulated arm is its perturbation)."""
         arm = ArmSpec(modules=self.modules,
                       end_effector=ArmSpec().end_effector if self.end_effector else None)
+        if self.link_length:
+            lo, hi = self.link_length
+            module = dataclasses.replace(ModuleSpec(), lower_length=lo / 2, upper_length=lo / 2)
+            arm = dataclasses.replace(arm, module_specs=(module,) * self.modules,
+                                      extension_range=(0.0, hi - lo))
         if self.lift_margin > 0:
             weight, torque = static_loads(arm)
             m = self.lift_margin
@@ -244,6 +258,12 @@ class Scenario:
         _check(1 <= self.modules <= MAX_MODULES, "modules", f"an integer in 1..{MAX_MODULES}",
                self.modules)
         _ranges(self, SCENARIO_RANGES, "")
+        _wrap(lambda: LINK_LENGTH.check_list("link_length", self.link_length, (0, 2)), None)
+        if self.link_length:
+            lo, hi = self.link_length
+            _check(0.0 < hi - lo <= MAX_STROKE, "link_length", "[shortest, longest] with a "
+                   f"stroke (longest - shortest) in (0, {MAX_STROKE * 1e3:g}] mm",
+                   self.link_length)
         _check(self.ee_effort == 0 or self.end_effector, "ee_effort",
                "0 on an arm without an end-effector", self.ee_effort)
         spec = self.spec()

@@ -201,6 +201,16 @@ def _arm_points(station, context, q) -> np.ndarray:
     return np.vstack(out)
 
 
+def run_duration(start_tip, goal, hold: float, planner: PlannerParams | None = None) -> float:
+    """s: the straight start's tip (m) to the `goal` pose (4x4) at the planner's speed
+    limits, 30 % slack, then `hold` s to hold, rounded up to half a second."""
+    planner = planner or PlannerParams()
+    turn = float(np.linalg.norm(so3_log(np.asarray(goal)[:3, :3])))
+    travel = max(np.linalg.norm(np.asarray(goal)[:3, 3] - start_tip) / planner.max_speed,
+                 turn / planner.max_angular_speed)
+    return math.ceil(2.0 * (1.3 * travel + hold)) / 2.0
+
+
 def run_seed(modules: int, index: int, seed: int) -> int:
     """A file's own seed for its perturbed arm and its disturbance: drawn from a stream of
     its own, so it leaves the file's geometry as the suite's seed draws it."""
@@ -271,10 +281,7 @@ def suite_scenario(modules: int, index: int, seed: int,
             placed.append(ob)
         if len(placed) < p.obstacles[0]:
             continue
-        turn = float(np.linalg.norm(so3_log(X[:3, :3])))
-        travel = max(np.linalg.norm(goal - start_tip) / planner.max_speed,
-                     turn / planner.max_angular_speed)
-        duration = math.ceil(2.0 * (1.3 * travel + p.hold)) / 2.0
+        duration = run_duration(start_tip, X, p.hold, planner)
         from pydrake.math import RollPitchYaw, RotationMatrix
 
         rpy = RollPitchYaw(RotationMatrix(X[:3, :3])).vector()
@@ -315,7 +322,9 @@ def scenario_yaml(fields: dict, header: str) -> str:
 
     lines = [f"# {line}" for line in header.splitlines()]
     for key, value in fields.items():
-        if key == "obstacles":
+        if key == "obstacles" and not value:
+            lines.append("obstacles: []")
+        elif key == "obstacles":
             lines.append("obstacles:")
             lines += [f"  - {yaml.safe_dump(o, default_flow_style=True, width=1000, sort_keys=False).strip()}"
                       for o in value]
