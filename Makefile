@@ -37,7 +37,7 @@ models: $(VENV)/.installed
 bench: $(VENV)/.installed-test
 	for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
-# Every experiment behind a verdict on the dissertation at its documented size (about 4
+# Every experiment behind a verdict on the dissertation at its documented size (about 5
 # minutes on 2 cores): runs/report/report.html, and docs/findings.json, which the README's
 # findings table must match (tests/test_report.py).
 report: $(VENV)/.installed-test

@@ -125,7 +125,7 @@ def test_no_file_and_no_progress_line_names_a_temporary(quick):
     """Every path a person reads is a final one: under --out as given, never its
     temporary sibling (runtime.files.run_directory)."""
     printed = (quick.parent / "progress.txt").read_text()
-    assert f"[7/9] case_study: emrm compare case_study --no-replay --duration 3 --out " \
+    assert f"[8/10] case_study: emrm compare case_study --no-replay --duration 3 --out " \
            f"{quick / 'case_study'}" in printed
     texts = {"progress": printed}
     texts.update({str(p): p.read_text() for p in quick.rglob("*")
@@ -147,8 +147,14 @@ def test_every_regenerate_command_of_the_page_is_a_command_writing_under_out(qui
             argv = shlex.split(step)
             assert argv[0] == "emrm"
             args = build_parser().parse_args(argv[1:])  # a usage error raises
-            where = args.out if args.command != "sweep-plot" else args.dir
-            assert where == quick or quick in where.parents, step
+            if args.command == "sweep-plot":
+                wheres = [args.dir]
+            elif args.command == "design-study-report":  # reads DIR, writes --md, --plot
+                wheres = [*args.dirs, args.md, args.plot]
+            else:
+                wheres = [args.out]
+            for where in wheres:
+                assert where == quick or quick in where.parents, step
 
 
 def test_the_first_screen_says_what_the_page_is_and_where_each_verdict_is(quick):

@@ -62,7 +62,7 @@ class Experiment:
     # paths (from the working directory) the experiment reads: without them (an installed
     # wheel, outside a clone) it is left out, and the page says so
     needs: tuple[str, ...] = ()
-    # commands run after it on its folder ("{out}" stands for it): a figure that another
+    # commands run after it on its folder ("{out}" in an argument stands for it): a figure that another
     # command draws from the experiment's output
     then: tuple[tuple[str, ...], ...] = ()
 
@@ -162,6 +162,24 @@ def _design_findings(d: Path) -> list[Finding]:
                     f"{conditions_text(c['seed_closed_forms'])} (closed forms, a = "
                     f"{c['seed_closed_forms']['utility_shape_a']:g}), if "
                     f"{conditions_text(c['model_1_to_4'])} (model)")]
+
+
+def _design_study_findings(d: Path) -> list[Finding]:
+    """The module count the closed loop needs for tasks of the dissertation's kind: holds
+    where two modules is the fewest whose interval overlaps the best design's."""
+    study = _json(d / "design_study.json")
+    v = study["verdict"]
+    cells = "; ".join(f"{r['modules']}: {r['successes']}/{r['runs']}" for r in study["results"])
+    if v["smallest_modules"] is None or not v.get("resolved", True):
+        verdict = "not resolved"
+    elif v["smallest_modules"] == 2:
+        verdict = "holds within these conditions"
+    else:
+        verdict = "refuted"
+    return [Finding("two_modules_simulated", "two modules are the module count its tasks need "
+                    "(ch. II), judged by closed-loop simulation of its setting", verdict,
+                    f"{study['family']}, {study['count']} tasks per module count, reach and "
+                    f"hold (modules: held/runs) {cells}; {v['text']} (docs/design.md)")]
 
 
 def _argmax_at(points: list[dict], K1: float) -> int:
@@ -308,6 +326,15 @@ EXPERIMENTS = (
                "two modules maximise the aggregate utility AU = K1 U1 + K2 U2 at K1 = 0.65",
                ("design",), ("design", "--samples", "20000", "--max-modules", "3"),
                ("design.png",), None, _design_findings),
+    Experiment("design_study", "Ch. II's design question, by simulation",
+               "two modules suit the arm's tasks (chosen from the utility of eq. 2-5)",
+               ("design-study", "open_reach", "--modules", "1-3", "--count", "30",
+                "--workers", "2"),
+               ("design-study", "open_reach", "--modules", "1-2", "--count", "2",
+                "--workers", "1"),
+               ("design_study.png",), "design_study.md", _design_study_findings,
+               then=(("design-study-report", "{out}", "--md", "{out}/design_study.md",
+                      "--plot", "{out}/design_study.png"),)),
     Experiment("link_example", "Fig. 15-17, 22-24: the single-link benchmark",
                "BELBIC-SMC's errors converge while SMC's do not, and it chatters less",
                ("link-example",), ("link-example", "--duration", "1"),
@@ -627,7 +654,7 @@ def _report(args) -> int:
         # (runtime.files.location)
         target = out / ex.key
         steps = [list(ex.quick if args.quick else ex.full) + ["--out", str(final)]]
-        steps += [[str(final) if a == "{out}" else a for a in step] for step in ex.then]
+        steps += [[a.replace("{out}", str(final)) for a in step] for step in ex.then]
         shown = " && ".join(f"emrm {shlex.join(step)}" for step in steps)
         print(f"[{i}/{len(EXPERIMENTS)}] {ex.key}: {shown}", flush=True)
         t0 = time.monotonic()
