@@ -62,8 +62,8 @@ class Experiment:
     # paths (from the working directory) the experiment reads: without them (an installed
     # wheel, outside a clone) it is left out, and the page says so
     needs: tuple[str, ...] = ()
-    # commands run after it on its folder ("{out}" in an argument stands for it): a figure that another
-    # command draws from the experiment's output
+    # commands run after it on its folder ("{out}" in an argument stands for it): a
+    # figure that another command draws from the experiment's output
     then: tuple[tuple[str, ...], ...] = ()
 
 
