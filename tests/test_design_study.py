@@ -252,3 +252,10 @@ def test_a_link_planted_where_the_study_writes_its_scenarios_is_refused(tmp_path
     with pytest.raises(SweepError, match="scenarios"):
         ds.run_design_study(family, [ds.Design(1)], 1, 0, out, None)
     assert list(elsewhere.iterdir()) == []
+
+
+def test_a_family_that_leaves_no_room_is_refused_in_one_line():
+    tight = load_family(text="name: tight\nobstacles: {count: [20, 20], size: [0.19, 0.2]}")
+    with pytest.raises(ScenarioError) as e:
+        draw_task(tight, 0, 0)
+    assert "no task 0" in str(e.value) and "\n" not in str(e.value)

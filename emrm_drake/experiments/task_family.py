@@ -37,7 +37,8 @@ FAMILY_SHAPES = ("sphere", "box", "cylinder")
 # long), so obstacles clear of the column below it clear every arm's start
 COLUMN_HEIGHT = 2.6
 COLUMN_RADIUS = LINK_WIDTH / math.sqrt(2.0)  # the 30 mm square link turned about z
-DRAWS = 500  # tries for one task before the family is refused as too tight
+DRAWS = 500  # goals tried for one task before the family is refused as too tight
+MAX_TRIES = 100_000  # obstacles tried for one task (about 20 s): a hostile family's bound
 DUCT_END = 0.040  # m from the goal to a duct's closed end: clear of the goal's ball
 
 
@@ -239,17 +240,17 @@ def _start_points() -> np.ndarray:
     return np.vstack([axis, top])
 
 
-_START_POINTS = None
+_START_POINTS: list = []  # computed once: (points, how many of them are on the axis)
 
 
 def _start_clearance(ob) -> float:
     """How far `ob` lies from every straight start: from the z axis less the link's
     half-diagonal, and from the base block's top."""
-    global _START_POINTS
-    if _START_POINTS is None:
-        _START_POINTS = _start_points()
-    d = ob.distance(_START_POINTS)[0]
-    n = len(_START_POINTS) - 121
+    if not _START_POINTS:
+        points = _start_points()
+        _START_POINTS.extend([points, int(COLUMN_HEIGHT / 0.002) + 1])
+    points, n = _START_POINTS
+    d = ob.distance(points)[0]
     return float(min(d[:n].min() - COLUMN_RADIUS, d[n:].min()))
 
 
@@ -273,7 +274,10 @@ def draw_task(family: TaskFamily, index: int, seed: int) -> dict:
     g, o, w = family.goal, family.obstacles, family.opening
     keep_off = DEFAULT_GOAL_TOLERANCE + PlannerParams().clearance_margin + o.clearance
     approach = np.asarray(family.approach, float)
+    tries = 0
     for _ in range(DRAWS):
+        if tries > MAX_TRIES:
+            break
         azimuth, height = _u(rng, g.azimuth), _u(rng, g.height)
         walls, kind = [], None
         if w is not None:  # the opening's mouth, its axis from `approach`, the goal past it
@@ -281,7 +285,10 @@ def draw_task(family: TaskFamily, index: int, seed: int) -> dict:
             distance, depth, width = _u(rng, w.distance), _u(rng, w.depth), _u(rng, w.width)
             mouth = np.array([distance * math.cos(azimuth), distance * math.sin(azimuth),
                               height])
-            axis = (mouth - approach) / np.linalg.norm(mouth - approach)
+            axis = mouth - approach
+            if np.linalg.norm(axis[:2]) < 1e-6:  # `approach` right above or below the mouth
+                continue
+            axis /= np.linalg.norm(axis)
             position = mouth + depth * axis
             walls = _opening_walls(w, kind, mouth, axis, depth, width)
             tilt = math.acos(float(np.clip(axis[2], -1.0, 1.0))) + _u(rng, g.tilt)
@@ -293,13 +300,16 @@ def draw_task(family: TaskFamily, index: int, seed: int) -> dict:
         if position[2] <= BASE_TOP:
             continue
         R = tool_rotation(azimuth + _u(rng, g.heading), tilt, _u(rng, g.roll))
-        placed = [_obstacle(w) for w in walls]
+        placed = [_obstacle(e) for e in walls]
         if any(float(ob.distance(position)[0]) < keep_off
                or _start_clearance(ob) < o.clearance for ob in placed):
             continue
         wanted = int(rng.integers(o.count[0], o.count[1] + 1))
         path = position - approach
         for _ in range(100 * wanted):
+            tries += 1
+            if tries > MAX_TRIES:
+                break
             if len(placed) - len(walls) == wanted:
                 break
             name = f"obstacle{len(placed) - len(walls) + 1}"
@@ -338,8 +348,9 @@ def draw_task(family: TaskFamily, index: int, seed: int) -> dict:
                          "rpy": [round(float(v), 6) for v in rpy],
                          "orientation_tolerance": family.orientation_tolerance},
                 "obstacles": [ob.as_dict(digits=6) for ob in placed], "opening": kind}
-    raise ScenarioError(f"{family.name}: no task {index} in {DRAWS} draws (the goal region "
-                        "and the obstacles leave no room: loosen them)")
+    raise ScenarioError(f"{family.name}: no task {index} in {DRAWS} goals or {MAX_TRIES} "
+                        "obstacles tried (the goal region and the obstacles leave no room: "
+                        "loosen them)")
 
 
 def draw_tasks(family: TaskFamily, count: int, seed: int) -> list[dict]:
