@@ -259,3 +259,11 @@ def test_a_family_that_leaves_no_room_is_refused_in_one_line():
     with pytest.raises(ScenarioError) as e:
         draw_task(tight, 0, 0)
     assert "no task 0" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_study_is_bounded_before_any_task_is_drawn():
+    family = load_family("open_reach")
+    with pytest.raises(SweepError, match="at most 5000 runs"):
+        ds.study_files(family, [ds.Design(m) for m in range(1, 11)], 600, 0)
+    with pytest.raises(SweepError, match="--count"):
+        ds.study_files(family, [ds.Design(1)], 0, 0)

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from emrm_drake.batch.suite_report import wilson_interval
-from emrm_drake.batch.sweep.grid import FILE_SEEDS, SUITE_FIELD, Grid, SweepError
+from emrm_drake.batch.sweep.grid import MAX_SUITE_FILES, SUITE_FIELD, Grid, SweepError
 
 # the dissertation's link: 180 mm, extending 30 mm
 DISSERTATION_STROKE_MM = (180, 210)
@@ -135,6 +135,9 @@ def study_files(family, designs: list[Design], count: int, seed: int,
 
     if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= MAX_STUDY_COUNT:
         raise SweepError(f"--count must be an integer in 1..{MAX_STUDY_COUNT} (got {count})")
+    if len(designs) * count > MAX_SUITE_FILES:
+        raise SweepError(f"at most {MAX_SUITE_FILES} runs (designs x --count) in one study "
+                         f"(got {len(designs)} x {count})")
     tasks = draw_tasks(family, count, seed)
     files = {}
     bar = Progress(len(designs) * count, progress, "design study", "scenarios")
