@@ -346,7 +346,9 @@ def study_markdown(studies: list[dict]) -> str:
             "mass kg", "length mm", "wall s / run", "failures"]
     out = []
     for s in studies:
-        out += [f"### {s['family']}: K = {s['count']} tasks per design (seed {s['seed']})", "",
+        given = ", ".join(f"{k}: {v}" for k, v in (s.get("overrides") or {}).items())
+        name = f"{s['family']} ({given})" if given else s["family"]
+        out += [f"### {name}: K = {s['count']} tasks per design (seed {s['seed']})", "",
                 "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for r in s["results"]:
             lo, hi = r["success_interval"]
