@@ -99,7 +99,7 @@ def designs_of(modules: list[int], strokes: list[tuple[int, int]] | None) -> lis
 
 def design_fields(family, task: dict, index: int, seed: int, design: Design) -> dict:
     """The scenario fields of `task` (number `index`) for `design`."""
-    from emrm_drake.experiments.scenario import load_scenario, scenario_path
+    from emrm_drake.experiments.scenario import load_scenario
     from emrm_drake.experiments.suite import SuiteParams, run_duration, scenario_yaml
     from emrm_drake.experiments.task_family import task_seed
     from emrm_drake.mechanics.kinematics import forward_kinematics
@@ -162,7 +162,7 @@ def design_run_metrics(scenario) -> dict:
     if goal_refusal(spec, scenario.obstacles, scenario.goal.position, reach=True) is not None:
         return {"outcome": OUT_OF_REACH, "reach_and_hold": False,
                 "reach_and_hold_position": False, "reached_goal": False,
-                "modules": scenario.modules, "true_arm_max_length_m": spec.max_length}
+                "modules": scenario.modules}
     return case_study_metrics(scenario)
 
 
