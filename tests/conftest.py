@@ -1,3 +1,9 @@
+import contextlib
+import os
+import subprocess
+import sys
+import time
+
 import numpy as np
 import pytest
 
@@ -47,3 +53,28 @@ def listening_addresses(port: int) -> set[str]:
                 words = b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4))
                 found.add(str(ipaddress.IPv6Address(words)))
     return found
+
+
+@contextlib.contextmanager
+def dask_processes(port: int, worker_args: list[str], settle_s: float = 0.0):
+    """`dask scheduler` on 127.0.0.1:`port` and one `dask worker` (`worker_args` after its
+    address), each its own process, as a cluster user starts them; yields (address, the
+    processes), to which a test may add its own to be stopped with them."""
+    dask = os.path.join(os.path.dirname(sys.executable), "dask")
+    address = f"tcp://127.0.0.1:{port}"
+    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard"], **quiet)]
+    try:
+        time.sleep(settle_s)
+        procs.append(subprocess.Popen([dask, "worker", address, *worker_args, "--host",
+                                       "127.0.0.1", "--no-dashboard"], **quiet))
+        time.sleep(settle_s)
+        yield address, procs
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()

@@ -7,10 +7,10 @@ import math
 import os
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
+from conftest import dask_processes
 
 from emrm_drake.batch import design_study as ds
 from emrm_drake.batch.suite_report import wilson_interval
@@ -192,27 +192,9 @@ def test_a_study_runs_resumes_reports_and_gives_the_same_results_through_a_sched
     assert "| 1 | 50-60 | 2 |" in (tmp_path / "t.md").read_text()
     assert (tmp_path / "f.png").stat().st_size > 10_000
     # the same study on a real `dask scheduler` and `dask worker` on 127.0.0.1
-    dask = os.path.join(os.path.dirname(sys.executable), "dask")
-    port = 19786 + os.getpid() % 1000
-    address = f"tcp://127.0.0.1:{port}"
-    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                               "--no-dashboard"], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)]
-    try:
-        time.sleep(3)
-        procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "1",
-                                       "--nthreads", "1", "--host", "127.0.0.1",
-                                       "--no-dashboard"], stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL))
-        time.sleep(3)
+    with dask_processes(20786 + os.getpid() % 1000, ["--nworkers", "1", "--nthreads", "1"],
+                        settle_s=3) as (address, _):
         _, remote, _ = _study(tmp_path, "remote", "--scheduler", address)
-    finally:
-        for p in procs[::-1]:
-            p.terminate()
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
     assert _comparable(remote) == _comparable(local)
     assert all(math.isfinite(r["mass_kg"]) for r in remote["results"])
 

@@ -24,6 +24,7 @@ from emrm_drake.batch.sweep.paired import paired_comparison, paired_markdown
 from emrm_drake.batch.sweep.run import sweep_lock
 from emrm_drake.batch.sweep.summary import group_stats, medians_markdown
 from emrm_drake.batch.sweep.table import ResultsTable
+from conftest import dask_processes
 
 SHORT = "duration=0.2"
 
@@ -371,19 +372,8 @@ def test_a_killed_worker_loses_no_row_and_duplicates_none(tmp_path):
 def test_a_sweep_through_a_separate_scheduler_and_workers(tmp_path):
     """The way a cluster user runs it: `dask scheduler` and `dask worker` as their own
     processes on 127.0.0.1, and `emrm sweep --scheduler`."""
-    dask = os.path.join(os.path.dirname(sys.executable), "dask")
-    port = 18786 + os.getpid() % 1000
-    address = f"tcp://127.0.0.1:{port}"
-    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                               "--no-dashboard"], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)]
-    try:
-        time.sleep(3)
-        procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "1",
-                                       "--nthreads", "1", "--host", "127.0.0.1",
-                                       "--no-dashboard"], stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL))
-        time.sleep(3)
+    with dask_processes(18786 + os.getpid() % 1000,
+                        ["--nworkers", "1", "--nthreads", "1"], settle_s=3) as (address, _):
         result = subprocess.run([sys.executable, "-m", "emrm_drake", "sweep", "case_study",
                                  "--vary", "controller=smc", "--duration", "0.1", "--seeds",
                                  "1-2", "--scheduler", address, "--out", str(tmp_path)],
@@ -392,29 +382,14 @@ def test_a_sweep_through_a_separate_scheduler_and_workers(tmp_path):
         rows = rows_of(tmp_path / "results.csv")
         assert sorted(r["seed"] for r in rows) == ["1", "2"]
         assert all(r["status"] == "ok" for r in rows)
-    finally:
-        for p in procs[::-1]:
-            p.terminate()
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
 
 
 def test_a_sweep_whose_cluster_lost_every_worker_stops_after_the_worker_timeout(tmp_path):
     """`dask scheduler` and one `dask worker --no-nanny` on 127.0.0.1; the worker is killed
     after the first row: the sweep stops after --worker-timeout with one line, exit 2, and
     keeps the rows done."""
-    dask = os.path.join(os.path.dirname(sys.executable), "dask")
-    port = 19786 + os.getpid() % 1000
-    address = f"tcp://127.0.0.1:{port}"
-    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                               "--no-dashboard"], **quiet)]
-    try:
-        procs.append(subprocess.Popen([dask, "worker", address, "--no-nanny", "--nthreads",
-                                       "1", "--host", "127.0.0.1", "--no-dashboard"],
-                                      **quiet))
+    with dask_processes(19786 + os.getpid() % 1000,
+                        ["--no-nanny", "--nthreads", "1"]) as (address, procs):
         sweep_cmd = subprocess.Popen(
             [sys.executable, "-m", "emrm_drake", "sweep", "case_study", "--vary",
              "controller=smc", "--duration", "0.1", "--seeds", "1-30", "--scheduler", address,
@@ -439,11 +414,6 @@ def test_a_sweep_whose_cluster_lost_every_worker_stops_after_the_worker_timeout(
         assert 2 <= waited < 20
         rows = rows_of(csv_path)
         assert 1 <= len(rows) < 30 and all(r["status"] == "ok" for r in rows)
-    finally:
-        for p in procs[::-1]:
-            if p.poll() is None:
-                p.kill()
-            p.wait(timeout=20)
 
 
 def test_the_worker_timeout_is_bounded(tmp_path, capsys):
