@@ -30,6 +30,20 @@ def _add_cluster_args(p) -> None:
                         "servers to the network)")
 
 
+def add_run_limit_args(p, what: str) -> None:
+    """--run-time-limit and --worker-timeout of a command that runs on the sweep machinery
+    (`what`: the sweep, the study)."""
+    p.add_argument("--run-time-limit", type=float_in_range(1.0, 86400.0, "s"),
+                   default=DEFAULT_RUN_TIME_LIMIT, metavar="S",
+                   help="wall time after which a run stops and is recorded as failed, s "
+                        f"(default {DEFAULT_RUN_TIME_LIMIT:g})")
+    p.add_argument("--worker-timeout", type=float_in_range(1.0, 86400.0, "s"),
+                   default=DEFAULT_WORKER_TIMEOUT, metavar="S",
+                   help=f"how long the {what} waits on a cluster that has lost every worker "
+                        f"before it stops (the rows done are kept), s (default "
+                        f"{DEFAULT_WORKER_TIMEOUT:g})")
+
+
 def _check_cluster_args(args) -> None:
     from emrm_drake.batch.sweep.grid import SweepError
     from emrm_drake.batch.sweep.run import check_scheduler_address
@@ -165,15 +179,7 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float_in_range(1e-3, MAX_DURATION, "s"), default=None,
                    help=f"simulated time per run, s, at most {MAX_DURATION:g} (default: the "
                         "scenario's)")
-    p.add_argument("--run-time-limit", type=float_in_range(1.0, 86400.0, "s"),
-                   default=DEFAULT_RUN_TIME_LIMIT, metavar="S",
-                   help="wall time after which a run stops and is recorded as failed, s "
-                        f"(default {DEFAULT_RUN_TIME_LIMIT:g})")
-    p.add_argument("--worker-timeout", type=float_in_range(1.0, 86400.0, "s"),
-                   default=DEFAULT_WORKER_TIMEOUT, metavar="S",
-                   help="how long the sweep waits on a cluster that has lost every worker "
-                        f"before it stops (the rows done are kept), s (default "
-                        f"{DEFAULT_WORKER_TIMEOUT:g})")
+    add_run_limit_args(p, "sweep")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output directory, resumed when rerun (default runs/sweep-<scenario "
                         "or suite name>)")

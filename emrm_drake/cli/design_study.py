@@ -6,10 +6,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from emrm_drake.batch.sweep.run import DEFAULT_RUN_TIME_LIMIT, DEFAULT_WORKER_TIMEOUT
 from emrm_drake.cli.args import (UsageError, add_include_arg, add_seed_arg, check_out_file,
-                                 float_in_range, include_overrides, int_in_range)
-from emrm_drake.cli.batch import _add_cluster_args, _check_cluster_args, _command_line
+                                 include_overrides, int_in_range)
+from emrm_drake.cli.batch import (_add_cluster_args, _check_cluster_args, _command_line,
+                                  add_run_limit_args)
 
 
 def _design_study(args) -> int:
@@ -99,14 +99,7 @@ def register(sub) -> None:
     add_seed_arg(p, 0, "the tasks and their runs")
     add_include_arg(p, "applied to every run after the design's (without_disturbance: no "
                        "eq. 79)")
-    p.add_argument("--run-time-limit", type=float_in_range(1.0, 86400.0, "s"),
-                   default=DEFAULT_RUN_TIME_LIMIT, metavar="S",
-                   help="wall time after which a run stops and is recorded as failed, s "
-                        f"(default {DEFAULT_RUN_TIME_LIMIT:g})")
-    p.add_argument("--worker-timeout", type=float_in_range(1.0, 86400.0, "s"),
-                   default=DEFAULT_WORKER_TIMEOUT, metavar="S",
-                   help="how long the study waits on a cluster that has lost every worker, "
-                        f"s (default {DEFAULT_WORKER_TIMEOUT:g})")
+    add_run_limit_args(p, "study")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output directory, resumed when rerun (default "
                         "runs/design-study-<family>)")
