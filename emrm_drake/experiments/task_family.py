@@ -24,6 +24,7 @@ import numpy as np
 
 from emrm_drake.arm.sdf import MODELS_DIR
 from emrm_drake.arm.spec import LINK_WIDTH
+from emrm_drake.experiments.scenario import _wrap
 from emrm_drake.experiments.scenario_file import (ScenarioError, check_types, load_typed,
                                                   locate, parse_yaml_mapping,
                                                   read_scenario_text)
@@ -92,12 +93,12 @@ class TaskFamily:
     orientation_tolerance: float = 5.0  # deg, the goal's
 
     def validate(self) -> "TaskFamily":
-        _wrap(lambda: check_name("name", self.name))
+        _wrap(lambda: check_name("name", self.name), None)
         if not (isinstance(self.description, str) and len(self.description) <= MAX_TEXT_LENGTH):
             raise ScenarioError(f"description must be a string of at most {MAX_TEXT_LENGTH} "
                                 "characters")
         metre, angle = Range(0.0, 2.0, "m"), Range(-2 * math.pi, 2 * math.pi, "rad")
-        _wrap(lambda: Range(-2.0, 2.0, "m").check_list("approach", self.approach, (3,)))
+        _wrap(lambda: Range(-2.0, 2.0, "m").check_list("approach", self.approach, (3,)), None)
         g = self.goal
         for name, allowed in (("radius", metre), ("azimuth", angle), ("height", metre),
                               ("tilt", Range(-math.pi, math.pi, "rad")), ("heading", angle),
@@ -110,7 +111,7 @@ class TaskFamily:
             raise ScenarioError("obstacles.size must be above 0 m")
         _interval("obstacles.along", o.along, Range(0.0, 1.0))
         _interval("obstacles.offset", o.offset, Range(0.0, 0.5, "m"))
-        _wrap(lambda: Range(0.0, 0.1, "m").check("obstacles.clearance", o.clearance))
+        _wrap(lambda: Range(0.0, 0.1, "m").check("obstacles.clearance", o.clearance), None)
         _choices("obstacles.shapes", o.shapes, FAMILY_SHAPES)
         if self.opening is not None:
             w = self.opening
@@ -119,23 +120,16 @@ class TaskFamily:
             _interval("opening.width", w.width, Range(0.035, 0.5, "m"))
             _interval("opening.distance", w.distance,
                       Range(COLUMN_RADIUS + 0.01, 1.0, "m"))
-            _wrap(lambda: Range(0.001, 0.1, "m").check("opening.thickness", w.thickness))
-            _wrap(lambda: Range(0.0, 0.5, "m").check("opening.rim", w.rim))
-        _wrap(lambda: Range(0.0, 60.0, "s").check("hold", self.hold))
+            _wrap(lambda: Range(0.001, 0.1, "m").check("opening.thickness", w.thickness), None)
+            _wrap(lambda: Range(0.0, 0.5, "m").check("opening.rim", w.rim), None)
+        _wrap(lambda: Range(0.0, 60.0, "s").check("hold", self.hold), None)
         _wrap(lambda: Range(0.0, 180.0, "deg", open_lo=True).check(
-            "orientation_tolerance", self.orientation_tolerance))
+            "orientation_tolerance", self.orientation_tolerance), None)
         return self
 
 
-def _wrap(check) -> None:
-    try:
-        check()
-    except ValueError as e:
-        raise ScenarioError(str(e)) from None
-
-
 def _interval(name: str, values, allowed: Range) -> None:
-    _wrap(lambda: allowed.check_list(name, values, (2,)))
+    _wrap(lambda: allowed.check_list(name, values, (2,)), None)
     if values[0] > values[1]:
         raise ScenarioError(f"{name} must be [low, high] with low <= high (got {values})")
 
@@ -197,8 +191,10 @@ def tool_rotation(azimuth: float, tilt: float, roll: float) -> np.ndarray:
 def _opening_walls(w: Opening, kind: str, mouth: np.ndarray, axis: np.ndarray,
                    depth: float, width: float) -> list[dict]:
     """Box walls of a wall opening (the wall across `axis` at `mouth`) or a duct (from
-    `mouth` along `axis`, closed behind the goal), as YAML forms."""
+    `mouth` along `axis`, closed behind the goal)."""
     from pydrake.math import RollPitchYaw, RotationMatrix
+
+    from emrm_drake.systems.obstacles import SHAPES
 
     t = w.thickness
     side = np.cross([0.0, 0.0, 1.0], axis)
@@ -222,12 +218,10 @@ def _opening_walls(w: Opening, kind: str, mouth: np.ndarray, axis: np.ndarray,
                   (0.5 * length, 0.0, +(half + 0.5 * t), length, width, t),
                   (0.5 * length, 0.0, -(half + 0.5 * t), length, width, t),
                   (length + 0.5 * t, 0.0, 0.0, t, wide, wide)]
-    out = []
-    for k, (a, b, c, sx, sy, sz) in enumerate(boxes):
-        centre = mouth + a * axis + b * side + c * up
-        out.append({"name": f"{kind}{k + 1}", "shape": "box", "size": [sx, sy, sz],
-                    "position": centre.tolist(), "rpy": rpy})
-    return out
+    box = SHAPES["box"]
+    return [box(name=f"{kind}{k + 1}", size=[sx, sy, sz],
+                position=(mouth + a * axis + b * side + c * up).tolist(), rpy=rpy)
+            for k, (a, b, c, sx, sy, sz) in enumerate(boxes)]
 
 
 def _start_points() -> np.ndarray:
@@ -254,20 +248,13 @@ def _start_clearance(ob) -> float:
     return float(min(d[:n].min() - COLUMN_RADIUS, d[n:].min()))
 
 
-def _obstacle(entry: dict):
-    """An obstacle from its YAML form, built directly: a cluttered task tries thousands."""
-    from emrm_drake.systems.obstacles import SHAPES
-
-    fields = {k: v for k, v in entry.items() if k != "shape"}
-    return SHAPES[entry["shape"]](**fields)
-
-
 def draw_task(family: TaskFamily, index: int, seed: int) -> dict:
     """Task `index` of `family` for `seed`: {"goal": {position, rpy,
     orientation_tolerance}, "obstacles": [YAML forms], "opening": kind or None}."""
     from pydrake.math import RollPitchYaw, RotationMatrix
 
     from emrm_drake.experiments.scenario import BASE_TOP
+    from emrm_drake.systems.obstacles import SHAPES
     from emrm_drake.systems.planner import DEFAULT_GOAL_TOLERANCE, PlannerParams
 
     rng = np.random.default_rng([seed, index])
@@ -300,7 +287,7 @@ def draw_task(family: TaskFamily, index: int, seed: int) -> dict:
         if position[2] <= BASE_TOP:
             continue
         R = tool_rotation(azimuth + _u(rng, g.heading), tilt, _u(rng, g.roll))
-        placed = [_obstacle(e) for e in walls]
+        placed = list(walls)
         if any(float(ob.distance(position)[0]) < keep_off
                or _start_clearance(ob) < o.clearance for ob in placed):
             continue
@@ -314,22 +301,13 @@ def draw_task(family: TaskFamily, index: int, seed: int) -> dict:
                 break
             name = f"obstacle{len(placed) - len(walls) + 1}"
             shape, size = str(rng.choice(o.shapes)), _u(rng, o.size)
-            entry = {"name": name, "shape": shape}
-            if shape == "sphere":
-                entry["radius"] = size
-            elif shape == "box":
-                entry["size"] = (2 * size * rng.uniform(0.6, 1.0, 3)).tolist()
-            else:
-                entry.update(radius=size * float(rng.uniform(0.4, 0.8)), length=2 * size)
-            if shape != "sphere":
-                entry["rpy"] = rng.uniform(-math.pi, math.pi, 3).tolist()
+            ob = SHAPES[shape].sized(name, size, rng)
             axis = path / max(float(np.linalg.norm(path)), 1e-9)
             v = rng.normal(size=3)
             v -= (v @ axis) * axis
             v /= np.linalg.norm(v)
             c = approach + _u(rng, o.along) * path
-            entry["position"] = (c + v * (size + _u(rng, o.offset))).tolist()
-            ob = _obstacle(entry)
+            ob = dataclasses.replace(ob, position=(c + v * (size + _u(rng, o.offset))).tolist())
             bound = ob.bounding_radius()
             x, y, z = ob.position
             if (z - bound < BASE_TOP or float(ob.distance(position)[0]) < keep_off

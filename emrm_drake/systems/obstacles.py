@@ -135,6 +135,12 @@ class Obstacle(abc.ABC):
     def random(cls, name: str, rng: np.random.Generator) -> "Obstacle":
         """A random one at the origin, of the generated suite's sizes (a few mm to cm)."""
 
+    @classmethod
+    def sized(cls, name: str, size: float, rng: np.random.Generator) -> "Obstacle":
+        """A random one at the origin whose characteristic size (half its extent along its
+        longest axis, about) is `size` m: what a task family draws (`task_family`)."""
+        raise NotImplementedError(f"obstacles of shape {cls.shape} have no sized form")
+
 
 @register_shape("sphere")
 @dataclass
@@ -170,6 +176,10 @@ class SphereObstacle(Obstacle):
     def random(cls, name, rng):
         _random_rpy(rng)  # drawn and unused: every shape draws it first
         return cls(name=name, radius=float(rng.uniform(0.005, 0.010)))
+
+    @classmethod
+    def sized(cls, name, size, rng):
+        return cls(name=name, radius=size)
 
 
 @register_shape("box")
@@ -225,6 +235,11 @@ class BoxObstacle(Obstacle):
         rpy = _random_rpy(rng)
         return cls(name=name, size=rng.uniform(0.008, 0.020, 3).tolist(), rpy=rpy)
 
+    @classmethod
+    def sized(cls, name, size, rng):
+        edges = (2 * size * rng.uniform(0.6, 1.0, 3)).tolist()
+        return cls(name=name, size=edges, rpy=_random_rpy(rng))
+
 
 @register_shape("cylinder")
 @dataclass
@@ -277,6 +292,11 @@ class CylinderObstacle(Obstacle):
         rpy = _random_rpy(rng)
         return cls(name=name, radius=float(rng.uniform(0.003, 0.006)),
                    length=float(rng.uniform(0.020, 0.060)), rpy=rpy)
+
+    @classmethod
+    def sized(cls, name, size, rng):
+        radius = size * float(rng.uniform(0.4, 0.8))
+        return cls(name=name, radius=radius, length=2 * size, rpy=_random_rpy(rng))
 
 
 @register_shape("capsule")
