@@ -99,8 +99,7 @@ def designs_of(modules: list[int], strokes: list[tuple[int, int]] | None) -> lis
 
 def design_fields(family, task: dict, index: int, seed: int, design: Design) -> dict:
     """The scenario fields of `task` (number `index`) for `design`."""
-    from emrm_drake.experiments.scenario import load_scenario
-    from emrm_drake.experiments.suite import SuiteParams, run_duration, scenario_yaml
+    from emrm_drake.experiments.suite import SuiteParams, run_duration
     from emrm_drake.experiments.task_family import task_seed
     from emrm_drake.mechanics.kinematics import forward_kinematics
     from emrm_drake.systems.controllers import DISSERTATION
@@ -119,7 +118,7 @@ def design_fields(family, task: dict, index: int, seed: int, design: Design) -> 
               "sliding_slope": p.sliding_slope, "duration": 1.0,
               "planner": {"tangent_release": p.tangent_release},
               "ik": {"rotation_weight": p.rotation_weight}}
-    spec = load_scenario(text=scenario_yaml(fields, "")).spec()
+    spec = _nominal_spec(design)
     start = forward_kinematics(spec, np.zeros(spec.num_dof))[:3, 3]
     goal = goal_transform(task["goal"]["position"], task["goal"]["rpy"]).GetAsMatrix4()
     fields["duration"] = run_duration(start, goal, family.hold)
@@ -228,13 +227,17 @@ def run_design_study(family_ref, designs: list[Design], count: int, seed: int, o
 # ------------------------------------------------------------------ the summary
 
 
-def _arm_size(design: Design) -> tuple[float, float]:
-    """(moving mass kg, fully extended length mm) of the design's nominal arm."""
+def _nominal_spec(design: Design):
+    """The design's nominal arm, as its scenarios make it (`Scenario.spec`)."""
     from emrm_drake.experiments.scenario import Scenario
 
-    s = Scenario(modules=design.modules, lift_margin=LIFT_MARGIN,
-                 link_length=design.overrides().get("link_length", []))
-    spec = s.spec()
+    return Scenario(modules=design.modules, lift_margin=LIFT_MARGIN,
+                    link_length=design.overrides().get("link_length", [])).spec()
+
+
+def _arm_size(design: Design) -> tuple[float, float]:
+    """(moving mass kg, fully extended length mm) of the design's nominal arm."""
+    spec = _nominal_spec(design)
     mass = sum(b.mass for b in spec.chain().bodies[1:])
     return float(mass), float(spec.max_length * 1e3)
 
