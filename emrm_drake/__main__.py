@@ -6,7 +6,7 @@ so until the import is done SIGINT ends the process at once with the one line th
 `main` prints for an interrupt, and exit code 130. Nothing has been written by then.
 SIGINT is blocked while the libraries import, so the threads they start (numpy's, Drake's)
 inherit the block and a Ctrl-C always reaches the main thread: only there can a command
-hold it off for a moment (`batch.sweep.run.sigint_held`); a pending one exits at the end
+hold it off for a moment (`runtime.signals.sigint_held`); a pending one exits at the end
 of the import.
 
 A process that multiprocessing spawns from the command (a worker of the local Dask

@@ -213,3 +213,32 @@ def test_the_planner_uses_the_compiled_field_unless_told_not_to_where_every_shap
     path_ref, _ = plan_path(numpy_core, start, 1.0)
     assert np.abs(path_ref[-1] - path_ref[0]).max() > 0.03  # it went somewhere
     np.testing.assert_allclose(path, path_ref, rtol=0, atol=1e-9)
+
+
+@compiled
+@pytest.mark.skipif(not hasattr(__import__("signal"), "pthread_sigmask"),
+                    reason="no signal masks here")
+def test_a_core_compiles_with_sigint_held(monkeypatch):
+    """numba swallows a KeyboardInterrupt raised in its compiler's callbacks (a Ctrl-C
+    while a core compiles would be lost): the first call compiles with SIGINT blocked, and
+    the mask is as before once it returns."""
+    import signal
+
+    from numba.core.dispatcher import Dispatcher
+    masks = []
+    original = Dispatcher._compile_for_args
+
+    def spy(self, *args, **kws):
+        masks.append(signal.pthread_sigmask(signal.SIG_BLOCK, set()))
+        return original(self, *args, **kws)
+
+    monkeypatch.setattr(Dispatcher, "_compile_for_args", spy)
+
+    @jit.njit
+    def twice(x):
+        return 2.0 * x
+
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    assert twice(1.5) == 3.0 and twice(2.0) == 4.0  # compiled once, for float64
+    assert len(masks) == 1 and signal.SIGINT in masks[0]
+    assert signal.pthread_sigmask(signal.SIG_BLOCK, set()) == before

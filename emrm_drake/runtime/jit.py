@@ -9,12 +9,19 @@ not bit for bit, and a last-bit change can flip a marginal run (docs/case_study.
 The compiled code is cached (`cache=True`) in a user cache directory, not beside the
 installed package, which may be read-only: `$NUMBA_CACHE_DIR` when set, else
 `$XDG_CACHE_HOME/emrm_drake/numba` (`~/.cache/emrm_drake/numba`).
+
+A core compiles (or loads from the cache) at its first call with SIGINT held: a Ctrl-C
+that lands in numba's compiler callbacks would be swallowed there, and the command would
+run on; held, it interrupts right after.
 """
 
 from __future__ import annotations
 
 import os
+from functools import wraps
 from pathlib import Path
+
+from emrm_drake.runtime.signals import sigint_held
 
 ENABLE_ENV = "EMRM_JIT"
 
@@ -49,4 +56,13 @@ def njit(fn):
     """`numba.njit(cache=True)(fn)` when numba is there, else `fn` itself."""
     if _NUMBA is None:
         return fn
-    return _NUMBA.njit(cache=True)(fn)
+    dispatcher = _NUMBA.njit(cache=True)(fn)
+    compile_for_args = dispatcher._compile_for_args  # what a call without a match runs
+
+    @wraps(compile_for_args)
+    def compile_held(*args, **kws):
+        with sigint_held():
+            return compile_for_args(*args, **kws)
+
+    dispatcher._compile_for_args = compile_held
+    return dispatcher

@@ -10,7 +10,6 @@ import hashlib
 import json
 import os
 import re
-import signal
 import stat
 import subprocess
 import time
@@ -24,6 +23,7 @@ from emrm_drake.batch.sweep.summary import write_summary
 from emrm_drake.batch.sweep.table import ResultsTable
 from emrm_drake.runtime.files import (MARKERS, OutputError, check_output_directory, shown,
                                       write_json)
+from emrm_drake.runtime.signals import sigint_held
 from emrm_drake.runtime.simulation import Progress, terminal_progress
 
 DEFAULT_RUN_TIME_LIMIT = 600.0  # s of wall time per run; a run past it is a failed row
@@ -129,27 +129,6 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
     finally:
         with sigint_held():
             stack.close()
-
-
-@contextmanager
-def sigint_held():
-    """Block SIGINT while the body runs; one that came meanwhile interrupts after it.
-
-    Starting or closing a local cluster must not stop half-way: Dask's atexit hook
-    (close_clusters) then fails on the half-started workers with a traceback. The threads
-    and the worker processes started meanwhile (and Dask's, which it starts as it
-    imports) inherit the blocked signal, so a terminal's Ctrl-C (sent to the whole process
-    group) stops this process only, which closes them. This holds only where every other
-    thread blocks SIGINT too, as `emrm_drake.__main__.entry` arranges for the libraries'
-    threads."""
-    if not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)  # a pending SIGINT fires now
 
 
 def git_commit() -> str | None:
