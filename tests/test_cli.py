@@ -206,8 +206,24 @@ def test_every_subcommand_follows_the_cli_conventions(capsys):
         text = sub.format_help()
         for phrase in ("the seed's", "seed ch.", "seed eq.", "seed Fig."):
             assert phrase not in text, f"{name}: {phrase}"
-    for option in ("--seed", "--out", "--samples", "--md", "--controller", "--duration"):
-        assert len(metavars[option]) == 1, (option, metavars[option])
+    for option, shown in metavars.items():
+        if option not in VALUE_FORMS:
+            assert len(shown) == 1, (option, shown)
+
+
+# options whose value takes a different form by command: one count, a range, a list
+VALUE_FORMS = {"--modules"}
+
+
+def test_the_top_level_help_and_version_print(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert "--version" in out and "COMMAND" in out
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0 and capsys.readouterr().out.startswith("emrm ")
 
 
 def test_an_old_spelling_is_accepted_with_one_line_naming_the_new(tmp_path, capsys):
@@ -223,7 +239,7 @@ def test_models_write_refuses_an_installed_package(monkeypatch, tmp_path, capsys
     monkeypatch.setattr(arm, "installed_package", lambda path: True)
     assert main(["models", "--write"]) == 2
     err = capsys.readouterr().err
-    assert "would write into the installed package" in err and "--out DIR" in err
+    assert "would write into the installed package" in err and "--out models writes" in err
     assert main(["models", "--write", "--out", str(tmp_path / "sdf")]) == 0
     assert sorted(p.name for p in (tmp_path / "sdf").iterdir()) == ["emrm.sdf",
                                                                      "jpl_serpentine.sdf"]

@@ -74,6 +74,13 @@ def test_a_built_wheel_runs_from_anywhere(installed):
     result = _run(venv, tmp, "models")
     assert result.returncode == 0, result.stderr
     assert "emrm.sdf: up to date" in result.stdout
+    models = Path(where[1])
+    before = {p.name: p.stat().st_mtime_ns for p in models.iterdir()}
+    result = _run(venv, tmp, "models", "--write")  # never into site-packages
+    assert result.returncode == 2 and "would write into the installed package" in result.stderr
+    assert f"--out models writes {tmp / 'models'}" in result.stderr, result.stderr
+    assert {p.name: p.stat().st_mtime_ns for p in models.iterdir()} == before
+    assert not (tmp / "models").exists()
     result = _run(venv, tmp, "simulate", "case_study", "--duration", "0.2", "--no-replay",
                   "--out", str(tmp / "run"))
     assert result.returncode == 0, result.stderr[-2000:]

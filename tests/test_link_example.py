@@ -221,3 +221,12 @@ def test_per_joint_belbic_parameters_reach_the_json(tmp_path):
     data = json.loads((tmp_path / "metrics.json").read_text())
     assert data["scenario"]["control"]["belbic_smc"]["mu"] == mu.tolist()
     assert "mu (10000, 600, 600)" in (tmp_path / "summary.md").read_text()
+
+
+def test_the_default_folder_is_not_simulates(tmp_path, monkeypatch):
+    """`emrm simulate link_example` writes runs/link_example; the benchmark must not replace
+    it."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["link-example", "--duration", "0.05", "--controllers", "smc"]) == 0
+    assert (tmp_path / "runs" / "link_example-link-example" / "metrics.json").exists()
+    assert not (tmp_path / "runs" / "link_example").exists()

@@ -108,7 +108,8 @@ class HelpFormatter(argparse.HelpFormatter):
             extra.append(f"in {describe}")
         if "default" not in text and not action.required and not isinstance(
                 action, (argparse._StoreTrueAction, argparse._StoreFalseAction,
-                         argparse._HelpAction)):
+                         argparse._HelpAction, argparse._VersionAction)) \
+                and action.default is not argparse.SUPPRESS:
             extra.append("default: none" if action.default is None
                          else "default: %(default)s")
         return f"{text} ({'; '.join(extra)})" if extra else text

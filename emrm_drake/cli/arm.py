@@ -76,9 +76,10 @@ def _models(args) -> int:
     if args.write:
         target = MODELS_DIR if args.out is None else args.out
         if args.out is None and installed_package(MODELS_DIR):
+            instead = Path.cwd() / "models"
             raise UsageError(f"emrm models --write would write into the installed package at "
-                             f"{MODELS_DIR}; write the files elsewhere with --out DIR, or run "
-                             f"it in a clone of the repository")
+                             f"{MODELS_DIR}; nothing written: give --out DIR (--out models "
+                             f"writes {instead}), or run it in a clone of the repository")
         if args.out is not None:
             check_out_dir(args.out)
             args.out.mkdir(parents=True, exist_ok=True)

@@ -94,7 +94,7 @@ def register(sub) -> None:
     p.add_argument("--stroke", action="append", metavar="LO-HI",
                    help="a module's shortest-longest length in mm (repeat for a grid; "
                         "default the dissertation's 180-210)")
-    p.add_argument("--count", type=int_in_range(1, MAX_STUDY_COUNT), default=30, metavar="K",
+    p.add_argument("--count", type=int_in_range(1, MAX_STUDY_COUNT), default=30, metavar="N",
                    help="tasks per design (default 30)")
     add_seed_arg(p, 0, "the tasks and their runs")
     add_include_arg(p, "applied to every run after the design's (without_disturbance: no "
@@ -112,6 +112,6 @@ def register(sub) -> None:
                    help="design-study --out directories")
     p.add_argument("--md", type=Path, default=None, metavar="FILE",
                    help="also write the table to this file (default: print only)")
-    p.add_argument("--plot", type=Path, default=None, metavar="PNG",
+    p.add_argument("--plot", type=Path, default=None, metavar="FILE",
                    help="draw success and energy against module count (default: none)")
     p.set_defaults(run=_design_study_report)

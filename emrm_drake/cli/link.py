@@ -18,7 +18,6 @@ def _run(args) -> int:
 
     if args.scenario_option is not None:  # the old spelling, --scenario S
         args.scenario = args.scenario_option
-    check_out_dir(args.out)
     controllers = tuple(args.controllers.split(",")) if args.controllers else controller_names()
     bad = [c for c in controllers if c not in controller_names()]
     if bad:
@@ -39,6 +38,9 @@ def _run(args) -> int:
                                 "reference (see models/scenarios/link_example.yaml)")
     except ScenarioError as e:
         raise UsageError(f"{args.scenario}: {e}") from None
+    if args.out is None:  # not simulate's runs/<scenario name>
+        args.out = Path("runs") / f"{scenario.name}-link-example"
+    check_out_dir(args.out)
     report = run_link_example(args.out, scenario, controllers, progress=terminal_progress())
     for name, m in report["controllers"].items():
         tv = [by_joint_kind(m, "chattering_tv_per_s", "sum", p) for p in (True, False)]
@@ -56,9 +58,9 @@ def register(sub) -> None:
                    help="a joint_sine scenario (YAML or committed name; default link_example)")
     p.add_argument("--scenario", dest="scenario_option", action=DeprecatedOption,
                    new="the positional SCENARIO", default=None)
-    p.add_argument("--out", type=Path, default=Path("runs/link_example"), metavar="DIR",
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output directory, replaced whole by the run's files (default "
-                        "runs/link_example)")
+                        "runs/<scenario name>-link-example)")
     p.add_argument("--duration", type=float_in_range(0.05, 600.0, "s"), default=None,
                    help="simulated time, s (default: the scenario's, 7.5)")
     p.add_argument("--seed", type=SEED_ARG, default=None, metavar="SEED",
