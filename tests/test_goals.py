@@ -209,8 +209,45 @@ def test_a_task_sequence_runs_each_goal_in_turn_with_its_metrics(tmp_path):
     blob = b"".join(embedded_commands((tmp_path / "run" / "replay.html").read_text()))
     for path in (b"/goals/0/surface", b"/goals/1/surface", b"/goals/current"):
         assert path in blob
+    keys = _current_goal_keys((tmp_path / "run" / "replay.html").read_text())
+    assert len(keys) == 2 and keys[0][0] == 0 and keys[1][0] > 0  # frames, at both starts
+    np.testing.assert_allclose([k[1] for k in keys],
+                               [t.position for t in load_scenario(text=TASKS).tasks])
     log = np.load(tmp_path / "run" / "log.npz")
     assert set(np.unique(log["goal_index"])) == {0, 1}
+
+
+def _current_goal_keys(html: str) -> list:
+    import msgpack
+
+    from emrm_drake.experiments.case_study import CURRENT_GOAL
+    from emrm_drake.runtime.replay import embedded_commands
+
+    for command in embedded_commands(html):
+        m = msgpack.unpackb(command, raw=False, strict_map_key=False)
+        for a in m.get("animations", []) if m.get("type") == "set_animation" else []:
+            if a["path"].endswith(CURRENT_GOAL):
+                track = next(t for t in a["clip"]["tracks"] if t["name"] == ".position")
+                return [(k["time"], k["value"]) for k in track["keys"]]
+    return []
+
+
+def test_the_replay_draws_every_goal_of_the_tour_and_marks_the_one_in_force(tmp_path):
+    """Cut short in its first goal, the tour's replay still shows all four goals (the
+    three not begun in grey), the halo on the first from the start."""
+    from emrm_drake.runtime.replay import embedded_commands
+
+    s = load_scenario(scenario_path("inspection_tour"), duration=0.3)
+    run_scenario(s, tmp_path / "run", replay=True, plots=False)
+    html = (tmp_path / "run" / "replay.html").read_text()
+    blob = b"".join(embedded_commands(html))
+    for k in range(len(s.tasks)):
+        assert f"/goals/{k}/surface".encode() in blob
+    assert f"/goals/{len(s.tasks)}/".encode() not in blob
+    assert b"did not begin" in html.encode() and "the 3 the run did not begin" in html
+    keys = _current_goal_keys(html)
+    assert keys and keys[0][0] == 0
+    np.testing.assert_allclose(keys[-1][1], s.tasks[0].position)
 
 
 def test_every_controller_that_reaches_the_case_study_reaches_every_goal_of_the_tour():

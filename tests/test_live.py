@@ -89,6 +89,19 @@ def test_the_sliders_start_at_the_goal_and_a_new_goal_is_reached_and_held(sessio
     assert session.clock_fake.now == pytest.approx(session.context.get_time(), abs=0.06)
 
 
+def _refused_marker(meshcat):
+    """Where the red refused-goal marker is drawn, None where it is hidden or absent."""
+    import msgpack
+
+    if not meshcat.HasPath("/goal_refused"):
+        return None
+    visible = msgpack.unpackb(meshcat._GetPackedProperty("/goal_refused", "visible"))
+    if not visible["value"]:
+        return None
+    m = msgpack.unpackb(meshcat._GetPackedTransform("/goal_refused"))["matrix"]
+    return list(np.frombuffer(m, dtype=np.float64)[12:15] if isinstance(m, bytes) else m[12:15])
+
+
 def test_a_refused_goal_leaves_the_old_one_in_force(session):
     meshcat = session.meshcat
     advance_to(session, 0.5)
@@ -101,6 +114,13 @@ def test_a_refused_goal_leaves_the_old_one_in_force(session):
     np.testing.assert_array_equal(after, before)
     assert session.messages == ["goal (16, 20, 426) mm refused: it is inside obstacles.rock1"]
     assert session.status()["refused"] and "last goal refused" in session.readout()
+    assert _refused_marker(meshcat) == pytest.approx([0.016, 0.020, 0.426])
+    set_goal(meshcat, [0.05, 0.0, 0.0])  # below the base's top (the slider's lowest)
+    advance_to(session, 1.2)
+    assert "above the base's top" in session.messages[-1] and len(session.messages) == 2
+    assert _refused_marker(meshcat) == pytest.approx([0.05, 0.0, 0.0])
+    np.testing.assert_array_equal(session.goals.GetOutputPort("goal").Eval(
+        session.goals.GetMyContextFromRoot(session.context)), before)
     set_goal(meshcat, [0.0, 0.0, 0.9])  # beyond the arm's reach
     advance_to(session, 1.5)
     assert "outside the arm's reach" in session.messages[-1]
@@ -128,7 +148,8 @@ def test_the_pacer_sleeps_to_real_time_and_slows_the_clock_when_it_cannot_keep_u
     pacer = Pacer(1.0, clock=fast, sleep=fast.sleep)
     for k in range(1, 41):
         pacer.wait(0.05 * k)
-    assert fast.now == pytest.approx(2.0) and pacer.rate == 1.0 and pacer.note == ""
+    # the first chunk anchors the pacing, unpaced
+    assert fast.now == pytest.approx(1.95) and pacer.rate == 1.0 and pacer.note == ""
     # each chunk of 0.05 simulated seconds costs 0.1 s of wall time: half real time
     slow = FakeClock()
     pacer = Pacer(1.0, clock=slow, sleep=slow.sleep)
@@ -143,6 +164,24 @@ def test_the_pacer_sleeps_to_real_time_and_slows_the_clock_when_it_cannot_keep_u
         slow.now += 0.01
         pacer.wait(0.05 * k)
     assert pacer.rate == 1.0 and pacer.note == ""
+
+
+def test_the_pacer_does_not_judge_the_first_chunk():
+    """The first chunk may take seconds (the compiled cores built on an empty cache): no
+    "cannot keep up", and real time from its end; a restart warms up again."""
+    clock = FakeClock()
+    pacer = Pacer(1.0, clock=clock, sleep=clock.sleep)
+    clock.now += 11.0
+    pacer.wait(0.05)
+    for k in range(2, 41):
+        pacer.wait(0.05 * k)
+        assert pacer.note == "" and pacer.rate == 1.0
+    assert clock.now == pytest.approx(11.0 + 1.95)
+    pacer.restart(2.0)
+    clock.now += 5.0
+    pacer.wait(2.05)
+    pacer.wait(2.10)
+    assert pacer.note == "" and clock.now == pytest.approx(11.0 + 1.95 + 5.0 + 0.05)
 
 
 def test_emrm_live_serves_on_loopback_and_stops_on_ctrl_c(tmp_path):

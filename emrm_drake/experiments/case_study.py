@@ -328,21 +328,26 @@ CURRENT_GOAL = "/goals/current"  # the ring that marks the goal in force in a re
 
 def _draw_goals(meshcat, scenario: Scenario, arrays: dict, view_radius: float,
                 recording=None) -> str:
-    """Every goal the run was given; with more than one, numbered by colour from dark to
-    light green, and a yellow halo that moves, in the replay's animation, to the goal in
-    force. Returns the caption's line."""
+    """Every goal the run was given, and every task of the scenario it did not begin; with
+    more than one, numbered by colour from dark to light green (grey: not begun), and a
+    yellow halo that moves, in the replay's animation, to the goal in force. Returns the
+    caption's line."""
     tolerance = scenario.goal_tolerance
     t_goal, log = arrays["t_goal"], arrays["goal"]
     starts = [int(np.flatnonzero(log[:, 0] == k)[0]) for k in dict.fromkeys(log[:, 0].tolist())]
-    if len(starts) == 1:
-        draw_goal(meshcat, "/goal", goal_transform(log[0, 1:4], log[0, 4:7]), tolerance,
-                   view_radius)
+    goals = [(log[row, 1:4], log[row, 4:7]) for row in starts]
+    unvisited = [(t.position, t.rpy) for t in scenario.task_list()[len(starts):]]
+    if len(goals) + len(unvisited) == 1:
+        draw_goal(meshcat, "/goal", goal_transform(*goals[0]), tolerance, view_radius)
         return (f"translucent green sphere: the {tolerance * 1e3:g} mm goal surface; triad: the "
                 "goal orientation (x red, y green, z blue)")
-    for j, row in enumerate(starts):
-        shade = 0.35 + 0.5 * j / max(len(starts) - 1, 1)
-        draw_goal(meshcat, f"/goals/{j}", goal_transform(log[row, 1:4], log[row, 4:7]),
-                   tolerance, view_radius, Rgba(0.05, shade, 0.1, 1.0))
+    for j, goal in enumerate(goals):
+        shade = 0.35 + 0.5 * j / max(len(goals) - 1, 1)
+        draw_goal(meshcat, f"/goals/{j}", goal_transform(*goal), tolerance, view_radius,
+                  Rgba(0.05, shade, 0.1, 1.0))
+    for j, goal in enumerate(unvisited, start=len(goals)):
+        draw_goal(meshcat, f"/goals/{j}", goal_transform(*goal), tolerance, view_radius,
+                  Rgba(0.55, 0.55, 0.55, 1.0))
     meshcat.SetObject(CURRENT_GOAL, Sphere(2.2 * tolerance), Rgba(1.0, 0.85, 0.1, 0.35))
     for row in starts:
         X = RigidTransform(np.asarray(log[row, 1:4], float))
@@ -352,9 +357,10 @@ def _draw_goals(meshcat, scenario: Scenario, arrays: dict, view_radius: float,
         meshcat.SetAnimation(recording)
     else:
         meshcat.SetTransform(CURRENT_GOAL, RigidTransform(np.asarray(log[starts[-1], 1:4])))
-    return (f"green spheres: the {len(starts)} goals' {tolerance * 1e3:g} mm surfaces, in the "
-            "order visited from dark to light; yellow halo: the goal in force; triads: the "
-            "goal orientations (x red, y green, z blue)")
+    later = (f"; grey: the {len(unvisited)} the run did not begin" if unvisited else "")
+    return (f"green spheres: the {len(goals)} goals' {tolerance * 1e3:g} mm surfaces, in the "
+            f"order visited from dark to light{later}; yellow halo: the goal in force; "
+            "triads: the goal orientations (x red, y green, z blue)")
 
 
 def _replay_scene(meshcat, scenario: Scenario, arrays: dict,

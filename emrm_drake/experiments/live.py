@@ -122,7 +122,9 @@ class Pacer:
     the sleeping: simulated seconds per busy wall second over the last `window` s. When
     the loop falls behind by more than `slack` s, the clock is slowed to that (never
     below `min_rate`) and `note` says so; once the machine could go 1.2 times faster
-    than the clock, the rate recovers, up to `target`."""
+    than the clock, the rate recovers, up to `target`. The first chunk after a (re)start
+    is not judged: it carries one-time costs (numba compiling the cores on an empty cache,
+    Drake's first queries), and the pacing anchors at its end."""
 
     def __init__(self, target: float = 1.0, *, clock=time.monotonic, sleep=time.sleep,
                  slack: float = 0.25, window: float = 2.0, min_rate: float = 0.01):
@@ -139,6 +141,7 @@ class Pacer:
         self._last = (now, float(sim_time))  # the end of the last wait
         self._history = [(now, float(sim_time))]  # (wall, sim) at each wait, sleep included
         self._busy = []  # (wall at the wait, busy wall s, simulated s) per chunk
+        self._warming = True  # the next wait ends the first chunk
 
     def achieved(self) -> float:
         """Simulated seconds per wall second over the last `window` s, sleep included."""
@@ -151,6 +154,10 @@ class Pacer:
         return sum(s for _, _, s in self._busy) / busy if busy > 0 else math.inf
 
     def wait(self, sim_time: float) -> None:
+        if self._warming:
+            self.restart(sim_time)
+            self._warming = False
+            return
         now = self.clock()
         self._busy.append((now, now - self._last[0], sim_time - self._last[1]))
         self._history.append((now, sim_time))
@@ -293,7 +300,8 @@ class LiveSession:
     # ------------------------------------------------------------------ readouts
     def status(self) -> dict:
         """What the readout shows, in SI: time, achieved rate, tip error, clearance, and
-        the planner's state."""
+        the planner's state (the field planning or stalled; a guided mode on its plan or
+        fallen back to the field)."""
         c = self.context
         station = self.case.station
         X = station.diagram.GetOutputPort("end_effector_pose").Eval(
@@ -304,15 +312,26 @@ class LiveSession:
         planner = self.case.planner
         stalled = (planner.GetOutputPort("status").Eval(planner.GetMyContextFromRoot(c))[0] > 0.5
                    if planner is not None else False)
+        following = (bool(planner.GetOutputPort("following_plan").Eval(
+                         planner.GetMyContextFromRoot(c))[0])
+                     if planner is not None and planner.HasOutputPort("following_plan")
+                     else None)  # a guided mode: on its plan, or fallen back to the field
         refused = self.goals.GetOutputPort("refused").Eval(self.goals.GetMyContextFromRoot(c))[0]
         return {"time_s": c.get_time(), "rate": self.pacer.achieved(),
                 "tip_error_m": float(np.linalg.norm(X.translation() - goal.translation())),
                 "clearance_m": float(np.min(sensed)), "stalled": bool(stalled),
+                "following_plan": following,
                 "refused": bool(refused > 0.5), "note": self.pacer.note}
 
     def readout(self) -> str:
         s = self.status()
-        planner = "stalled" if s["stalled"] else "planning"
+        if self.case.planner is None:  # Drake's planners: the plan made at the start
+            planner = f"{self.case.scenario.planning} plan"
+        elif s["following_plan"] is not None and s["following_plan"]:
+            planner = "following the plan"
+        else:
+            planner = "field " + ("stalled" if s["stalled"] else "planning") + \
+                (", off the plan" if s["following_plan"] is not None else "")
         if s["refused"]:
             planner += ", last goal refused"
         clearance = self.case.scenario.sensor_range
