@@ -1,6 +1,8 @@
 import json
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -243,3 +245,21 @@ def test_models_write_refuses_an_installed_package(monkeypatch, tmp_path, capsys
     assert main(["models", "--write", "--out", str(tmp_path / "sdf")]) == 0
     assert sorted(p.name for p in (tmp_path / "sdf").iterdir()) == ["emrm.sdf",
                                                                      "jpl_serpentine.sdf"]
+
+
+SOURCE_AS_SEED = re.compile(r"\b(the seed's|the seed (says|prints|writes|has|gives|uses)|"
+                            r"seed (eq|fig|ch|table)\b|seed errata|seed forms)", re.IGNORECASE)
+
+
+def test_user_facing_text_calls_the_source_the_dissertation():
+    """"Seed" means a random seed: the README, the docs and the notebooks (their text and
+    their stored outputs) call the source document the dissertation."""
+    root = Path(__file__).resolve().parent.parent
+    texts = {p: p.read_text() for p in [root / "README.md", *sorted((root / "docs").glob("*.md"))]}
+    for p in sorted((root / "notebooks").glob("*.ipynb")):
+        cells = json.loads(p.read_text())["cells"]
+        texts[p] = "\n".join("".join(c["source"]) + "".join(
+            "".join(o.get("text", "")) for o in c.get("outputs", [])) for c in cells)
+    found = [f"{p.name}: {m.group(0)!r}" for p, text in texts.items()
+             for m in SOURCE_AS_SEED.finditer(text)]
+    assert not found, found

@@ -43,8 +43,8 @@ def test_max_torque_bounds_every_point_of_the_box(rng):
     assert T == pytest.approx(ds.drake_joint3_torque(spec, q), rel=1e-12)
 
 
-def test_seed_closed_forms_reading():
-    f = ds.seed_closed_forms()
+def test_dissertation_closed_forms_reading():
+    f = ds.dissertation_closed_forms()
     W, T = list(f["W_m3"].values()), list(f["T_Nm"].values())
     assert all(w > 0 for w in W) and W == sorted(W)
     assert T == sorted(T)
@@ -90,9 +90,9 @@ def test_cli_design(tmp_path):
     assert [r["modules"] for r in rows] == [1, 2, 3]
     assert all(r["T_Nm"] == pytest.approx(r["T_drake_Nm"]) for r in rows)
     assert [r["W_m3"] for r in rows] == sorted(r["W_m3"] for r in rows)
-    assert data["seed_closed_forms"]["decision"]["argmax_modules"] == 3  # the dissertation's forms
+    assert data["dissertation_closed_forms"]["decision"]["argmax_modules"] == 3  # the dissertation's forms
     assert (out / "design.png").stat().st_size > 0
-    assert data["two_modules_if"]["seed_closed_forms"]["torque_cap_Nm"] == [
+    assert data["two_modules_if"]["dissertation_closed_forms"]["torque_cap_Nm"] == [
         [pytest.approx(2.0782, abs=1e-3), pytest.approx(7.5754, abs=1e-3)]]
 
 
@@ -100,7 +100,7 @@ def test_two_modules_win_only_under_a_requirement_or_a_cap():
     """The dissertation's closed forms: 3 modules win eq. 5 as printed; a workspace requirement
     between W(1) and a value past W(2), or a torque cap in [T(2), T(3)), makes 2 win, and
     just outside either range it does not."""
-    f = ds.seed_closed_forms()
+    f = ds.dissertation_closed_forms()
     W, T, n = list(f["W_m3"].values()), list(f["T_Nm"].values()), list(f["W_m3"])
     assert ds.decide(W, T, n)["argmax_modules"] == 3
     c = ds.conditions_for(W, T, n, target=2)
@@ -133,7 +133,7 @@ def test_conditions_are_every_interval_not_their_hull():
 def test_the_design_figure_counts_modules_on_integer_ticks():
     """Module counts are whole: the AU bars' x axis and the argmax's y axis tick 1, 2, ...
     only (matplotlib's default put ticks every 0.5); legends name the dissertation."""
-    f = ds.seed_closed_forms()
+    f = ds.dissertation_closed_forms()
     W, T = list(f["W_m3"].values()), list(f["T_Nm"].values())
     rows = {"modules": list(f["W_m3"]), "W_m3": W, "T_Nm": T,
             "decision": ds.decide(W, T, list(f["W_m3"]))}

@@ -54,7 +54,7 @@ def test_matches_drake(name, rng):
     tau = inverse_dynamics(spec, q, v, vdot)
     M = mass_matrix(spec, q)
     Cv = {form: np.einsum("kij,kj->ki", coriolis_matrix(spec, q, v, form=form), v)
-          for form in ("seed", "skew")}
+          for form in ("dissertation", "skew")}
     phi = gravity_forces(spec, q)
     forces = MultibodyForces(plant)
     for k in range(STATES):
@@ -180,7 +180,7 @@ def test_mass_matrix_spd_and_passivity(name, rng):
     vmax = np.abs(v).max(axis=-1)
     Mmax = np.abs(M).max(axis=(-1, -2))
     scale = Mmax * vmax ** 3
-    for form in ("seed", "skew"):
+    for form in ("dissertation", "skew"):
         N = Mdot - 2 * coriolis_matrix(spec, q, v, form=form)
         quad = np.einsum("ki,kij,kj->k", v, N, v)
         assert np.all(np.abs(quad) <= 1e-7 * scale), form
@@ -276,8 +276,8 @@ def test_appendix_entries_that_survived_ocr(rng):
     """The appendix's 7x7 M uses our joint order (extension, rotation, bend per module,
     then the end-effector revolute). The entries short enough to survive OCR hold:
     M11 = all moving mass, M44 = K19 = the mass above joint 4, M14 = K19 c3, M12 = M45 =
-    M67 = 0, M77 = Ixx7 + m7 d^2 (d: the end-effector's com from the wrist axis; the seed
-    writes L7/2). The dissertation has no actuator inertia: compare M less its reflected part."""
+    M67 = 0, M77 = Ixx7 + m7 d^2 (d: the end-effector's com from the wrist axis; the
+    dissertation writes L7/2). The dissertation has no actuator inertia: compare M less its reflected part."""
     spec = CASES["emrm2"]
     bodies = spec.chain().bodies
     total = sum(b.mass for b in bodies[1:])

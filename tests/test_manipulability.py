@@ -99,10 +99,10 @@ def test_case_study_goal_is_out_of_reach_by_geometry():
     assert ep < 5e-3 and er < 1e-2
 
 
-def test_seed_eq30_candidates_are_consistent():
+def test_dissertation_eq30_candidates_are_consistent():
     spec = ArmSpec()
     q = np.array([0, math.pi / 8, math.pi / 6, 0, math.pi / 8, math.pi / 6, math.pi / 8])
-    c = mn.seed_eq30_candidates(spec, q)
+    c = mn.dissertation_eq30_candidates(spec, q)
     assert c["condition_number_m"] >= 1 and 0 < c["inverse_condition_number_m"] <= 1
     assert c["inverse_condition_number_JJt_m"] == pytest.approx(c["inverse_condition_number_m"] ** 2)
     assert c["inverse_condition_number_mm"] < c["inverse_condition_number_m"]

@@ -2,12 +2,14 @@
 planners as the yardstick (docs/planning.md)."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform
 
 from emrm_drake.arm.spec import ArmSpec
+from emrm_drake.cli import main
 from emrm_drake.experiments.scenario import load_scenario, scenario_path
 from emrm_drake.mechanics.kinematics import forward_kinematics, pose_and_jacobians
 from emrm_drake.systems.obstacles import SphereObstacle
@@ -363,6 +365,35 @@ def test_suite_report_counts_classes_and_gives_each_failure_its_command(tmp_path
     assert "suite_m2_000" not in fails and "suite_m2_003" in fails and "suite_m3_001" in fails
     assert ("`emrm simulate runs/suite/suite_m2_001.yaml --seed 1 --set planning=drake-diffik`"
             in fails)
+    assert "make them first with the `emrm suite` command" in fails  # no suite.json known
+
+
+def test_the_failures_name_the_command_that_writes_the_suite(tmp_path):
+    """The commands read the suite's files, which are generated: the report names the
+    `emrm suite` that writes them, rebuilt from suite.json, and that command writes the
+    same manifest again."""
+    from emrm_drake.batch.suite_report import failures_markdown, suite_manifest
+    from emrm_drake.experiments.suite import suite_command
+
+    rows = _suite_table(tmp_path / "sweep", [
+        ("suite_m2_001", "drake-diffik", {"outcome": "collision", "collision_steps": 4})])
+    made = tmp_path / "made"
+    assert main(["suite", "--modules", "2", "--count", "1", "--seed", "5", "--run-seed", "3",
+                 "--orientation-tolerance", "0", "--out", str(made)]) == 0
+    manifest = json.loads((made / "suite.json").read_text())
+    command = suite_command(manifest, tmp_path / "again")
+    assert command == (f"emrm suite --modules 2 --count 1 --seed 5 --run-seed 3 "
+                       f"--orientation-tolerance 0 --out {tmp_path / 'again'}")
+    assert main(command.split()[1:]) == 0
+    assert json.loads((tmp_path / "again" / "suite.json").read_text()) == manifest
+    fails = failures_markdown(rows, str(made), manifest=suite_manifest(made, [tmp_path]))
+    assert f"`emrm suite --modules 2 --count 1 --seed 5 --run-seed 3 --orientation-tolerance " \
+           f"0 --out {made}` writes them." in fails
+    # kept beside committed results (the parent folder of the sweeps), the suite not there
+    (tmp_path / "suite.json").write_text(json.dumps(manifest))
+    assert suite_manifest(tmp_path / "missing", [tmp_path / "sweep"]) == manifest
+    manifest["params"]["max_turn"] = 0.5  # not a command-line parameter
+    assert suite_command(manifest, "x") is None
 
 
 def test_suite_plot_draws_the_pose_rate_with_its_wilson_interval(tmp_path):

@@ -45,7 +45,7 @@ def test_quick_report_is_one_self_contained_page(quick):
     page = (quick / "report.html").read_text()
     for ex in report.EXPERIMENTS:
         assert f"id='{ex.key}'" in page
-        assert html.escape(ex.seed_says) in page
+        assert html.escape(ex.dissertation_says) in page
     assert page.count("data:image/png;base64,") >= 6  # figures embedded, no links out
     assert not re.search(r"(src|href)=['\"](?!data:|#)", page)
     text = page_text(page)  # the source document is the dissertation; a seed is a random one

@@ -75,7 +75,7 @@ def test_search_inside_limits_finds_only_bend1_straight():
     assert all(f["within_limits"] for f in found)
 
 
-def test_table_requires_the_seed_arm():
+def test_table_requires_the_dissertations_arm():
     with pytest.raises(ValueError, match="Table 2 is written for the dissertation's 2-module"):
         sg.sample_row(ArmSpec(modules=3), 1, 2, np.random.default_rng(0))
 

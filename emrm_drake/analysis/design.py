@@ -2,8 +2,8 @@
 
 Two objectives per arm of i modules plus the end-effector, the workspace volume W(i) (larger
 is better) and the maximum static torque T(i) at Joint 3 (`max_joint3_torque`; smaller is
-better), from the dissertation's closed forms (`seed_closed_forms`, i = 1..4) and from the model
-(`model_objectives`, i = 1..6); `utilities`, `aggregate` (eq. 5) and `decide` rank them.
+better), from the dissertation's closed forms (`dissertation_closed_forms`, i = 1..4) and
+from the model (`model_objectives`, i = 1..6); `utilities`, `aggregate` (eq. 5) and `decide` rank them.
 The choices where the dissertation is silent: docs/analysis.md, "4. Module-count design".
 """
 
@@ -22,10 +22,10 @@ JOINT3 = 2  # zero-based index of module1_bend
 DEFAULT_SHAPE = 1.0
 
 
-# --------------------------------------------------------------------------- seed forms
+# ---------------------------------------------------------- the dissertation's forms
 
 
-def seed_closed_forms(module=None, end_effector=None, stroke: float | None = None,
+def dissertation_closed_forms(module=None, end_effector=None, stroke: float | None = None,
                       g: float = GRAVITY) -> dict:
     """W(i) (m^3) and T(i) (N m) for i = 1..4 from the dissertation's eq. 3 list, with the symbol
     reading of docs/analysis.md, section 4."""
@@ -279,17 +279,17 @@ def argmax_map(W, T, counts, shapes=(0.0, 0.5, 1.0, 2.0, 4.0), K1s=None) -> dict
     return out
 
 
-def plot_design(seed_rows: dict, model_rows: dict, title=None):
+def plot_design(dissertation_rows: dict, model_rows: dict, title=None):
     """Fig. 6 (objective space), Fig. 8 (AU per module count) and the argmax against K1;
     module counts on integer ticks.
 
-    seed_rows / model_rows: {"modules", "W_m3", "T_Nm", "decision"}."""
+    dissertation_rows / model_rows: {"modules", "W_m3", "T_Nm", "decision"}."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(16, 4.8))
     axs = fig.subplots(1, 3)
     forms = "the dissertation's closed forms"
-    for rows, label, mk in ((seed_rows, forms, "s"), (model_rows, "model", "o")):
+    for rows, label, mk in ((dissertation_rows, forms, "s"), (model_rows, "model", "o")):
         W, T = np.asarray(rows["W_m3"]) * 1e3, np.asarray(rows["T_Nm"])
         axs[0].plot(T, W, mk + "-", label=label)
         for i, w, t in zip(rows["modules"], W, T):
@@ -300,26 +300,26 @@ def plot_design(seed_rows: dict, model_rows: dict, title=None):
     axs[0].set_title("objective space (the dissertation's Fig. 6); labels = modules")
     axs[0].legend()
     width = 0.4
-    counts = sorted({int(i) for rows in (seed_rows, model_rows)
+    counts = sorted({int(i) for rows in (dissertation_rows, model_rows)
                      for i in rows["decision"]["modules"]})
-    for k, (rows, label) in enumerate(((seed_rows, forms), (model_rows, "model"))):
+    for k, (rows, label) in enumerate(((dissertation_rows, forms), (model_rows, "model"))):
         d = rows["decision"]
         axs[1].bar(np.asarray(d["modules"]) + (k - 0.5) * width, d["AU"], width, label=label)
     axs[1].set_xticks(counts)
     axs[1].set_xlabel("modules i")
     axs[1].set_ylabel(f"AU(i) = {K1_SEED} U1 + {K2_SEED} U2 (-)")
     axs[1].set_title(f"aggregate utility (the dissertation's Fig. 8), "
-                     f"a = {seed_rows['decision']['utility_shape_a']:g}")
+                     f"a = {dissertation_rows['decision']['utility_shape_a']:g}")
     axs[1].set_ylim(0.0, 1.25 * max(max(rows["decision"]["AU"])
-                                    for rows in (seed_rows, model_rows)))
+                                    for rows in (dissertation_rows, model_rows)))
     axs[1].legend(loc="upper left", fontsize=8)
-    for rows, label, ls in ((seed_rows, "the dissertation's forms", "--"),
+    for rows, label, ls in ((dissertation_rows, "the dissertation's forms", "--"),
                             (model_rows, "model", "-")):
         for a in (0.0, 1.0, 4.0):
             K1s, choice = argmax_curve(rows["W_m3"], rows["T_Nm"], rows["modules"], a)
             axs[2].step(K1s, choice, ls, where="post", label=f"{label}, a = {a:g}")
     axs[2].axvline(K1_SEED, color="k", lw=0.8)
-    axs[2].set_yticks(sorted({int(i) for rows in (seed_rows, model_rows)
+    axs[2].set_yticks(sorted({int(i) for rows in (dissertation_rows, model_rows)
                               for i in rows["modules"]}))
     axs[2].set_xlabel("K1 (weight of workspace), K2 = 1 - K1 (-)")
     axs[2].set_ylabel("argmax modules")

@@ -11,13 +11,13 @@ Choices where the dissertation is silent or wrong
 - Ellipsoids (eq. 26-29): the translational ellipsoid is {J~_v u : |u| <= 1}, i.e. the
   tip velocities reachable with any angular velocity (the projection of the 6-D
   ellipsoid), with semi-axes = singular values of J~_v (3 x n) and principal axes = its
-  left singular vectors; the rotational one likewise from J~_omega. Written as the seed
-  writes eq. 28-29, v' (J~_v J~_v')^-1 v <= 1; `quadratic_form_diagonal` gives that
+  left singular vectors; the rotational one likewise from J~_omega. Written as the
+  dissertation writes eq. 28-29, v' (J~_v J~_v')^-1 v <= 1; `quadratic_form_diagonal` gives that
   form's diagonal in world axes (the dissertation prints diagonal forms, "approximate").
 - Condition number: kappa = sigma_max / sigma_min of the full 6 x n J~ (>= 1; mixes m/s
   and rad/s, as the dissertation's does), and its inverse 1/kappa in (0, 1]. The dissertation's eq. 30
   prints 1.5e-5 for "sigma_1 / sigma_6", which cannot be a condition number (>= 1);
-  `seed_eq30_candidates` evaluates the quantities it could be (docs/analysis.md).
+  `dissertation_eq30_candidates` evaluates the quantities it could be (docs/analysis.md).
 - Yoshikawa's measure: w = sqrt(det(J~ J~')) = the product of the six singular values.
 """
 
@@ -39,7 +39,7 @@ GOAL_RPY = (0.2, 0.4, 0.25)  # rad
 # The dissertation's "given condition" of eq. 28-30 (printed as theta_max): pi/8, pi/8, pi/6, ...
 # theta_1 and theta_4 are extensions, for which pi/8 (m) lies far outside the 0..30 mm
 # stroke: they are read as 0 (the nominal length) and the sensitivity is reported.
-SEED_CONDITION = (0.0, math.pi / 8, math.pi / 6, 0.0, math.pi / 8, math.pi / 6, math.pi / 8)
+DISSERTATION_CONDITION = (0.0, math.pi / 8, math.pi / 6, 0.0, math.pi / 8, math.pi / 6, math.pi / 8)
 
 
 def rate_scaling(spec) -> np.ndarray:
@@ -85,7 +85,7 @@ def measures(spec, q) -> dict:
             "inverse_condition_number": smin / smax, "yoshikawa": np.prod(s, axis=-1)}
 
 
-def seed_eq30_candidates(spec, q) -> dict:
+def dissertation_eq30_candidates(spec, q) -> dict:
     """Quantities the dissertation's 'condition number = 1.5e-5' could be, at one q.
 
     The dissertation's eq. 28 coefficients (1e-5 .. 1e-3) imply velocities in mm/s; with

@@ -19,7 +19,7 @@ from emrm_drake.arm.spec import ArmSpec, as_chain
 SINGULAR_TOL = 1e-8
 PI = math.pi
 
-SEED_JOINT_ORDER = ("module1_extension", "module1_rotation", "module1_bend",
+DISSERTATION_JOINT_ORDER = ("module1_extension", "module1_rotation", "module1_bend",
                     "module2_extension", "module2_rotation", "module2_bend",
                     "end_effector_rotation")
 
@@ -103,17 +103,17 @@ def _formula(name: str, spec, q) -> np.ndarray:
     raise KeyError(name)
 
 
-def _check_seed_arm(spec):
+def _check_dissertation_arm(spec):
     names = tuple(j.name for j in as_chain(spec).joints)
-    if names != SEED_JOINT_ORDER:
+    if names != DISSERTATION_JOINT_ORDER:
         raise ValueError(f"Table 2 is written for the dissertation's 2-module 7-DOF arm, joints "
-                         f"{SEED_JOINT_ORDER} (got {names})")
+                         f"{DISSERTATION_JOINT_ORDER} (got {names})")
 
 
 def sample_row(spec, row: int, count: int, rng: np.random.Generator) -> np.ndarray:
     """(count, 7) configurations satisfying Table 2 row `row` (NaN where it has no real
     solution); free joints uniform inside their limits."""
-    _check_seed_arm(spec)
+    _check_dissertation_arm(spec)
     chain = as_chain(spec)
     q = rng.uniform(chain.lower_limits, chain.upper_limits, size=(count, 7))
     conds = TABLE2[row]
@@ -221,7 +221,7 @@ def search(spec=None, starts: int = 60, seed: int = 0, limits: bool = True,
         ratio = float(singular_ratio(chain, q))
         entry = {"q": q.tolist(), "ratio": ratio, "singular": ratio < SINGULAR_TOL,
                  "within_limits": bool(within_limits(spec, q)), "family": classify(spec, q)}
-        if len(q) == 7 and tuple(j.name for j in chain.joints) == SEED_JOINT_ORDER:
+        if len(q) == 7 and tuple(j.name for j in chain.joints) == DISSERTATION_JOINT_ORDER:
             entry["table2_rows"] = table2_matches(spec, q)
         found.append(entry)
     bar.close()

@@ -5,6 +5,7 @@ its class and the command that reproduces it (docs/planning.md)."""
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from collections import Counter, defaultdict
@@ -225,9 +226,32 @@ def reproduce_command(row: dict, suite_dir: str, only: dict | None = None) -> st
     return f"emrm simulate {suite_dir}/{row[SUITE_FIELD]}.yaml{seed} {sets}".strip()
 
 
-def failures_markdown(rows: list[dict], suite_dir: str, only: dict | None = None) -> str:
-    """Every run that did not reach and hold the pose: its class, numbers and the command."""
-    lines = ["| method | scenario | seed | class | final error [mm] | final angle error [deg] "
+def suite_manifest(suite_dir, result_dirs) -> dict | None:
+    """The `suite.json` of the suite the sweeps ran: the suite folder's own, else one kept
+    beside the results or in their parent folder (the committed results keep theirs, as
+    the suite itself is generated, not committed)."""
+    for d in (suite_dir, *result_dirs, *(Path(d).parent for d in result_dirs)):
+        path = Path(d) / "suite.json"
+        if path.is_file():
+            try:
+                return json.loads(path.read_text())
+            except (OSError, ValueError):
+                return None
+    return None
+
+
+def failures_markdown(rows: list[dict], suite_dir: str, only: dict | None = None,
+                      manifest: dict | None = None) -> str:
+    """Every run that did not reach and hold the pose: its class, numbers and the command,
+    after the `emrm suite` that writes the files the commands read (from `manifest`)."""
+    from emrm_drake.experiments.suite import suite_command
+
+    made_by = None if manifest is None else suite_command(manifest, suite_dir)
+    intro = (f"The commands read the suite's files in `{suite_dir}`; "
+             + (f"`{made_by}` writes them." if made_by else
+                "make them first with the `emrm suite` command that made the suite."))
+    lines = [intro, "",
+             "| method | scenario | seed | class | final error [mm] | final angle error [deg] "
              "| in goal after entering | held [s] | min clearance [mm] | command |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: (method(r), r[SUITE_FIELD], r["seed"])):

@@ -12,7 +12,7 @@ from emrm_drake.cli.args import (DeprecatedOption, UsageError, add_out_arg, add_
                                  float_in_range,
                                  int_in_range, writes_run_directory)
 from emrm_drake.cli.arm import add_model_args, spec_from_args
-from emrm_drake.analysis.manipulability import GOAL_POSITION, GOAL_RPY, SEED_CONDITION
+from emrm_drake.analysis.manipulability import GOAL_POSITION, GOAL_RPY, DISSERTATION_CONDITION
 from emrm_drake.arm.spec import ArmSpec, as_chain
 from emrm_drake.runtime import files
 from emrm_drake.runtime.simulation import terminal_progress
@@ -285,7 +285,7 @@ def _pose_report(spec, q) -> dict:
                        "axes_columns": e["rotational"]["axes"].tolist(),
                        "eq29_form_diagonal_per_(rad/s)^2":
                            e["rotational"]["quadratic_form_diagonal"].tolist()},
-        "seed_eq30_candidates": mn.seed_eq30_candidates(spec, q),
+        "dissertation_eq30_candidates": mn.dissertation_eq30_candidates(spec, q),
     }
 
 
@@ -296,21 +296,21 @@ def _manipulability(args) -> int:
     out = args.work
     spec = spec_from_args(args.model, args.modules)
     chain = as_chain(spec)
-    seed_arm = isinstance(spec, ArmSpec) and chain.num_dof == 7
+    dissertation_arm = isinstance(spec, ArmSpec) and chain.num_dof == 7
     q = _parse_q(spec, args.q)
     data = {"model": chain.name, "jacobian": "tip point, rows [omega; v_tip], scaled by R = "
                                              "diag(max joint rates)",
             "max_joint_rates": chain.velocity_limits.tolist()}
     if q is not None:
         data["at_q"] = _pose_report(spec, q)
-    if seed_arm:
-        data["seed_condition"] = _pose_report(spec, np.array(SEED_CONDITION))
-        data["seed_condition"]["reading"] = ("revolute values as printed; extensions 0 "
+    if dissertation_arm:
+        data["dissertation_condition"] = _pose_report(spec, np.array(DISSERTATION_CONDITION))
+        data["dissertation_condition"]["reading"] = ("revolute values as printed; extensions 0 "
                                              "(pi/8 m is outside the 0..30 mm stroke)")
-        full = np.array(SEED_CONDITION)
+        full = np.array(DISSERTATION_CONDITION)
         full[[0, 3]] = chain.upper_limits[[0, 3]]
-        data["seed_condition_full_extension"] = _pose_report(spec, full)
-        data["seed_printed"] = {"eq28_diagonal_per_(mm/s)^2": [8.00e-5, 1.99e-5, 0.001],
+        data["dissertation_condition_full_extension"] = _pose_report(spec, full)
+        data["dissertation_printed"] = {"eq28_diagonal_per_(mm/s)^2": [8.00e-5, 1.99e-5, 0.001],
                                 "eq29_diagonal_per_(rad/s)^2": [1.0822, 0.5564, 0.6506],
                                 "eq30": 1.5e-5,
                                 "eq28_29_min_over_max_coefficient": 1.99e-5 / 1.0822}
@@ -335,13 +335,13 @@ def _manipulability(args) -> int:
     wmap = mn.workspace_map(spec, args.samples, seed=args.seed)
     data["workspace_map"] = {"samples": wmap["samples"], "overall": wmap["overall"],
                              "statistic": "max over the configurations in each (r, z) bin"}
-    goal_tip = np.array(data["goal_pose"]["tip_position_m"]) if seed_arm else None
+    goal_tip = np.array(data["goal_pose"]["tip_position_m"]) if dissertation_arm else None
     files.save_figure(mn.plot_workspace_map(wmap, goal_tip, f"{chain.name}: best manipulability "
                                          f"per (r, z), {wmap['samples']:,} configurations"),
                    out / "manipulability_map.png")
     files.write_json(out / "manipulability.json", data)
-    if seed_arm:
-        s = data["seed_condition"]
+    if dissertation_arm:
+        s = data["dissertation_condition"]
         print(f"the dissertation's condition: kappa {s['condition_number']:.2f}, 1/kappa "
               f"{s['inverse_condition_number']:.4f}, w {s['yoshikawa']:.3e}")
         g = data["goal_pose"]
@@ -367,7 +367,7 @@ def _singularities(args) -> int:
     files.write_json(out / "singularities.json", {
         "tolerance": {"ratio": sg.SINGULAR_TOL, "definition": "sigma_6/sigma_1 of the tip "
                       "Jacobian with v rows / straight length"},
-        "joint_order": list(sg.SEED_JOINT_ORDER), "table2": rows,
+        "joint_order": list(sg.DISSERTATION_JOINT_ORDER), "table2": rows,
         "search_within_limits": {"groups": g_in, "minima": found_in},
         "search_full_turn": {"groups": g_out, "minima": found_out}})
     files.write_text(out / "table2.md", sg.table_markdown(rows, g_in, g_out))
@@ -385,9 +385,9 @@ def _design(args) -> int:
     from emrm_drake.analysis import design as ds
 
     out = args.work
-    seed_forms = ds.seed_closed_forms()
-    counts_seed = list(seed_forms["W_m3"])
-    Ws, Ts = list(seed_forms["W_m3"].values()), list(seed_forms["T_Nm"].values())
+    dissertation_forms = ds.dissertation_closed_forms()
+    form_counts = list(dissertation_forms["W_m3"])
+    Ws, Ts = list(dissertation_forms["W_m3"].values()), list(dissertation_forms["T_Nm"].values())
     rows = ds.model_objectives(range(1, args.max_modules + 1), args.samples, seed=args.seed,
                                progress=_progress())
     for r in rows:
@@ -396,10 +396,11 @@ def _design(args) -> int:
     n4 = min(4, len(rows))
     shapes = (0.0, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
     data = {
-        "seed_closed_forms": {"modules": counts_seed, "W_m3": Ws, "T_Nm": Ts,
-                              "symbols": seed_forms["symbols"],
-                              "decision": ds.decide(Ws, Ts, counts_seed, args.K1, args.shape),
-                              "argmax_vs_K1_by_shape": ds.argmax_map(Ws, Ts, counts_seed, shapes)},
+        "dissertation_closed_forms": {
+            "modules": form_counts, "W_m3": Ws, "T_Nm": Ts,
+            "symbols": dissertation_forms["symbols"],
+            "decision": ds.decide(Ws, Ts, form_counts, args.K1, args.shape),
+            "argmax_vs_K1_by_shape": ds.argmax_map(Ws, Ts, form_counts, shapes)},
         "model": {"rows": rows,
                   "decision_1_to_4": ds.decide(Wm[:n4], Tm[:n4], range(1, n4 + 1), args.K1, args.shape),
                   f"decision_1_to_{len(rows)}": ds.decide(Wm, Tm, range(1, len(rows) + 1),
@@ -410,23 +411,25 @@ def _design(args) -> int:
         "sweep_deg": list(ds.SWEEP_DEG), "K1": args.K1, "utility_shape_a": args.shape,
     }
     data["two_modules_if"] = {
-        "seed_closed_forms": ds.conditions_for(Ws, Ts, counts_seed, 2, args.K1, args.shape),
+        "dissertation_closed_forms": ds.conditions_for(Ws, Ts, form_counts, 2, args.K1, args.shape),
         "model_1_to_4": ds.conditions_for(Wm[:n4], Tm[:n4], range(1, n4 + 1), 2, args.K1,
                                           args.shape)}
     files.write_json(out / "design.json", data)
-    seed_rows = {"modules": counts_seed, "W_m3": Ws, "T_Nm": Ts,
-                 "decision": data["seed_closed_forms"]["decision"]}
+    dissertation_rows = {"modules": form_counts, "W_m3": Ws, "T_Nm": Ts,
+                         "decision": data["dissertation_closed_forms"]["decision"]}
     model_rows = {"modules": list(range(1, n4 + 1)), "W_m3": Wm[:n4], "T_Nm": Tm[:n4],
                   "decision": data["model"]["decision_1_to_4"]}
-    files.save_figure(ds.plot_design(seed_rows, model_rows,
+    files.save_figure(ds.plot_design(dissertation_rows, model_rows,
                                      "Module-count design (the dissertation's Fig. 6-8)"),
                    out / "design.png")
     print(f"argmax (K1 = {args.K1:g}, a = {args.shape:g}): the dissertation's forms "
-          f"{data['seed_closed_forms']['decision']['argmax_modules']}, model 1..4 "
+          f"{data['dissertation_closed_forms']['decision']['argmax_modules']}, model 1..4 "
           f"{data['model']['decision_1_to_4']['argmax_modules']}, model 1..{len(rows)} "
           f"{data['model'][f'decision_1_to_{len(rows)}']['argmax_modules']}")
     for key, c in data["two_modules_if"].items():
-        print(f"two modules win ({key}) only if {ds.conditions_text(c)}")
+        label = {"dissertation_closed_forms": "the dissertation's forms",
+                 "model_1_to_4": "model 1..4"}[key]
+        print(f"two modules win ({label}) only if {ds.conditions_text(c)}")
     for r in rows:
         change = r["W_last_doubling_change"]
         print(f"{r['modules']} module(s): W = {r['W_m3'] * 1e3:.4g} +- "

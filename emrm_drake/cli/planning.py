@@ -55,7 +55,8 @@ def _parse_only(pairs) -> dict[str, str]:
 
 def _suite_report(args) -> int:
     from emrm_drake.batch.suite_report import (failures_markdown, load_rows, planning_figure,
-                                               planning_table, rates, select_rows)
+                                               planning_table, rates, select_rows,
+                                               suite_manifest)
     from emrm_drake.runtime.files import run_directory, save_figure, write_json, write_text
 
     md = None if args.md is None else check_out_file(args.md, "--md", (".md",))
@@ -78,10 +79,11 @@ def _suite_report(args) -> int:
     table = planning_table(rows)
     print(table)
     where = "".join(f" --only {f}={v}" for f, v in only.items())
+    failures = failures_markdown(rows, args.suite, only, suite_manifest(args.suite, args.dirs))
     text = (f"# Scenario suite: reach and hold per way of planning and module count\n\n"
             f"From `emrm suite-report {' '.join(map(str, args.dirs))} --suite {args.suite}"
             f"{where}` (docs/planning.md).\n\n{table}\n\n## Every failure, its class and the "
-            f"command that reproduces it\n\n{failures_markdown(rows, args.suite, only)}\n")
+            f"command that reproduces it\n\n{failures}\n")
     if md is not None:
         print(f"table and failures: {write_text(md, text)}")
     figure = planning_figure(rows) if plot is not None or args.out is not None else None

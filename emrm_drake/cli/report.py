@@ -53,7 +53,7 @@ class Finding:
 class Experiment:
     key: str
     title: str  # the dissertation's figure or table
-    seed_says: str
+    dissertation_says: str
     full: tuple[str, ...]  # the command's arguments, without --out
     quick: tuple[str, ...]
     figures: tuple[str, ...]  # files of its out dir, embedded when present
@@ -130,14 +130,15 @@ def _list(xs) -> str:
 
 def _manipulability_findings(d: Path) -> list[Finding]:
     data = _json(d / "manipulability.json")
-    s = data["seed_condition"]
+    s = data["dissertation_condition"]
     kappa = s["condition_number"]
-    seed = data["seed_printed"]["eq30"]
+    seed = data["dissertation_printed"]["eq30"]
     return [Finding("eq30", f"eq. 30: the condition number at the dissertation's configuration is "
                     f"{seed:g}", "refuted" if seed < 1 <= kappa else "not resolved",
                     f"a condition number is >= 1; ours is {kappa:.1f} (1/kappa = "
                     f"{1 / kappa:.3g}); the dissertation's ratio of its eq. 28-29 coefficients is "
-                    f"{data['seed_printed']['eq28_29_min_over_max_coefficient']:.3g}, so 1.5e-5 "
+                    f"{data['dissertation_printed']['eq28_29_min_over_max_coefficient']:.3g}, "
+                    "so 1.5e-5 "
                     f"reads as 1/kappa^2 at a slower extension rate than printed")]
 
 
@@ -145,9 +146,9 @@ def _design_findings(d: Path) -> list[Finding]:
     from emrm_drake.analysis.design import conditions_text
 
     data = _json(d / "design.json")
-    seed = data["seed_closed_forms"]
+    seed = data["dissertation_closed_forms"]
     picks = lambda m: sorted({_argmax_at(p, data["K1"]) for p in m.values()})
-    seed_picks = picks(seed["argmax_vs_K1_by_shape"])
+    dissertation_picks = picks(seed["argmax_vs_K1_by_shape"])
     model_picks = picks(data["model"]["argmax_vs_K1_by_shape_1_to_4"])
     shapes = ", ".join(f"{float(a):g}" for a in seed["argmax_vs_K1_by_shape"])
     wins = seed["decision"]["argmax_modules"]
@@ -157,10 +158,10 @@ def _design_findings(d: Path) -> list[Finding]:
                     verdict,
                     f"the dissertation prints no U1, U2 and no constraint of eq. 3; at K1 = "
                     f"{data['K1']:g} and utility shapes a = {shapes} without a threshold its "
-                    f"closed forms pick {_list(seed_picks)} modules and the model "
+                    f"closed forms pick {_list(dissertation_picks)} modules and the model "
                     f"{_list(model_picks)} (of 1-4); two modules win if "
-                    f"{conditions_text(c['seed_closed_forms'])} (closed forms, a = "
-                    f"{c['seed_closed_forms']['utility_shape_a']:g}), if "
+                    f"{conditions_text(c['dissertation_closed_forms'])} (closed forms, a = "
+                    f"{c['dissertation_closed_forms']['utility_shape_a']:g}), if "
                     f"{conditions_text(c['model_1_to_4'])} (model)")]
 
 
@@ -602,7 +603,8 @@ def render_html(results: list[dict], quick: bool, seconds: float, command: str,
         verdicts = "".join(f"<li>{badge(f['verdict'])}: {e(f['claim'])}. {e(f['evidence'])}</li>"
                            for f in r["findings"])
         parts.append(f"<section id='{r['key']}'><h2>{e(r['title'])}</h2>"
-                     f"<p><b>The dissertation:</b> {e(r['seed_says'])}.</p><ul>{verdicts}</ul>"
+                     f"<p><b>The dissertation:</b> {e(r['dissertation_says'])}.</p>"
+                     f"<ul>{verdicts}</ul>"
                      f"<p><b>Regenerate:</b> <code>{e(r['command'])}</code> "
                      f"({r['seconds']:.0f} s)</p>{figs}{table}</section>")
     entries = "".join(f"<dt>{e(term)}</dt><dd>{e(meaning)}</dd>"
@@ -670,7 +672,7 @@ def _report(args) -> int:
         figures = [(str(final / name), base64.b64encode((target / name).read_bytes()).decode())
                    for name in ex.figures if (target / name).exists()]
         table = (target / ex.table).read_text() if ex.table and (target / ex.table).exists() else ""
-        results.append({"key": ex.key, "title": ex.title, "seed_says": ex.seed_says,
+        results.append({"key": ex.key, "title": ex.title, "dissertation_says": ex.dissertation_says,
                         "command": shown, "seconds": seconds, "findings": found,
                         "figures": figures, "table": table,
                         "table_name": str(final / ex.table) if ex.table else None})

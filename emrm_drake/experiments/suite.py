@@ -27,6 +27,7 @@ its own `numpy.random.default_rng([seed, modules, index])`.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -370,3 +371,22 @@ def write_suite_files(directory: Path, files: dict, modules, count: int, seed: i
         "modules": list(modules), "count": count, "seed": seed,
         "run_seeds": "per file" if fixed_run_seed is None else fixed_run_seed,
         "params": dataclasses.asdict(params or SuiteParams()), "files": sorted(files)})
+
+
+def suite_command(manifest: dict, out) -> str | None:
+    """The `emrm suite` that writes the suite a `suite.json` describes into `out`, or None
+    where it was made with parameters the command line does not set."""
+    params = dict(manifest.get("params", {}))
+    tolerance = params.pop("orientation_tolerance", None)
+    defaults = json.loads(json.dumps(dataclasses.asdict(SuiteParams())))  # as suite.json has it
+    defaults.pop("orientation_tolerance")
+    if params != defaults:
+        return None
+    words = ["emrm suite", "--modules", ",".join(map(str, manifest["modules"])),
+             "--count", str(manifest["count"]), "--seed", str(manifest["seed"])]
+    if manifest.get("run_seeds", "per file") != "per file":
+        words += ["--run-seed", str(manifest["run_seeds"])]
+    if tolerance != 5.0:
+        words += ["--orientation-tolerance", f"{tolerance or 0:g}"]
+    return " ".join(words + ["--out", str(out)])
+

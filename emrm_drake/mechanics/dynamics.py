@@ -4,8 +4,8 @@ M(q) vdot + C(q, v) v + phi(q) + J_t(q)' F_t = tau (eq. 39) for any serial `Chai
 `inverse_dynamics` (recursive Newton-Euler, eq. 35-37, O(n)), `mass_matrix`,
 `coriolis_matrix`, `gravity_forces` and `global_matrices` (the global form, eq. 38-39),
 `bias_forces`, `forward_dynamics`. Conventions and the algorithm: docs/dynamics.md; the
-seed's errata, numbered and cited below as "erratum N": docs/dynamics.md, "Seed errata in
-chapter IV".
+dissertation's errata, numbered and cited below as "erratum N": docs/dynamics.md, "The
+dissertation's errata in chapter IV".
 """
 
 from __future__ import annotations
@@ -216,7 +216,8 @@ def inverse_dynamics(spec, q, v, vdot, gravity=GRAVITY, tip_wrench=None) -> np.n
 
 
 def bias_forces(spec, q, v, gravity=GRAVITY) -> np.ndarray:
-    """C(q, v) v + phi(q): what a computed-torque controller adds to M vdot (seed's f_0)."""
+    """C(q, v) v + phi(q): what a computed-torque controller adds to M vdot (the
+    dissertation's f_0)."""
     v = np.asarray(v, dtype=float)
     return inverse_dynamics(spec, q, v, np.zeros(v.shape), gravity)
 
@@ -277,16 +278,16 @@ def mass_matrix(spec, q) -> np.ndarray:
     return 0.5 * (M + np.swapaxes(M, -1, -2)) + np.diag(m.reflected)
 
 
-def coriolis_matrix(spec, q, v, form: str = "seed") -> np.ndarray:
+def coriolis_matrix(spec, q, v, form: str = "dissertation") -> np.ndarray:
     """C(q, v) (..., n, n) with C v the Coriolis and centrifugal forces (eq. 39).
 
-    form "seed": C = S'G'(JG ad_Sqd Gamma + ad*_V J)GS, the dissertation's (docs/dynamics.md,
-    erratum 5 for signs);
+    form "dissertation": C = S'G'(JG ad_Sqd Gamma + ad*_V J)GS, the dissertation's
+    (docs/dynamics.md, erratum 5 for signs);
     form "skew": ad*_V J replaced by -bar(JV), so that Mdot - 2C is skew symmetric
     (docs/dynamics.md, erratum 7). Both give the same C v.
     """
-    if form not in ("seed", "skew"):
-        raise ValueError(f"coriolis_matrix: form must be 'seed' or 'skew' (got {form!r})")
+    if form not in ("dissertation", "skew"):
+        raise ValueError(f"coriolis_matrix: form must be 'dissertation' or 'skew' (got {form!r})")
     chain, m, G, W, _ = _global(spec, q)
     v = _check(chain, "v", v)
     n = chain.num_dof
@@ -301,7 +302,7 @@ def coriolis_matrix(spec, q, v, form: str = "seed") -> np.ndarray:
     GammaW[..., 1:, :, :] = G[..., idx, idx - 1, :, :] @ W[..., :-1, :, :]
     Y = -_ad(m.S * v[..., None]) @ GammaW  # ad_Sqd Gamma W, ad_Sqd = diag(-ad_{S_i qd_i})
     Wdot = (_dense(G) @ Y.reshape(shape + (6 * n, n))).reshape(Y.shape)  # G ad_Sqd Gamma GS
-    if form == "seed":
+    if form == "dissertation":
         X = m.J @ Wdot - np.swapaxes(_ad(V[..., 0]), -1, -2) @ (m.J @ W)
     else:
         X = m.J @ Wdot - _bar(P[..., 0]) @ W
