@@ -266,11 +266,14 @@ def test_every_controller_that_reaches_the_case_study_reaches_every_goal_of_the_
         assert m["reach_and_hold"], controller
 
 
-def test_a_sweep_runs_a_task_sequence():
+def test_a_sweep_runs_a_task_sequence(tmp_path):
     from emrm_drake.batch.sweep.run import case_study_metrics, execute
+    from emrm_drake.batch.sweep.table import ResultsTable
 
     result = execute(case_study_metrics, TOUR.read_text(), {"duration": 3.5})
     assert result["status"] == "ok", result["error"]
     m = result["metrics"]
     assert m["tasks_given"] == 4 and m["tasks"][0]["reached"] and not m["reach_and_hold"]
     assert m["tasks"][-1]["ended_by"] == "not begun"
+    row = ResultsTable(tmp_path / "results.csv", []).append(("1",), result)  # its columns
+    assert row["tasks_given"] == "4" and int(row["tasks_reached"]) == m["tasks_reached"] >= 1

@@ -29,7 +29,7 @@ METRICS = (
     "hf_power_fraction", "du_sign_changes_per_s", "sim_time_s", "wall_time_s",
     "real_time_factor", "true_arm_max_length_m", "path_length_ratio", "planning_time_s",
     "planning_success", "planned_duration_s", "planning_failure", "planning", "repulsion",
-    "modules", "energy_J", "peak_torque_share",
+    "modules", "energy_J", "peak_torque_share", "tasks_given", "tasks_reached",
 )
 # Per-joint metrics over one kind of joint, so that each column has one unit (the joint
 # errors come so from the run): (column, metric, how the joints combine, prismatic)
