@@ -242,3 +242,93 @@ def test_a_core_compiles_with_sigint_held(monkeypatch):
     assert twice(1.5) == 3.0 and twice(2.0) == 4.0  # compiled once, for float64
     assert len(masks) == 1 and signal.SIGINT in masks[0]
     assert signal.pthread_sigmask(signal.SIG_BLOCK, set()) == before
+
+
+# ----------------------------------------------------------------- the compiled IK step
+
+
+def _ik_cases(rng, ik, count):
+    """Random IK periods: near the nominal tip pose and far from it, straight (the singular
+    start) and bent, joints at and inside their bounds, 0-4 sensed links at distances
+    inside and outside the surface of influence, with and without a posture (NaN: none)."""
+    from emrm_drake.mechanics.kinematics import forward_kinematics
+    from emrm_drake.mechanics.lie import so3_exp
+
+    n, lower, upper = ik.n, ik.lower, ik.upper
+    for k in range(count):
+        q_d = rng.uniform(lower, upper)
+        if k % 5 == 0:  # straight (the singular start), or on the lower bounds
+            q_d[:] = np.clip(lower if k % 2 else 0.0 * lower, lower + 0.01, upper - 0.01)
+        calm = k % 4 == 0  # at rest, on the goal, no model error: no bound binds
+        q_m = (q_d + rng.normal(scale=0.0 if calm else 0.01, size=n)).clip(lower, upper)
+        X_d = forward_kinematics(ik.spec, q_d + rng.normal(
+            scale=1e-4 if calm else 0.05 if k % 2 else 0.5, size=n))
+        X_m = forward_kinematics(ik.spec, q_m)
+        X_m[:3, :3] = so3_exp(rng.normal(scale=0.0 if calm else 0.01, size=3)) @ X_m[:3, :3]
+        sensed = {}
+        for i in rng.choice(np.arange(1, ik._nb), size=k % 5, replace=False):
+            u = rng.normal(size=3)
+            sensed[int(i)] = (float(rng.uniform(1e-4, 0.011)), rng.normal(scale=0.02, size=3),
+                              u / np.linalg.norm(u))
+        posture = None
+        if k % 3 == 1:
+            posture = np.concatenate([rng.uniform(lower, upper), rng.normal(size=n)])
+        elif k % 3 == 2:
+            posture = np.full(2 * n, np.nan)
+        yield (q_d, rng.normal(scale=0.0 if calm else 0.2, size=n),
+               rng.normal(scale=0.0 if calm else 0.003, size=6), X_d,
+               rng.normal(scale=0.0 if calm else 0.05, size=6), q_m, X_m, sensed,
+               rng.integers(-1, 2, size=n).astype(float) if k % 2 else None, posture)
+
+
+@compiled
+@pytest.mark.parametrize("modules,calibration", [(2, "desired"), (2, "measured"),
+                                                 (4, "desired")])
+def test_the_compiled_ik_step_agrees_with_the_numpy_step(modules, calibration):
+    """To 1e-12, the rates to 1e-12 or 1e-15 cond(A), whichever is larger: the two
+    kinematics (the product of exponentials, Drake's plant) agree to rounding, and eq.
+    19's solve scales a rounding difference by its condition number (up to 4e4 for the
+    13-joint arm near its straight start, where the damping alone keeps it regular)."""
+    from emrm_drake.arm.spec import ArmSpec
+    from emrm_drake.systems.oca_ik import OcaIk, OcaIkParams, wdls_problem
+
+    ik = OcaIk(ArmSpec(modules=modules), {}, OcaIkParams(calibration=calibration))
+    rng = np.random.default_rng(modules)
+    period = ik.params.period
+    kinds = set()
+    for args in _ik_cases(rng, ik, 120):
+        c, r = ik.step(*args), ik.step_numpy(*args)
+        assert c["active"] == r["active"]
+        kinds.add((r["active"] > 0, args[9] is not None, bool(np.any(r["bounds_active"]))))
+        np.testing.assert_array_equal(c["bounds_active"], r["bounds_active"])
+        np.testing.assert_array_equal(c["clearance"], r["clearance"])
+        for key in ("q_d", "offset", "task_jacobian", "task_rate", "obstacle_jacobian",
+                    "obstacle_weight"):
+            np.testing.assert_allclose(c[key], r[key], rtol=0, atol=1e-12, err_msg=key)
+        obstacles = ((r["obstacle_jacobian"], r["obstacle_weight"],
+                      np.zeros(r["active"])) if r["active"] else None)
+        A = wdls_problem(ik.wdls, args[0], r["task_jacobian"], r["task_rate"], obstacles,
+                         args[1])[0]
+        tol = max(1e-12, 1e-15 * np.linalg.cond(A))
+        np.testing.assert_allclose(c["v_d"], r["v_d"], rtol=0, atol=tol)
+        np.testing.assert_allclose(c["a_d"] * period, r["a_d"] * period, rtol=0, atol=tol)
+    # every kind of period was met: obstacle tasks, a posture, bounds binding, and not
+    assert {(True, True, True), (False, False, False), (True, False, True)} <= kinds, kinds
+
+
+@compiled
+def test_the_ik_step_is_the_compiled_one_unless_told_not_to(monkeypatch):
+    from emrm_drake.arm.spec import ArmSpec
+    from emrm_drake.systems import oca_ik
+
+    ik = oca_ik.OcaIk(ArmSpec(), {})
+    args = next(_ik_cases(np.random.default_rng(0), ik, 1))
+    calls = []
+    monkeypatch.setattr(oca_ik, "ik_step_core", lambda *a: calls.append(1) or
+                        __import__("emrm_drake.systems.ik_core", fromlist=["x"]).ik_step_core(*a))
+    monkeypatch.setenv("EMRM_JIT", "0")
+    ik.step(*args)
+    assert not calls
+    monkeypatch.delenv("EMRM_JIT")
+    ik.step(*args)
+    assert calls

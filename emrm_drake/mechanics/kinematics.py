@@ -60,6 +60,11 @@ def home_tip_pose(spec) -> np.ndarray:
     return _twists_cached(as_chain(spec))[2]
 
 
+def home_joint_frames(spec) -> np.ndarray:
+    """(n, 4, 4): every joint frame (its child body's frame) at q = 0."""
+    return _twists_cached(as_chain(spec))[1]
+
+
 def check_q(chain, q) -> np.ndarray:
     """q as a float array of shape (..., the chain's dof), or a ValueError saying so."""
     q = np.asarray(q, dtype=float)

@@ -23,8 +23,9 @@ from emrm_drake.arm.plant import make_plant
 from emrm_drake.arm.spec import as_chain
 from emrm_drake.mechanics.lie import so3_exp, so3_log
 from emrm_drake.runtime.checks import Range, check_ranges, short
+from emrm_drake.mechanics.kinematics import home_joint_frames, home_tip_pose, twists
 from emrm_drake.runtime.jit import enabled as jit_enabled
-from emrm_drake.runtime.jit import njit
+from emrm_drake.systems.ik_core import box_qp_core, ik_step_core
 from emrm_drake.systems.planner import MOTION_PERIOD
 
 
@@ -116,57 +117,6 @@ def box_qp(A, b, lo, hi, active=None, max_iterations: int | None = None):
                               np.ascontiguousarray(hi, dtype=float), at,
                               50 + 10 * n if max_iterations is None else int(max_iterations))
     return (x, at) if done else _bvls(A, b, lo, hi)
-
-
-@njit
-def box_qp_core(A, b, lo, hi, at, max_iterations):
-    """`box_qp_numpy`'s active-set method in loops numba compiles: (x, active, done);
-    done False after `max_iterations` (the caller hands the problem to BVLS)."""
-    n = b.shape[0]
-    at = at.copy()
-    x = np.empty(n)
-    if not np.any(at != 0.0):
-        x = np.linalg.solve(A, b)
-        clear = True
-        for i in range(n):
-            if x[i] > hi[i]:
-                at[i], clear = 1.0, False
-            elif x[i] < lo[i]:
-                at[i], clear = -1.0, False
-        if clear:
-            return x, at, True
-    for _ in range(max_iterations):
-        free = np.flatnonzero(at == 0.0)
-        held = np.flatnonzero(at != 0.0)
-        for i in range(n):
-            x[i] = hi[i] if at[i] > 0.0 else lo[i]
-        if free.size:
-            m = free.size
-            Af = np.empty((m, m))
-            rhs = b[free] - A[free][:, held] @ x[held] if held.size else b[free].copy()
-            for r in range(m):
-                for c in range(m):
-                    Af[r, c] = A[free[r], free[c]]
-            x[free] = np.linalg.solve(Af, rhs)
-            k, worst = -1, 1e-12
-            for r in range(m):
-                i = free[r]
-                v = max(x[i] - hi[i], lo[i] - x[i])
-                if v > worst:
-                    k, worst = i, v
-            if k >= 0:
-                at[k] = 1.0 if x[k] > hi[k] else -1.0
-                continue
-        g = A @ x - b  # at hi optimal iff g <= 0; at lo iff g >= 0
-        k, worst = -1, 1e-12
-        for i in range(n):
-            v = at[i] * g[i]  # > 0: held against the side the cost pulls away from
-            if v > worst:
-                k, worst = i, v
-        if k < 0:
-            return np.minimum(np.maximum(x, lo), hi), at, True
-        at[k] = 0.0
-    return x, at, False
 
 
 def box_qp_numpy(A, b, lo, hi, active=None, max_iterations: int | None = None):
@@ -316,6 +266,12 @@ def solve_wdls(params: WdlsParams, q, Jx, xdot, obstacles=None, v_prev=None) -> 
 
 
 _ORIGIN = np.zeros(3)
+_EMPTY = np.zeros(0)
+
+
+def _offset_gain(P: OcaIkParams) -> float:
+    """The calibration offset's low-pass gain per period."""
+    return P.period / (P.offset_time + P.period) if P.offset_time > 0 else 1.0
 DEFAULT_SENSOR_RANGE = 0.010  # m: the IR sensors see this far
 
 
@@ -370,6 +326,14 @@ class OcaIk(LeafSystem):
                                task_weight=[P.rotation_weight] * 3 + [1.0] * 3,
                                damping=P.damping, dt=P.period, amax=P.max_acceleration)
         self.lower, self.upper = self.wdls.lower, self.wdls.upper
+        # what the compiled step reads besides the period's inputs and `_scalars`: the
+        # nominal arm's product of exponentials, the gains and the limits, packed once
+        W = self.wdls
+        self._core = (np.ascontiguousarray(twists(chain)),
+                      np.ascontiguousarray(home_joint_frames(chain)),
+                      np.ascontiguousarray(home_tip_pose(chain)),
+                      np.array([self._task_gain, W.task_weight]),
+                      np.array([W.lower, W.upper, W.vmax]))
 
         self._desired_pose = self.DeclareAbstractInputPort("desired_pose", Value(RigidTransform()))
         self._desired_velocity = self.DeclareVectorInputPort("desired_spatial_velocity", 6)
@@ -478,7 +442,44 @@ class OcaIk(LeafSystem):
 
     def step(self, q_d, v_d, offset, X_d, V_d, q_m, X_m, sensed, bounds_active=None,
              posture=None) -> dict:
-        """One period of eq. 19: the numeric core, callable without a diagram.
+        """One period of eq. 19 (`step_numpy`'s arguments and result): compiled
+        (`ik_core.ik_step_core`) when compiled cores are on, else `step_numpy` itself."""
+        if not jit_enabled():
+            return self.step_numpy(q_d, v_d, offset, X_d, V_d, q_m, X_m, sensed,
+                                   bounds_active, posture)
+        sensed_rows = np.array([(i, d, *p_B, *u) for i, (d, p_B, u) in sensed.items()],
+                               float).reshape(len(sensed), 8)
+        at = (np.zeros(self.n) if bounds_active is None
+              else np.asarray(bounds_active, dtype=float))
+        posture = _EMPTY if posture is None else np.asarray(posture, dtype=float)
+        (q_next, qdot, a_d, offset, clearance, active, at, done, A, b, lo, hi, Jx, xdot, Jz,
+         wz) = ik_step_core(np.asarray(q_d, float), np.asarray(v_d, float),
+                            np.asarray(offset, float), np.asarray(X_d, float),
+                            np.asarray(V_d, float), np.asarray(q_m, float),
+                            np.asarray(X_m, float), sensed_rows, at, posture, *self._core,
+                            self._scalars())
+        if not done:
+            qdot, at = _bvls(A, b, lo, hi)
+            period = self.params.period
+            q_next, a_d = q_d + qdot * period, (qdot - v_d) / period
+        return {"q_d": q_next, "v_d": qdot, "a_d": a_d, "offset": offset,
+                "clearance": clearance, "active": int(active), "bounds_active": at,
+                "task_jacobian": Jx, "task_rate": xdot, "obstacle_jacobian": Jz,
+                "obstacle_weight": wz}
+
+    def _scalars(self) -> np.ndarray:
+        """The compiled step's numbers, read from `params` at every period as the numpy
+        step reads them (the obstacle task's, the posture gain, the calibration)."""
+        P, W = self.params, self.wdls
+        return np.array([self._nb, _offset_gain(P), P.calibration == "desired",
+                         self.sensor_range, P.surface_of_influence, P.obstacle_weight,
+                         P.obstacle_gain, P.posture_gain, W.damping, W.dt, W.amax,
+                         50 + 10 * self.n], float)
+
+    def step_numpy(self, q_d, v_d, offset, X_d, V_d, q_m, X_m, sensed, bounds_active=None,
+                   posture=None) -> dict:
+        """One period of eq. 19: the numeric core, callable without a diagram, on numpy
+        and the nominal plant's kinematics (the compiled step's reference).
 
         X_d, X_m: desired and measured tip poses (4x4); V_d: desired [omega; v] of the tip;
         q_m: measured joints; sensed: `sense(query)`; bounds_active: the last period's
@@ -488,7 +489,7 @@ class OcaIk(LeafSystem):
         checks, the task Jacobian rows and their rates.
         """
         P = self.params
-        alpha = P.period / (P.offset_time + P.period) if P.offset_time > 0 else 1.0
+        alpha = _offset_gain(P)
         X_nom, Jx = self.tip_pose_and_jacobian(q_d)
         measured = (pose_error(X_m, X_nom) if P.calibration == "desired"  # X_nom is at q_d
                     else self.model_offset(X_m, q_m))

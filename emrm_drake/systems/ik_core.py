@@ -1,0 +1,329 @@
+"""The OCA-IK's period (`OcaIk.step`) as one compiled function, for the IK's 100 Hz update
+(`runtime.jit`: numba where installed, unless `EMRM_JIT=0`; `OcaIk.step_numpy` stays the
+reference, and the tests hold the two to 1e-12).
+
+The numpy step asks the nominal plant for its kinematics (Drake's C++, a pybind11 call
+each); here the nominal arm's product of exponentials (`mechanics.kinematics`, which the
+tests hold to Drake's plant to 1e-15) runs inside the compiled code, with the pose
+errors, eq. 19's matrices and the bounded solve (`box_qp_core`), so one period is one
+call out of Python.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from emrm_drake.runtime.jit import njit
+
+_NEAR_PI = 3.0  # rad: as `mechanics.lie.so3_log`
+
+
+@njit
+def box_qp_core(A, b, lo, hi, at, max_iterations):
+    """`box_qp_numpy`'s active-set method in loops numba compiles: (x, active, done);
+    done False after `max_iterations` (the caller hands the problem to BVLS)."""
+    n = b.shape[0]
+    at = at.copy()
+    x = np.empty(n)
+    if not np.any(at != 0.0):
+        x = np.linalg.solve(A, b)
+        clear = True
+        for i in range(n):
+            if x[i] > hi[i]:
+                at[i], clear = 1.0, False
+            elif x[i] < lo[i]:
+                at[i], clear = -1.0, False
+        if clear:
+            return x, at, True
+    for _ in range(max_iterations):
+        free = np.flatnonzero(at == 0.0)
+        held = np.flatnonzero(at != 0.0)
+        for i in range(n):
+            x[i] = hi[i] if at[i] > 0.0 else lo[i]
+        if free.size:
+            m = free.size
+            Af = np.empty((m, m))
+            rhs = b[free] - A[free][:, held] @ x[held] if held.size else b[free].copy()
+            for r in range(m):
+                for c in range(m):
+                    Af[r, c] = A[free[r], free[c]]
+            x[free] = np.linalg.solve(Af, rhs)
+            k, worst = -1, 1e-12
+            for r in range(m):
+                i = free[r]
+                v = max(x[i] - hi[i], lo[i] - x[i])
+                if v > worst:
+                    k, worst = i, v
+            if k >= 0:
+                at[k] = 1.0 if x[k] > hi[k] else -1.0
+                continue
+        g = A @ x - b  # at hi optimal iff g <= 0; at lo iff g >= 0
+        k, worst = -1, 1e-12
+        for i in range(n):
+            v = at[i] * g[i]  # > 0: held against the side the cost pulls away from
+            if v > worst:
+                k, worst = i, v
+        if k < 0:
+            return np.minimum(np.maximum(x, lo), hi), at, True
+        at[k] = 0.0
+    return x, at, False
+
+
+# ------------------------------------------------------------------------- SO(3), SE(3)
+@njit
+def _so3_log(R):
+    """`mechanics.lie.so3_log`, term for term."""
+    c = min(max((R[0, 0] + R[1, 1] + R[2, 2] - 1.0) / 2.0, -1.0), 1.0)
+    angle = math.acos(c)
+    wx, wy, wz = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
+    out = np.empty(3)
+    if angle < 1e-9:
+        out[0], out[1], out[2] = 0.5 * wx, 0.5 * wy, 0.5 * wz
+        return out
+    if angle > _NEAR_PI:
+        S = 0.5 * (R + R.T)
+        for i in range(3):
+            S[i, i] -= c
+        k = 0
+        for i in range(1, 3):
+            if S[i, i] > S[k, k]:
+                k = i
+        axis = S[:, k] / math.sqrt((1.0 - c) * S[k, k])
+        if axis[0] * wx + axis[1] * wy + axis[2] * wz < 0.0:
+            axis = -axis
+        return math.atan2(0.5 * math.sqrt(wx * wx + wy * wy + wz * wz), c) * axis
+    f = angle / (2.0 * math.sin(angle))
+    out[0], out[1], out[2] = f * wx, f * wy, f * wz
+    return out
+
+
+@njit
+def _so3_exp(w):
+    """`mechanics.lie.so3_exp`, term for term."""
+    x, y, z = w[0], w[1], w[2]
+    angle = math.sqrt(x * x + y * y + z * z)
+    R = np.eye(3)
+    if angle < 1e-12:
+        return R
+    x, y, z = x / angle, y / angle, z / angle
+    s, v = math.sin(angle), 1.0 - math.cos(angle)
+    R[0, 0], R[0, 1], R[0, 2] = 1.0 - v * (y * y + z * z), v * x * y - s * z, v * x * z + s * y
+    R[1, 0], R[1, 1], R[1, 2] = v * x * y + s * z, 1.0 - v * (x * x + z * z), v * y * z - s * x
+    R[2, 0], R[2, 1], R[2, 2] = v * x * z - s * y, v * y * z + s * x, 1.0 - v * (x * x + y * y)
+    return R
+
+
+@njit
+def _mul4(A, B):
+    """A B for 4x4 homogeneous transforms (last row 0 0 0 1), in loops: small products
+    pay more for a BLAS call than for the arithmetic."""
+    C = np.zeros((4, 4))
+    for i in range(3):
+        for j in range(4):
+            C[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+        C[i, 3] += A[i, 3]
+    C[3, 3] = 1.0
+    return C
+
+
+@njit
+def _rotate(X, v):
+    """The rotation block of a 4x4 X applied to a 3-vector."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = X[i, 0] * v[0] + X[i, 1] * v[1] + X[i, 2] * v[2]
+    return out
+
+
+@njit
+def _cross(a, b):
+    out = np.empty(3)
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+    return out
+
+
+@njit
+def _pose_error(X_d, X):
+    """`oca_ik.pose_error`: [rotation vector of R_d R'; p_d - p]."""
+    R = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = X_d[i, 0] * X[j, 0] + X_d[i, 1] * X[j, 1] + X_d[i, 2] * X[j, 2]
+    out = np.empty(6)
+    out[:3] = _so3_log(R)
+    for i in range(3):
+        out[3 + i] = X_d[i, 3] - X[i, 3]
+    return out
+
+
+@njit
+def _apply_offset(X, offset):
+    """`oca_ik.apply_offset`."""
+    E = _so3_exp(offset[:3])
+    out = X.copy()
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = E[i, 0] * X[0, j] + E[i, 1] * X[1, j] + E[i, 2] * X[2, j]
+        out[i, 3] = X[i, 3] + offset[3 + i]
+    return out
+
+
+@njit
+def _exp_unit_twist(xi, theta):
+    """exp([xi] theta) for a unit revolute or prismatic twist: Rodrigues' rotation and
+    Modern Robotics' Prop. 3.25 translation, (I theta + (1 - c) W + (theta - s) W^2) v."""
+    E = np.eye(4)
+    wx, wy, wz = xi[0], xi[1], xi[2]
+    vx, vy, vz = xi[3], xi[4], xi[5]
+    if wx == 0.0 and wy == 0.0 and wz == 0.0:
+        E[0, 3], E[1, 3], E[2, 3] = vx * theta, vy * theta, vz * theta
+        return E
+    s, c = math.sin(theta), math.cos(theta)
+    W = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
+    W2 = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            W2[i, j] = W[i, 0] * W[0, j] + W[i, 1] * W[1, j] + W[i, 2] * W[2, j]
+    v = (vx, vy, vz)
+    for i in range(3):
+        t = 0.0
+        for j in range(3):
+            E[i, j] = (1.0 if i == j else 0.0) + s * W[i, j] + (1.0 - c) * W2[i, j]
+            t += ((theta if i == j else 0.0) + (1.0 - c) * W[i, j]
+                  + (theta - s) * W2[i, j]) * v[j]
+        E[i, 3] = t
+    return E
+
+
+@njit
+def _products(twists, q):
+    """P[i] = exp(xi_1 q_1) ... exp(xi_i q_i), P[0] the identity: (n + 1, 4, 4)."""
+    n = q.shape[0]
+    P = np.empty((n + 1, 4, 4))
+    P[0] = np.eye(4)
+    for i in range(n):
+        P[i + 1] = _mul4(P[i], _exp_unit_twist(twists[i], q[i]))
+    return P
+
+
+@njit
+def _space_columns(twists, P, count):
+    """The first `count` columns of the space Jacobian [omega; v] at P: Ad(P[i]) xi_i."""
+    J = np.zeros((6, twists.shape[0]))
+    for i in range(count):
+        w = _rotate(P[i], twists[i, :3])
+        v = _rotate(P[i], twists[i, 3:]) + _cross(P[i, :3, 3], w)
+        J[:3, i] = w
+        J[3:, i] = v
+    return J
+
+
+@njit
+def tip_pose_and_jacobian_core(twists, home_tip, q):
+    """The nominal tip pose (4x4) and its [omega; v_tip] world Jacobian at q: what
+    `OcaIk.tip_pose_and_jacobian` asks Drake for."""
+    n = q.shape[0]
+    P = _products(twists, q)
+    X = _mul4(P[n], home_tip)
+    J = _space_columns(twists, P, n)
+    p = X[:3, 3]
+    for i in range(n):
+        J[3:, i] = J[3:, i] + _cross(J[:3, i], p)
+    return X, J
+
+
+# --------------------------------------------------------------------------- one period
+@njit
+def ik_step_core(q_d, v_d, offset, X_d, V_d, q_m, X_m, sensed, at, posture, twists,
+                 home_frames, home_tip, gains, limits, scalars):
+    """`OcaIk.step_numpy` over arrays, few of them (numba's dispatch costs per argument):
+    `sensed` (k, 8), one row per sensed pair in the order sensed: the arm body's index, the
+    distance, the witness point in the body frame, the unit normal from the obstacle to
+    the body; `posture` of length 0 for none; `gains` (2, 6): the task gain and the task
+    weight; `limits` (3, n): lower, upper, vmax; `scalars`: `OcaIk._scalars`.
+    Returns (q_d, v_d, a_d, offset, clearance, active tasks, active set, done, A, b, lo,
+    hi, Jx, xdot, Jz, wz); done False: the bounded solve did not finish (BVLS's turn)."""
+    n_bodies, alpha, calibration_desired = int(scalars[0]), scalars[1], scalars[2] > 0.5
+    sensor_range, influence, weight_max = scalars[3], scalars[4], scalars[5]
+    obstacle_gain, posture_gain, damping = scalars[6], scalars[7], scalars[8]
+    dt, amax, max_iterations = scalars[9], scalars[10], int(scalars[11])
+    task_gain, task_weight = gains[0], gains[1]
+    lower, upper, vmax = limits[0], limits[1], limits[2]
+    n = q_d.shape[0]
+    X_nom, Jx = tip_pose_and_jacobian_core(twists, home_tip, q_d)
+    if calibration_desired:
+        measured = _pose_error(X_m, X_nom)
+    else:
+        P_m = _products(twists, q_m)
+        measured = _pose_error(X_m, _mul4(P_m[n], home_tip))
+    offset = offset + alpha * (measured - offset)
+    xdot = V_d + task_gain * _pose_error(X_d, _apply_offset(X_nom, offset))
+
+    clearance = np.full(n_bodies, sensor_range)
+    k = sensed.shape[0]
+    Jz = np.zeros((k, n))
+    wz = np.zeros(k)
+    zdot = np.zeros(k)
+    active = 0
+    if k:
+        P_m = _products(twists, q_m)
+        Js = _space_columns(twists, P_m, n)
+        for r in range(k):
+            i, d = int(sensed[r, 0]), sensed[r, 1]
+            clearance[i] = min(d, sensor_range)
+            x = min(max((influence - d) / (0.5 * influence), 0.0), 1.0)
+            barrier = max(1.0, (0.5 * influence / max(d, 1e-4)) ** 2)
+            w = weight_max * (x * x * (3.0 - 2.0 * x)) * barrier
+            if w <= 0:
+                continue
+            X_B = _mul4(P_m[i], home_frames[i - 1])  # joint i - 1 moves body i
+            p_W = _rotate(X_B, sensed[r, 2:5]) + X_B[:3, 3]
+            u = sensed[r, 5:8]
+            for j in range(i):  # the joints below body i move it
+                Jv = Js[3:, j] + _cross(Js[:3, j], p_W)
+                Jz[active, j] = -(u[0] * Jv[0] + u[1] * Jv[1] + u[2] * Jv[2])
+            wz[active] = w
+            zdot[active] = -obstacle_gain * (influence - d)
+            active += 1
+    Jz, wz, zdot = Jz[:active], wz[:active], zdot[:active]
+
+    A = np.zeros((n, n))  # Jx' W Jx + damping^2 I, in loops (small: no BLAS call)
+    b = np.zeros(n)
+    for i in range(n):
+        for j in range(n):
+            t = 0.0
+            for r in range(6):
+                t += Jx[r, i] * (task_weight[r] * Jx[r, j])
+            A[i, j] = t
+        A[i, i] += damping ** 2
+        t = 0.0
+        for r in range(6):
+            t += Jx[r, i] * (task_weight[r] * xdot[r])
+        b[i] = t
+    if posture.shape[0] and not np.isnan(posture[0]):
+        rest = posture[n:] + posture_gain * (posture[:n] - q_d)
+        rest = rest - np.linalg.pinv(Jx, rcond=1e-6) @ (Jx @ rest)
+        b += damping ** 2 * rest
+    if active:
+        for i in range(n):
+            for j in range(n):
+                t = 0.0
+                for r in range(active):
+                    t += Jz[r, i] * (wz[r] * Jz[r, j])
+                A[i, j] += t
+            t = 0.0
+            for r in range(active):
+                t += Jz[r, i] * (wz[r] * zdot[r])
+            b[i] += t
+    lo = np.maximum(-vmax, (lower - q_d) / dt)
+    hi = np.minimum(vmax, (upper - q_d) / dt)
+    if np.isfinite(amax):
+        lo = np.maximum(lo, np.minimum(v_d - amax * dt, hi))
+        hi = np.minimum(hi, np.maximum(v_d + amax * dt, lo))
+    qdot, at, done = box_qp_core(A, b, lo, hi, np.sign(at), max_iterations)
+    return (q_d + qdot * dt, qdot, (qdot - v_d) / dt, offset, clearance, active, at, done,
+            A, b, lo, hi, Jx, xdot, Jz, wz)
