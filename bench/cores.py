@@ -7,7 +7,8 @@ references, per call, on the problems they meet.
 tight boxes (most bounds active) and warm starts. The potential field's velocity
 (`planner.field_velocity`, eq. 40-51, and `field_core`): the reference inside the
 obstacles' influence, with the tool's 5 points and the clear-path release, among 1 and
-among 10 obstacles of every shape. Prints each first call's cost (compiling, or loading
+among 10 obstacles of every shape. The OCA-IK's whole period (`OcaIk.step` against
+`OcaIk.step_numpy`), 2 and 6 modules, with 0-4 sensed links. Prints each first call's cost (compiling, or loading
 numba's cache: runtime/jit.py says where), then microseconds per call of each path and
 their ratio, measured in the same run.
 """
@@ -24,10 +25,11 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from emrm_drake.arm.spec import ArmSpec  # noqa: E402
 from emrm_drake.runtime import jit  # noqa: E402
 from emrm_drake.systems.field_core import PackedObstacles  # noqa: E402
 from emrm_drake.systems.obstacles import SHAPES  # noqa: E402
-from emrm_drake.systems.oca_ik import box_qp, box_qp_numpy  # noqa: E402
+from emrm_drake.systems.oca_ik import OcaIk, box_qp, box_qp_numpy  # noqa: E402
 from emrm_drake.systems.planner import (FieldState, PlannerParams,  # noqa: E402
                                         compiled_field_velocity, field_velocity)
 
@@ -97,7 +99,37 @@ def main() -> int:
         print(f"field_velocity, {count} obstacle(s): first compiled call {first:.2f} s; numpy "
               f"{numpy_us:.1f} us, compiled {compiled_us:.1f} us per call, "
               f"{numpy_us / compiled_us:.1f}x faster")
+    for modules in (2, 6):
+        ik = OcaIk(ArmSpec(modules=modules), {})
+        cases = list(ik_cases(np.random.default_rng(modules), ik, 64))
+        start = time.perf_counter()
+        ik.step(*cases[0])
+        first = time.perf_counter() - start
+        numpy_us = per_call(ik.step_numpy, cases, args.calls)
+        compiled_us = per_call(ik.step, cases, args.calls)
+        print(f"OCA-IK period, {modules} modules ({ik.n} joints): first compiled call "
+              f"{first:.2f} s; numpy {numpy_us:.1f} us, compiled {compiled_us:.1f} us per "
+              f"call, {numpy_us / compiled_us:.1f}x faster")
     return 0
+
+
+def ik_cases(rng, ik, count):
+    """IK periods near the nominal tip pose, the arm moving, 0-4 sensed links."""
+    from emrm_drake.mechanics.kinematics import forward_kinematics
+
+    n = ik.n
+    for k in range(count):
+        q_d = rng.uniform(ik.lower, ik.upper)
+        q_m = (q_d + rng.normal(scale=0.01, size=n)).clip(ik.lower, ik.upper)
+        sensed = {}
+        for i in rng.choice(np.arange(1, ik._nb), size=k % 5, replace=False):
+            u = rng.normal(size=3)
+            sensed[int(i)] = (float(rng.uniform(1e-3, 0.01)), rng.normal(scale=0.02, size=3),
+                              u / np.linalg.norm(u))
+        yield (q_d, rng.normal(scale=0.02, size=n), np.zeros(6),
+               forward_kinematics(ik.spec, q_d + rng.normal(scale=0.01, size=n)),
+               rng.normal(scale=0.01, size=6), q_m, forward_kinematics(ik.spec, q_m), sensed,
+               np.zeros(n), None)
 
 
 if __name__ == "__main__":

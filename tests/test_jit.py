@@ -332,3 +332,87 @@ def test_the_ik_step_is_the_compiled_one_unless_told_not_to(monkeypatch):
     monkeypatch.delenv("EMRM_JIT")
     ik.step(*args)
     assert calls
+
+
+# ----------------------------------------------------------------- the compiled periods
+
+
+@compiled
+def test_the_compiled_so3_maps_agree_with_lie():
+    """Random rotations, small ones (the log's first branch), and near pi (its symmetric
+    branch), both signs of the axis."""
+    from emrm_drake.mechanics import lie, lie_core
+
+    rng = np.random.default_rng(21)
+    for k in range(600):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = (rng.uniform(0, np.pi), rng.uniform(0, 1e-10),
+                 np.pi - rng.uniform(0, 0.1))[k % 3]
+        w = angle * axis
+        np.testing.assert_allclose(lie_core.so3_exp(w), lie.so3_exp(w), rtol=0, atol=1e-15)
+        R = lie.so3_exp(w)
+        np.testing.assert_allclose(lie_core.so3_log(R), lie.so3_log(R), rtol=0, atol=1e-12)
+        B = lie.so3_exp(rng.normal(size=3))
+        np.testing.assert_allclose(lie_core.mul3(R, B), R @ B, rtol=0, atol=1e-15)
+
+
+@compiled
+@pytest.mark.parametrize("tool_length,repulsion", [(0.02, "goal-aware"), (0.0, "khatib")])
+def test_the_compiled_planner_period_agrees_with_the_numpy_step(tool_length, repulsion):
+    """The planner system's compiled update (`field_core.planner_step_core`) against
+    `PotentialField.step` (with the compiled field, itself held to numpy above) on random
+    states: the reference, its velocity, the status and the memory to 1e-12, the lag's
+    replanning, the stall timer and the tangent memory exercised."""
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    from emrm_drake.mechanics.lie import so3_exp
+    from emrm_drake.systems import field_core
+    from emrm_drake.systems.planner import (PlannerParams, PotentialFieldPlanner,
+                                            step_params)
+
+    rng = np.random.default_rng(22)
+    seen = {"replanned": 0, "stalled": 0, "tangent": 0}
+    for k in range(200):
+        obs = _random_obstacles(rng, 1 + k % 4)
+        goal = RigidTransform(RotationMatrix(so3_exp(rng.normal(size=3))),
+                              rng.normal(scale=0.05, size=3))
+        params = PlannerParams(repulsion=repulsion, influence_distance=0.03,
+                               stall_time=(0.3, 0.0)[k % 2],
+                               tangent_release=("half-space", "clear-path")[k % 2])
+        planner = PotentialFieldPlanner(obs, params, tool_length=tool_length)
+        core = planner.core
+        core.set_goal(goal)
+        m = len(obs)
+        p = np.asarray(obs[0].position) + rng.normal(scale=0.02, size=3)
+        R = so3_exp(rng.normal(size=3))
+        state = core.initial_state(RigidTransform(RotationMatrix(R), p))
+        state.tangents = np.where(rng.uniform(size=(m, 1)) < 0.5, rng.normal(size=(m, 3)), 0.0)
+        state.passed = (rng.uniform(size=m) < 0.3).astype(float)
+        state.stall_timer = float(rng.uniform(0, 0.5))
+        lag = (0.0, 0.01, 0.03)[k % 3]  # under max_lag, between it and replan_lag, beyond
+        d = rng.normal(size=3)
+        measured = RigidTransform(RotationMatrix(R), p + lag * d / np.linalg.norm(d))
+        goal_vector = planner._goal_vector()
+        memory = np.concatenate([state.R_ref.ravel(), state.tangents.ravel(), state.passed,
+                                 [state.stall_timer], goal_vector])
+        V = np.concatenate([state.omega, state.v])
+        out = field_core.planner_step_core(state.p_ref.copy(), V, memory,
+                                           measured.translation(), goal_vector,
+                                           core.packed.kind, core.packed.R, core.packed.c,
+                                           core.packed.rotated, core.packed.params,
+                                           step_params(core))
+        ref = core.step(state, measured)
+        ref_memory = np.concatenate([ref.R_ref.ravel(), ref.tangents.ravel(), ref.passed,
+                                     [ref.stall_timer], goal_vector])
+        np.testing.assert_allclose(out[0], ref.p_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(out[1], np.concatenate([ref.omega, ref.v]), rtol=0,
+                                   atol=1e-12)
+        np.testing.assert_allclose(out[2], [float(ref.stalled),
+                                            np.linalg.norm(core.goal_p - ref.p_ref)],
+                                   rtol=0, atol=1e-12)
+        np.testing.assert_allclose(out[3], ref_memory, rtol=0, atol=1e-12)
+        seen["replanned"] += lag > params.replan_lag
+        seen["stalled"] += bool(ref.stalled)
+        seen["tangent"] += int(np.abs(ref.tangents).sum() > 0)
+    assert all(v > 5 for v in seen.values()), seen

@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from emrm_drake.mechanics.lie_core import mul3, so3_exp, so3_log
 from emrm_drake.runtime.jit import njit
 
 SPHERE, BOX, CYLINDER, CAPSULE = 0, 1, 2, 3  # the shapes `_local_sdf` knows
@@ -251,3 +252,73 @@ def field_velocity_core(p, goal, kind, R, c, rotated, prm, tool, has_tool, point
         v[i] = v[i] + rep_sum[i] + tan_sum[i]
     return v, clearances
 
+
+
+# --------------------------------------------------------------------------- one period
+@njit
+def _norm3(v):
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+@njit
+def _saturate3(v, limit):
+    n = _norm3(v)
+    return v if n <= limit else v * (limit / n)
+
+
+@njit
+def planner_step_core(p_ref, V, memory, p_meas, goal, kind, R, c, rotated, prm, params):
+    """`planner.PotentialField.step` on the planner's state groups: `p_ref` (3), `V`
+    ([omega; v]) and `memory` ([R_ref row by row; tangents (3m); passed (m); stall timer;
+    the goal held]), the measured tip position and `goal` ([p; R row by row]); `params`:
+    `planner.step_params`' fields. Returns the next (desired_position, spatial_velocity,
+    status, memory) groups, the memory aimed at `goal`. `ProjectToRotationMatrix` (Drake's
+    SVD projection) as U V'."""
+    (max_lag, replan_lag, tool_length, points, attractive_gain, rho0, eta, margin,
+     goal_aware, goal_distance, clear_path, tangential_gain, samples_max, max_speed,
+     orientation_gain, max_angular_speed, dt, goal_tolerance, stall_speed,
+     stall_time) = (params[0], params[1], params[2], int(params[3]), params[4], params[5],
+                    params[6], params[7], params[8] > 0.5, params[9], params[10] > 0.5,
+                    params[11], int(params[12]), params[13], params[14], params[15],
+                    params[16], params[17], params[18], params[19])
+    m = kind.shape[0]
+    R_ref = memory[:9].copy().reshape(3, 3)
+    tangents = memory[9:9 + 3 * m].copy().reshape(m, 3)
+    passed = memory[9 + 3 * m:9 + 4 * m].copy()
+    stall_timer = memory[9 + 4 * m]
+    goal_p = goal[:3].copy()
+    goal_R = goal[3:].copy().reshape(3, 3)
+    p = p_ref.copy()
+    if max_lag > 0 and _norm3(p_meas - p) > replan_lag:
+        p = p_meas.copy()
+    tool = np.zeros(3)
+    if tool_length > 0:
+        for i in range(3):
+            tool[i] = -tool_length * R_ref[i, 2]
+    v, _ = field_velocity_core(p, goal_p, kind, R, c, rotated, prm, tool, tool_length > 0,
+                               points, attractive_gain, rho0, eta, margin, goal_aware,
+                               goal_distance, clear_path, tangential_gain, samples_max, True,
+                               tangents, passed)
+    v = _saturate3(v, max_speed)
+    field_speed = _norm3(v)
+    if max_lag > 0:
+        lag = _norm3(p_meas - p)
+        v = v * min(max(2.0 - lag / max_lag, 0.0), 1.0)
+    omega = _saturate3(orientation_gain * so3_log(mul3(goal_R, R_ref.T.copy())),
+                       max_angular_speed)
+    p = p + v * dt
+    U, _, Vt = np.linalg.svd(mul3(so3_exp(omega * dt), R_ref))
+    R_ref = mul3(U, Vt)
+    far = _norm3(goal_p - p) > goal_tolerance
+    stall_timer = stall_timer + dt if far and field_speed < stall_speed else 0.0
+    stalled = far and stall_timer >= stall_time
+    spatial = np.empty(6)
+    spatial[:3], spatial[3:] = omega, v
+    status = np.array([1.0 if stalled else 0.0, _norm3(goal_p - p)])
+    out = np.empty(memory.shape[0])
+    out[:9] = R_ref.ravel()
+    out[9:9 + 3 * m] = tangents.ravel()
+    out[9 + 3 * m:9 + 4 * m] = passed
+    out[9 + 4 * m] = stall_timer
+    out[10 + 4 * m:] = goal
+    return p, spatial, status, out

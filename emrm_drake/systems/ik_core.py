@@ -15,10 +15,8 @@ import math
 
 import numpy as np
 
+from emrm_drake.mechanics.lie_core import so3_exp, so3_log
 from emrm_drake.runtime.jit import njit
-
-_NEAR_PI = 3.0  # rad: as `mechanics.lie.so3_log`
-
 
 @njit
 def box_qp_core(A, b, lo, hi, at, max_iterations):
@@ -73,49 +71,6 @@ def box_qp_core(A, b, lo, hi, at, max_iterations):
 
 # ------------------------------------------------------------------------- SO(3), SE(3)
 @njit
-def _so3_log(R):
-    """`mechanics.lie.so3_log`, term for term."""
-    c = min(max((R[0, 0] + R[1, 1] + R[2, 2] - 1.0) / 2.0, -1.0), 1.0)
-    angle = math.acos(c)
-    wx, wy, wz = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
-    out = np.empty(3)
-    if angle < 1e-9:
-        out[0], out[1], out[2] = 0.5 * wx, 0.5 * wy, 0.5 * wz
-        return out
-    if angle > _NEAR_PI:
-        S = 0.5 * (R + R.T)
-        for i in range(3):
-            S[i, i] -= c
-        k = 0
-        for i in range(1, 3):
-            if S[i, i] > S[k, k]:
-                k = i
-        axis = S[:, k] / math.sqrt((1.0 - c) * S[k, k])
-        if axis[0] * wx + axis[1] * wy + axis[2] * wz < 0.0:
-            axis = -axis
-        return math.atan2(0.5 * math.sqrt(wx * wx + wy * wy + wz * wz), c) * axis
-    f = angle / (2.0 * math.sin(angle))
-    out[0], out[1], out[2] = f * wx, f * wy, f * wz
-    return out
-
-
-@njit
-def _so3_exp(w):
-    """`mechanics.lie.so3_exp`, term for term."""
-    x, y, z = w[0], w[1], w[2]
-    angle = math.sqrt(x * x + y * y + z * z)
-    R = np.eye(3)
-    if angle < 1e-12:
-        return R
-    x, y, z = x / angle, y / angle, z / angle
-    s, v = math.sin(angle), 1.0 - math.cos(angle)
-    R[0, 0], R[0, 1], R[0, 2] = 1.0 - v * (y * y + z * z), v * x * y - s * z, v * x * z + s * y
-    R[1, 0], R[1, 1], R[1, 2] = v * x * y + s * z, 1.0 - v * (x * x + z * z), v * y * z - s * x
-    R[2, 0], R[2, 1], R[2, 2] = v * x * z - s * y, v * y * z + s * x, 1.0 - v * (x * x + y * y)
-    return R
-
-
-@njit
 def _mul4(A, B):
     """A B for 4x4 homogeneous transforms (last row 0 0 0 1), in loops: small products
     pay more for a BLAS call than for the arithmetic."""
@@ -154,7 +109,7 @@ def _pose_error(X_d, X):
         for j in range(3):
             R[i, j] = X_d[i, 0] * X[j, 0] + X_d[i, 1] * X[j, 1] + X_d[i, 2] * X[j, 2]
     out = np.empty(6)
-    out[:3] = _so3_log(R)
+    out[:3] = so3_log(R)
     for i in range(3):
         out[3 + i] = X_d[i, 3] - X[i, 3]
     return out
@@ -163,7 +118,7 @@ def _pose_error(X_d, X):
 @njit
 def _apply_offset(X, offset):
     """`oca_ik.apply_offset`."""
-    E = _so3_exp(offset[:3])
+    E = so3_exp(offset[:3])
     out = X.copy()
     for i in range(3):
         for j in range(3):

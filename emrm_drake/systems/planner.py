@@ -312,6 +312,17 @@ def plan_path(core: PotentialField, start: RigidTransform,
     return np.array(path), states
 
 
+def step_params(core: PotentialField) -> np.ndarray:
+    """`field_core.planner_step_core`'s numbers: `core`'s parameters, in its order."""
+    P = core.params
+    return np.array([P.max_lag, P.replan_lag, core.tool_length, P.tool_points,
+                     P.attractive_gain, P.influence_distance, P.eta, P.clearance_margin,
+                     P.repulsion == "goal-aware", P.goal_distance,
+                     P.tangent_release == "clear-path", P.tangential_gain, PATH_SAMPLES_MAX,
+                     P.max_speed, P.orientation_gain, P.max_angular_speed, P.period,
+                     core.goal_tolerance, P.stall_speed, P.stall_time], float)
+
+
 class PotentialFieldPlanner(LeafSystem):
     """Discrete planner (period `params.period`): `goal_pose` and `end_effector_pose`
     (RigidTransforms) in; `desired_pose` (RigidTransform), `desired_spatial_velocity`
@@ -358,6 +369,7 @@ class PotentialFieldPlanner(LeafSystem):
         self.DeclareStateOutputPort("desired_spatial_velocity", self._group["spatial_velocity"])
         self.DeclareStateOutputPort("desired_position", self._group["desired_position"])
         self.DeclareStateOutputPort("status", self._group["status"])
+        self._step_params = step_params(self.core)
 
     def field_state(self, context) -> FieldState:
         """The core's state as held in `context`: views into a private copy of each state
@@ -402,6 +414,19 @@ class PotentialFieldPlanner(LeafSystem):
         goal = self._read_goal(context)
         measured = self._pose_in.Eval(context)
         held = context.get_discrete_state(self._group["memory"]).value()[self._slices["goal"]]
+        if np.array_equal(goal, held) and self.core.packed is not None:  # one compiled call
+            state = context.get_discrete_state()
+            packed = self.core.packed
+            groups = field_core.planner_step_core(
+                state.get_value(self._group["desired_position"]),
+                state.get_value(self._group["spatial_velocity"]),
+                state.get_value(self._group["memory"]),
+                np.asarray(measured.translation(), float), goal, packed.kind, packed.R,
+                packed.c, packed.rotated, packed.params, self._step_params)
+            for name, value in zip(("desired_position", "spatial_velocity", "status",
+                                    "memory"), groups):
+                discrete_state.set_value(self._group[name], value)
+            return
         if np.array_equal(goal, held):
             state = self.field_state(context)
         else:  # a new goal: plan again from where the tool is
