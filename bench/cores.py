@@ -8,7 +8,8 @@ tight boxes (most bounds active) and warm starts. The potential field's velocity
 (`planner.field_velocity`, eq. 40-51, and `field_core`): the reference inside the
 obstacles' influence, with the tool's 5 points and the clear-path release, among 1 and
 among 10 obstacles of every shape. The OCA-IK's whole period (`OcaIk.step` against
-`OcaIk.step_numpy`), 2 and 6 modules, with 0-4 sensed links. Prints each first call's cost (compiling, or loading
+`OcaIk.step_numpy`), 2 and 6 modules, with 0-4 sensed links. Prints each first call's cost
+(compiling, or loading
 numba's cache: runtime/jit.py says where), then microseconds per call of each path and
 their ratio, measured in the same run.
 """
@@ -105,12 +106,68 @@ def main() -> int:
         start = time.perf_counter()
         ik.step(*cases[0])
         first = time.perf_counter() - start
-        numpy_us = per_call(ik.step_numpy, cases, args.calls)
+        numpy_us = numpy_path(lambda: per_call(ik.step_numpy, cases, args.calls))
         compiled_us = per_call(ik.step, cases, args.calls)
         print(f"OCA-IK period, {modules} modules ({ik.n} joints): first compiled call "
               f"{first:.2f} s; numpy {numpy_us:.1f} us, compiled {compiled_us:.1f} us per "
               f"call, {numpy_us / compiled_us:.1f}x faster")
+    planner_us = planner_period(args.calls)
+    print(f"planner period, 4 obstacles: numpy {planner_us[0]:.1f} us, compiled "
+          f"{planner_us[1]:.1f} us per call, {planner_us[0] / planner_us[1]:.1f}x faster")
     return 0
+
+
+def planner_period(calls: int) -> tuple[float, float]:
+    """The planner's whole period, `PotentialField.step` on numpy (its state built and its
+    memory packed as `PotentialFieldPlanner._update` does) against
+    `field_core.planner_step_core`, among 4 obstacles with the tool."""
+    from pydrake.math import RigidTransform
+
+    from emrm_drake.systems import field_core
+    from emrm_drake.systems.planner import PotentialFieldPlanner, step_params
+
+    rng = np.random.default_rng(4)
+    obs = []
+    for j in range(4):
+        ob = list(SHAPES.values())[j].random(f"o{j}", rng)
+        ob.position = rng.uniform(-0.04, 0.04, 3).tolist()
+        obs.append(ob)
+    planner = PotentialFieldPlanner(obs, PlannerParams(influence_distance=0.03),
+                                    tool_length=0.02)
+    numpy_core = numpy_path(lambda: PotentialFieldPlanner(  # its field on numpy too
+        obs, PlannerParams(influence_distance=0.03), tool_length=0.02).core)
+    core, packed = planner.core, planner.core.packed
+    for c in (core, numpy_core):
+        c.set_goal(RigidTransform([-0.05, -0.02, 0.01]))
+    start = RigidTransform(np.asarray(obs[0].position) + [0.0, 0.0, 0.02])
+    state = core.initial_state(start)
+    goal = planner._goal_vector()
+    memory = np.concatenate([state.R_ref.ravel(), state.tangents.ravel(), state.passed,
+                             [state.stall_timer], goal])
+    p_meas = start.translation()
+
+    def numpy_step():
+        s = numpy_core.initial_state(start)
+        numpy_core.step(s, start)
+        np.concatenate([s.R_ref.ravel(), s.tangents.ravel(), s.passed, [s.stall_timer], goal])
+
+    def compiled_step():
+        field_core.planner_step_core(state.p_ref, memory, p_meas, goal, packed.kind,
+                                     packed.R, packed.c, packed.rotated, packed.params,
+                                     step_params(core))
+
+    compiled_step()
+    numpy_us = numpy_path(lambda: per_call(numpy_step, [()], calls))
+    return numpy_us, per_call(compiled_step, [()], calls)
+
+
+def numpy_path(measure):
+    """`measure()` with the compiled cores off: the numpy step's own solve included."""
+    os.environ["EMRM_JIT"] = "0"
+    try:
+        return measure()
+    finally:
+        os.environ["EMRM_JIT"] = "1"
 
 
 def ik_cases(rng, ik, count):

@@ -248,7 +248,8 @@ def test_models_write_refuses_an_installed_package(monkeypatch, tmp_path, capsys
 
 
 SOURCE_AS_SEED = re.compile(r"\b(the seed's|the seed (says|prints|writes|has|gives|uses)|"
-                            r"seed (eq|fig|ch|table)\b|seed errata|seed forms)", re.IGNORECASE)
+                            r"seed (eq|fig|ch|table)\b|seed errata|seed forms|"
+                            r"seed: (\[|\"))", re.IGNORECASE)
 
 
 def test_user_facing_text_calls_the_source_the_dissertation():

@@ -22,7 +22,7 @@ from emrm_drake.systems.controllers.computed_torque import (
     computed_torque_gains, saturation_free_bandwidth)
 from emrm_drake.systems.disturbances import (DisturbanceSource, disturbance_profile_values,
                                              disturbance_bound, held_rand, sample_index,
-                                             seed_disturbance)
+                                             dissertation_disturbance)
 
 H = 1e-3
 
@@ -515,7 +515,7 @@ def test_controller_argument_errors(nominal):
 
 
 def test_eq78_values_and_source_sign():
-    np.testing.assert_allclose(seed_disturbance("eq78", np.pi / 2), [2.2, 1.1, 0.6])
+    np.testing.assert_allclose(dissertation_disturbance("eq78", np.pi / 2), [2.2, 1.1, 0.6])
     src = DisturbanceSource("eq78", 3)
     ctx = src.CreateDefaultContext()
     ctx.SetTime(np.pi / 2)

@@ -90,7 +90,8 @@ def test_cli_design(tmp_path):
     assert [r["modules"] for r in rows] == [1, 2, 3]
     assert all(r["T_Nm"] == pytest.approx(r["T_drake_Nm"]) for r in rows)
     assert [r["W_m3"] for r in rows] == sorted(r["W_m3"] for r in rows)
-    assert data["dissertation_closed_forms"]["decision"]["argmax_modules"] == 3  # the dissertation's forms
+    # the dissertation's forms
+    assert data["dissertation_closed_forms"]["decision"]["argmax_modules"] == 3
     assert (out / "design.png").stat().st_size > 0
     assert data["two_modules_if"]["dissertation_closed_forms"]["torque_cap_Nm"] == [
         [pytest.approx(2.0782, abs=1e-3), pytest.approx(7.5754, abs=1e-3)]]

@@ -277,7 +277,8 @@ def test_appendix_entries_that_survived_ocr(rng):
     then the end-effector revolute). The entries short enough to survive OCR hold:
     M11 = all moving mass, M44 = K19 = the mass above joint 4, M14 = K19 c3, M12 = M45 =
     M67 = 0, M77 = Ixx7 + m7 d^2 (d: the end-effector's com from the wrist axis; the
-    dissertation writes L7/2). The dissertation has no actuator inertia: compare M less its reflected part."""
+    dissertation writes L7/2). The dissertation has no actuator inertia: compare M less its
+    reflected part."""
     spec = CASES["emrm2"]
     bodies = spec.chain().bodies
     total = sum(b.mass for b in bodies[1:])

@@ -247,6 +247,14 @@ def test_a_core_compiles_with_sigint_held(monkeypatch):
 # ----------------------------------------------------------------- the compiled IK step
 
 
+def _read_only(a):
+    """A copy the way Drake hands a state group out: not writeable (numba compiles such
+    arrays as a signature of their own)."""
+    a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
 def _ik_cases(rng, ik, count):
     """Random IK periods: near the nominal tip pose and far from it, straight (the singular
     start) and bent, joints at and inside their bounds, 0-4 sensed links at distances
@@ -296,7 +304,9 @@ def test_the_compiled_ik_step_agrees_with_the_numpy_step(modules, calibration):
     rng = np.random.default_rng(modules)
     period = ik.params.period
     kinds = set()
-    for args in _ik_cases(rng, ik, 120):
+    for k, args in enumerate(_ik_cases(rng, ik, 120)):
+        if k % 2:  # as the diagram's state and inputs come: read-only
+            args = tuple(_read_only(a) if isinstance(a, np.ndarray) else a for a in args)
         c, r = ik.step(*args), ik.step_numpy(*args)
         assert c["active"] == r["active"]
         kinds.add((r["active"] > 0, args[9] is not None, bool(np.any(r["bounds_active"]))))
@@ -372,13 +382,13 @@ def test_the_compiled_planner_period_agrees_with_the_numpy_step(tool_length, rep
                                             step_params)
 
     rng = np.random.default_rng(22)
-    seen = {"replanned": 0, "stalled": 0, "tangent": 0}
+    seen = {"replanned": 0, "stalled": 0, "timer": 0, "tangent": 0}
     for k in range(200):
         obs = _random_obstacles(rng, 1 + k % 4)
         goal = RigidTransform(RotationMatrix(so3_exp(rng.normal(size=3))),
                               rng.normal(scale=0.05, size=3))
         params = PlannerParams(repulsion=repulsion, influence_distance=0.03,
-                               stall_time=(0.3, 0.0)[k % 2],
+                               stall_time=(0.3, 0.0, 0.4)[k % 3], stall_speed=0.05,
                                tangent_release=("half-space", "clear-path")[k % 2])
         planner = PotentialFieldPlanner(obs, params, tool_length=tool_length)
         core = planner.core
@@ -396,8 +406,8 @@ def test_the_compiled_planner_period_agrees_with_the_numpy_step(tool_length, rep
         goal_vector = planner._goal_vector()
         memory = np.concatenate([state.R_ref.ravel(), state.tangents.ravel(), state.passed,
                                  [state.stall_timer], goal_vector])
-        V = np.concatenate([state.omega, state.v])
-        out = field_core.planner_step_core(state.p_ref.copy(), V, memory,
+        timer = state.stall_timer
+        out = field_core.planner_step_core(_read_only(state.p_ref), _read_only(memory),
                                            measured.translation(), goal_vector,
                                            core.packed.kind, core.packed.R, core.packed.c,
                                            core.packed.rotated, core.packed.params,
@@ -413,6 +423,33 @@ def test_the_compiled_planner_period_agrees_with_the_numpy_step(tool_length, rep
                                    rtol=0, atol=1e-12)
         np.testing.assert_allclose(out[3], ref_memory, rtol=0, atol=1e-12)
         seen["replanned"] += lag > params.replan_lag
-        seen["stalled"] += bool(ref.stalled)
+        seen["stalled"] += bool(ref.stalled) and params.stall_time > 0
+        seen["timer"] += ref.stall_timer > timer  # a stall building up
         seen["tangent"] += int(np.abs(ref.tangents).sum() > 0)
     assert all(v > 5 for v in seen.values()), seen
+
+
+@compiled
+def test_an_unfinished_compiled_solve_hands_the_period_to_bvls(monkeypatch):
+    """With no active-set move allowed, a period whose bounds bind leaves the compiled
+    solve unfinished: BVLS (exact, to its tolerance) gives the numpy step's rates."""
+    from emrm_drake.arm.spec import ArmSpec
+    from emrm_drake.systems import oca_ik
+
+    ik = oca_ik.OcaIk(ArmSpec(), {})
+    scalars = ik._scalars
+    monkeypatch.setattr(ik, "_scalars", lambda: np.r_[scalars()[:11], 0.0, scalars()[12:]])
+    calls = []
+    bvls = oca_ik._bvls
+    monkeypatch.setattr(oca_ik, "_bvls", lambda *a: calls.append(1) or bvls(*a))
+    fell_back = 0
+    for args in _ik_cases(np.random.default_rng(5), ik, 40):
+        before = len(calls)
+        c = ik.step(*args)
+        r = ik.step_numpy(*args)  # its own solve finishes: at most 120 moves
+        if len(calls) > before:
+            fell_back += 1
+            np.testing.assert_allclose(c["v_d"], r["v_d"], rtol=0, atol=1e-8)
+            np.testing.assert_allclose(c["q_d"], r["q_d"], rtol=0, atol=1e-10)
+    assert fell_back >= 5
+

@@ -3,7 +3,8 @@
 Two objectives per arm of i modules plus the end-effector, the workspace volume W(i) (larger
 is better) and the maximum static torque T(i) at Joint 3 (`max_joint3_torque`; smaller is
 better), from the dissertation's closed forms (`dissertation_closed_forms`, i = 1..4) and
-from the model (`model_objectives`, i = 1..6); `utilities`, `aggregate` (eq. 5) and `decide` rank them.
+from the model (`model_objectives`, i = 1..6); `utilities`, `aggregate` (eq. 5) and
+`decide` rank them.
 The choices where the dissertation is silent: docs/analysis.md, "4. Module-count design".
 """
 
@@ -16,7 +17,7 @@ import numpy as np
 from emrm_drake.mechanics.kinematics import joint_frame_poses
 from emrm_drake.arm.spec import GRAVITY, ArmSpec, as_chain
 
-K1_SEED, K2_SEED = 0.65, 0.35
+K1_DISSERTATION, K2_DISSERTATION = 0.65, 0.35
 SWEEP_DEG = (0.0, 30.0)
 JOINT3 = 2  # zero-based index of module1_bend
 DEFAULT_SHAPE = 1.0
@@ -146,7 +147,7 @@ def utilities(W, T, shape: float = DEFAULT_SHAPE):
     return _u(x, shape), _u(y, shape)
 
 
-def aggregate(W, T, K1: float = K1_SEED, shape: float = DEFAULT_SHAPE) -> np.ndarray:
+def aggregate(W, T, K1: float = K1_DISSERTATION, shape: float = DEFAULT_SHAPE) -> np.ndarray:
     """AU = K1 U1 + (1 - K1) U2 (eq. 5)."""
     U1, U2 = utilities(W, T, shape)
     return K1 * U1 + (1 - K1) * U2
@@ -196,7 +197,7 @@ def model_objectives(counts=range(1, 7), samples: int = 64_000_000, seed: int = 
     return rows
 
 
-def decide(W, T, counts, K1: float = K1_SEED, shape: float = DEFAULT_SHAPE) -> dict:
+def decide(W, T, counts, K1: float = K1_DISSERTATION, shape: float = DEFAULT_SHAPE) -> dict:
     counts = list(counts)
     U1, U2 = utilities(W, T, shape)
     AU = aggregate(W, T, K1, shape)
@@ -230,7 +231,7 @@ def _runs(xs, wins) -> list[list]:
     return out
 
 
-def conditions_for(W, T, counts, target: int = 2, K1: float = K1_SEED,
+def conditions_for(W, T, counts, target: int = 2, K1: float = K1_DISSERTATION,
                    shape: float = DEFAULT_SHAPE) -> dict:
     """What the dissertation would have to add for `target` modules to win eq. 5 (it prints no
     U1, U2 and no constraint g_j of eq. 3): the ranges of a workspace requirement W_req
@@ -307,7 +308,7 @@ def plot_design(dissertation_rows: dict, model_rows: dict, title=None):
         axs[1].bar(np.asarray(d["modules"]) + (k - 0.5) * width, d["AU"], width, label=label)
     axs[1].set_xticks(counts)
     axs[1].set_xlabel("modules i")
-    axs[1].set_ylabel(f"AU(i) = {K1_SEED} U1 + {K2_SEED} U2 (-)")
+    axs[1].set_ylabel(f"AU(i) = {K1_DISSERTATION} U1 + {K2_DISSERTATION} U2 (-)")
     axs[1].set_title(f"aggregate utility (the dissertation's Fig. 8), "
                      f"a = {dissertation_rows['decision']['utility_shape_a']:g}")
     axs[1].set_ylim(0.0, 1.25 * max(max(rows["decision"]["AU"])
@@ -318,7 +319,7 @@ def plot_design(dissertation_rows: dict, model_rows: dict, title=None):
         for a in (0.0, 1.0, 4.0):
             K1s, choice = argmax_curve(rows["W_m3"], rows["T_Nm"], rows["modules"], a)
             axs[2].step(K1s, choice, ls, where="post", label=f"{label}, a = {a:g}")
-    axs[2].axvline(K1_SEED, color="k", lw=0.8)
+    axs[2].axvline(K1_DISSERTATION, color="k", lw=0.8)
     axs[2].set_yticks(sorted({int(i) for rows in (dissertation_rows, model_rows)
                               for i in rows["modules"]}))
     axs[2].set_xlabel("K1 (weight of workspace), K2 = 1 - K1 (-)")

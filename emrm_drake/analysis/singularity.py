@@ -45,7 +45,8 @@ def is_singular(spec, q, tol: float = SINGULAR_TOL) -> np.ndarray:
 
 # --------------------------------------------------------------------------- Table 2
 
-# Conditions per seed joint index (1-based): ("eq", values) | ("eq_fn", name) | ("ne", values).
+# Conditions per joint index of the dissertation's Table 2 (1-based):
+# ("eq", values) | ("eq_fn", name) | ("ne", values).
 _Q4 = (PI / 4, -PI / 4, 3 * PI / 4, -3 * PI / 4)  # (2n +- 1) pi / 4
 TABLE2 = {
     1: {2: ("eq", _Q4), 3: ("eq", (0.0,)), 6: ("eq", (PI / 2, -PI / 2))},

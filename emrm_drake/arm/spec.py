@@ -25,7 +25,7 @@ GRAVITY = 9.81  # m/s^2, the magnitude of Drake's default gravity (along -z)
 
 MAX_MODULES = 10
 
-# Cross-section of a link (seed: "each link is rectangular parallelepiped type").
+# Cross-section of a link (the dissertation: "each link is rectangular parallelepiped type").
 LINK_WIDTH = 0.030
 # The knuckle is a cylinder about y on the bending axis; its radius is also the clearance
 # between a tube's top (or a slider's bottom) and the bending axis, which lets two 30 mm

@@ -132,26 +132,25 @@ def _manipulability_findings(d: Path) -> list[Finding]:
     data = _json(d / "manipulability.json")
     s = data["dissertation_condition"]
     kappa = s["condition_number"]
-    seed = data["dissertation_printed"]["eq30"]
+    printed = data["dissertation_printed"]["eq30"]
     return [Finding("eq30", f"eq. 30: the condition number at the dissertation's configuration is "
-                    f"{seed:g}", "refuted" if seed < 1 <= kappa else "not resolved",
+                    f"{printed:g}", "refuted" if printed < 1 <= kappa else "not resolved",
                     f"a condition number is >= 1; ours is {kappa:.1f} (1/kappa = "
                     f"{1 / kappa:.3g}); the dissertation's ratio of its eq. 28-29 coefficients is "
                     f"{data['dissertation_printed']['eq28_29_min_over_max_coefficient']:.3g}, "
-                    "so 1.5e-5 "
-                    f"reads as 1/kappa^2 at a slower extension rate than printed")]
+                    "so 1.5e-5 reads as 1/kappa^2 at a slower extension rate than printed")]
 
 
 def _design_findings(d: Path) -> list[Finding]:
     from emrm_drake.analysis.design import conditions_text
 
     data = _json(d / "design.json")
-    seed = data["dissertation_closed_forms"]
+    forms = data["dissertation_closed_forms"]
     picks = lambda m: sorted({_argmax_at(p, data["K1"]) for p in m.values()})
-    dissertation_picks = picks(seed["argmax_vs_K1_by_shape"])
+    dissertation_picks = picks(forms["argmax_vs_K1_by_shape"])
     model_picks = picks(data["model"]["argmax_vs_K1_by_shape_1_to_4"])
-    shapes = ", ".join(f"{float(a):g}" for a in seed["argmax_vs_K1_by_shape"])
-    wins = seed["decision"]["argmax_modules"]
+    shapes = ", ".join(f"{float(a):g}" for a in forms["argmax_vs_K1_by_shape"])
+    wins = forms["decision"]["argmax_modules"]
     verdict = "holds" if wins == 2 else "does not follow from what is printed"
     c = data["two_modules_if"]
     return [Finding("two_modules", "two modules are the best module count (eq. 2-5, Fig. 8)",

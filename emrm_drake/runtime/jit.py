@@ -57,7 +57,9 @@ def njit(fn):
     if _NUMBA is None:
         return fn
     dispatcher = _NUMBA.njit(cache=True)(fn)
-    compile_for_args = dispatcher._compile_for_args  # what a call without a match runs
+    compile_for_args = getattr(dispatcher, "_compile_for_args", None)  # numba's, private
+    if compile_for_args is None:  # another numba: compiled as it is, SIGINT not held
+        return dispatcher
 
     @wraps(compile_for_args)
     def compile_held(*args, **kws):

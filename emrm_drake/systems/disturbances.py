@@ -5,7 +5,7 @@ Conventions (see docs/controllers.md):
 * Sign: the dissertation's eq. 52 puts tau_d on the left-hand side, M qdd + C qd + g + tau_d = u,
   so the force *applied* to the plant is -T_d(t). `DisturbanceSource`'s output
   `generalized_force` is that applied force; connect it to the plant's
-  `applied_generalized_force` input. `seed_disturbance` returns T_d itself.
+  `applied_generalized_force` input. `dissertation_disturbance` returns T_d itself.
 * Units: the dissertation gives numbers only; we read them in SI (N on prismatic joints, N m on
   revolute ones), in joint order (extension, rotation, bend, ...).
 * rand(0, 1) in eq. 79 is drawn per sample: one uniform [0, 1) value per joint for every
@@ -62,7 +62,7 @@ def eq79_rows(num_joints: int) -> np.ndarray:
 
 
 # T_d(t) = sum_b basis_b(t) A_b(rand) + c: eq. 78 on the basis (sin t), eq. 79 on
-# (t sin 5t, t sin t). `seed_disturbance` and `DisturbanceSource` both evaluate this form.
+# (t sin 5t, t sin t). `dissertation_disturbance` and `DisturbanceSource` both evaluate this form.
 def _basis(profile: str, t):
     if profile == "eq78":
         return (np.sin(t),)
@@ -81,17 +81,18 @@ def _coefficients(profile: str, rand=None):
     return A, table[:, 3].copy()
 
 
-def seed_disturbance(profile: str, t, rand=None) -> np.ndarray:
+def dissertation_disturbance(profile: str, t, rand=None) -> np.ndarray:
     """T_d(t) of the dissertation, shape t.shape + (joints,). `rand` (t.shape + (joints,)) feeds
     eq. 79; rand = 1 gives its bound over every seed (each joint has one term, whose
     coefficient is non-negative)."""
     t = np.asarray(t, dtype=float)
     if profile == "eq79":
         if rand is None:
-            raise ValueError("seed_disturbance: profile 'eq79' needs rand (shape (..., joints))")
+            raise ValueError("dissertation_disturbance: profile 'eq79' needs rand (shape "
+                             "(..., joints))")
         if np.shape(rand)[:-1] != t.shape:
-            raise ValueError(f"seed_disturbance: rand must have shape {t.shape} + (joints,) "
-                             f"(got {np.shape(rand)})")
+            raise ValueError(f"dissertation_disturbance: rand must have shape {t.shape} + "
+                             f"(joints,) (got {np.shape(rand)})")
     elif profile != "eq78":
         raise ValueError(f"disturbance profile must be one of eq78, eq79 (got {profile!r})")
     A, c = _coefficients(profile, rand)
@@ -138,7 +139,7 @@ def disturbance_profile_values(profile: str, t, num_joints: int, seed: int = 0,
         return np.zeros(t.shape + (num_joints,))
     rand = (held_rand(seed, sample_index(t, hold_period), num_joints) if profile == "eq79"
             else None)
-    return seed_disturbance(profile, t, rand)
+    return dissertation_disturbance(profile, t, rand)
 
 
 def disturbance_bound(profile: str, t, num_joints: int) -> np.ndarray:
@@ -149,7 +150,7 @@ def disturbance_bound(profile: str, t, num_joints: int) -> np.ndarray:
     if profile == "none":
         return np.zeros(num_joints)
     rand = np.ones(t.shape + (num_joints,)) if profile == "eq79" else None
-    return np.abs(seed_disturbance(profile, t, rand)).max(axis=0)
+    return np.abs(dissertation_disturbance(profile, t, rand)).max(axis=0)
 
 
 def check_profile(profile: str, num_joints: int) -> None:

@@ -1,7 +1,8 @@
-"""The potential field's velocity (`planner.field_velocity`) as one compiled function over
-packed obstacles, for the planner's period (`runtime.jit`: numba where installed, unless
-`EMRM_JIT=0`; `planner.field_velocity` stays the reference, and the tests hold the two
-to 1e-12).
+"""The planner's compiled code (`runtime.jit`: numba where installed, unless `EMRM_JIT=0`):
+the potential field's velocity (`field_velocity_core`, whose reference is
+`planner.field_velocity`) over packed obstacles, and the whole period on the planner's
+state groups (`planner_step_core`, whose reference is `planner.PotentialField.step`). The
+tests hold each to its reference to 1e-12.
 
 An obstacle shape takes part when its class names a `kernel` (an index into `_local_sdf`)
 and `kernel_params` (up to four floats); the built-in ones do. A plug-in shape without a
@@ -253,7 +254,6 @@ def field_velocity_core(p, goal, kind, R, c, rotated, prm, tool, has_tool, point
     return v, clearances
 
 
-
 # --------------------------------------------------------------------------- one period
 @njit
 def _norm3(v):
@@ -267,13 +267,13 @@ def _saturate3(v, limit):
 
 
 @njit
-def planner_step_core(p_ref, V, memory, p_meas, goal, kind, R, c, rotated, prm, params):
-    """`planner.PotentialField.step` on the planner's state groups: `p_ref` (3), `V`
-    ([omega; v]) and `memory` ([R_ref row by row; tangents (3m); passed (m); stall timer;
-    the goal held]), the measured tip position and `goal` ([p; R row by row]); `params`:
-    `planner.step_params`' fields. Returns the next (desired_position, spatial_velocity,
-    status, memory) groups, the memory aimed at `goal`. `ProjectToRotationMatrix` (Drake's
-    SVD projection) as U V'."""
+def planner_step_core(p_ref, memory, p_meas, goal, kind, R, c, rotated, prm, params):
+    """`planner.PotentialField.step` on the planner's state groups: `p_ref` (3) and
+    `memory` ([R_ref row by row; tangents (3m); passed (m); stall timer; the goal held]),
+    the measured tip position and `goal` ([p; R row by row]); `params`:
+    `planner.step_params`, in its order. Returns the next (desired_position,
+    spatial_velocity, status, memory) groups, the memory aimed at `goal`. Drake's
+    `ProjectToRotationMatrix` (an SVD projection) as U V'."""
     (max_lag, replan_lag, tool_length, points, attractive_gain, rho0, eta, margin,
      goal_aware, goal_distance, clear_path, tangential_gain, samples_max, max_speed,
      orientation_gain, max_angular_speed, dt, goal_tolerance, stall_speed,

@@ -3,10 +3,10 @@
 reference, and the tests hold the two to 1e-12).
 
 The numpy step asks the nominal plant for its kinematics (Drake's C++, a pybind11 call
-each); here the nominal arm's product of exponentials (`mechanics.kinematics`, which the
-tests hold to Drake's plant to 1e-15) runs inside the compiled code, with the pose
-errors, eq. 19's matrices and the bounded solve (`box_qp_core`), so one period is one
-call out of Python.
+each); here the nominal arm's product of exponentials (`mechanics.kinematics`, which
+tests/test_kinematics.py holds to Drake's plant) runs inside the compiled code, with the
+pose errors, eq. 19's matrices and the bounded solve (`box_qp_core`), so one period is
+one call out of Python.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import numpy as np
 
 from emrm_drake.mechanics.lie_core import so3_exp, so3_log
 from emrm_drake.runtime.jit import njit
+
 
 @njit
 def box_qp_core(A, b, lo, hi, at, max_iterations):
@@ -199,33 +200,34 @@ def ik_step_core(q_d, v_d, offset, X_d, V_d, q_m, X_m, sensed, at, posture, twis
     `sensed` (k, 8), one row per sensed pair in the order sensed: the arm body's index, the
     distance, the witness point in the body frame, the unit normal from the obstacle to
     the body; `posture` of length 0 for none; `gains` (2, 6): the task gain and the task
-    weight; `limits` (3, n): lower, upper, vmax; `scalars`: `OcaIk._scalars`.
+    weight; `limits` (3, n): lower, upper, vmax; `scalars`: `OcaIk._scalars`, in its
+    order.
     Returns (q_d, v_d, a_d, offset, clearance, active tasks, active set, done, A, b, lo,
     hi, Jx, xdot, Jz, wz); done False: the bounded solve did not finish (BVLS's turn)."""
     n_bodies, alpha, calibration_desired = int(scalars[0]), scalars[1], scalars[2] > 0.5
     sensor_range, influence, weight_max = scalars[3], scalars[4], scalars[5]
     obstacle_gain, posture_gain, damping = scalars[6], scalars[7], scalars[8]
     dt, amax, max_iterations = scalars[9], scalars[10], int(scalars[11])
+    period = scalars[12]  # what q_d integrates over (dt: what the rate bounds are for)
     task_gain, task_weight = gains[0], gains[1]
     lower, upper, vmax = limits[0], limits[1], limits[2]
     n = q_d.shape[0]
     X_nom, Jx = tip_pose_and_jacobian_core(twists, home_tip, q_d)
+    k = sensed.shape[0]
+    P_m = _products(twists, q_m) if k or not calibration_desired else np.empty((0, 4, 4))
     if calibration_desired:
         measured = _pose_error(X_m, X_nom)
     else:
-        P_m = _products(twists, q_m)
         measured = _pose_error(X_m, _mul4(P_m[n], home_tip))
     offset = offset + alpha * (measured - offset)
     xdot = V_d + task_gain * _pose_error(X_d, _apply_offset(X_nom, offset))
 
     clearance = np.full(n_bodies, sensor_range)
-    k = sensed.shape[0]
     Jz = np.zeros((k, n))
     wz = np.zeros(k)
     zdot = np.zeros(k)
     active = 0
     if k:
-        P_m = _products(twists, q_m)
         Js = _space_columns(twists, P_m, n)
         for r in range(k):
             i, d = int(sensed[r, 0]), sensed[r, 1]
@@ -280,5 +282,6 @@ def ik_step_core(q_d, v_d, offset, X_d, V_d, q_m, X_m, sensed, at, posture, twis
         lo = np.maximum(lo, np.minimum(v_d - amax * dt, hi))
         hi = np.minimum(hi, np.maximum(v_d + amax * dt, lo))
     qdot, at, done = box_qp_core(A, b, lo, hi, np.sign(at), max_iterations)
-    return (q_d + qdot * dt, qdot, (qdot - v_d) / dt, offset, clearance, active, at, done,
+    return (q_d + qdot * period, qdot, (qdot - v_d) / period, offset, clearance, active, at,
+            done,
             A, b, lo, hi, Jx, xdot, Jz, wz)

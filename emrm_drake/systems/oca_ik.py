@@ -21,9 +21,9 @@ from scipy.linalg.lapack import dgesv as _dgesv
 
 from emrm_drake.arm.plant import make_plant
 from emrm_drake.arm.spec import as_chain
+from emrm_drake.mechanics.kinematics import home_joint_frames, home_tip_pose, twists
 from emrm_drake.mechanics.lie import so3_exp, so3_log
 from emrm_drake.runtime.checks import Range, check_ranges, short
-from emrm_drake.mechanics.kinematics import home_joint_frames, home_tip_pose, twists
 from emrm_drake.runtime.jit import enabled as jit_enabled
 from emrm_drake.systems.ik_core import box_qp_core, ik_step_core
 from emrm_drake.systems.planner import MOTION_PERIOD
@@ -115,8 +115,14 @@ def box_qp(A, b, lo, hi, active=None, max_iterations: int | None = None):
                               np.ascontiguousarray(b, dtype=float),
                               np.ascontiguousarray(lo, dtype=float),
                               np.ascontiguousarray(hi, dtype=float), at,
-                              50 + 10 * n if max_iterations is None else int(max_iterations))
+                              box_qp_iterations(n) if max_iterations is None
+                              else int(max_iterations))
     return (x, at) if done else _bvls(A, b, lo, hi)
+
+
+def box_qp_iterations(n: int) -> int:
+    """How many active-set moves the bounded solve makes before BVLS takes over."""
+    return 50 + 10 * n
 
 
 def box_qp_numpy(A, b, lo, hi, active=None, max_iterations: int | None = None):
@@ -135,7 +141,7 @@ def box_qp_numpy(A, b, lo, hi, active=None, max_iterations: int | None = None):
     about 250 us) instead of returning an unfinished iterate."""
     n = len(b)
     if max_iterations is None:
-        max_iterations = 50 + 10 * n
+        max_iterations = box_qp_iterations(n)
     if active is None or not np.asarray(active).any():
         x = _solve(A, b)
         above, below = x > hi, x < lo
@@ -272,6 +278,7 @@ _EMPTY = np.zeros(0)
 def _offset_gain(P: OcaIkParams) -> float:
     """The calibration offset's low-pass gain per period."""
     return P.period / (P.offset_time + P.period) if P.offset_time > 0 else 1.0
+
 DEFAULT_SENSOR_RANGE = 0.010  # m: the IR sensors see this far
 
 
@@ -329,7 +336,7 @@ class OcaIk(LeafSystem):
         # what the compiled step reads besides the period's inputs and `_scalars`: the
         # nominal arm's product of exponentials, the gains and the limits, packed once
         W = self.wdls
-        self._core = (np.ascontiguousarray(twists(chain)),
+        self._core_arrays = (np.ascontiguousarray(twists(chain)),
                       np.ascontiguousarray(home_joint_frames(chain)),
                       np.ascontiguousarray(home_tip_pose(chain)),
                       np.array([self._task_gain, W.task_weight]),
@@ -384,7 +391,8 @@ class OcaIk(LeafSystem):
     def tip_pose_and_jacobian(self, q, jacobian: bool = True):
         """The nominal tip pose (4x4) and its [omega; v_tip] world Jacobian at q: what
         `kinematics.pose_and_jacobians` gives (tested equal), from the nominal plant's C++
-        kinematics because this runs every IK period. Leaves the plant's context at q."""
+        kinematics: what `step_numpy` uses (the compiled step has the product of
+        exponentials inside it). Leaves the plant's context at q."""
         p, c, world = self._nominal, self._nominal_context, self._world
         p.SetPositions(c, q)
         X = p.CalcRelativeTransform(c, world, self._tip).GetAsMatrix4()
@@ -456,7 +464,7 @@ class OcaIk(LeafSystem):
          wz) = ik_step_core(np.asarray(q_d, float), np.asarray(v_d, float),
                             np.asarray(offset, float), np.asarray(X_d, float),
                             np.asarray(V_d, float), np.asarray(q_m, float),
-                            np.asarray(X_m, float), sensed_rows, at, posture, *self._core,
+                            np.asarray(X_m, float), sensed_rows, at, posture, *self._core_arrays,
                             self._scalars())
         if not done:
             qdot, at = _bvls(A, b, lo, hi)
@@ -474,7 +482,7 @@ class OcaIk(LeafSystem):
         return np.array([self._nb, _offset_gain(P), P.calibration == "desired",
                          self.sensor_range, P.surface_of_influence, P.obstacle_weight,
                          P.obstacle_gain, P.posture_gain, W.damping, W.dt, W.amax,
-                         50 + 10 * self.n], float)
+                         box_qp_iterations(self.n), P.period], float)
 
     def step_numpy(self, q_d, v_d, offset, X_d, V_d, q_m, X_m, sensed, bounds_active=None,
                    posture=None) -> dict:

@@ -313,7 +313,8 @@ def plan_path(core: PotentialField, start: RigidTransform,
 
 
 def step_params(core: PotentialField) -> np.ndarray:
-    """`field_core.planner_step_core`'s numbers: `core`'s parameters, in its order."""
+    """`field_core.planner_step_core`'s numbers: `core`'s parameters, read at every
+    period as `PotentialField.step` reads them."""
     P = core.params
     return np.array([P.max_lag, P.replan_lag, core.tool_length, P.tool_points,
                      P.attractive_gain, P.influence_distance, P.eta, P.clearance_margin,
@@ -369,7 +370,6 @@ class PotentialFieldPlanner(LeafSystem):
         self.DeclareStateOutputPort("desired_spatial_velocity", self._group["spatial_velocity"])
         self.DeclareStateOutputPort("desired_position", self._group["desired_position"])
         self.DeclareStateOutputPort("status", self._group["status"])
-        self._step_params = step_params(self.core)
 
     def field_state(self, context) -> FieldState:
         """The core's state as held in `context`: views into a private copy of each state
@@ -419,10 +419,9 @@ class PotentialFieldPlanner(LeafSystem):
             packed = self.core.packed
             groups = field_core.planner_step_core(
                 state.get_value(self._group["desired_position"]),
-                state.get_value(self._group["spatial_velocity"]),
                 state.get_value(self._group["memory"]),
                 np.asarray(measured.translation(), float), goal, packed.kind, packed.R,
-                packed.c, packed.rotated, packed.params, self._step_params)
+                packed.c, packed.rotated, packed.params, step_params(self.core))
             for name, value in zip(("desired_position", "spatial_velocity", "status",
                                     "memory"), groups):
                 discrete_state.set_value(self._group[name], value)
