@@ -13,12 +13,16 @@ $(VENV)/.installed: pyproject.toml | $(PY)
 	$(PY) -m pip install --quiet -e .
 	touch $@
 
+# with the fast extra, numba compiles the numeric cores once into its cache (emrm warm,
+# about 30 s on 2 cores), so that no run or test worker waits for it
 $(VENV)/.installed-test: pyproject.toml | $(PY)
 	$(PY) -m pip install --quiet -e '.[test,sweep,ompl,fast]'
+	$(VENV)/bin/emrm warm
 	touch $@ $(VENV)/.installed
 
 $(VENV)/.installed-notebooks: pyproject.toml | $(PY)
 	$(PY) -m pip install --quiet -e '.[notebooks,test,sweep,ompl,fast]'
+	$(VENV)/bin/emrm warm
 	touch $@ $(VENV)/.installed $(VENV)/.installed-test
 
 demo: $(VENV)/.installed

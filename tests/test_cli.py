@@ -264,3 +264,18 @@ def test_user_facing_text_calls_the_source_the_dissertation():
     found = [f"{p.name}: {m.group(0)!r}" for p, text in texts.items()
              for m in SOURCE_AS_SEED.finditer(text)]
     assert not found, found
+
+
+def test_warm_compiles_the_cores_or_says_why_not(monkeypatch, capsys):
+    from emrm_drake.runtime import jit
+
+    monkeypatch.setenv("EMRM_JIT", "0")
+    assert main(["warm"]) == 0
+    assert "EMRM_JIT=0: the numpy path runs, nothing to compile" in capsys.readouterr().out
+    if not jit.COMPILED:
+        return
+    monkeypatch.delenv("EMRM_JIT")
+    assert main(["warm"]) == 0  # the cache is warm here (make test warms it)
+    out = capsys.readouterr().out
+    assert out.startswith("numeric cores ready in ") and str(jit.cache_dir()) in out
+    assert any(jit.cache_dir().rglob("*.nbi"))  # numba's index files

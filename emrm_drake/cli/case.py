@@ -207,6 +207,26 @@ def _compare(args) -> int:
     return 0
 
 
+def _warm(args) -> int:
+    """Compile the numeric cores now, into numba's cache, by a short case study (the
+    signatures a run calls them with), so that the first real run does not pay for it."""
+    from emrm_drake.experiments.case_study import run_scenario
+    from emrm_drake.runtime import jit
+
+    if not jit.enabled():
+        why = ("numba is not installed (pip install 'emrm-drake[fast]')" if not jit.COMPILED
+               else f"{jit.ENABLE_ENV}=0")
+        print(f"{why}: the numpy path runs, nothing to compile")
+        return 0
+    start = time.perf_counter()
+    for name in ("case_study", "confined_duct"):  # round and box obstacles alike
+        run_scenario(load_scenario(scenario_path(name), duration=0.02), None, replay=False,
+                     progress=False, plots=False)
+    print(f"numeric cores ready in {time.perf_counter() - start:.1f} s (numba's cache: "
+          f"{jit.cache_dir()})")
+    return 0
+
+
 def _scenarios(args) -> int:
     from emrm_drake.experiments.scenario import committed_scenarios, scenario_bounds
 
@@ -224,6 +244,10 @@ def _scenarios(args) -> int:
 
 
 def register(sub) -> None:
+    p = sub.add_parser("warm", help="compile the numeric cores into numba's cache now "
+                                    "(make test does), so that the first run does not wait")
+    p.set_defaults(run=_warm)
+
     p = sub.add_parser("scenarios", help="list the committed scenarios")
     p.add_argument("--bounds", action="store_true",
                    help="print every scenario field's allowed range instead (Markdown)")
