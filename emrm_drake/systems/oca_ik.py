@@ -279,6 +279,7 @@ def _offset_gain(P: OcaIkParams) -> float:
     """The calibration offset's low-pass gain per period."""
     return P.period / (P.offset_time + P.period) if P.offset_time > 0 else 1.0
 
+
 DEFAULT_SENSOR_RANGE = 0.010  # m: the IR sensors see this far
 
 
@@ -337,10 +338,10 @@ class OcaIk(LeafSystem):
         # nominal arm's product of exponentials, the gains and the limits, packed once
         W = self.wdls
         self._core_arrays = (np.ascontiguousarray(twists(chain)),
-                      np.ascontiguousarray(home_joint_frames(chain)),
-                      np.ascontiguousarray(home_tip_pose(chain)),
-                      np.array([self._task_gain, W.task_weight]),
-                      np.array([W.lower, W.upper, W.vmax]))
+                             np.ascontiguousarray(home_joint_frames(chain)),
+                             np.ascontiguousarray(home_tip_pose(chain)),
+                             np.array([self._task_gain, W.task_weight]),
+                             np.array([W.lower, W.upper, W.vmax]))
 
         self._desired_pose = self.DeclareAbstractInputPort("desired_pose", Value(RigidTransform()))
         self._desired_velocity = self.DeclareVectorInputPort("desired_spatial_velocity", 6)
