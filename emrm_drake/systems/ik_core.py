@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from emrm_drake.mechanics.lie_core import so3_exp, so3_log
+from emrm_drake.mechanics.lie_core import mul3, so3_exp, so3_log
 from emrm_drake.runtime.jit import njit
 
 
@@ -105,12 +105,8 @@ def _cross(a, b):
 @njit
 def _pose_error(X_d, X):
     """`oca_ik.pose_error`: [rotation vector of R_d R'; p_d - p]."""
-    R = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            R[i, j] = X_d[i, 0] * X[j, 0] + X_d[i, 1] * X[j, 1] + X_d[i, 2] * X[j, 2]
     out = np.empty(6)
-    out[:3] = so3_log(R)
+    out[:3] = so3_log(mul3(X_d[:3, :3], X[:3, :3].T))
     for i in range(3):
         out[3 + i] = X_d[i, 3] - X[i, 3]
     return out
@@ -119,11 +115,9 @@ def _pose_error(X_d, X):
 @njit
 def _apply_offset(X, offset):
     """`oca_ik.apply_offset`."""
-    E = so3_exp(offset[:3])
     out = X.copy()
+    out[:3, :3] = mul3(so3_exp(offset[:3]), X[:3, :3])
     for i in range(3):
-        for j in range(3):
-            out[i, j] = E[i, 0] * X[0, j] + E[i, 1] * X[1, j] + E[i, 2] * X[2, j]
         out[i, 3] = X[i, 3] + offset[3 + i]
     return out
 
@@ -140,10 +134,7 @@ def _exp_unit_twist(xi, theta):
         return E
     s, c = math.sin(theta), math.cos(theta)
     W = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
-    W2 = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            W2[i, j] = W[i, 0] * W[0, j] + W[i, 1] * W[1, j] + W[i, 2] * W[2, j]
+    W2 = mul3(W, W)
     v = (vx, vy, vz)
     for i in range(3):
         t = 0.0
