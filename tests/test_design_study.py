@@ -63,6 +63,36 @@ def test_a_task_is_the_same_for_every_design_and_its_seed_is_paired():
     assert b["duration"] > a["duration"]  # the long arm's tip starts higher, farther away
 
 
+def test_every_built_in_shape_has_a_sized_form_and_a_family_may_list_it():
+    """A family draws a shape through its class's sized form; a plug-in shape without one
+    is refused by name, in one line."""
+    from dataclasses import dataclass
+
+    from emrm_drake.systems.obstacles import SHAPES, SphereObstacle, register_shape
+
+    rng = np.random.default_rng(3)
+    for name, cls in SHAPES.items():
+        ob = cls.sized("o", 0.02, rng)
+        ob.check("o")
+        assert 0.02 - 1e-12 <= ob.bounding_radius() <= 0.02 * math.sqrt(3) + 1e-12, name
+    assert SHAPES["capsule"].sized("c", 0.02, rng).bounding_radius() == pytest.approx(0.02)
+    family = load_family(text="name: capsules\nobstacles: {count: [2, 2], shapes: [capsule]}")
+    obstacles = draw_task(family, 0, 1)["obstacles"]
+    assert len(obstacles) == 2 and {ob["shape"] for ob in obstacles} == {"capsule"}
+
+    @register_shape("blob")
+    @dataclass
+    class Blob(SphereObstacle):  # a plug-in: its own shape, no sized form
+        sized = None
+
+    try:
+        with pytest.raises(ScenarioError, match=r"^obstacles\.shapes must list one or more of "
+                                                r"sphere, box, cylinder, capsule, each once"):
+            load_family(text="name: blobs\nobstacles: {shapes: [blob]}")
+    finally:
+        del SHAPES["blob"]
+
+
 @pytest.mark.parametrize("text, field", [
     ("goal: {radius: [0.3, 0.1]}", "goal.radius"),
     ("obstacles: {count: [0, 50]}", "obstacles.count"),

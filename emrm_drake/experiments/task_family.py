@@ -112,7 +112,7 @@ class TaskFamily:
         _interval("obstacles.along", o.along, Range(0.0, 1.0))
         _interval("obstacles.offset", o.offset, Range(0.0, 0.5, "m"))
         _wrap(lambda: Range(0.0, 0.1, "m").check("obstacles.clearance", o.clearance), None)
-        _choices("obstacles.shapes", o.shapes, FAMILY_SHAPES)
+        _choices("obstacles.shapes", o.shapes, drawable_shapes())
         if self.opening is not None:
             w = self.opening
             _choices("opening.kinds", w.kinds, OPENING_KINDS)
@@ -132,6 +132,13 @@ def _interval(name: str, values, allowed: Range) -> None:
     _wrap(lambda: allowed.check_list(name, values, (2,)), None)
     if values[0] > values[1]:
         raise ScenarioError(f"{name} must be [low, high] with low <= high (got {values})")
+
+
+def drawable_shapes() -> tuple[str, ...]:
+    """The shapes a family may list: those whose class has a sized form (plug-ins too)."""
+    from emrm_drake.systems.obstacles import SHAPES
+
+    return tuple(name for name, cls in SHAPES.items() if cls.sized is not None)
 
 
 def _choices(name: str, values, allowed) -> None:

@@ -135,11 +135,10 @@ class Obstacle(abc.ABC):
     def random(cls, name: str, rng: np.random.Generator) -> "Obstacle":
         """A random one at the origin, of the generated suite's sizes (a few mm to cm)."""
 
-    @classmethod
-    def sized(cls, name: str, size: float, rng: np.random.Generator) -> "Obstacle":
-        """A random one at the origin whose characteristic size (half its extent along its
-        longest axis, about) is `size` m: what a task family draws (`task_family`)."""
-        raise NotImplementedError(f"obstacles of shape {cls.shape} have no sized form")
+    # A shape a task family can draw (`task_family`) defines the classmethod
+    # sized(name, size, rng): a random one at the origin whose characteristic size (half
+    # its extent along its longest axis, about) is `size` m. None: families cannot draw it.
+    sized = None
 
 
 @register_shape("sphere")
@@ -343,6 +342,11 @@ class CapsuleObstacle(Obstacle):
         rpy = _random_rpy(rng)
         return cls(name=name, radius=float(rng.uniform(0.003, 0.006)),
                    length=float(rng.uniform(0.010, 0.040)), rpy=rpy)
+
+    @classmethod
+    def sized(cls, name, size, rng):
+        radius = size * float(rng.uniform(0.3, 0.6))  # half its extent: length / 2 + radius
+        return cls(name=name, radius=radius, length=2 * (size - radius), rpy=_random_rpy(rng))
 
 
 @functools.lru_cache(maxsize=1024)
