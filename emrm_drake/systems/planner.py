@@ -414,7 +414,8 @@ class PotentialFieldPlanner(LeafSystem):
         goal = self._read_goal(context)
         measured = self._pose_in.Eval(context)
         held = context.get_discrete_state(self._group["memory"]).value()[self._slices["goal"]]
-        if np.array_equal(goal, held) and self.core.packed is not None:  # one compiled call
+        same_goal = np.array_equal(goal, held)
+        if same_goal and self.core.packed is not None:  # one compiled call
             state = context.get_discrete_state()
             packed = self.core.packed
             groups = field_core.planner_step_core(
@@ -426,7 +427,7 @@ class PotentialFieldPlanner(LeafSystem):
                                     "memory"), groups):
                 discrete_state.set_value(self._group[name], value)
             return
-        if np.array_equal(goal, held):
+        if same_goal:
             state = self.field_state(context)
         else:  # a new goal: plan again from where the tool is
             state = self.core.initial_state(measured)
